@@ -1,0 +1,43 @@
+"""Typed errors, one family per concern, each message telling the user what is wrong."""
+
+
+class PepperGraspError(Exception):
+    """Base of every error this package raises on purpose."""
+
+
+class KinematicsError(PepperGraspError, ValueError):
+    """A kinematics request that cannot be served as asked."""
+
+
+class UnknownFrameError(KinematicsError, KeyError):
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+class UnknownJointError(KinematicsError, KeyError):
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+
+class InvalidTargetError(KinematicsError):
+    """A target that is NaN, infinite or malformed."""
+
+
+class InvalidJointSetError(KinematicsError):
+    """A joint set that is empty or names joints that cannot be used."""
+
+
+class JointLimitError(KinematicsError):
+    """A configuration outside the joint limits."""
+
+
+class GeometryError(PepperGraspError, ValueError):
+    """A camera or transform computation with no meaningful answer."""
+
+
+class InvalidPixelError(GeometryError):
+    """A pixel or depth that is NaN, infinite or out of range."""
+
+
+class PointBehindCameraError(GeometryError):
+    """A point that projects from behind the image plane."""

@@ -1,0 +1,209 @@
+"""Forward kinematics and whole-body IK for Pepper on placo.
+
+`Kinematics.solve(IkRequest) -> IkResult` is the one entry point: it moves only
+the requested joints, always inside their limits, iterates placo's QP step
+until the grasp frame is on the target (or stops improving), and returns the
+best configuration it found either way, like the reference's solver.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import placo
+
+from backend.config import IkSettings
+from backend.errors import UnknownFrameError
+from backend.geometry.transforms import Matrix
+from backend.kinematics.ik_problem import (
+    AxisAlignment,
+    FullOrientation,
+    IkRequest,
+    IkResult,
+    orientation_residual,
+    preliminary_posture,
+    resolve_joint_set,
+    validate_orientation,
+    validate_start,
+    validate_target,
+)
+from backend.kinematics.planar_base import with_planar_base
+from backend.kinematics.urdf_model import RobotModel, parse_urdf
+from backend.pepper import BASE_JOINTS, URDF_PATH, arm
+
+# One metre of position error weighs like this many radians of orientation error
+# when comparing candidate configurations (10 cm ~ 1 rad).
+RAD_PER_M = 10.0
+
+
+@dataclass
+class _Tasks:
+    solver: placo.KinematicsSolver
+    position: placo.PositionTask
+    axis: placo.AxisAlignTask | None = None
+    orientation: placo.OrientationTask | None = None
+
+
+class Kinematics:
+    """Pepper's kinematics on one placo model (not thread-safe per call; calls are serialised)."""
+
+    def __init__(self, settings: IkSettings | None = None, urdf_path: str | Path = URDF_PATH) -> None:
+        self.settings = settings or IkSettings()
+        urdf_text = with_planar_base(
+            Path(urdf_path).read_text(), self.settings.base_translation_limit_m, self.settings.base_yaw_limit_rad
+        )
+        self.model: RobotModel = parse_urdf(urdf_text)
+        self._robot = placo.RobotWrapper("", placo.Flags.ignore_collisions, urdf_text)
+        self._robot.set_T_world_fbase(np.eye(4))
+        self.joint_names: tuple[str, ...] = tuple(self._robot.joint_names())
+        self.limits: dict[str, tuple[float, float]] = {
+            name: tuple(float(v) for v in self._robot.get_joint_limits(name)) for name in self.joint_names
+        }
+        self._frames = set(self._robot.frame_names())
+        self._q_index = np.array([self._robot.get_joint_offset(name) for name in self.joint_names])
+        self._mimics = {
+            j.name: (j.mimic_of, j.mimic_multiplier, j.mimic_offset)
+            for j in self.model.joints.values()
+            if j.mimic_of is not None
+        }
+        self._tasks: dict[tuple[str, str], _Tasks] = {}
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------------ FK --
+
+    def neutral(self) -> dict[str, float]:
+        """Every joint at 0, or at its nearest limit where 0 is outside it."""
+        return {name: min(max(0.0, lo), hi) for name, (lo, hi) in self.limits.items()}
+
+    def _check_frame(self, frame: str) -> None:
+        if frame not in self._frames:
+            raise UnknownFrameError(f"unknown frame {frame!r}; e.g. r_grasp, l_grasp, CameraTop_optical_frame")
+
+    def _load(self, q: Mapping[str, float]) -> None:
+        state = self._robot.state.q.copy()
+        state[self._q_index] = [q[name] for name in self.joint_names]
+        self._robot.state.q = state
+        self._robot.update_kinematics()
+
+    def _full(self, q: Mapping[str, float] | None) -> dict[str, float]:
+        full = self.neutral()
+        full.update(validate_start(q, self.limits))
+        for name, (leader, multiplier, offset) in self._mimics.items():
+            if q is None or name not in q:
+                full[name] = min(max(multiplier * full[leader] + offset, self.limits[name][0]), self.limits[name][1])
+        return full
+
+    def fk(self, frame: str, q: Mapping[str, float] | None = None) -> Matrix:
+        """Pose of `frame` in the base frame (base joints, if given, move the base in odom)."""
+        self._check_frame(frame)
+        with self._lock:
+            self._load(self._full(q))
+            return np.array(self._robot.get_T_world_frame(frame))
+
+    # ------------------------------------------------------------------ IK --
+
+    def _tasks_for(self, frame: str, kind: str) -> _Tasks:
+        key = (frame, kind)
+        if key not in self._tasks:
+            s = self.settings
+            solver = placo.KinematicsSolver(self._robot)
+            solver.mask_fbase(True)
+            solver.enable_joint_limits(True)
+            solver.enable_velocity_limits(False)
+            tasks = _Tasks(solver, solver.add_position_task(frame, np.zeros(3)))
+            # Soft tasks: with hard ones an unreachable target makes the QP infeasible.
+            tasks.position.configure(f"{frame}_position", "soft", s.position_weight)
+            if kind == "axis":
+                tasks.axis = solver.add_axisalign_task(frame, np.array([0.0, 0, 1]), np.array([0.0, 0, 1]))
+                tasks.axis.configure(f"{frame}_axis", "soft", s.orientation_weight)
+            elif kind == "full":
+                tasks.orientation = solver.add_orientation_task(frame, np.eye(3))
+                tasks.orientation.configure(f"{frame}_orientation", "soft", s.orientation_weight)
+            solver.add_regularization_task(s.regularization_weight)
+            self._tasks[key] = tasks
+        return self._tasks[key]
+
+    def solve(self, request: IkRequest) -> IkResult:
+        t0 = time.perf_counter()
+        target = validate_target(request.target_m)
+        orientation = validate_orientation(request.orientation)
+        hand = arm(request.hand)
+        frame = request.frame or hand.grasp_frame
+        self._check_frame(frame)
+        free = resolve_joint_set(request.hand, request.joint_set, request.blocked_joints, self.joint_names)
+        start = self._full(request.start)
+        for name in BASE_JOINTS:  # the target is in the current base frame: the base starts at its origin
+            start[name] = 0.0
+        if request.use_preliminary_posture:
+            start.update({n: v for n, v in preliminary_posture(request.hand).items() if n in free})
+
+        kind = "none" if orientation is None else ("axis" if isinstance(orientation, AxisAlignment) else "full")
+        with self._lock:
+            tasks = self._tasks_for(frame, kind)
+            tasks.position.target_world = target
+            if isinstance(orientation, AxisAlignment):
+                a = np.asarray(orientation.local_axis, float)
+                b = np.asarray(orientation.base_axis, float)
+                tasks.axis.axis_frame = a / np.linalg.norm(a)
+                tasks.axis.targetAxis_world = b / np.linalg.norm(b)
+            elif isinstance(orientation, FullOrientation):
+                tasks.orientation.R_world_frame = np.asarray(orientation.R_base_grasp, float)
+            solver = tasks.solver
+            for name in self.joint_names:
+                (solver.unmask_dof if name in free else solver.mask_dof)(name)
+            self._load(start)
+            best_q, best_pos, best_ori, iterations = self._iterate(solver, frame, target, orientation)
+            values = best_q[self._q_index]
+        joints = dict(zip(self.joint_names, values.tolist()))
+        # placo keeps limits as QP constraints; clamp away the last ulp so callers can rely on it.
+        joints = {n: min(max(v, self.limits[n][0]), self.limits[n][1]) for n, v in joints.items()}
+        s = self.settings
+        return IkResult(
+            reached=best_pos <= s.position_tolerance_m and best_ori <= s.orientation_tolerance_rad,
+            residual_m=best_pos,
+            orientation_residual_rad=best_ori,
+            iterations=iterations,
+            solve_time_s=time.perf_counter() - t0,
+            joints=joints,
+            moved_joints=free,
+        )
+
+    def _iterate(self, solver, frame, target, orientation) -> tuple[np.ndarray, float, float, int]:
+        s = self.settings
+        robot = self._robot
+
+        def errors() -> tuple[float, float]:
+            t = robot.get_T_world_frame(frame)
+            return float(np.linalg.norm(t[:3, 3] - target)), orientation_residual(orientation, t[:3, :3])
+
+        best_pos, best_ori = errors()
+        best_q = robot.state.q.copy()
+        best_score = best_pos + best_ori / RAD_PER_M
+        stall_reference, stall_count = best_score, 0
+        iterations = 0
+        while iterations < s.max_iterations and not (
+            best_pos <= s.converged_position_m and best_ori <= s.converged_orientation_rad
+        ):
+            iterations += 1
+            try:
+                solver.solve(True)
+            except RuntimeError:  # a QP that cannot be solved from here: keep the best so far
+                break
+            robot.update_kinematics()
+            pos, ori = errors()
+            score = pos + ori / RAD_PER_M
+            if score < best_score:
+                best_pos, best_ori, best_score, best_q = pos, ori, score, robot.state.q.copy()
+            if stall_reference - best_score > s.stall_improvement_m:
+                stall_reference, stall_count = best_score, 0
+            else:
+                stall_count += 1
+                if stall_count >= s.stall_iterations:
+                    break
+        return best_q, best_pos, best_ori if math.isfinite(best_ori) else math.inf, iterations

@@ -81,8 +81,9 @@ def test_pybullet_and_numpy_agree_on_every_frame(model):
                 value = model.joint_value(model.joint(name), q) if model.joint(name).movable else 0.0
                 pybullet.resetJointState(body, index, value, physicsClientId=client)
             for frame in FRAMES:
-                state = pybullet.getLinkState(body, joints[frame][0], computeForwardKinematics=True,
-                                              physicsClientId=client)
+                state = pybullet.getLinkState(
+                    body, joints[frame][0], computeForwardKinematics=True, physicsClientId=client
+                )
                 assert np.array(state[4]) == pytest.approx(model.fk(frame, q)[:3, 3], abs=1e-6)
     finally:
         pybullet.disconnect(client)

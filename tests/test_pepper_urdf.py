@@ -103,7 +103,7 @@ def test_loads_in_vivers_urdf_viewer():
     server = viser.ViserServer(host="127.0.0.1", port=free_loopback_port(), verbose=False)
     try:
         robot = ViserUrdf(server, URDF_PATH)
-        lower, upper = (np.array(v) for v in zip(*robot.get_actuated_joint_limits().values()))
+        lower, upper = (np.array(v) for v in zip(*robot.get_actuated_joint_limits().values(), strict=True))
         robot.update_cfg((lower + upper) / 2)
         assert "RShoulderPitch" in robot.get_actuated_joint_names()
     finally:

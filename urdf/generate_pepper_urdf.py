@@ -139,22 +139,45 @@ def _legs_and_torso(d: Description) -> None:
         )
     d.add(
         Joint(
-            "KneePitch", "revolute", "Tibia", "Pelvis", axis=(0, -1, 0),
-            lower_rad=-0.5149, upper_rad=0.5149, velocity_rad_s=2.93, effort_nm=27.7,
+            "KneePitch",
+            "revolute",
+            "Tibia",
+            "Pelvis",
+            axis=(0, -1, 0),
+            lower_rad=-0.5149,
+            upper_rad=0.5149,
+            velocity_rad_s=2.93,
+            effort_nm=27.7,
         ),
         Link("Pelvis", 2.459, (Part(Cylinder(0.075, 0.268), xyz=(0, 0, 0.134)),)),
     )
     d.add(
         Joint(
-            "HipPitch", "revolute", "Pelvis", "Hip", xyz=(0, 0, 0.268), axis=(0, -1, 0),
-            lower_rad=-1.0385, upper_rad=1.0385, velocity_rad_s=2.93, effort_nm=19.8,
+            "HipPitch",
+            "revolute",
+            "Pelvis",
+            "Hip",
+            xyz=(0, 0, 0.268),
+            axis=(0, -1, 0),
+            lower_rad=-1.0385,
+            upper_rad=1.0385,
+            velocity_rad_s=2.93,
+            effort_nm=19.8,
         ),
         Link("Hip", 1.023, (Part(Cylinder(0.085, 0.079), xyz=(0, 0, 0.0395), material="grey"),)),
     )
     d.add(
         Joint(
-            "HipRoll", "revolute", "Hip", "torso_pivot", xyz=(-2e-5, 0, 0.079), axis=(-1, 0, 0),
-            lower_rad=-0.5149, upper_rad=0.5149, velocity_rad_s=2.27, effort_nm=10.2,
+            "HipRoll",
+            "revolute",
+            "Hip",
+            "torso_pivot",
+            xyz=(-2e-5, 0, 0.079),
+            axis=(-1, 0, 0),
+            lower_rad=-0.5149,
+            upper_rad=0.5149,
+            velocity_rad_s=2.27,
+            effort_nm=10.2,
         ),
         _frame("torso_pivot"),
     )
@@ -175,15 +198,29 @@ def _legs_and_torso(d: Description) -> None:
 def _head(d: Description) -> None:
     d.add(
         Joint(
-            "HeadYaw", "revolute", "torso", "Neck", xyz=(-0.038, 0, 0.1699),
-            lower_rad=-2.0857, upper_rad=2.0857, velocity_rad_s=7.34, effort_nm=2.0,
+            "HeadYaw",
+            "revolute",
+            "torso",
+            "Neck",
+            xyz=(-0.038, 0, 0.1699),
+            lower_rad=-2.0857,
+            upper_rad=2.0857,
+            velocity_rad_s=7.34,
+            effort_nm=2.0,
         ),
         Link("Neck", 0.28, (Part(Cylinder(0.035, 0.07), xyz=(0, 0, -0.035), material="grey"),)),
     )
     d.add(
         Joint(
-            "HeadPitch", "revolute", "Neck", "Head", axis=(0, 1, 0),
-            lower_rad=-0.7069, upper_rad=0.6370, velocity_rad_s=9.23, effort_nm=2.0,
+            "HeadPitch",
+            "revolute",
+            "Neck",
+            "Head",
+            axis=(0, 1, 0),
+            lower_rad=-0.7069,
+            upper_rad=0.6370,
+            velocity_rad_s=9.23,
+            effort_nm=2.0,
         ),
         Link("Head", 1.519, (Part(Sphere(0.095), xyz=(0, 0, 0.11)),)),
     )
@@ -202,7 +239,10 @@ def _head(d: Description) -> None:
         d.add(
             # Optical frame: z forward, x right, y down.
             Joint(
-                f"{name}_optical_frame_joint", "fixed", f"{name}_frame", f"{name}_optical_frame",
+                f"{name}_optical_frame_joint",
+                "fixed",
+                f"{name}_frame",
+                f"{name}_optical_frame",
                 rpy=(-HALF_PI, 0.0, -HALF_PI),
             ),
             _frame(f"{name}_optical_frame"),
@@ -222,40 +262,73 @@ def _arm(d: Description, side: str) -> None:
     elbow_roll = roll_limits(0.0087, 1.5621)
     d.add(
         Joint(
-            f"{side}ShoulderPitch", "revolute", "torso", f"{side}Shoulder",
-            xyz=(-0.057, s * 0.14974, 0.08682), axis=(0, 1, 0),
-            lower_rad=-2.0857, upper_rad=2.0857, velocity_rad_s=7.34, effort_nm=5.428,
+            f"{side}ShoulderPitch",
+            "revolute",
+            "torso",
+            f"{side}Shoulder",
+            xyz=(-0.057, s * 0.14974, 0.08682),
+            axis=(0, 1, 0),
+            lower_rad=-2.0857,
+            upper_rad=2.0857,
+            velocity_rad_s=7.34,
+            effort_nm=5.428,
         ),
         Link(f"{side}Shoulder", 0.3125, (Part(Sphere(0.048), material="grey"),)),
     )
     d.add(
         Joint(
-            f"{side}ShoulderRoll", "revolute", f"{side}Shoulder", f"{side}Bicep",
-            lower_rad=shoulder_roll[0], upper_rad=shoulder_roll[1],
-            velocity_rad_s=9.23, effort_nm=2.666,
+            f"{side}ShoulderRoll",
+            "revolute",
+            f"{side}Shoulder",
+            f"{side}Bicep",
+            lower_rad=shoulder_roll[0],
+            upper_rad=shoulder_roll[1],
+            velocity_rad_s=9.23,
+            effort_nm=2.666,
         ),
         Link(f"{side}Bicep", 0.505, (Part(Cylinder(0.042, 0.17), xyz=(0.09, s * 0.008, 0), rpy=ALONG_X),)),
     )
     d.add(
         Joint(
-            f"{side}ElbowYaw", "revolute", f"{side}Bicep", f"{side}Elbow",
-            xyz=(0.1812, s * 0.015, 0.00013), rpy=(0, -0.157079, 0), axis=(1, 0, 0),
-            lower_rad=-2.0857, upper_rad=2.0857, velocity_rad_s=7.34, effort_nm=5.428,
+            f"{side}ElbowYaw",
+            "revolute",
+            f"{side}Bicep",
+            f"{side}Elbow",
+            xyz=(0.1812, s * 0.015, 0.00013),
+            rpy=(0, -0.157079, 0),
+            axis=(1, 0, 0),
+            lower_rad=-2.0857,
+            upper_rad=2.0857,
+            velocity_rad_s=7.34,
+            effort_nm=5.428,
         ),
         Link(f"{side}Elbow", 0.275, (Part(Sphere(0.038), material="grey"),)),
     )
     d.add(
         Joint(
-            f"{side}ElbowRoll", "revolute", f"{side}Elbow", f"{side}ForeArm",
-            lower_rad=elbow_roll[0], upper_rad=elbow_roll[1], velocity_rad_s=9.23, effort_nm=2.666,
+            f"{side}ElbowRoll",
+            "revolute",
+            f"{side}Elbow",
+            f"{side}ForeArm",
+            lower_rad=elbow_roll[0],
+            upper_rad=elbow_roll[1],
+            velocity_rad_s=9.23,
+            effort_nm=2.666,
         ),
         Link(f"{side}ForeArm", 0.166, (Part(Cylinder(0.034, 0.14), xyz=(0.075, 0, 0), rpy=ALONG_X),)),
     )
     d.add(
         Joint(
-            f"{side}WristYaw", "revolute", f"{side}ForeArm", f"{p}_wrist",
-            xyz=(0.15, 0, 0), axis=(1, 0, 0),
-            lower_rad=-1.8239, upper_rad=1.8239, velocity_rad_s=17.38, effort_nm=0.2014,
+            f"{side}WristYaw",
+            "revolute",
+            f"{side}ForeArm",
+            f"{p}_wrist",
+            xyz=(0.15, 0, 0),
+            axis=(1, 0, 0),
+            lower_rad=-1.8239,
+            upper_rad=1.8239,
+            velocity_rad_s=17.38,
+            effort_nm=0.2014,
         ),
         Link(f"{p}_wrist", 0.276, (Part(Cylinder(0.03, 0.03), xyz=(0.01, 0, 0), rpy=ALONG_X, material="grey"),)),
     )
@@ -271,10 +344,17 @@ def _arm(d: Description, side: str) -> None:
         d.add(
             Joint(
                 f"{side}Hand" if is_driver else f"{side}HandThumb",
-                "revolute", f"{p}_hand", f"{p}_{finger}",
-                xyz=(0.005, y_hinge, -0.018), axis=(0, 0, 1),
-                lower_rad=lower, upper_rad=upper, velocity_rad_s=12.56, effort_nm=0.144,
-                mimic_of=None if is_driver else f"{side}Hand", mimic_multiplier=multiplier,
+                "revolute",
+                f"{p}_hand",
+                f"{p}_{finger}",
+                xyz=(0.005, y_hinge, -0.018),
+                axis=(0, 0, 1),
+                lower_rad=lower,
+                upper_rad=upper,
+                velocity_rad_s=12.56,
+                effort_nm=0.144,
+                mimic_of=None if is_driver else f"{side}Hand",
+                mimic_multiplier=multiplier,
             ),
             Link(f"{p}_{finger}", 0.02, (Part(Box((0.08, 0.008, 0.04)), xyz=(0.04, 0, 0), material="grey"),)),
         )

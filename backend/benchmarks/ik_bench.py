@@ -56,9 +56,7 @@ def _run(name: str, solve: Callable[[IkRequest], IkResult], targets, joint_set, 
     return [solve(_request(t, joint_set)) for t in bar]
 
 
-def _reachable_by_search(
-    kinematics: Kinematics, target: GraspTarget, joint_set: str, rng: np.random.Generator
-) -> bool:
+def _reachable_by_search(kinematics: Kinematics, target: GraspTarget, joint_set: str, rng: np.random.Generator) -> bool:
     free = resolve_joint_set(target.hand, joint_set, (), kinematics.joint_names)
     for _ in range(ORACLE_STARTS):
         start = {n: float(rng.uniform(*kinematics.limits[n])) for n in free if not n.startswith("base_")}
@@ -72,7 +70,7 @@ def _reachable_by_search(
 
 def summarize(results: Sequence[IkResult], reachable: Sequence[bool]) -> dict:
     times_ms = np.array([r.solve_time_s * 1e3 for r in results])
-    on_reachable = [r for r, ok in zip(results, reachable) if ok]
+    on_reachable = [r for r, ok in zip(results, reachable, strict=True) if ok]
     iterations = [r.iterations for r in results if r.iterations is not None]
     n_reachable = len(on_reachable)
     return {
@@ -111,9 +109,13 @@ def run_ik_bench(
 
     def reachability(joint_set: str, runs: Sequence[Sequence[IkResult]]) -> list[bool]:
         reachable = []
-        bar = tqdm(targets, desc=f"reachability ({joint_set})", file=sys.stderr, disable=True if quiet else None, leave=False)
+        bar = tqdm(
+            targets, desc=f"reachability ({joint_set})", file=sys.stderr, disable=True if quiet else None, leave=False
+        )
         for i, target in enumerate(bar):
-            reachable.append(any(run[i].reached for run in runs) or _reachable_by_search(oracle, target, joint_set, rng))
+            reachable.append(
+                any(run[i].reached for run in runs) or _reachable_by_search(oracle, target, joint_set, rng)
+            )
         return reachable
 
     placo_runs = {HEADLINE_JOINT_SET: _run("placo", kinematics.solve, targets, HEADLINE_JOINT_SET, quiet)}
@@ -144,7 +146,10 @@ def run_ik_bench(
     for joint_set in extra_joint_sets:
         run = _run("placo", kinematics.solve, targets, joint_set, quiet)
         set_reachable = reachability(joint_set, [run])
-        report["joint_sets"][joint_set] = {"reachable_targets": int(sum(set_reachable)), **summarize(run, set_reachable)}
+        report["joint_sets"][joint_set] = {
+            "reachable_targets": int(sum(set_reachable)),
+            **summarize(run, set_reachable),
+        }
     report["machine"] = f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}"
     return report
 

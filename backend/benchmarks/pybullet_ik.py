@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from backend.config import IkSettings
 from backend.geometry.transforms import matrix_to_quaternion_xyzw, rot_z
 from backend.kinematics.ik_problem import (
     AxisAlignment,
@@ -25,7 +26,6 @@ from backend.kinematics.ik_problem import (
     validate_start,
     validate_target,
 )
-from backend.config import IkSettings
 from backend.kinematics.urdf_model import RobotModel
 from backend.pepper import URDF_PATH, arm
 from backend.util.quiet_import import import_quietly
@@ -93,7 +93,7 @@ class PybulletIk:
         kwargs = dict(
             lowerLimits=lower,
             upperLimits=upper,
-            jointRanges=[u - l for l, u in zip(lower, upper)],
+            jointRanges=[u - lo for lo, u in zip(lower, upper, strict=True)],
             restPoses=[q[n] for n in names],
             jointDamping=[FREE_JOINT_DAMPING if n in free else LOCKED_JOINT_DAMPING for n in names],
             maxNumIterations=MAX_ITERATIONS,
@@ -106,7 +106,7 @@ class PybulletIk:
         elapsed = time.perf_counter() - t0
         # What a robot would execute: the joints of the set, clamped to their limits.
         solution = dict(q)
-        for name, value in zip(names, values):
+        for name, value in zip(names, values, strict=True):
             if name in free:
                 solution[name] = min(max(float(value), limits[name][0]), limits[name][1])
         end = self.model.fk(frame, solution)

@@ -5,9 +5,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from backend.config import CameraSettings
+from backend.errors import GeometryError
 from backend.geometry.camera import PinholeCamera
 from backend.geometry.transforms import Matrix
-from backend.errors import GeometryError
 from backend.kinematics.urdf_model import RobotModel
 from backend.pepper import CAMERA_OPTICAL_FRAMES
 
@@ -21,11 +21,13 @@ def optical_frame(camera: str) -> str:
 
 def T_base_camera(model: RobotModel, camera: str, joints: Mapping[str, float]) -> Matrix:
     """Optical frame of `camera` in the base frame at these joint angles (head, hip, knee...)."""
-    return model.fk(optical_frame(camera), joints)
+    frame = optical_frame(camera)
+    return model.fk(frame, joints)
 
 
-def default_camera_model(settings: CameraSettings | None = None, width_px: int | None = None,
-                         height_px: int | None = None) -> PinholeCamera:
+def default_camera_model(
+    settings: CameraSettings | None = None, width_px: int | None = None, height_px: int | None = None
+) -> PinholeCamera:
     """Ideal intrinsics from the documented FOV; real robots should be calibrated instead."""
     s = settings or CameraSettings()
     return PinholeCamera.from_fov(width_px or s.width_px, height_px or s.height_px, s.hfov_deg, s.vfov_deg)

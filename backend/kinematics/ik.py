@@ -160,7 +160,7 @@ class Kinematics:
             self._load(start)
             best_q, best_pos, best_ori, iterations = self._iterate(solver, frame, target, orientation)
             values = best_q[self._q_index]
-        joints = dict(zip(self.joint_names, values.tolist()))
+        joints = dict(zip(self.joint_names, values.tolist(), strict=True))
         # placo keeps limits as QP constraints; clamp away the last ulp so callers can rely on it.
         joints = {n: min(max(v, self.limits[n][0]), self.limits[n][1]) for n, v in joints.items()}
         s = self.settings

@@ -149,9 +149,7 @@ def validate_orientation(orientation: HandOrientation | None) -> HandOrientation
     raise InvalidTargetError(f"orientation must be AxisAlignment, FullOrientation or None, got {type(orientation)}")
 
 
-def validate_start(
-    start: Mapping[str, float] | None, limits: Mapping[str, tuple[float, float]]
-) -> dict[str, float]:
+def validate_start(start: Mapping[str, float] | None, limits: Mapping[str, tuple[float, float]]) -> dict[str, float]:
     out: dict[str, float] = {}
     for name, value in (start or {}).items():
         if name not in limits:
@@ -161,7 +159,9 @@ def validate_start(
         if not math.isfinite(value):
             raise JointLimitError(f"start value of {name} is not finite ({value})")
         if value < lower - LIMIT_SLACK_RAD or value > upper + LIMIT_SLACK_RAD:
-            raise JointLimitError(f"start value of {name} = {value:.4f} is outside its limits [{lower:.4f}, {upper:.4f}]")
+            raise JointLimitError(
+                f"start value of {name} = {value:.4f} is outside its limits [{lower:.4f}, {upper:.4f}]"
+            )
         out[name] = min(max(value, lower), upper)
     return out
 

@@ -11,8 +11,7 @@ from backend.pepper import BASE_FRAME, BASE_JOINTS
 
 ODOM_FRAME = "odom"
 _TOKEN_INERTIAL = (
-    '<inertial><mass value="0.001"/>'
-    '<inertia ixx="1e-7" ixy="0" ixz="0" iyy="1e-7" iyz="0" izz="1e-7"/></inertial>'
+    '<inertial><mass value="0.001"/><inertia ixx="1e-7" ixy="0" ixz="0" iyy="1e-7" iyz="0" izz="1e-7"/></inertial>'
 )
 
 
@@ -33,5 +32,5 @@ def with_planar_base(urdf_text: str, translation_limit_m: float, yaw_limit_rad: 
         )
     head, sep, tail = urdf_text.partition('<robot name="pepper">')
     if not sep:
-        raise ValueError("not the Pepper URDF: no <robot name=\"pepper\"> element")
+        raise ValueError('not the Pepper URDF: no <robot name="pepper"> element')
     return head + sep + "\n" + "\n".join(extra) + tail

@@ -7,7 +7,10 @@ import json
 import sys
 from collections.abc import Sequence
 
+from pathlib import Path
+
 from backend.config import load_settings
+from backend.errors import PepperGraspError
 
 
 def _bench_ik(args: argparse.Namespace) -> int:
@@ -16,6 +19,48 @@ def _bench_ik(args: argparse.Namespace) -> int:
     report = run_ik_bench(args.targets, args.seed, load_settings(args.config), quiet=args.json and not args.progress)
     print(json.dumps(report) if args.json else format_report(report))
     return 0
+
+
+def _scenario(args: argparse.Namespace):
+    from robot_adapters.sim.scenario import load_scenario
+
+    spec = load_scenario(args.scenario)
+    if getattr(args, "seed", None) is not None:
+        spec = spec.model_copy(update={"seed": args.seed})
+    return spec
+
+
+def _sim(args: argparse.Namespace) -> int:
+    from backend.benchmarks.sim_bench import snapshot
+
+    spec = _scenario(args)
+    if args.trial >= spec.trials:
+        print(f"pepper-grasp: --trial must be below the scenario's {spec.trials} trials", file=sys.stderr)
+        return 2
+    out = snapshot(spec, args.trial, Path(args.snapshot), load_settings(args.config))
+    print(f"wrote {out}")
+    return 0
+
+
+def _bench_sim(args: argparse.Namespace) -> int:
+    from backend.benchmarks.sim_bench import run_sim_bench
+
+    report = run_sim_bench(_scenario(args), load_settings(args.config), args.episodes, quiet=args.json)
+    print(json.dumps(report) if args.json else json.dumps(report, indent=2))
+    return 0
+
+
+def _guarded(run):
+    """Bad input (a scenario with impossible ranges, a missing file) ends with its message, not a traceback."""
+
+    def wrapper(args: argparse.Namespace) -> int:
+        try:
+            return run(args)
+        except PepperGraspError as error:
+            print(f"pepper-grasp: {error}", file=sys.stderr)
+            return 2
+
+    return wrapper
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -31,6 +76,20 @@ def build_parser() -> argparse.ArgumentParser:
     ik.add_argument("--json", action="store_true", help="print one JSON object")
     ik.add_argument("--progress", action="store_true", help="show progress bars even with --json")
     ik.set_defaults(run=_bench_ik)
+
+    sim_bench = benches.add_parser("sim", help="render time, physics rate and scripted ground-truth grasps")
+    sim_bench.add_argument("--scenario", help="scenario spec (JSON); default: the built-in one")
+    sim_bench.add_argument("--seed", type=int, help="override the scenario's seed")
+    sim_bench.add_argument("--episodes", type=int, default=50, help="scripted grasp episodes (default 50)")
+    sim_bench.add_argument("--json", action="store_true", help="print one JSON object")
+    sim_bench.set_defaults(run=_guarded(_bench_sim))
+
+    sim = commands.add_parser("sim", help="generate a simulated world and look at it")
+    sim.add_argument("--scenario", help="scenario spec (JSON); default: the built-in one")
+    sim.add_argument("--seed", type=int, help="override the scenario's seed")
+    sim.add_argument("--trial", type=int, default=0, help="which world of the scenario (default 0)")
+    sim.add_argument("--snapshot", required=True, metavar="OUT.png", help="write both cameras and an overview")
+    sim.set_defaults(run=_guarded(_sim))
     return parser
 
 

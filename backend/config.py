@@ -11,6 +11,7 @@ import math
 import os
 import tomllib
 from pathlib import Path
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -59,10 +60,39 @@ class CcdSettings(_Section):
     stall_sweeps: int = Field(10, ge=1)
 
 
+class SimSettings(_Section):
+    """The simulated Pepper (pybullet)."""
+
+    physics_dt_s: float = Field(1 / 250, gt=0)
+    control_dt_s: float = Field(0.02, gt=0)  # ALMotion's 50 Hz
+    # 1.0 runs in step with the wall clock (the app); 0 steps only while a call waits (tests, benchmarks).
+    realtime_factor: float = Field(1.0, ge=0)
+    renderer: Literal["auto", "tiny", "egl"] = "auto"
+    camera_fps: float = Field(15.0, gt=0)
+    camera_switch_s: float = Field(0.2, ge=0)  # top and bottom cannot stream together; switching takes time
+    # Joint motors: documented effort times this, to hold the arm like Pepper's geared motors do.
+    joint_torque_scale: float = Field(4.0, gt=0)
+    hand_grip_force_n: float = Field(1.5, gt=0)  # per paddle, squeezing
+    hand_payload_kg: float = Field(0.2, gt=0)  # Pepper's hand lifts about 200 g at most
+    grasp_mode: Literal["attach", "friction"] = "attach"
+    finger_friction: float = Field(0.8, gt=0)
+    base_speed_mps: float = Field(0.35, gt=0, le=0.55)  # moveTo's cruise speed
+    base_yaw_rate_rad_s: float = Field(1.0, gt=0, le=2.0)
+    base_accel_mps2: float = Field(0.8, gt=0)
+    base_yaw_accel_rad_s2: float = Field(3.0, gt=0)
+    # Collision protection: the base refuses to come closer than this to an obstacle.
+    obstacle_stop_distance_m: float = Field(0.05, ge=0)
+    move_position_tolerance_m: float = Field(0.005, gt=0)
+    move_yaw_tolerance_rad: float = Field(0.01, gt=0)
+    joint_settled_rad: float = Field(0.01, gt=0)  # a blocking joint command is done within this
+    hand_stall_s: float = Field(0.15, gt=0)  # a closing hand that has not moved for this long is done
+
+
 class Settings(_Section):
     camera: CameraSettings = CameraSettings()
     ik: IkSettings = IkSettings()
     ccd: CcdSettings = CcdSettings()
+    sim: SimSettings = SimSettings()
 
 
 def config_path(path: str | Path | None = None) -> Path | None:

@@ -41,3 +41,31 @@ class InvalidPixelError(GeometryError):
 
 class PointBehindCameraError(GeometryError):
     """A point that projects from behind the image plane."""
+
+
+class RobotError(PepperGraspError):
+    """A robot adapter could not do what was asked."""
+
+
+class RobotConnectionError(RobotError):
+    """The link to the robot is missing or was lost; reconnect explicitly."""
+
+
+class RobotCommandError(RobotError, ValueError):
+    """A command with a NaN, an unknown joint or camera, or another value the robot cannot take."""
+
+
+class RobotStoppedError(RobotError):
+    """Motion was requested while the robot is stopped; call resume() first."""
+
+
+class RobotAsleepError(RobotError):
+    """Motion was requested while the motors are off; call wake_up() first."""
+
+
+class RobotTimeoutError(RobotError):
+    """The robot did not answer or finish in time."""
+
+
+class ScenarioError(PepperGraspError, ValueError):
+    """A scenario spec that cannot produce a world; the message names the field."""

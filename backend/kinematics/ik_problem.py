@@ -18,9 +18,9 @@ from backend.errors import InvalidJointSetError, InvalidTargetError, JointLimitE
 from backend.geometry.transforms import angle_between_vectors, rotation_angle_between
 from backend.pepper import BASE_JOINTS, LEG_JOINTS, HandSide, arm
 
-# Limits are compared with this slack so that values read back from a solver or a robot,
-# rounded to float32 on the wire, are not refused for being 1e-7 rad past a limit.
-LIMIT_SLACK_RAD = 1e-6
+# Limits are compared with this slack so that angles measured on a robot (a motor pressed a hair
+# past its stop, float32 on the wire) are taken, clamped, rather than refused.
+LIMIT_SLACK_RAD = 0.005
 
 JOINT_SET_NAMES = ("arm", "arm_hip_knee", "whole_body")
 

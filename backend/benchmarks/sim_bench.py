@@ -1,0 +1,128 @@
+"""`pepper-grasp bench sim` and `pepper-grasp sim --snapshot`: figures and pictures of the simulator."""
+
+from __future__ import annotations
+
+import math
+import platform
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from backend.config import Settings
+from backend.geometry.camera import PinholeCamera
+from backend.kinematics.ik import Kinematics
+from robot_adapters.sim.rendering import look_at
+from robot_adapters.sim.scenario import ScenarioSpec, generate_world
+from robot_adapters.sim.session import SimSession
+
+RENDER_FRAMES = 20
+PHYSICS_STEPS = 2000
+
+
+def _stepped(settings: Settings, renderer: str | None = None):
+    update = {"realtime_factor": 0.0}
+    if renderer:
+        update["renderer"] = renderer
+    return settings.sim.model_copy(update=update)
+
+
+def _render_ms(spec: ScenarioSpec, settings: Settings, renderer: str) -> float | None:
+    with SimSession(generate_world(spec, 0), _stepped(settings, renderer)) as sim:
+        if renderer == "egl" and not sim.world.use_egl:
+            return None
+        sim.adapter.connect()
+        sim.adapter.select_camera("top")
+        frame = sim.adapter.camera_frame()  # warm-up, and the camera's real pose
+        T_world_camera = sim.world.T_world_base() @ frame.T_base_camera
+        times = []
+        for _ in range(RENDER_FRAMES):
+            t0 = time.perf_counter()
+            sim.world.render(frame.intrinsics, T_world_camera)
+            times.append((time.perf_counter() - t0) * 1e3)
+        return round(float(np.median(times)), 2)
+
+
+def _physics_steps_per_s(spec: ScenarioSpec, settings: Settings) -> float:
+    with SimSession(generate_world(spec, 0), _stepped(settings)) as sim:
+        t0 = time.perf_counter()
+        sim.world.step_physics(PHYSICS_STEPS)
+        return round(PHYSICS_STEPS / (time.perf_counter() - t0), 1)
+
+
+def run_sim_bench(
+    spec: ScenarioSpec, settings: Settings | None = None, episodes: int = 50, quiet: bool = False
+) -> dict:
+    from backend.benchmarks.scripted_grasp import run_episode
+
+    settings = settings or Settings()
+    by_renderer = {"tiny": _render_ms(spec, settings, "tiny"), "egl": _render_ms(spec, settings, "egl")}
+    report: dict = {
+        "scenario": spec.name,
+        "seed": spec.seed,
+        "render_size_px": [320, 240],
+        # What a camera frame costs with the renderer the simulator picks by default.
+        "render_ms_median": by_renderer["egl"] if by_renderer["egl"] is not None else by_renderer["tiny"],
+        "render_ms_median_by_renderer": by_renderer,
+        "physics_steps_per_s": _physics_steps_per_s(spec, settings),
+        "physics_dt_s": settings.sim.physics_dt_s,
+    }
+    kinematics = Kinematics(settings.ik)
+    results = []
+    bar = tqdm(
+        range(min(episodes, spec.trials)),
+        desc="scripted grasps",
+        file=sys.stderr,
+        disable=True if quiet else None,
+        leave=False,
+    )
+    for trial in bar:
+        with SimSession(generate_world(spec, trial), _stepped(settings)) as sim:
+            sim.adapter.connect()
+            results.append(run_episode(sim.adapter, sim.truth, kinematics))
+    successes = sum(r.success for r in results)
+    report["scripted_grasp"] = {
+        "episodes": len(results),
+        "successes": successes,
+        "success_rate": round(successes / len(results), 4) if results else None,
+        "failure_causes": dict(Counter(r.failure for r in results if not r.success)),
+        "median_robot_time_s": round(float(np.median([r.robot_time_s for r in results])), 2) if results else None,
+        "median_wall_time_s": round(float(np.median([r.wall_time_s for r in results])), 2) if results else None,
+    }
+    report["machine"] = f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}"
+    return report
+
+
+def snapshot(spec: ScenarioSpec, trial: int, out: Path, settings: Settings | None = None) -> Path:
+    """Top and bottom camera after turning to face the bottle, and an overview of the room, side by side."""
+    from PIL import Image, ImageDraw
+
+    settings = settings or Settings()
+    with SimSession(generate_world(spec, trial), _stepped(settings)) as sim:
+        adapter, truth = sim.adapter, sim.truth
+        adapter.connect()
+        bottle = truth.bottle_in_base()
+        adapter.move_to(0.0, 0.0, math.atan2(bottle[1], bottle[0]))
+        panels = []
+        for camera in ("top", "bottom"):
+            adapter.select_camera(camera, "vga")
+            panels.append((f"{camera} camera", adapter.camera_frame().image_rgb))
+        room_x, room_y = spec.room_size_m
+        target = truth.bottle_centre_world()
+        eye = (-room_x / 2 + 0.4, -room_y / 2 + 0.4, 2.2)
+        overview, _ = sim.world.render(PinholeCamera.from_fov(640, 480, 70.0, 55.0), look_at(eye, target))
+        panels.append(("overview", overview))
+    width = sum(image.shape[1] for _, image in panels)
+    sheet = Image.new("RGB", (width, 480), "white")
+    x = 0
+    draw = ImageDraw.Draw(sheet)
+    for title, image in panels:
+        sheet.paste(Image.fromarray(image), (x, 0))
+        draw.text((x + 8, 8), title, fill=(255, 255, 0))
+        x += image.shape[1]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    sheet.save(out)
+    return out

@@ -1,0 +1,1 @@
+"""Robot backends behind one interface (`robot_adapters.interface.RobotAdapter`)."""

@@ -1,0 +1,256 @@
+"""The robot-adapter port: what the planner and the app may ask of a Pepper, simulated or real.
+
+Every command returns what was actually sent after clamping to joint limits and
+speed caps, so that callers record the truth. Times are robot time in seconds
+(the simulator's clock, or the robot's). Motion commands raise
+`RobotStoppedError` after `stop()` until `resume()`, and `RobotAsleepError`
+while the motors are off. Ground truth about the world is never reachable here.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from backend.errors import RobotCommandError
+from backend.geometry.camera import PinholeCamera
+from backend.pepper import CAMERA_OPTICAL_FRAMES, CAMERA_RESOLUTIONS
+
+CameraName = Literal["top", "bottom"]
+Resolution = Literal["qvga", "vga"]
+PostureName = Literal["Stand", "StandInit"]
+
+# Pepper's base speed caps (documented).
+MAX_BASE_SPEED_MPS = 0.55
+MAX_BASE_YAW_RATE_RAD_S = 2.0
+
+
+@dataclass(frozen=True)
+class BasePose:
+    """Planar pose of base_footprint in the odometry frame."""
+
+    x_m: float = 0.0
+    y_m: float = 0.0
+    theta_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class RobotState:
+    time_s: float
+    joints_rad: dict[str, float]
+    base_odometry: BasePose
+    hand_opening: dict[str, float]  # "right"/"left": 0 closed ... 1 open
+    awake: bool
+    stopped: bool  # latched by stop() until resume()
+    base_moving: bool
+    joints_moving: bool
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    camera: CameraName
+    image_rgb: np.ndarray  # (height, width, 3) uint8
+    intrinsics: PinholeCamera
+    capture_time_s: float
+    joints_rad: dict[str, float]  # measured when the frame was taken
+    base_odometry: BasePose  # when the frame was taken
+    T_base_camera: np.ndarray  # optical frame in base_footprint when the frame was taken
+
+
+@dataclass(frozen=True)
+class JointCommand:
+    names: tuple[str, ...]
+    angles_rad: tuple[float, ...]  # as sent, after clamping to the limits
+    clamped: tuple[str, ...]  # joints whose requested angle was outside its limits
+    fraction_max_speed: float | None = None
+    duration_s: float | None = None
+    completed: bool = True  # False when a blocking command was interrupted or timed out
+
+
+@dataclass(frozen=True)
+class MoveCommand:
+    x_m: float  # as sent, relative to the robot when the command started
+    y_m: float
+    theta_rad: float
+    completed: bool
+    interrupted: bool = False  # by stop()
+    blocked_by_obstacle: bool = False  # collision protection refused to go on
+    timed_out: bool = False
+    achieved: BasePose = field(default_factory=BasePose)  # by odometry, in the start frame
+    duration_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class VelocityCommand:
+    vx_mps: float  # as sent, robot frame
+    vy_mps: float
+    wz_rad_s: float
+    clamped: bool
+
+
+@dataclass(frozen=True)
+class HandCommand:
+    side: str
+    target_opening: float
+    achieved_opening: float
+    completed: bool
+
+
+@dataclass(frozen=True)
+class Health:
+    connected: bool
+    time_s: float
+    awake: bool
+    stopped: bool
+    fault: str | None = None
+
+
+class RobotAdapter(ABC):
+    """A Pepper, simulated or real. Implementations are safe to call from several threads."""
+
+    @abstractmethod
+    def connect(self) -> None: ...
+
+    @abstractmethod
+    def close(self) -> None:
+        """Stop the robot and release everything; idempotent."""
+
+    @abstractmethod
+    def state(self) -> RobotState: ...
+
+    @abstractmethod
+    def joint_limits(self) -> dict[str, tuple[float, float]]: ...
+
+    # -- cameras --
+
+    @abstractmethod
+    def select_camera(self, camera: CameraName, resolution: Resolution = "qvga") -> None:
+        """Stream this camera from now on; only one streams at a time, like Pepper's."""
+
+    @abstractmethod
+    def camera_frame(self, timeout_s: float = 2.0) -> CameraFrame:
+        """The next frame of the selected camera."""
+
+    # -- base --
+
+    @abstractmethod
+    def move_to(self, x_m: float, y_m: float, theta_rad: float, timeout_s: float = 30.0) -> MoveCommand:
+        """Move by (x, y, theta) relative to the robot; blocks until done, stopped, blocked or timed out."""
+
+    @abstractmethod
+    def move_toward(self, vx_mps: float, vy_mps: float, wz_rad_s: float) -> VelocityCommand:
+        """Drive at a velocity in the robot frame until told otherwise (zeros stop the base)."""
+
+    # -- joints and hands --
+
+    @abstractmethod
+    def set_angles(self, names: Sequence[str], angles_rad: Sequence[float], fraction_max_speed: float) -> JointCommand:
+        """Head for these angles at a fraction of each joint's top speed; returns at once."""
+
+    @abstractmethod
+    def interpolate_angles(
+        self, names: Sequence[str], angles_rad: Sequence[float], duration_s: float, timeout_s: float | None = None
+    ) -> JointCommand:
+        """Reach these angles in `duration_s` (or as fast as the joints allow); blocks until done."""
+
+    @abstractmethod
+    def open_hand(self, side: str, timeout_s: float = 3.0) -> HandCommand: ...
+
+    @abstractmethod
+    def close_hand(self, side: str, timeout_s: float = 3.0) -> HandCommand:
+        """Close until the fingers stop, on an object or fully closed."""
+
+    @abstractmethod
+    def go_to_posture(self, name: PostureName, fraction_max_speed: float = 0.5) -> JointCommand: ...
+
+    # -- power and safety --
+
+    @abstractmethod
+    def wake_up(self) -> None: ...
+
+    @abstractmethod
+    def rest(self) -> None: ...
+
+    @abstractmethod
+    def stop(self) -> None:
+        """Halt all motion at once and refuse motion until resume()."""
+
+    @abstractmethod
+    def resume(self) -> None: ...
+
+    @abstractmethod
+    def heartbeat(self) -> Health: ...
+
+    @abstractmethod
+    def wait(self, duration_s: float) -> None:
+        """Let `duration_s` of robot time pass."""
+
+
+# ------------------------------------------------------------ validation --
+
+
+def check_camera(camera: str, resolution: str) -> tuple[int, int]:
+    if camera not in CAMERA_OPTICAL_FRAMES:
+        raise RobotCommandError(f"unknown camera {camera!r}: use {' or '.join(CAMERA_OPTICAL_FRAMES)}")
+    if resolution not in CAMERA_RESOLUTIONS:
+        raise RobotCommandError(f"unknown resolution {resolution!r}: use {' or '.join(CAMERA_RESOLUTIONS)}")
+    return CAMERA_RESOLUTIONS[resolution]
+
+
+def check_finite(**values: float) -> None:
+    for name, value in values.items():
+        try:
+            ok = math.isfinite(float(value))
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise RobotCommandError(f"{name} must be a finite number, got {value!r}")
+
+
+def clamp_joint_command(
+    names: Sequence[str], angles_rad: Sequence[float], limits: Mapping[str, tuple[float, float]]
+) -> tuple[tuple[str, ...], tuple[float, ...], tuple[str, ...]]:
+    """Validate names and values; clamp to the limits. Returns (names, angles as sent, clamped names)."""
+    names = tuple(names)
+    angles = tuple(angles_rad)
+    if len(names) != len(angles):
+        raise RobotCommandError(f"{len(names)} joint names but {len(angles)} angles")
+    if not names:
+        raise RobotCommandError("a joint command needs at least one joint")
+    sent, clamped = [], []
+    for name, angle in zip(names, angles, strict=True):
+        if name not in limits:
+            raise RobotCommandError(f"unknown joint {name!r}; known joints: {', '.join(limits)}")
+        check_finite(**{name: angle})
+        lower, upper = limits[name]
+        value = min(max(float(angle), lower), upper)
+        if value != float(angle):
+            clamped.append(name)
+        sent.append(value)
+    return names, tuple(sent), tuple(clamped)
+
+
+def clamp_fraction(fraction_max_speed: float) -> float:
+    check_finite(fraction_max_speed=fraction_max_speed)
+    if fraction_max_speed <= 0:
+        raise RobotCommandError(f"fraction_max_speed must be in (0, 1], got {fraction_max_speed}")
+    return min(float(fraction_max_speed), 1.0)
+
+
+def clamp_base_velocity(vx_mps: float, vy_mps: float, wz_rad_s: float) -> VelocityCommand:
+    check_finite(vx_mps=vx_mps, vy_mps=vy_mps, wz_rad_s=wz_rad_s)
+    speed = math.hypot(vx_mps, vy_mps)
+    scale = min(1.0, MAX_BASE_SPEED_MPS / speed) if speed > 0 else 1.0
+    wz = min(max(wz_rad_s, -MAX_BASE_YAW_RATE_RAD_S), MAX_BASE_YAW_RATE_RAD_S)
+    return VelocityCommand(vx_mps * scale, vy_mps * scale, wz, clamped=scale < 1.0 or wz != wz_rad_s)
+
+
+def hand_joint(side: str) -> str:
+    if side not in ("right", "left"):
+        raise RobotCommandError(f"unknown hand {side!r}: use 'right' or 'left'")
+    return "RHand" if side == "right" else "LHand"

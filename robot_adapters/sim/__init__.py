@@ -1,0 +1,1 @@
+"""The simulated Pepper: a pybullet world behind the robot-adapter interface."""

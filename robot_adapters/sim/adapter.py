@@ -1,0 +1,427 @@
+"""The simulated Pepper behind the robot-adapter interface.
+
+Time is the simulator's. With `realtime_factor > 0` a background thread steps
+the world in step with the wall clock (the app); with 0 the world advances only
+while a call waits for something (tests and benchmarks run as fast as the CPU
+allows). Either way one control step is 20 ms of robot time: setpoints, base
+motion with collision protection, physics, grasp bookkeeping.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from backend.config import SimSettings
+from backend.errors import RobotAsleepError, RobotConnectionError, RobotStoppedError, RobotTimeoutError
+from backend.geometry.camera import PinholeCamera
+from backend.kinematics.cameras import optical_frame
+from backend.kinematics.urdf_model import RobotModel, load_urdf
+from backend.pepper import CAMERA_HFOV_DEG, CAMERA_VFOV_DEG, URDF_PATH
+from robot_adapters.interface import (
+    BasePose,
+    CameraFrame,
+    HandCommand,
+    Health,
+    JointCommand,
+    MoveCommand,
+    RobotAdapter,
+    RobotState,
+    VelocityCommand,
+    check_camera,
+    check_finite,
+    clamp_base_velocity,
+    clamp_fraction,
+    clamp_joint_command,
+    hand_joint,
+)
+from robot_adapters.postures import posture
+from robot_adapters.sim.motion import BaseController, BaseLimits, JointSetpoints, integrate_pose, wrap_angle
+from robot_adapters.sim.world import SimWorld
+
+HAND_OPEN = 0.98
+HAND_CLOSED = 0.02
+MOVING_RAD_S = 0.02  # a joint slower than this counts as still
+
+
+class SimRobotAdapter(RobotAdapter):
+    def __init__(
+        self, world: SimWorld, settings: SimSettings, seed: int = 0, lock: threading.RLock | None = None
+    ) -> None:
+        self._world = world
+        self._settings = settings
+        self._model: RobotModel = load_urdf(URDF_PATH)
+        self._lock = lock or threading.RLock()
+        self._tick = threading.Condition(self._lock)
+        self._rng = np.random.default_rng([seed, 7])
+        self._substeps = max(1, round(settings.control_dt_s / settings.physics_dt_s))
+        self._dt = self._substeps * settings.physics_dt_s
+        self._time_s = 0.0
+        self._connected = False
+        self._closed = False
+        self._awake = True
+        self._stopped = False
+        self._stop_requested = False
+        self._odometry = (0.0, 0.0, 0.0)
+        self._camera = "top"
+        self._resolution = (320, 240)
+        self._camera_ready_s = 0.0
+        self._last_frame_s = -math.inf
+        self._thread: threading.Thread | None = None
+        start = posture("StandInit")
+        start["RHandThumb"], start["LHandThumb"] = -start["RHand"], -start["LHand"]
+        world.reset_joints(start)
+        self._joints = JointSetpoints(world.max_speed, start)
+        self._measured = dict(start)
+        self._closing_hands: dict[str, float] = {}  # side -> robot time the paddles last moved
+        self._base = BaseController(
+            BaseLimits(
+                settings.base_speed_mps,
+                settings.base_yaw_rate_rad_s,
+                settings.base_accel_mps2,
+                settings.base_yaw_accel_rad_s2,
+                settings.move_position_tolerance_m,
+                settings.move_yaw_tolerance_rad,
+            )
+        )
+        self._base_blocked = False
+        self._true_start = world.true_pose
+
+    # ---------------------------------------------------------- lifecycle --
+
+    def connect(self) -> None:
+        with self._lock:
+            if self._closed:
+                raise RobotConnectionError("this simulated robot was closed; start a new simulation")
+            self._connected = True
+            if self._settings.realtime_factor > 0 and self._thread is None:
+                self._thread = threading.Thread(target=self._run_realtime, name="sim-loop", daemon=True)
+                self._thread.start()
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._halt()
+            self._closed = True
+            self._connected = False
+            self._tick.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+    def _require_connected(self) -> None:
+        if not self._connected:
+            raise RobotConnectionError("the simulated robot is not connected; call connect()")
+
+    def _require_motion_allowed(self) -> None:
+        self._require_connected()
+        if self._stopped:
+            raise RobotStoppedError("the robot is stopped; call resume() before moving it")
+        if not self._awake:
+            raise RobotAsleepError("the motors are off; call wake_up() before moving the robot")
+
+    # --------------------------------------------------------------- time --
+
+    def _run_realtime(self) -> None:
+        wall0, sim0 = time.monotonic(), self._time_s
+        while True:
+            with self._lock:
+                if self._closed:
+                    return
+                self._control_step()
+                self._tick.notify_all()
+                ahead_s = (self._time_s - sim0) / self._settings.realtime_factor - (time.monotonic() - wall0)
+            if ahead_s > 0:
+                time.sleep(ahead_s)
+            elif ahead_s < -0.5:  # fell behind (a long render): re-anchor rather than race
+                wall0, sim0 = time.monotonic(), self._time_s
+
+    def _advance_until(self, done: Callable[[], bool], timeout_s: float | None) -> bool:
+        """Let robot time pass until `done()` or the timeout (robot seconds); True if done.
+
+        Call without holding the lock: other threads (stop, state) get in between control steps.
+        """
+        with self._lock:
+            deadline = math.inf if timeout_s is None else self._time_s + timeout_s
+        while True:
+            with self._lock:
+                if done():
+                    return True
+                if self._closed:
+                    raise RobotConnectionError("the simulated robot was closed while a command was running")
+                if self._time_s >= deadline - 1e-9:
+                    return False
+                if self._thread is None:
+                    self._control_step()
+                else:
+                    self._tick.wait(timeout=1.0)
+            if self._thread is None:
+                time.sleep(0)  # yield to threads waiting for the lock
+
+    def wait(self, duration_s: float) -> None:
+        check_finite(duration_s=duration_s)
+        self._require_connected()
+        with self._lock:
+            until = self._time_s + max(0.0, duration_s)
+        self._advance_until(lambda: self._time_s >= until - 1e-9, None)
+
+    def _control_step(self) -> None:
+        w, dt = self._world, self._dt
+        if self._stop_requested:
+            self._halt()
+            self._stop_requested = False
+        self._time_s += dt
+        self._step_base(dt)
+        setpoints = self._joints.step(self._time_s, dt)
+        setpoints["RHandThumb"], setpoints["LHandThumb"] = -setpoints["RHand"], -setpoints["LHand"]
+        w.apply_setpoints(setpoints, motors_on=self._awake)
+        w.step_physics(self._substeps)
+        before = self._measured
+        self._measured = w.joint_positions()
+        self._update_grasps(before)
+
+    def _step_base(self, dt: float) -> None:
+        if not self._base.active:
+            return
+        velocity = self._base.step(self._odometry, dt)
+        if not any(velocity):
+            return
+        # The world moves by the command plus actuation error; odometry reads it with its own error.
+        noise = self._world.spec.actuation_noise
+        actual = tuple(v * (1 + noise * self._rng.standard_normal()) for v in velocity) if noise else velocity
+        target = integrate_pose(self._world.true_pose, actual, dt)
+        if self._world.base_blocked_at(target):
+            self._base.halt()
+            self._base_blocked = True
+            return
+        self._world.place_base(target)
+        odo_noise = self._world.spec.odometry_noise
+        sensed = tuple(v * (1 + odo_noise * self._rng.standard_normal()) for v in actual) if odo_noise else actual
+        self._odometry = integrate_pose(self._odometry, sensed, dt)
+
+    def _update_grasps(self, before: dict[str, float]) -> None:
+        w = self._world
+        for side, joint in (("right", "RHand"), ("left", "LHand")):
+            closing = self._joints.goal[joint] < self._measured[joint] - 1e-4
+            opening = self._joints.goal[joint] > self._measured[joint] + 1e-3
+            if side in self._closing_hands and abs(self._measured[joint] - before[joint]) > 1e-4:
+                self._closing_hands[side] = self._time_s
+            if opening and side in w.attachments:
+                w.detach(side)
+            if self._settings.grasp_mode == "attach" and closing and side not in w.attachments:
+                for body in w.held_by_both_paddles(side):
+                    # Heavier than the hand can lift: it slips out instead of being held.
+                    if w.mass_of(body) <= self._settings.hand_payload_kg:
+                        w.attach(side, body)
+                        break
+
+    def _halt(self) -> None:
+        self._base.halt()
+        self._joints.freeze(self._measured)
+        self._closing_hands.clear()
+
+    # -------------------------------------------------------------- state --
+
+    def state(self) -> RobotState:
+        self._require_connected()
+        with self._lock:
+            velocities = self._world.joint_velocities()
+            return RobotState(
+                time_s=self._time_s,
+                joints_rad=self._public_joints(),
+                base_odometry=BasePose(*self._odometry),
+                hand_opening={"right": self._measured["RHand"], "left": self._measured["LHand"]},
+                awake=self._awake,
+                stopped=self._stopped,
+                base_moving=self._base.active,
+                joints_moving=any(abs(v) > MOVING_RAD_S for v in velocities.values())
+                or not self._joints.settled(self._joints.setpoint),
+            )
+
+    def _public_joints(self) -> dict[str, float]:
+        return {n: v for n, v in self._measured.items() if not n.endswith("HandThumb")}
+
+    def joint_limits(self) -> dict[str, tuple[float, float]]:
+        return {n: lim for n, lim in self._world.limits.items() if not n.endswith("HandThumb")}
+
+    def heartbeat(self) -> Health:
+        with self._lock:
+            return Health(self._connected, self._time_s, self._awake, self._stopped)
+
+    # ------------------------------------------------------------ cameras --
+
+    def select_camera(self, camera: str, resolution: str = "qvga") -> None:
+        size = check_camera(camera, resolution)
+        self._require_connected()
+        with self._lock:
+            if (camera, size) != (self._camera, self._resolution):
+                self._camera, self._resolution = camera, size
+                self._camera_ready_s = self._time_s + self._settings.camera_switch_s
+
+    def camera_frame(self, timeout_s: float = 2.0) -> CameraFrame:
+        self._require_connected()
+        period = 1.0 / self._settings.camera_fps
+        with self._lock:
+            # Frames come at the camera's rate, after any camera switch has settled.
+            next_slot = max(self._camera_ready_s, self._last_frame_s + period)
+        if not self._advance_until(lambda: self._time_s >= next_slot - 1e-9, timeout_s):
+            raise RobotTimeoutError(f"no camera frame within {timeout_s} s")
+        with self._lock:
+            camera = PinholeCamera.from_fov(*self._resolution, CAMERA_HFOV_DEG, CAMERA_VFOV_DEG)
+            T_base_camera = self._model.fk(optical_frame(self._camera), self._measured)
+            image, segmentation = self._world.render(camera, self._world.T_world_base() @ T_base_camera)
+            self._last_frame_s = self._time_s
+            self._world.last_segmentation = (self._time_s, self._camera, segmentation)
+            return CameraFrame(
+                camera=self._camera,
+                image_rgb=image,
+                intrinsics=camera,
+                capture_time_s=self._time_s,
+                joints_rad=self._public_joints(),
+                base_odometry=BasePose(*self._odometry),
+                T_base_camera=T_base_camera,
+            )
+
+    # --------------------------------------------------------------- base --
+
+    def move_to(self, x_m: float, y_m: float, theta_rad: float, timeout_s: float = 30.0) -> MoveCommand:
+        check_finite(x_m=x_m, y_m=y_m, theta_rad=theta_rad, timeout_s=timeout_s)
+        with self._lock:
+            self._require_motion_allowed()
+            t0, start = self._time_s, self._odometry
+            c, s = math.cos(start[2]), math.sin(start[2])
+            goal = (start[0] + c * x_m - s * y_m, start[1] + s * x_m + c * y_m, wrap_angle(start[2] + theta_rad))
+            self._base_blocked = False
+            self._base.go_to(goal)
+        finished = self._advance_until(
+            lambda: self._base.goal is None or self._stopped or self._base_blocked, timeout_s
+        )
+        with self._lock:
+            if not finished:
+                self._base.halt()
+            done = finished and self._base.at_goal(self._odometry) and not self._stopped and not self._base_blocked
+            dx, dy = self._odometry[0] - start[0], self._odometry[1] - start[1]
+            achieved = BasePose(c * dx + s * dy, -s * dx + c * dy, wrap_angle(self._odometry[2] - start[2]))
+            return MoveCommand(
+                x_m=float(x_m),
+                y_m=float(y_m),
+                theta_rad=float(theta_rad),
+                completed=done,
+                interrupted=self._stopped,
+                blocked_by_obstacle=self._base_blocked,
+                timed_out=not finished,
+                achieved=achieved,
+                duration_s=self._time_s - t0,
+            )
+
+    def move_toward(self, vx_mps: float, vy_mps: float, wz_rad_s: float) -> VelocityCommand:
+        command = clamp_base_velocity(vx_mps, vy_mps, wz_rad_s)
+        with self._lock:
+            self._require_motion_allowed()
+            self._base_blocked = False
+            self._base.drive(command.vx_mps, command.vy_mps, command.wz_rad_s)
+        return command
+
+    # ------------------------------------------------------------- joints --
+
+    def set_angles(self, names: Sequence[str], angles_rad: Sequence[float], fraction_max_speed: float) -> JointCommand:
+        fraction = clamp_fraction(fraction_max_speed)
+        names, sent, clamped = clamp_joint_command(names, angles_rad, self.joint_limits())
+        with self._lock:
+            self._require_motion_allowed()
+            self._joints.head_for(dict(zip(names, sent, strict=True)), fraction)
+        return JointCommand(names, sent, clamped, fraction_max_speed=fraction)
+
+    def interpolate_angles(
+        self, names: Sequence[str], angles_rad: Sequence[float], duration_s: float, timeout_s: float | None = None
+    ) -> JointCommand:
+        check_finite(duration_s=duration_s)
+        names, sent, clamped = clamp_joint_command(names, angles_rad, self.joint_limits())
+        with self._lock:
+            self._require_motion_allowed()
+            duration = self._joints.interpolate(dict(zip(names, sent, strict=True)), self._time_s, max(0.0, duration_s))
+        limit = timeout_s if timeout_s is not None else duration + 2.0
+        done = self._advance_until(lambda: self._stopped or self._joints.settled(names), limit)
+        completed = done and not self._stopped and self._settled_measured(names, sent)
+        return JointCommand(names, sent, clamped, duration_s=duration, completed=completed)
+
+    def _settled_measured(self, names, sent) -> bool:
+        # Setpoints are done; give the motors a moment to catch up with the last one.
+        target = dict(zip(names, sent, strict=True))
+        tolerance = self._settings.joint_settled_rad
+
+        def close() -> bool:
+            return all(abs(self._measured[n] - target[n]) <= tolerance for n in names)
+
+        return self._advance_until(lambda: self._stopped or close(), 0.5) and not self._stopped
+
+    def go_to_posture(self, name: str, fraction_max_speed: float = 0.5) -> JointCommand:
+        fraction = clamp_fraction(fraction_max_speed)
+        goals = posture(name)
+        with self._lock:
+            slowest = max(abs(v - self._measured[n]) / (self._world.max_speed[n] * fraction) for n, v in goals.items())
+        return self.interpolate_angles(list(goals), list(goals.values()), slowest)
+
+    # -------------------------------------------------------------- hands --
+
+    def _move_hand(self, side: str, opening: float, timeout_s: float) -> HandCommand:
+        joint = hand_joint(side)
+        check_finite(timeout_s=timeout_s)
+        with self._lock:
+            self._require_motion_allowed()
+            self._joints.head_for({joint: opening}, 1.0)
+            self._closing_hands[side] = self._time_s
+
+        def finished() -> bool:
+            if self._stopped or abs(self._measured[joint] - opening) <= self._settings.joint_settled_rad:
+                return True
+            # Paddles that stopped on an object: done once they have not moved for a while.
+            return self._time_s - self._closing_hands.get(side, self._time_s) >= self._settings.hand_stall_s
+
+        done = self._advance_until(finished, timeout_s)
+        with self._lock:
+            self._closing_hands.pop(side, None)
+            return HandCommand(side, opening, self._measured[joint], completed=done and not self._stopped)
+
+    def open_hand(self, side: str, timeout_s: float = 3.0) -> HandCommand:
+        return self._move_hand(side, HAND_OPEN, timeout_s)
+
+    def close_hand(self, side: str, timeout_s: float = 3.0) -> HandCommand:
+        return self._move_hand(side, HAND_CLOSED, timeout_s)
+
+    # ------------------------------------------------------------- safety --
+
+    def stop(self) -> None:
+        """Latched until resume(). Halts at once when nothing is stepping, else before the next control step."""
+        self._stopped = True
+        self._stop_requested = True
+        if self._lock.acquire(blocking=False):
+            try:
+                self._halt()
+                self._stop_requested = False
+                self._tick.notify_all()
+            finally:
+                self._lock.release()
+
+    def resume(self) -> None:
+        self._require_connected()
+        with self._lock:
+            self._stopped = False
+
+    def wake_up(self) -> None:
+        self._require_connected()
+        with self._lock:
+            self._joints.freeze(self._measured)
+            self._awake = True
+
+    def rest(self) -> None:
+        self._require_connected()
+        if self._awake and not self._stopped:
+            self.go_to_posture("Rest", 0.3)
+        with self._lock:
+            self._halt()
+            self._awake = False

@@ -1,0 +1,359 @@
+"""Scenario specs (JSON) and the seeded worlds they generate.
+
+A spec gives ranges; `generate_world(spec, trial)` draws one concrete world
+from them with a generator seeded by (spec.seed, trial), so the same spec and
+seed always give the same worlds. Impossible ranges are refused with a message
+naming the field.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from backend.errors import ScenarioError
+
+DEFAULT_SCENARIO_PATH = Path(__file__).with_name("scenarios") / "default.json"
+BOTTLE_MAX_MASS_KG = 0.2
+DISTRACTOR_KINDS = ("cup", "mug", "vase", "box", "book")
+BOTTLE_SHAPE_NAMES = ("water", "soda", "flask", "slim")
+
+Rgb = tuple[float, float, float]
+
+
+class _Spec(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _range(lo: float, hi: float):
+    return Field(default=(lo, hi), description="[lower, upper]")
+
+
+class _Ranges(_Spec):
+    @model_validator(mode="after")
+    def _ordered(self):
+        for name, value in self:
+            if isinstance(value, tuple) and len(value) == 2 and all(isinstance(v, (int, float)) for v in value):
+                lo, hi = value
+                if not (math.isfinite(lo) and math.isfinite(hi)):
+                    raise ValueError(f"{name}: bounds must be finite, got {list(value)}")
+                if lo > hi:
+                    raise ValueError(f"{name}: lower bound {lo} is above upper bound {hi}")
+        return self
+
+
+class TableSpec(_Ranges):
+    height_m: tuple[float, float] = _range(0.68, 0.78)
+    width_m: tuple[float, float] = _range(0.9, 1.4)  # along the edge the robot faces
+    depth_m: tuple[float, float] = _range(0.6, 0.8)
+    colours: tuple[Rgb, ...] = ((0.55, 0.38, 0.22), (0.72, 0.56, 0.38), (0.85, 0.85, 0.82), (0.3, 0.22, 0.16))
+
+    @field_validator("height_m")
+    @classmethod
+    def _reachable_height(cls, v):
+        if v[0] < 0.3 or v[1] > 1.0:
+            raise ValueError(f"table height must stay within [0.3, 1.0] m, got {list(v)}")
+        return v
+
+
+class BottleSpec(_Ranges):
+    shapes: tuple[str, ...] = BOTTLE_SHAPE_NAMES
+    height_m: tuple[float, float] = _range(0.16, 0.21)
+    diameter_m: tuple[float, float] = _range(0.05, 0.065)
+    mass_kg: tuple[float, float] = _range(0.05, 0.18)
+    body_colours: tuple[Rgb, ...] = ((0.75, 0.88, 0.95), (0.2, 0.55, 0.3), (0.85, 0.2, 0.15), (0.95, 0.95, 0.92))
+    label_colours: tuple[Rgb, ...] = ((0.95, 0.95, 0.9), (0.15, 0.3, 0.75), (0.95, 0.8, 0.2), (0.8, 0.1, 0.1))
+    cap_colours: tuple[Rgb, ...] = ((0.1, 0.3, 0.8), (0.9, 0.9, 0.9), (0.85, 0.1, 0.1), (0.1, 0.6, 0.2))
+    # Distance of the bottle's axis from the table edge facing the robot (the reference needs a few cm).
+    edge_offset_m: tuple[float, float] = _range(0.05, 0.09)
+    # Position along that edge, from its centre.
+    along_edge_m: tuple[float, float] = _range(-0.25, 0.25)
+
+    @field_validator("mass_kg")
+    @classmethod
+    def _light(cls, v):
+        if v[0] <= 0 or v[1] > BOTTLE_MAX_MASS_KG:
+            raise ValueError(f"bottle mass must be within (0, {BOTTLE_MAX_MASS_KG}] kg, got {list(v)}")
+        return v
+
+    @field_validator("shapes")
+    @classmethod
+    def _known_shapes(cls, v):
+        unknown = [s for s in v if s not in BOTTLE_SHAPE_NAMES]
+        if unknown or not v:
+            raise ValueError(f"bottle shapes must be a non-empty subset of {list(BOTTLE_SHAPE_NAMES)}, got {list(v)}")
+        return v
+
+
+class DistractorSpec(_Ranges):
+    count: tuple[int, int] = (0, 3)
+    kinds: tuple[str, ...] = DISTRACTOR_KINDS
+    # Kept at least this far from the bottle so that a grasp is not blocked by design.
+    min_gap_m: float = Field(0.12, ge=0)
+
+    @field_validator("kinds")
+    @classmethod
+    def _known_kinds(cls, v):
+        unknown = [k for k in v if k not in DISTRACTOR_KINDS]
+        if unknown:
+            raise ValueError(f"unknown distractor kinds {unknown}; use {list(DISTRACTOR_KINDS)}")
+        return v
+
+    @field_validator("count")
+    @classmethod
+    def _count(cls, v):
+        if v[0] < 0 or v[1] > 8:
+            raise ValueError(f"distractor count must be within [0, 8], got {list(v)}")
+        return v
+
+
+class LightingSpec(_Ranges):
+    ambient: tuple[float, float] = _range(0.45, 0.7)
+    diffuse: tuple[float, float] = _range(0.4, 0.7)
+    specular: tuple[float, float] = _range(0.05, 0.25)
+    elevation_deg: tuple[float, float] = _range(35.0, 80.0)
+    azimuth_deg: tuple[float, float] = _range(-180.0, 180.0)
+
+
+class RobotStartSpec(_Ranges):
+    distance_m: tuple[float, float] = _range(0.5, 3.0)  # from the bottle
+    heading_rad: tuple[float, float] = _range(-math.pi, math.pi)  # 0: facing the bottle
+
+    @field_validator("distance_m")
+    @classmethod
+    def _positive(cls, v):
+        if v[0] <= 0:
+            raise ValueError(f"start distance must be positive, got {list(v)}")
+        return v
+
+
+class NoiseSpec(_Spec):
+    odometry_fraction: float = Field(0.0, ge=0, le=0.5)  # odometry error per metre or radian moved
+    actuation_fraction: float = Field(0.0, ge=0, le=0.5)  # base motion error per metre or radian moved
+
+
+class ScenarioSpec(_Spec):
+    name: str = "default"
+    seed: int = 0
+    trials: int = Field(50, ge=1)
+    room_size_m: tuple[float, float] = (6.0, 6.0)
+    table: TableSpec = TableSpec()
+    bottle: BottleSpec = BottleSpec()
+    distractors: DistractorSpec = DistractorSpec()
+    lighting: LightingSpec = LightingSpec()
+    robot: RobotStartSpec = RobotStartSpec()
+    noise: NoiseSpec = NoiseSpec()
+
+
+# ------------------------------------------------------------- worlds ---
+
+
+@dataclass(frozen=True)
+class Placed:
+    """An object standing on the table or floor: position of its base centre, yaw, size, colours."""
+
+    kind: str
+    position_m: tuple[float, float, float]
+    yaw_rad: float
+    height_m: float
+    width_m: float  # diameter for round objects
+    mass_kg: float
+    colour: Rgb
+    shape: str = ""
+    label_colour: Rgb = (1.0, 1.0, 1.0)
+    cap_colour: Rgb = (1.0, 1.0, 1.0)
+    texture_seed: int = 0
+
+
+@dataclass(frozen=True)
+class TableWorld:
+    centre_m: tuple[float, float]
+    yaw_rad: float  # the table's +x axis points from its centre towards the edge the robot faces
+    width_m: float
+    depth_m: float
+    height_m: float
+    colour: Rgb
+
+
+@dataclass(frozen=True)
+class Lighting:
+    ambient: float
+    diffuse: float
+    specular: float
+    direction: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class WorldSpec:
+    scenario: str
+    seed: int
+    trial: int
+    room_size_m: tuple[float, float]
+    table: TableWorld
+    bottle: Placed
+    distractors: tuple[Placed, ...]
+    lighting: Lighting
+    robot_start: tuple[float, float, float]  # x, y, yaw in the world
+    odometry_noise: float
+    actuation_noise: float
+
+
+def _uniform(rng: np.random.Generator, bounds) -> float:
+    lo, hi = bounds
+    return float(rng.uniform(lo, hi)) if hi > lo else float(lo)
+
+
+def _choice(rng: np.random.Generator, options):
+    return options[int(rng.integers(len(options)))]
+
+
+def generate_world(spec: ScenarioSpec, trial: int) -> WorldSpec:
+    """The world of one trial; identical for the same spec, seed and trial."""
+    if not 0 <= trial < spec.trials:
+        raise ScenarioError(f"trial {trial} is outside the scenario's 0..{spec.trials - 1}")
+    rng = np.random.default_rng([spec.seed, trial])
+    t = spec.table
+    table_height = _uniform(rng, t.height_m)
+    table_width = _uniform(rng, t.width_m)
+    table_depth = _uniform(rng, t.depth_m)
+    # The table stands near the room's far wall, edge facing the room's centre.
+    room_x, room_y = spec.room_size_m
+    table_yaw = math.pi  # its robot-facing edge looks towards -x
+    centre = (room_x / 2 - 0.6 - table_depth / 2, float(rng.uniform(-0.4, 0.4)))
+    table = TableWorld(centre, table_yaw, table_width, table_depth, table_height, _choice(rng, t.colours))
+
+    b = spec.bottle
+    edge_offset = _uniform(rng, b.edge_offset_m)
+    along = _uniform(rng, b.along_edge_m)
+    along = max(-table_width / 2 + 0.1, min(table_width / 2 - 0.1, along))
+    edge_normal = np.array([math.cos(table_yaw), math.sin(table_yaw)])
+    edge_dir = np.array([-edge_normal[1], edge_normal[0]])
+    edge_mid = np.array(centre) + edge_normal * table_depth / 2
+    bottle_xy = edge_mid - edge_normal * edge_offset + edge_dir * along
+    bottle = Placed(
+        kind="bottle",
+        shape=_choice(rng, b.shapes),
+        position_m=(float(bottle_xy[0]), float(bottle_xy[1]), table_height),
+        yaw_rad=float(rng.uniform(-math.pi, math.pi)),
+        height_m=_uniform(rng, b.height_m),
+        width_m=_uniform(rng, b.diameter_m),
+        mass_kg=_uniform(rng, b.mass_kg),
+        colour=_choice(rng, b.body_colours),
+        label_colour=_choice(rng, b.label_colours),
+        cap_colour=_choice(rng, b.cap_colours),
+        texture_seed=int(rng.integers(1 << 30)),
+    )
+
+    distractors = []
+    d = spec.distractors
+    for _ in range(int(rng.integers(d.count[0], d.count[1] + 1)) if d.kinds else 0):
+        kind = _choice(rng, d.kinds)
+        size = {
+            "cup": (0.09, 0.08),
+            "mug": (0.10, 0.085),
+            "vase": (0.22, 0.10),
+            "box": (0.12, 0.15),
+            "book": (0.04, 0.22),
+        }[kind]
+        for _attempt in range(20):
+            xy = (
+                np.array(centre)
+                + edge_dir * rng.uniform(-table_width / 2 + 0.08, table_width / 2 - 0.08)
+                + edge_normal * rng.uniform(-table_depth / 2 + 0.08, table_depth / 2 - 0.08)
+            )
+            clear_of_bottle = np.linalg.norm(xy - bottle_xy) >= d.min_gap_m + size[1] / 2
+            clear_of_others = all(
+                np.linalg.norm(xy - np.array(o.position_m[:2])) >= 0.5 * (size[1] + o.width_m) + 0.02
+                for o in distractors
+            )
+            if clear_of_bottle and clear_of_others:
+                distractors.append(
+                    Placed(
+                        kind=kind,
+                        position_m=(float(xy[0]), float(xy[1]), table_height),
+                        yaw_rad=float(rng.uniform(-math.pi, math.pi)),
+                        height_m=size[0],
+                        width_m=size[1],
+                        mass_kg=0.25,
+                        colour=tuple(float(c) for c in rng.uniform(0.15, 0.9, 3)),
+                        texture_seed=int(rng.integers(1 << 30)),
+                    )
+                )
+                break
+
+    li = spec.lighting
+    elevation, azimuth = math.radians(_uniform(rng, li.elevation_deg)), math.radians(_uniform(rng, li.azimuth_deg))
+    lighting = Lighting(
+        _uniform(rng, li.ambient),
+        _uniform(rng, li.diffuse),
+        _uniform(rng, li.specular),
+        (math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth), math.sin(elevation)),
+    )
+
+    # Start anywhere within the distance band, on the room's side of the table, at any heading.
+    r = spec.robot
+    for _attempt in range(100):
+        distance = _uniform(rng, r.distance_m)
+        bearing = float(rng.uniform(-math.pi / 2.5, math.pi / 2.5))  # seen from the bottle, away from the table
+        away = np.array([math.cos(table_yaw + bearing), math.sin(table_yaw + bearing)])
+        xy = bottle_xy + away * distance
+        clear_of_table = _distance_to_table(xy, table) > 0.35
+        inside = abs(xy[0]) < room_x / 2 - 0.4 and abs(xy[1]) < room_y / 2 - 0.4
+        if clear_of_table and inside:
+            break
+    else:
+        raise ScenarioError("robot.distance_m: no start position fits in the room clear of the table")
+    facing_bottle = math.atan2(bottle_xy[1] - xy[1], bottle_xy[0] - xy[0])
+    heading = facing_bottle + _uniform(rng, r.heading_rad)
+    robot_start = (float(xy[0]), float(xy[1]), math.atan2(math.sin(heading), math.cos(heading)))
+
+    return WorldSpec(
+        scenario=spec.name,
+        seed=spec.seed,
+        trial=trial,
+        room_size_m=spec.room_size_m,
+        table=table,
+        bottle=bottle,
+        distractors=tuple(distractors),
+        lighting=lighting,
+        robot_start=robot_start,
+        odometry_noise=spec.noise.odometry_fraction,
+        actuation_noise=spec.noise.actuation_fraction,
+    )
+
+
+def _distance_to_table(xy: np.ndarray, table: TableWorld) -> float:
+    """Distance from a floor point to the table's footprint (0 inside)."""
+    c, s = math.cos(-table.yaw_rad), math.sin(-table.yaw_rad)
+    dx, dy = xy[0] - table.centre_m[0], xy[1] - table.centre_m[1]
+    local = np.array([c * dx - s * dy, s * dx + c * dy])
+    outside = np.maximum(np.abs(local) - np.array([table.depth_m / 2, table.width_m / 2]), 0.0)
+    return float(np.linalg.norm(outside))
+
+
+def load_scenario(path: str | Path | None = None) -> ScenarioSpec:
+    """A spec from a JSON file (the default scenario when no path is given)."""
+    path = Path(path) if path is not None else DEFAULT_SCENARIO_PATH
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ScenarioError(f"scenario file {path} does not exist") from None
+    except json.JSONDecodeError as e:
+        raise ScenarioError(f"scenario file {path} is not valid JSON: {e}") from None
+    return parse_scenario(data)
+
+
+def parse_scenario(data: dict) -> ScenarioSpec:
+    try:
+        return ScenarioSpec.model_validate(data)
+    except ValidationError as e:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in err['loc']) or 'spec'}: {err['msg'].removeprefix('Value error, ')}"
+            for err in e.errors()
+        )
+        raise ScenarioError(f"invalid scenario: {problems}") from None

@@ -1,0 +1,120 @@
+"""Start a simulated Pepper in a scenario world: the adapter for the planner, ground truth for evaluation.
+
+    with SimSession.from_scenario(load_scenario(), trial=3) as sim:
+        sim.adapter.connect()
+        ...                      # the planner only ever sees sim.adapter
+        sim.truth.bottle_in_base()  # evaluation code only
+
+The two share one lock, so that ground truth never reads the world halfway
+through a control step.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from backend.config import SimSettings
+from backend.geometry.transforms import apply, invert
+from backend.kinematics.cameras import optical_frame
+from backend.kinematics.urdf_model import load_urdf
+from backend.paths import cache_dir
+from backend.pepper import URDF_PATH
+from robot_adapters.sim.adapter import SimRobotAdapter
+from robot_adapters.sim.scenario import ScenarioSpec, WorldSpec, generate_world
+from robot_adapters.sim.world import SimWorld
+
+
+class GroundTruth:
+    """What the simulator knows and the robot does not. For evaluation and oracles, never the planner."""
+
+    def __init__(self, world: SimWorld, lock: threading.RLock) -> None:
+        self._world = world
+        self._lock = lock
+        self._model = load_urdf(URDF_PATH)
+
+    @property
+    def world_spec(self) -> WorldSpec:
+        return self._world.spec
+
+    @property
+    def bottle_body(self) -> int:
+        return self._world.bottle.body
+
+    def robot_pose(self) -> tuple[float, float, float]:
+        """True (x, y, yaw) of base_footprint in the world (odometry may differ)."""
+        with self._lock:
+            return self._world.true_pose
+
+    def bottle_pose_world(self) -> np.ndarray:
+        """Frame at the centre of the bottle's base, z along its axis."""
+        with self._lock:
+            return self._world.prop_pose(self._world.bottle)
+
+    def bottle_centre_world(self) -> np.ndarray:
+        """The point a grasp aims at: on the bottle's axis, at 40 % of its height (the body)."""
+        T = self.bottle_pose_world()
+        return apply(T, (0.0, 0.0, 0.4 * self._world.spec.bottle.height_m))
+
+    def bottle_in_base(self) -> np.ndarray:
+        with self._lock:
+            T_world_base = self._world.T_world_base()
+        return apply(invert(T_world_base), self.bottle_centre_world())
+
+    def camera_to_bottle_distance(self, camera: str) -> float:
+        """Range from the camera's optical centre to the bottle's grasp point, in metres."""
+        with self._lock:
+            joints = self._world.joint_positions()
+            T_world_camera = self._world.T_world_base() @ self._model.fk(optical_frame(camera), joints)
+        return float(np.linalg.norm(self.bottle_centre_world() - T_world_camera[:3, 3]))
+
+    def bottle_height_above_table_m(self) -> float:
+        return float(self.bottle_pose_world()[2, 3] - self._world.spec.table.height_m)
+
+    def bottle_upright(self, tolerance_rad: float = math.radians(20)) -> bool:
+        return float(self.bottle_pose_world()[2, 2]) >= math.cos(tolerance_rad)
+
+    def held_by(self) -> str | None:
+        """The hand holding the bottle: fixed to it, or pinched between both of its paddles."""
+        with self._lock:
+            for side, attachment in self._world.attachments.items():
+                if attachment.body == self._world.bottle.body:
+                    return side
+            for side in ("right", "left"):
+                if self._world.bottle.body in self._world.held_by_both_paddles(side):
+                    return side
+        return None
+
+    def last_segmentation(self) -> tuple[float, str, np.ndarray] | None:
+        """(capture time, camera, body-id mask) of the last frame the adapter rendered."""
+        with self._lock:
+            return self._world.last_segmentation
+
+
+class SimSession:
+    def __init__(self, world_spec: WorldSpec, settings: SimSettings | None = None, asset_dir: Path | None = None):
+        self.settings = settings or SimSettings()
+        self.lock = threading.RLock()
+        self.world = SimWorld(world_spec, self.settings, asset_dir or cache_dir("sim-assets"))
+        self.adapter = SimRobotAdapter(
+            self.world, self.settings, seed=world_spec.seed * 1000 + world_spec.trial, lock=self.lock
+        )
+        self.truth = GroundTruth(self.world, self.lock)
+
+    @classmethod
+    def from_scenario(cls, spec: ScenarioSpec, trial: int = 0, settings: SimSettings | None = None) -> SimSession:
+        return cls(generate_world(spec, trial), settings)
+
+    def close(self) -> None:
+        self.adapter.close()
+        with self.lock:
+            self.world.close()
+
+    def __enter__(self) -> SimSession:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

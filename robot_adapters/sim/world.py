@@ -1,0 +1,249 @@
+"""The pybullet world of one scenario trial: room, table, objects and the robot.
+
+Only the simulated adapter and the ground-truth handle touch this class; it is
+not thread-safe by itself (the adapter serialises access). The robot is a
+fixed-base multibody whose base is placed kinematically each control step,
+which is how a holonomic base that does not tip behaves; its joints are
+position-controlled motors with Pepper's speed caps applied upstream.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from backend.config import SimSettings
+from backend.errors import RobotCommandError
+from backend.geometry.transforms import Matrix, make_transform, quaternion_xyzw_to_matrix, rot_z
+from backend.geometry.camera import PinholeCamera
+from backend.pepper import URDF_PATH
+from backend.util.quiet_import import import_quietly, silenced_stdio
+from robot_adapters.sim import props
+from robot_adapters.sim.rendering import Lights, load_egl, render
+from robot_adapters.sim.scenario import WorldSpec
+
+pybullet = import_quietly("pybullet")
+
+BASE_LINKS = ("Tibia", "WheelFL_link", "WheelFR_link", "WheelB_link")
+FINGER_LINKS = {"right": ("r_finger", "r_thumb"), "left": ("l_finger", "l_thumb")}
+HAND_LINKS = {"right": "r_hand", "left": "l_hand"}
+GRIP_LEVER_M = 0.04  # from the paddle hinge to where it touches a bottle
+CONSTRAINT_MAX_FORCE_N = 60.0
+
+
+@dataclass
+class Attachment:
+    body: int
+    constraint: int
+
+
+class SimWorld:
+    def __init__(self, spec: WorldSpec, settings: SimSettings, asset_dir: Path) -> None:
+        self.spec = spec
+        self.settings = settings
+        self.client = pybullet.connect(pybullet.DIRECT)
+        c = self.client
+        self.use_egl = False
+        if settings.renderer in ("auto", "egl"):
+            self.use_egl = load_egl(c) is not None  # must come before any body is created
+        pybullet.setGravity(0, 0, -9.81, physicsClientId=c)
+        pybullet.setTimeStep(settings.physics_dt_s, physicsClientId=c)
+        self.lights = Lights(
+            spec.lighting.direction, spec.lighting.ambient, spec.lighting.diffuse, spec.lighting.specular
+        )
+
+        self.floor, self.walls = props.spawn_room(c, spec.room_size_m, asset_dir, spec.seed)
+        self.table_bodies = props.spawn_table(c, spec.table, asset_dir)
+        self.bottle = props.spawn_bottle(c, spec.bottle, asset_dir)
+        self.distractors = [props.spawn_distractor(c, d, asset_dir) for d in spec.distractors]
+        self.objects = [self.bottle.body, *(d.body for d in self.distractors)]  # what a hand can pick up
+
+        x, y, yaw = spec.robot_start
+        self.robot = pybullet.loadURDF(
+            str(URDF_PATH),
+            [x, y, 0.0],
+            pybullet.getQuaternionFromEuler([0, 0, yaw]),
+            useFixedBase=True,
+            flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
+            physicsClientId=c,
+        )
+        self.joint_index: dict[str, int] = {}
+        self.link_index: dict[str, int] = {}
+        self.limits: dict[str, tuple[float, float]] = {}
+        self.max_speed: dict[str, float] = {}
+        self.effort: dict[str, float] = {}
+        for i in range(pybullet.getNumJoints(self.robot, physicsClientId=c)):
+            info = pybullet.getJointInfo(self.robot, i, physicsClientId=c)
+            self.link_index[info[12].decode()] = i
+            if info[2] == pybullet.JOINT_REVOLUTE:
+                name = info[1].decode()
+                self.joint_index[name] = i
+                self.limits[name] = (info[8], info[9])
+                self.max_speed[name] = info[11]
+                self.effort[name] = info[10]
+        self._base_links = [self.link_index[n] for n in BASE_LINKS]
+        for side, links in FINGER_LINKS.items():
+            for link in links:
+                pybullet.changeDynamics(
+                    self.robot, self.link_index[link], lateralFriction=settings.finger_friction, physicsClientId=c
+                )
+        for link in self._base_links:  # the base is placed kinematically; floor contact would only jitter
+            pybullet.setCollisionFilterPair(self.robot, self.floor, link, -1, 0, physicsClientId=c)
+        self.attachments: dict[str, Attachment] = {}
+        self.last_segmentation: tuple[float, str, np.ndarray] | None = None  # for the ground-truth handle
+        self.true_pose = (x, y, yaw)
+        self._rendered_once = False
+
+    # ------------------------------------------------------------ robot --
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return tuple(self.joint_index)
+
+    def reset_joints(self, q: dict[str, float]) -> None:
+        for name, value in q.items():
+            pybullet.resetJointState(self.robot, self.joint_index[name], value, physicsClientId=self.client)
+
+    def joint_positions(self) -> dict[str, float]:
+        names = self.joint_names
+        states = pybullet.getJointStates(self.robot, [self.joint_index[n] for n in names], physicsClientId=self.client)
+        return {n: s[0] for n, s in zip(names, states, strict=True)}
+
+    def joint_velocities(self) -> dict[str, float]:
+        names = self.joint_names
+        states = pybullet.getJointStates(self.robot, [self.joint_index[n] for n in names], physicsClientId=self.client)
+        return {n: s[1] for n, s in zip(names, states, strict=True)}
+
+    def apply_setpoints(self, setpoints: dict[str, float], motors_on: bool) -> None:
+        names = list(setpoints)
+        forces = []
+        for name in names:
+            if name.endswith("Hand") or name.endswith("HandThumb"):
+                forces.append(self.settings.hand_grip_force_n * GRIP_LEVER_M)
+            else:
+                forces.append(self.effort[name] * self.settings.joint_torque_scale)
+        if not motors_on:
+            forces = [0.0] * len(names)
+        pybullet.setJointMotorControlArray(
+            self.robot,
+            [self.joint_index[n] for n in names],
+            pybullet.POSITION_CONTROL,
+            targetPositions=[setpoints[n] for n in names],
+            forces=forces,
+            physicsClientId=self.client,
+        )
+
+    def step_physics(self, steps: int) -> None:
+        for _ in range(steps):
+            pybullet.stepSimulation(physicsClientId=self.client)
+
+    def place_base(self, pose: tuple[float, float, float]) -> None:
+        x, y, yaw = pose
+        pybullet.resetBasePositionAndOrientation(
+            self.robot, [x, y, 0.0], pybullet.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=self.client
+        )
+        self.true_pose = pose
+
+    def base_blocked_at(self, pose: tuple[float, float, float]) -> bool:
+        """Would the base come closer than the stop distance to an obstacle at this pose?"""
+        previous = self.true_pose
+        self.place_base(pose)
+        try:
+            attached = {a.body for a in self.attachments.values()}
+            margin = self.settings.obstacle_stop_distance_m
+            for body in (*self.walls, *self.table_bodies, *self.objects):
+                if body in attached:
+                    continue
+                for link in self._base_links:
+                    if pybullet.getClosestPoints(
+                        self.robot, body, margin, linkIndexA=link, physicsClientId=self.client
+                    ):
+                        return True
+            return False
+        finally:
+            self.place_base(previous)
+
+    def T_world_base(self) -> Matrix:
+        x, y, yaw = self.true_pose
+        return make_transform(rot_z(yaw), (x, y, 0.0))
+
+    # ---------------------------------------------------------- grasping --
+
+    def _touching(self, link: str) -> set[int]:
+        contacts = pybullet.getContactPoints(
+            bodyA=self.robot, linkIndexA=self.link_index[link], physicsClientId=self.client
+        )
+        return {contact[2] for contact in contacts if contact[2] in self.objects}
+
+    def held_by_both_paddles(self, side: str) -> set[int]:
+        finger, thumb = FINGER_LINKS[side]
+        return self._touching(finger) & self._touching(thumb)
+
+    def attach(self, side: str, body: int) -> None:
+        """Fix `body` to the hand where it is now (the deterministic grasp)."""
+        c = self.client
+        hand = self.link_index[HAND_LINKS[side]]
+        link_state = pybullet.getLinkState(self.robot, hand, computeForwardKinematics=True, physicsClientId=c)
+        hand_com_pos, hand_com_orn = link_state[0], link_state[1]
+        body_pos, body_orn = pybullet.getBasePositionAndOrientation(body, physicsClientId=c)
+        inv_pos, inv_orn = pybullet.invertTransform(hand_com_pos, hand_com_orn)
+        rel_pos, rel_orn = pybullet.multiplyTransforms(inv_pos, inv_orn, body_pos, body_orn)
+        # Constraint frames are relative to each link's centre of mass.
+        constraint = pybullet.createConstraint(
+            self.robot,
+            hand,
+            body,
+            -1,
+            pybullet.JOINT_FIXED,
+            [0, 0, 0],
+            rel_pos,
+            [0, 0, 0],
+            rel_orn,
+            [0, 0, 0, 1],
+            physicsClientId=c,
+        )
+        pybullet.changeConstraint(constraint, maxForce=CONSTRAINT_MAX_FORCE_N, physicsClientId=c)
+        self.attachments[side] = Attachment(body, constraint)
+
+    def detach(self, side: str) -> None:
+        attachment = self.attachments.pop(side, None)
+        if attachment is not None:
+            pybullet.removeConstraint(attachment.constraint, physicsClientId=self.client)
+
+    def mass_of(self, body: int) -> float:
+        return pybullet.getDynamicsInfo(body, -1, physicsClientId=self.client)[0]
+
+    # ---------------------------------------------------------- cameras --
+
+    def render(self, camera: PinholeCamera, T_world_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.use_egl and not self._rendered_once:  # the EGL plugin names its GL vendor on stdout once
+            self._rendered_once = True
+            with silenced_stdio():
+                return render(self.client, camera, T_world_camera, self.lights, self.use_egl)
+        return render(self.client, camera, T_world_camera, self.lights, self.use_egl)
+
+    # ------------------------------------------------------------ truth --
+
+    def prop_pose(self, prop: props.Prop) -> Matrix:
+        """Pose of an object's own frame (centre of its base); pybullet reports its centre of mass."""
+        pos, orn = pybullet.getBasePositionAndOrientation(prop.body, physicsClientId=self.client)
+        T_world_com = make_transform(quaternion_xyzw_to_matrix(orn), pos)
+        return T_world_com @ make_transform(translation=-np.asarray(prop.com_offset_m))
+
+    def close(self) -> None:
+        if pybullet.isConnected(self.client):
+            with silenced_stdio():  # the EGL plugin says goodbye on stdout
+                pybullet.disconnect(self.client)
+
+
+def check_side(side: str) -> str:
+    if side not in FINGER_LINKS:
+        raise RobotCommandError(f"unknown hand {side!r}: use 'right' or 'left'")
+    return side
+
+
+def yaw_of(T: Matrix) -> float:
+    return math.atan2(T[1, 0], T[0, 0])

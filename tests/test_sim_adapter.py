@@ -1,0 +1,122 @@
+"""The simulated Pepper: the adapter contract, plus what only a simulator can show."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+import pytest
+
+from backend.config import SimSettings
+from backend.geometry.transforms import apply, invert, planar_transform
+from robot_adapters.interface import RobotAdapter
+from robot_adapters.sim.adapter import SimRobotAdapter
+from robot_adapters.sim.scenario import generate_world, load_scenario
+from robot_adapters.sim.session import GroundTruth, SimSession
+from tests.contract.adapter_contract import AdapterContract
+
+STEPPED = SimSettings(realtime_factor=0.0)
+
+
+def open_space_world(**changes):
+    """Default world 0 with the robot in the middle of the room, facing 2.5 m of free floor."""
+    world = generate_world(load_scenario(), 0)
+    return dataclasses.replace(world, robot_start=(-1.2, -0.3, 0.0), **changes)
+
+
+@pytest.fixture
+def sim(tmp_path):
+    with SimSession(open_space_world(), STEPPED, asset_dir=tmp_path) as session:
+        session.adapter.connect()
+        yield session
+
+
+@pytest.fixture
+def adapter(sim):
+    return sim.adapter
+
+
+class TestSimulatedPepperKeepsTheContract(AdapterContract):
+    pass
+
+
+def test_ground_truth_is_not_reachable_through_the_adapter(sim):
+    interface = {name for name in dir(RobotAdapter) if not name.startswith("_")}
+    public = {name for name in dir(sim.adapter) if not name.startswith("_")}
+    assert public == interface
+    for value in vars(sim.adapter).values():
+        assert not isinstance(value, GroundTruth)
+
+
+def test_the_base_refuses_to_drive_into_a_wall(sim):
+    adapter, world = sim.adapter, sim.world
+    command = adapter.move_to(0.0, 3.5, 0.0, timeout_s=20.0)  # the bare wall is about 3.3 m to the left
+    assert command.blocked_by_obstacle and not command.completed
+    x, y, _ = sim.truth.robot_pose()
+    skirt_edge = y + 0.225
+    wall_face = world.spec.room_size_m[1] / 2 - 0.05
+    assert wall_face - skirt_edge >= world.settings.obstacle_stop_distance_m - 0.01
+    assert wall_face - skirt_edge < 0.1  # it got close before refusing
+
+
+def test_without_noise_odometry_is_the_true_motion(sim):
+    start = sim.truth.robot_pose()
+    sim.adapter.move_to(0.5, 0.2, 1.0)
+    end = sim.truth.robot_pose()
+    moved = invert(planar_transform(*start)) @ planar_transform(*end)
+    odometry = sim.adapter.state().base_odometry
+    assert (moved[0, 3], moved[1, 3]) == pytest.approx((odometry.x_m, odometry.y_m), abs=1e-6)
+
+
+def test_with_noise_odometry_drifts_from_the_true_motion(tmp_path):
+    with SimSession(open_space_world(odometry_noise=0.1, actuation_noise=0.1), STEPPED, tmp_path) as sim:
+        sim.adapter.connect()
+        start = sim.truth.robot_pose()
+        sim.adapter.move_to(1.0, 0.0, 0.0)
+        end = sim.truth.robot_pose()
+        odometry = sim.adapter.state().base_odometry
+        true_distance = math.dist(start[:2], end[:2])
+        assert abs(true_distance - math.hypot(odometry.x_m, odometry.y_m)) > 1e-3
+
+
+def test_the_same_world_renders_the_same_image(tmp_path):
+    images = []
+    for _ in range(2):
+        with SimSession(open_space_world(), STEPPED, tmp_path) as sim:
+            sim.adapter.connect()
+            sim.adapter.move_to(0.0, 0.0, 0.3)
+            images.append(sim.adapter.camera_frame().image_rgb)
+    assert np.array_equal(images[0], images[1])
+
+
+def test_the_bottle_appears_where_the_camera_model_projects_it(tmp_path):
+    world = generate_world(load_scenario(), 0)
+    with SimSession(world, STEPPED, tmp_path) as sim:
+        adapter, truth = sim.adapter, sim.truth
+        adapter.connect()
+        bottle = truth.bottle_in_base()
+        adapter.move_to(0.0, 0.0, math.atan2(bottle[1], bottle[0]))
+        adapter.select_camera("top")
+        frame = adapter.camera_frame()
+        point = apply(invert(planar_transform(*truth.robot_pose()) @ frame.T_base_camera), truth.bottle_centre_world())
+        u, v = frame.intrinsics.project(point)
+        _, camera, mask = truth.last_segmentation()
+        rows, cols = np.nonzero((mask & ((1 << 24) - 1)) == truth.bottle_body)
+        assert camera == "top" and len(rows) > 20
+        assert cols.min() <= u <= cols.max() and rows.min() <= v <= rows.max()
+        assert abs(np.median(cols) - u) < 2.0  # the axis of the bottle is where the model says
+
+
+def test_realtime_mode_keeps_pace_with_the_wall_clock(tmp_path):
+    with SimSession(open_space_world(), SimSettings(realtime_factor=1.0), tmp_path) as sim:
+        sim.adapter.connect()
+        t0, wall0 = sim.adapter.state().time_s, time.monotonic()
+        time.sleep(1.0)
+        elapsed = sim.adapter.state().time_s - t0
+        assert elapsed == pytest.approx(time.monotonic() - wall0, rel=0.25)
+
+
+def test_the_adapter_is_a_robot_adapter(sim):
+    assert isinstance(sim.adapter, SimRobotAdapter) and isinstance(sim.adapter, RobotAdapter)

@@ -72,10 +72,12 @@ class SimSettings(_Section):
     camera_switch_s: float = Field(0.2, ge=0)  # top and bottom cannot stream together; switching takes time
     # Joint motors: documented effort times this, to hold the arm like Pepper's geared motors do.
     joint_torque_scale: float = Field(4.0, gt=0)
-    hand_grip_force_n: float = Field(1.5, gt=0)  # per paddle, squeezing
+    # Per paddle, squeezing. With the friction below, a friction grasp holds the scenario bottles
+    # (<= 0.2 kg) and lets a 0.45 kg one slip, as Pepper's hand does.
+    hand_grip_force_n: float = Field(5.0, gt=0)
     hand_payload_kg: float = Field(0.2, gt=0)  # Pepper's hand lifts about 200 g at most
     grasp_mode: Literal["attach", "friction"] = "attach"
-    finger_friction: float = Field(0.8, gt=0)
+    finger_friction: float = Field(1.5, gt=0)
     base_speed_mps: float = Field(0.35, gt=0, le=0.55)  # moveTo's cruise speed
     base_yaw_rate_rad_s: float = Field(1.0, gt=0, le=2.0)
     base_accel_mps2: float = Field(0.8, gt=0)

@@ -23,7 +23,7 @@ STEPPED = SimSettings(realtime_factor=0.0)
 def open_space_world(**changes):
     """Default world 0 with the robot in the middle of the room, facing 2.5 m of free floor."""
     world = generate_world(load_scenario(), 0)
-    return dataclasses.replace(world, robot_start=(-1.2, -0.3, 0.0), **changes)
+    return dataclasses.replace(world, **{"robot_start": (-1.2, -0.3, 0.0), **changes})
 
 
 @pytest.fixture
@@ -50,7 +50,13 @@ def test_ground_truth_is_not_reachable_through_the_adapter(sim):
         assert not isinstance(value, GroundTruth)
 
 
-def test_the_base_refuses_to_drive_into_a_wall(sim):
+def test_the_base_refuses_to_drive_into_a_wall(tmp_path):
+    with SimSession(open_space_world(furniture=()), STEPPED, tmp_path) as sim:
+        sim.adapter.connect()
+        _drive_into_the_left_wall(sim)
+
+
+def _drive_into_the_left_wall(sim):
     adapter, world = sim.adapter, sim.world
     command = adapter.move_to(0.0, 3.5, 0.0, timeout_s=20.0)  # the bare wall is about 3.3 m to the left
     assert command.blocked_by_obstacle and not command.completed
@@ -93,11 +99,14 @@ def test_the_same_world_renders_the_same_image(tmp_path):
 
 def test_the_bottle_appears_where_the_camera_model_projects_it(tmp_path):
     world = generate_world(load_scenario(), 0)
+    bottle_x, bottle_y, _ = world.bottle.position_m
+    world = dataclasses.replace(world, robot_start=(bottle_x - 1.4, bottle_y + 0.2, 0.0))  # the table faces -x
     with SimSession(world, STEPPED, tmp_path) as sim:
         adapter, truth = sim.adapter, sim.truth
         adapter.connect()
         bottle = truth.bottle_in_base()
         adapter.move_to(0.0, 0.0, math.atan2(bottle[1], bottle[0]))
+        adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [0.0, 0.3], 0.5)  # look down at the table
         adapter.select_camera("top")
         frame = adapter.camera_frame()
         point = apply(invert(planar_transform(*truth.robot_pose()) @ frame.T_base_camera), truth.bottle_centre_world())
@@ -120,3 +129,13 @@ def test_realtime_mode_keeps_pace_with_the_wall_clock(tmp_path):
 
 def test_the_adapter_is_a_robot_adapter(sim):
     assert isinstance(sim.adapter, SimRobotAdapter) and isinstance(sim.adapter, RobotAdapter)
+
+
+def test_a_base_already_too_close_may_back_away_but_not_come_closer(tmp_path):
+    wall_face = 3.0 - 0.05
+    world = open_space_world(furniture=(), robot_start=(-1.2, wall_face - 0.225 - 0.02, 0.0))
+    with SimSession(world, STEPPED, tmp_path) as sim:
+        sim.adapter.connect()
+        assert sim.adapter.move_to(0.0, 0.2, 0.0).blocked_by_obstacle
+        away = sim.adapter.move_to(0.0, -0.3, 0.0)
+        assert away.completed and not away.blocked_by_obstacle

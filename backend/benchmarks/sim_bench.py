@@ -71,29 +71,38 @@ def run_sim_bench(
         "physics_dt_s": settings.sim.physics_dt_s,
     }
     kinematics = Kinematics(settings.ik)
-    results = []
-    bar = tqdm(
-        range(min(episodes, spec.trials)),
-        desc="scripted grasps",
-        file=sys.stderr,
-        disable=True if quiet else None,
-        leave=False,
-    )
-    for trial in bar:
-        with SimSession(generate_world(spec, trial), _stepped(settings)) as sim:
-            sim.adapter.connect()
-            results.append(run_episode(sim.adapter, sim.truth, kinematics))
-    successes = sum(r.success for r in results)
-    report["scripted_grasp"] = {
-        "episodes": len(results),
-        "successes": successes,
-        "success_rate": round(successes / len(results), 4) if results else None,
-        "failure_causes": dict(Counter(r.failure for r in results if not r.success)),
-        "median_robot_time_s": round(float(np.median([r.robot_time_s for r in results])), 2) if results else None,
-        "median_wall_time_s": round(float(np.median([r.wall_time_s for r in results])), 2) if results else None,
-    }
+    for mode in ("attach", "friction"):
+        results = []
+        bar = tqdm(
+            range(min(episodes, spec.trials)),
+            desc=f"scripted grasps ({mode})",
+            file=sys.stderr,
+            disable=True if quiet else None,
+            leave=False,
+        )
+        mode_settings = _stepped(settings).model_copy(update={"grasp_mode": mode})
+        for trial in bar:
+            with SimSession(generate_world(spec, trial), mode_settings) as sim:
+                sim.adapter.connect()
+                results.append(run_episode(sim.adapter, sim.truth, kinematics))
+        key = "scripted_grasp" if mode == settings.sim.grasp_mode else f"scripted_grasp_{mode}"
+        report[key] = {"grasp_mode": mode, **_episode_figures(results)}
     report["machine"] = f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}"
     return report
+
+
+def _episode_figures(results) -> dict:
+    if not results:
+        return {"episodes": 0}
+    successes = sum(r.success for r in results)
+    return {
+        "episodes": len(results),
+        "successes": successes,
+        "success_rate": round(successes / len(results), 4),
+        "failure_causes": dict(Counter(r.failure for r in results if not r.success)),
+        "median_robot_time_s": round(float(np.median([r.robot_time_s for r in results])), 2),
+        "median_wall_time_s": round(float(np.median([r.wall_time_s for r in results])), 2),
+    }
 
 
 def snapshot(spec: ScenarioSpec, trial: int, out: Path, settings: Settings | None = None) -> Path:
@@ -106,6 +115,10 @@ def snapshot(spec: ScenarioSpec, trial: int, out: Path, settings: Settings | Non
         adapter.connect()
         bottle = truth.bottle_in_base()
         adapter.move_to(0.0, 0.0, math.atan2(bottle[1], bottle[0]))
+        # Tilt the head so the top camera looks at the bottle (clamped to the joint's range).
+        bottle = truth.bottle_in_base()
+        pitch = math.atan2(1.15 - bottle[2], math.hypot(bottle[0], bottle[1]))
+        adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [0.0, pitch], 0.5)
         panels = []
         for camera in ("top", "bottom"):
             adapter.select_camera(camera, "vga")

@@ -9,6 +9,7 @@ pybullet reports instead, so `Prop.com_offset_m` is kept to convert.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,7 +17,7 @@ import numpy as np
 
 from backend.util.quiet_import import import_quietly
 from robot_adapters.sim import object_meshes as meshes
-from robot_adapters.sim.scenario import Placed, TableWorld
+from robot_adapters.sim.scenario import Furniture, Placed, TableWorld
 
 pybullet = import_quietly("pybullet")
 
@@ -49,8 +50,10 @@ def _mesh_body(
     )
 
 
-def spawn_room(client: int, size_m: tuple[float, float], asset_dir: Path, seed: int) -> tuple[int, list[int]]:
-    """Floor, four walls with a door, and a few pieces of furniture along the walls."""
+def spawn_room(
+    client: int, size_m: tuple[float, float], furniture: Sequence[Furniture], asset_dir: Path, seed: int
+) -> tuple[int, list[int]]:
+    """Floor, ceiling, four walls with a door, and the furniture along the walls: all static obstacles."""
     sx, sy = size_m
     floor_obj = meshes.write_box_obj(asset_dir, "floor", (sx, sy, 0.01), meshes.floor_texture(seed))
     floor = _mesh_body(client, floor_obj, 0.0, (0.0, 0.0, -0.01), 0.0, 0.005, fixed=True)
@@ -72,15 +75,12 @@ def spawn_room(client: int, size_m: tuple[float, float], asset_dir: Path, seed: 
         asset_dir, "door", (0.9, 0.04, 2.0), meshes.plain_texture(_rgb255((0.45, 0.3, 0.2)), seed)
     )
     walls.append(_mesh_body(client, door, 0.0, (-sx / 2 + 0.05, 1.0, 0.0), math.pi / 2, 1.0, fixed=True))
-    # Furniture along the walls, so that the cameras see a room rather than a void.
-    rng = np.random.default_rng([seed, 99])
-    for i, (x, y, yaw) in enumerate(
-        [(-sx / 2 + 0.3, -1.6, math.pi / 2), (0.8, sy / 2 - 0.25, 0.0), (-0.9, -sy / 2 + 0.25, 0.0)]
-    ):
-        size = (float(rng.uniform(0.6, 1.0)), 0.4, float(rng.uniform(0.8, 1.6)))
-        colour = _rgb255(rng.uniform(0.25, 0.8, 3))
-        obj = meshes.write_box_obj(asset_dir, f"cabinet{i}", size, meshes.box_texture(colour, seed + 10 + i))
-        walls.append(_mesh_body(client, obj, 0.0, (x, y, 0.0), yaw, size[2] / 2, fixed=True))
+    for i, piece in enumerate(furniture):
+        size = (piece.width_m, piece.depth_m, piece.height_m)
+        obj = meshes.write_box_obj(
+            asset_dir, f"cabinet{i}", size, meshes.box_texture(_rgb255(piece.colour), seed + 10 + i)
+        )
+        walls.append(_mesh_body(client, obj, 0.0, (*piece.centre_m, 0.0), piece.yaw_rad, size[2] / 2, fixed=True))
     return floor, walls
 
 

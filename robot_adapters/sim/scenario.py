@@ -22,6 +22,7 @@ DEFAULT_SCENARIO_PATH = Path(__file__).with_name("scenarios") / "default.json"
 BOTTLE_MAX_MASS_KG = 0.2
 DISTRACTOR_KINDS = ("cup", "mug", "vase", "box", "book")
 BOTTLE_SHAPE_NAMES = ("water", "soda", "flask", "slim")
+START_CLEARANCE_M = 0.4  # robot start to any obstacle: Pepper's 0.225 m skirt plus room to turn
 
 Rgb = tuple[float, float, float]
 
@@ -181,6 +182,18 @@ class TableWorld:
 
 
 @dataclass(frozen=True)
+class Furniture:
+    """A cabinet or shelf standing against a wall: an obstacle for the base and clutter for the cameras."""
+
+    centre_m: tuple[float, float]
+    yaw_rad: float  # its width runs along its local x
+    width_m: float
+    depth_m: float
+    height_m: float
+    colour: Rgb
+
+
+@dataclass(frozen=True)
 class Lighting:
     ambient: float
     diffuse: float
@@ -197,6 +210,7 @@ class WorldSpec:
     table: TableWorld
     bottle: Placed
     distractors: tuple[Placed, ...]
+    furniture: tuple[Furniture, ...]
     lighting: Lighting
     robot_start: tuple[float, float, float]  # x, y, yaw in the world
     odometry_noise: float
@@ -286,6 +300,8 @@ def generate_world(spec: ScenarioSpec, trial: int) -> WorldSpec:
                 )
                 break
 
+    furniture = _furniture(rng, spec.room_size_m)
+
     li = spec.lighting
     elevation, azimuth = math.radians(_uniform(rng, li.elevation_deg)), math.radians(_uniform(rng, li.azimuth_deg))
     lighting = Lighting(
@@ -302,12 +318,16 @@ def generate_world(spec: ScenarioSpec, trial: int) -> WorldSpec:
         bearing = float(rng.uniform(-math.pi / 2.5, math.pi / 2.5))  # seen from the bottle, away from the table
         away = np.array([math.cos(table_yaw + bearing), math.sin(table_yaw + bearing)])
         xy = bottle_xy + away * distance
-        clear_of_table = _distance_to_table(xy, table) > 0.35
-        inside = abs(xy[0]) < room_x / 2 - 0.4 and abs(xy[1]) < room_y / 2 - 0.4
-        if clear_of_table and inside:
+        clear_of_table = _distance_to_table(xy, table) > START_CLEARANCE_M
+        clear_of_furniture = all(
+            _distance_to_box(xy, f.centre_m, f.yaw_rad, (f.width_m / 2, f.depth_m / 2)) > START_CLEARANCE_M
+            for f in furniture
+        )
+        inside = abs(xy[0]) < room_x / 2 - START_CLEARANCE_M and abs(xy[1]) < room_y / 2 - START_CLEARANCE_M
+        if clear_of_table and clear_of_furniture and inside:
             break
     else:
-        raise ScenarioError("robot.distance_m: no start position fits in the room clear of the table")
+        raise ScenarioError("robot.distance_m: no start position fits in the room clear of the furniture")
     facing_bottle = math.atan2(bottle_xy[1] - xy[1], bottle_xy[0] - xy[0])
     heading = facing_bottle + _uniform(rng, r.heading_rad)
     robot_start = (float(xy[0]), float(xy[1]), math.atan2(math.sin(heading), math.cos(heading)))
@@ -320,6 +340,7 @@ def generate_world(spec: ScenarioSpec, trial: int) -> WorldSpec:
         table=table,
         bottle=bottle,
         distractors=tuple(distractors),
+        furniture=furniture,
         lighting=lighting,
         robot_start=robot_start,
         odometry_noise=spec.noise.odometry_fraction,
@@ -327,13 +348,32 @@ def generate_world(spec: ScenarioSpec, trial: int) -> WorldSpec:
     )
 
 
-def _distance_to_table(xy: np.ndarray, table: TableWorld) -> float:
-    """Distance from a floor point to the table's footprint (0 inside)."""
-    c, s = math.cos(-table.yaw_rad), math.sin(-table.yaw_rad)
-    dx, dy = xy[0] - table.centre_m[0], xy[1] - table.centre_m[1]
+def _furniture(rng: np.random.Generator, room_size_m: tuple[float, float]) -> tuple[Furniture, ...]:
+    """Three pieces against the walls away from the table (which stands by the +x wall) and the door."""
+    sx, sy = room_size_m
+    pieces = []
+    for wall in ("-x", "+y", "-y"):
+        width, depth, height = float(rng.uniform(0.6, 1.0)), 0.4, float(rng.uniform(0.8, 1.6))
+        colour = tuple(float(c) for c in rng.uniform(0.25, 0.8, 3))
+        if wall == "-x":
+            centre, yaw = (-sx / 2 + 0.05 + depth / 2, float(rng.uniform(-sy / 2 + 0.7, -0.5))), math.pi / 2
+        else:
+            y = sy / 2 - 0.05 - depth / 2
+            centre, yaw = (float(rng.uniform(-sx / 2 + 0.8, sx / 2 - 2.0)), y if wall == "+y" else -y), 0.0
+        pieces.append(Furniture(centre, yaw, width, depth, height, colour))
+    return tuple(pieces)
+
+
+def _distance_to_box(xy, centre, yaw_rad: float, half_extents) -> float:
+    """Distance from a floor point to a rectangle's footprint (0 inside)."""
+    c, s = math.cos(-yaw_rad), math.sin(-yaw_rad)
+    dx, dy = xy[0] - centre[0], xy[1] - centre[1]
     local = np.array([c * dx - s * dy, s * dx + c * dy])
-    outside = np.maximum(np.abs(local) - np.array([table.depth_m / 2, table.width_m / 2]), 0.0)
-    return float(np.linalg.norm(outside))
+    return float(np.linalg.norm(np.maximum(np.abs(local) - np.asarray(half_extents), 0.0)))
+
+
+def _distance_to_table(xy: np.ndarray, table: TableWorld) -> float:
+    return _distance_to_box(xy, table.centre_m, table.yaw_rad, (table.depth_m / 2, table.width_m / 2))
 
 
 def load_scenario(path: str | Path | None = None) -> ScenarioSpec:

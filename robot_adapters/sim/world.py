@@ -16,9 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from backend.config import SimSettings
-from backend.errors import RobotCommandError
-from backend.geometry.transforms import Matrix, make_transform, quaternion_xyzw_to_matrix, rot_z
 from backend.geometry.camera import PinholeCamera
+from backend.geometry.transforms import Matrix, make_transform, quaternion_xyzw_to_matrix, rot_z
 from backend.pepper import URDF_PATH
 from backend.util.quiet_import import import_quietly, silenced_stdio
 from robot_adapters.sim import props
@@ -55,7 +54,7 @@ class SimWorld:
             spec.lighting.direction, spec.lighting.ambient, spec.lighting.diffuse, spec.lighting.specular
         )
 
-        self.floor, self.walls = props.spawn_room(c, spec.room_size_m, asset_dir, spec.seed)
+        self.floor, self.walls = props.spawn_room(c, spec.room_size_m, spec.furniture, asset_dir, spec.seed)
         self.table_bodies = props.spawn_table(c, spec.table, asset_dir)
         self.bottle = props.spawn_bottle(c, spec.bottle, asset_dir)
         self.distractors = [props.spawn_distractor(c, d, asset_dir) for d in spec.distractors]
@@ -85,7 +84,7 @@ class SimWorld:
                 self.max_speed[name] = info[11]
                 self.effort[name] = info[10]
         self._base_links = [self.link_index[n] for n in BASE_LINKS]
-        for side, links in FINGER_LINKS.items():
+        for links in FINGER_LINKS.values():
             for link in links:
                 pybullet.changeDynamics(
                     self.robot, self.link_index[link], lateralFriction=settings.finger_friction, physicsClientId=c
@@ -95,7 +94,6 @@ class SimWorld:
         self.attachments: dict[str, Attachment] = {}
         self.last_segmentation: tuple[float, str, np.ndarray] | None = None  # for the ground-truth handle
         self.true_pose = (x, y, yaw)
-        self._rendered_once = False
 
     # ------------------------------------------------------------ robot --
 
@@ -147,24 +145,34 @@ class SimWorld:
         )
         self.true_pose = pose
 
+    def _base_clearance_m(self) -> float:
+        """Distance from the base to the nearest obstacle, when within the stop distance; else inf."""
+        attached = {a.body for a in self.attachments.values()}
+        margin = self.settings.obstacle_stop_distance_m
+        nearest = math.inf
+        for body in (*self.walls, *self.table_bodies, *self.objects):
+            if body in attached:
+                continue
+            for link in self._base_links:
+                for point in pybullet.getClosestPoints(
+                    self.robot, body, margin, linkIndexA=link, physicsClientId=self.client
+                ):
+                    nearest = min(nearest, point[8])
+        return nearest
+
     def base_blocked_at(self, pose: tuple[float, float, float]) -> bool:
-        """Would the base come closer than the stop distance to an obstacle at this pose?"""
+        """Would moving to `pose` bring the base closer than the stop distance to an obstacle?
+
+        Moving away from an obstacle that is already too close stays allowed, as on Pepper.
+        """
         previous = self.true_pose
+        now = self._base_clearance_m()
         self.place_base(pose)
         try:
-            attached = {a.body for a in self.attachments.values()}
-            margin = self.settings.obstacle_stop_distance_m
-            for body in (*self.walls, *self.table_bodies, *self.objects):
-                if body in attached:
-                    continue
-                for link in self._base_links:
-                    if pybullet.getClosestPoints(
-                        self.robot, body, margin, linkIndexA=link, physicsClientId=self.client
-                    ):
-                        return True
-            return False
+            then = self._base_clearance_m()
         finally:
             self.place_base(previous)
+        return then < self.settings.obstacle_stop_distance_m and then < now - 1e-6
 
     def T_world_base(self) -> Matrix:
         x, y, yaw = self.true_pose
@@ -219,8 +227,7 @@ class SimWorld:
     # ---------------------------------------------------------- cameras --
 
     def render(self, camera: PinholeCamera, T_world_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self.use_egl and not self._rendered_once:  # the EGL plugin names its GL vendor on stdout once
-            self._rendered_once = True
+        if self.use_egl:  # the EGL plugin names its GL vendor on stdout now and then
             with silenced_stdio():
                 return render(self.client, camera, T_world_camera, self.lights, self.use_egl)
         return render(self.client, camera, T_world_camera, self.lights, self.use_egl)
@@ -237,13 +244,3 @@ class SimWorld:
         if pybullet.isConnected(self.client):
             with silenced_stdio():  # the EGL plugin says goodbye on stdout
                 pybullet.disconnect(self.client)
-
-
-def check_side(side: str) -> str:
-    if side not in FINGER_LINKS:
-        raise RobotCommandError(f"unknown hand {side!r}: use 'right' or 'left'")
-    return side
-
-
-def yaw_of(T: Matrix) -> float:
-    return math.atan2(T[1, 0], T[0, 0])

@@ -139,3 +139,20 @@ def test_a_base_already_too_close_may_back_away_but_not_come_closer(tmp_path):
         assert sim.adapter.move_to(0.0, 0.2, 0.0).blocked_by_obstacle
         away = sim.adapter.move_to(0.0, -0.3, 0.0)
         assert away.completed and not away.blocked_by_obstacle
+
+
+def test_both_renderers_draw_the_same_scene(tmp_path):
+    masks = {}
+    for renderer in ("tiny", "egl"):
+        settings = SimSettings(realtime_factor=0.0, renderer=renderer)
+        with SimSession(generate_world(load_scenario(), 2), settings, tmp_path) as sim:
+            if renderer == "egl" and not sim.world.use_egl:
+                pytest.skip("pybullet's EGL renderer does not load on this machine")
+            sim.adapter.connect()
+            bottle = sim.truth.bottle_in_base()
+            sim.adapter.move_to(0.0, 0.0, math.atan2(bottle[1], bottle[0]))
+            frame = sim.adapter.camera_frame()
+            masks[renderer] = sim.truth.last_segmentation()[2] & ((1 << 24) - 1)
+            assert frame.image_rgb.std() > 10
+    agree = np.mean(masks["tiny"] == masks["egl"])
+    assert agree > 0.97  # the same bodies at the same pixels, up to edge rasterisation

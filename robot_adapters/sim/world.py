@@ -18,7 +18,7 @@ import numpy as np
 from backend.config import SimSettings
 from backend.geometry.camera import PinholeCamera
 from backend.geometry.transforms import Matrix, make_transform, quaternion_xyzw_to_matrix, rot_z
-from backend.pepper import URDF_PATH
+from backend.pepper import LEG_JOINTS, URDF_PATH
 from backend.util.quiet_import import import_quietly, silenced_stdio
 from robot_adapters.sim import props
 from robot_adapters.sim.rendering import Lights, load_egl, render
@@ -123,8 +123,8 @@ class SimWorld:
                 forces.append(self.settings.hand_grip_force_n * GRIP_LEVER_M)
             else:
                 forces.append(self.effort[name] * self.settings.joint_torque_scale)
-        if not motors_on:
-            forces = [0.0] * len(names)
+        if not motors_on:  # resting: arms, head and hands go limp; the legs' brakes hold
+            forces = [f if n in LEG_JOINTS else 0.0 for n, f in zip(names, forces, strict=True)]
         pybullet.setJointMotorControlArray(
             self.robot,
             [self.joint_index[n] for n in names],

@@ -60,6 +60,27 @@ class CcdSettings(_Section):
     stall_sweeps: int = Field(10, ge=1)
 
 
+class RobotSettings(_Section):
+    """Adapter-side safety, for every robot backend."""
+
+    # Continuing motion stops when the controlling side goes quiet this long (field practice: 0.3-0.6 s).
+    watchdog_timeout_s: float = Field(0.4, ge=0.1, le=2.0)
+
+
+class NaoqiSettings(_Section):
+    """A real Pepper (or the virtual one) through libqi."""
+
+    user: str = "nao"
+    connect_timeout_s: float = Field(5.0, gt=0)
+    call_timeout_s: float = Field(2.0, gt=0)  # a small call; motions wait as long as they need plus this
+    # Long base moves go out as segments no longer than these, so a lost client leaves at most one running.
+    move_segment_m: float = Field(0.5, gt=0)
+    move_segment_rad: float = Field(0.8, gt=0)
+    # A velocity command is sent as a move that ends by itself after this long unless renewed.
+    jog_horizon_s: float = Field(0.5, gt=0, le=2.0)
+    camera_fps: int = Field(15, ge=1, le=30)
+
+
 class SimSettings(_Section):
     """The simulated Pepper (pybullet)."""
 
@@ -95,6 +116,8 @@ class Settings(_Section):
     ik: IkSettings = IkSettings()
     ccd: CcdSettings = CcdSettings()
     sim: SimSettings = SimSettings()
+    robot: RobotSettings = RobotSettings()
+    naoqi: NaoqiSettings = NaoqiSettings()
 
 
 def config_path(path: str | Path | None = None) -> Path | None:

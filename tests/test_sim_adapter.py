@@ -15,7 +15,7 @@ from robot_adapters.interface import RobotAdapter
 from robot_adapters.sim.adapter import SimRobotAdapter
 from robot_adapters.sim.scenario import generate_world, load_scenario
 from robot_adapters.sim.session import GroundTruth, SimSession
-from tests.contract.adapter_contract import AdapterContract
+from tests.contract.adapter_contract import AdapterContract, WatchdogContract
 
 STEPPED = SimSettings(realtime_factor=0.0)
 
@@ -38,7 +38,7 @@ def adapter(sim):
     return sim.adapter
 
 
-class TestSimulatedPepperKeepsTheContract(AdapterContract):
+class TestSimulatedPepperKeepsTheContract(AdapterContract, WatchdogContract):
     pass
 
 

@@ -9,6 +9,7 @@ motion with collision protection, physics, grasp bookkeeping.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
@@ -40,6 +41,7 @@ from robot_adapters.interface import (
     hand_joint,
 )
 from robot_adapters.postures import posture
+from robot_adapters.watchdog import CommandWatchdog
 from robot_adapters.sim.motion import BaseController, BaseLimits, JointSetpoints, integrate_pose, wrap_angle
 from robot_adapters.sim.world import SimWorld
 
@@ -50,7 +52,12 @@ MOVING_RAD_S = 0.02  # a joint slower than this counts as still
 
 class SimRobotAdapter(RobotAdapter):
     def __init__(
-        self, world: SimWorld, settings: SimSettings, seed: int = 0, lock: threading.RLock | None = None
+        self,
+        world: SimWorld,
+        settings: SimSettings,
+        seed: int = 0,
+        lock: threading.RLock | None = None,
+        watchdog_timeout_s: float = 0.4,
     ) -> None:
         self._world = world
         self._settings = settings
@@ -89,7 +96,9 @@ class SimRobotAdapter(RobotAdapter):
             )
         )
         self._base_blocked = False
-        self._true_start = world.true_pose
+        self._watchdog_timeout_s = watchdog_timeout_s
+        self._watchdog: CommandWatchdog | None = None
+        self._fault: str | None = None
 
     # ---------------------------------------------------------- lifecycle --
 
@@ -98,6 +107,8 @@ class SimRobotAdapter(RobotAdapter):
             if self._closed:
                 raise RobotConnectionError("this simulated robot was closed; start a new simulation")
             self._connected = True
+            if self._watchdog is None:
+                self._watchdog = CommandWatchdog(self._watchdog_timeout_s, self._on_watchdog, "sim-watchdog")
             if self._settings.realtime_factor > 0 and self._thread is None:
                 self._thread = threading.Thread(target=self._run_realtime, name="sim-loop", daemon=True)
                 self._thread.start()
@@ -110,10 +121,32 @@ class SimRobotAdapter(RobotAdapter):
             self._closed = True
             self._connected = False
             self._tick.notify_all()
+        if self._watchdog is not None:
+            self._watchdog.close()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
 
+    def _on_watchdog(self) -> None:
+        with self._lock:
+            moving = self._base.active or not self._joints.settled(self._joints.setpoint)
+            if moving and not self._closed:
+                self._halt()
+                self._fault = self._watchdog.last_expiry if self._watchdog else "watchdog stopped motion"
+
+    def _renew(self) -> None:
+        if self._watchdog is not None:
+            self._watchdog.renew()
+
+    def _arm(self) -> None:
+        self._fault = None
+        if self._watchdog is not None:
+            self._watchdog.arm()
+
+    def _busy(self):
+        return self._watchdog.busy() if self._watchdog is not None else contextlib.nullcontext()
+
     def _require_connected(self) -> None:
+        self._renew()
         if not self._connected:
             raise RobotConnectionError("the simulated robot is not connected; call connect()")
 
@@ -145,6 +178,10 @@ class SimRobotAdapter(RobotAdapter):
 
         Call without holding the lock: other threads (stop, state) get in between control steps.
         """
+        with self._busy():
+            return self._advance(done, timeout_s)
+
+    def _advance(self, done: Callable[[], bool], timeout_s: float | None) -> bool:
         with self._lock:
             deadline = math.inf if timeout_s is None else self._time_s + timeout_s
         while True:
@@ -249,8 +286,9 @@ class SimRobotAdapter(RobotAdapter):
         return {n: lim for n, lim in self._world.limits.items() if not n.endswith("HandThumb")}
 
     def heartbeat(self) -> Health:
+        self._renew()
         with self._lock:
-            return Health(self._connected, self._time_s, self._awake, self._stopped)
+            return Health(self._connected, self._time_s, self._awake, self._stopped, self._fault)
 
     # ------------------------------------------------------------ cameras --
 
@@ -324,6 +362,8 @@ class SimRobotAdapter(RobotAdapter):
             self._require_motion_allowed()
             self._base_blocked = False
             self._base.drive(command.vx_mps, command.vy_mps, command.wz_rad_s)
+            if command.vx_mps or command.vy_mps or command.wz_rad_s:
+                self._arm()
         return command
 
     # ------------------------------------------------------------- joints --
@@ -334,6 +374,7 @@ class SimRobotAdapter(RobotAdapter):
         with self._lock:
             self._require_motion_allowed()
             self._joints.head_for(dict(zip(names, sent, strict=True)), fraction)
+            self._arm()
         return JointCommand(names, sent, clamped, fraction_max_speed=fraction)
 
     def interpolate_angles(

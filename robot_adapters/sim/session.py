@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from backend.config import SimSettings
+from backend.config import RobotSettings, SimSettings
 from backend.geometry.transforms import apply, invert
 from backend.kinematics.cameras import optical_frame
 from backend.kinematics.urdf_model import load_urdf
@@ -95,12 +95,23 @@ class GroundTruth:
 
 
 class SimSession:
-    def __init__(self, world_spec: WorldSpec, settings: SimSettings | None = None, asset_dir: Path | None = None):
+    def __init__(
+        self,
+        world_spec: WorldSpec,
+        settings: SimSettings | None = None,
+        asset_dir: Path | None = None,
+        robot: RobotSettings | None = None,
+    ):
         self.settings = settings or SimSettings()
+        robot = robot or RobotSettings()
         self.lock = threading.RLock()
         self.world = SimWorld(world_spec, self.settings, asset_dir or cache_dir("sim-assets"))
         self.adapter = SimRobotAdapter(
-            self.world, self.settings, seed=world_spec.seed * 1000 + world_spec.trial, lock=self.lock
+            self.world,
+            self.settings,
+            seed=world_spec.seed * 1000 + world_spec.trial,
+            lock=self.lock,
+            watchdog_timeout_s=robot.watchdog_timeout_s,
         )
         self.truth = GroundTruth(self.world, self.lock)
 

@@ -235,3 +235,22 @@ class AdapterContract:
         with pytest.raises(RobotConnectionError):
             adapter.move_to(0.1, 0, 0)
         adapter.close()  # idempotent
+
+
+class WatchdogContract:
+    """Continuing motion needs renewals: a controller that goes quiet gets its robot stopped."""
+
+    def test_a_velocity_command_that_is_not_renewed_is_stopped_by_the_watchdog(self, adapter):
+        adapter.move_toward(0.2, 0.0, 0.0)
+        time.sleep(1.0)  # the controlling side goes quiet: no command, no heartbeat
+        state = adapter.state()
+        assert not state.base_moving
+        assert "watchdog" in (adapter.heartbeat().fault or "")
+        assert state.base_odometry.x_m <= 0.2 * (0.4 + 0.2) + 0.02  # at most the timeout's worth of travel
+
+    def test_a_renewed_velocity_command_keeps_going(self, adapter):
+        adapter.move_toward(0.2, 0.0, 0.0)
+        adapter.wait(1.0)  # waiting on the robot is being alive
+        assert adapter.state().base_moving
+        assert adapter.state().base_odometry.x_m > 0.1
+        adapter.move_toward(0.0, 0.0, 0.0)

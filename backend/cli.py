@@ -49,6 +49,35 @@ def _bench_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _virtual_pepper(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from robot_adapters.sim.scenario import generate_world
+
+    try:
+        from robot_adapters.virtual_naoqi.server import main
+    except ImportError as error:
+        print(f"pepper-grasp: the virtual Pepper needs libqi: pip install -e '.[pepper]' ({error})", file=sys.stderr)
+        return 2
+    world = generate_world(_scenario(args), args.trial)
+    if args.robot_start is not None:
+        world = dataclasses.replace(world, robot_start=tuple(args.robot_start))
+    return main(args.listen, world, load_settings(args.config))
+
+
+def _bench_naoqi(args: argparse.Namespace) -> int:
+    try:
+        import qi  # noqa: F401
+    except ImportError:
+        print("pepper-grasp: the NAOqi benchmark needs libqi: pip install -e '.[pepper]'", file=sys.stderr)
+        return 2
+    from backend.benchmarks.naoqi_bench import run_naoqi_bench
+
+    report = run_naoqi_bench(load_settings(args.config))
+    print(json.dumps(report) if args.json else json.dumps(report, indent=2))
+    return 0
+
+
 def _guarded(run):
     """Bad input (a scenario with impossible ranges, a missing file) ends with its message, not a traceback."""
 
@@ -83,12 +112,34 @@ def build_parser() -> argparse.ArgumentParser:
     sim_bench.add_argument("--json", action="store_true", help="print one JSON object")
     sim_bench.set_defaults(run=_guarded(_bench_sim))
 
+    naoqi = benches.add_parser("naoqi", help="image and call latency, watchdog stop, against a virtual Pepper")
+    naoqi.add_argument("--json", action="store_true", help="print one JSON object")
+    naoqi.set_defaults(run=_guarded(_bench_naoqi))
+
     sim = commands.add_parser("sim", help="generate a simulated world and look at it")
     sim.add_argument("--scenario", help="scenario spec (JSON); default: the built-in one")
     sim.add_argument("--seed", type=int, help="override the scenario's seed")
     sim.add_argument("--trial", type=int, default=0, help="which world of the scenario (default 0)")
     sim.add_argument("--snapshot", required=True, metavar="OUT.png", help="write both cameras and an overview")
     sim.set_defaults(run=_guarded(_sim))
+
+    virtual = commands.add_parser("virtual-pepper", help="serve a simulated Pepper as a NAOqi endpoint (libqi)")
+    virtual.add_argument(
+        "--listen",
+        default="tcp://127.0.0.1:9559",
+        help="tcp://HOST:PORT (NAOqi 2.5) or tcps://HOST:PORT (2.9, TLS in front); port 0 picks one",
+    )
+    virtual.add_argument("--scenario", help="scenario spec (JSON); default: the built-in one")
+    virtual.add_argument("--seed", type=int, help="override the scenario's seed")
+    virtual.add_argument("--trial", type=int, default=0, help="which world of the scenario (default 0)")
+    virtual.add_argument(
+        "--robot-start",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "YAW"),
+        help="put the robot here in the room instead of the scenario's start",
+    )
+    virtual.set_defaults(run=_guarded(_virtual_pepper))
     return parser
 
 

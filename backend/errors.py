@@ -67,5 +67,9 @@ class RobotTimeoutError(RobotError):
     """The robot did not answer or finish in time."""
 
 
+class RobotReplyError(RobotError):
+    """The robot answered with something malformed (e.g. an image buffer of the wrong length)."""
+
+
 class ScenarioError(PepperGraspError, ValueError):
     """A scenario spec that cannot produce a world; the message names the field."""

@@ -45,7 +45,7 @@ class TestSimulatedPepperKeepsTheContract(AdapterContract, WatchdogContract):
 def test_ground_truth_is_not_reachable_through_the_adapter(sim):
     interface = {name for name in dir(RobotAdapter) if not name.startswith("_")}
     public = {name for name in dir(sim.adapter) if not name.startswith("_")}
-    assert public == interface
+    assert public - interface == {"halt_base", "halt_joints"}  # NAOqi's non-latching stops, nothing more
     for value in vars(sim.adapter).values():
         assert not isinstance(value, GroundTruth)
 
@@ -156,3 +156,16 @@ def test_both_renderers_draw_the_same_scene(tmp_path):
             assert frame.image_rgb.std() > 10
     agree = np.mean(masks["tiny"] == masks["egl"])
     assert agree > 0.97  # the same bodies at the same pixels, up to edge rasterisation
+
+
+def test_frames_can_be_taken_from_any_thread(sim):
+    # pybullet's EGL renderer only draws from the thread that loaded it; the world routes renders there.
+    import threading
+
+    here = sim.adapter.camera_frame().image_rgb.astype(float)
+    frames = []
+    thread = threading.Thread(target=lambda: frames.append(sim.adapter.camera_frame()))
+    thread.start()
+    thread.join(timeout=30)
+    assert frames and frames[0].image_rgb.std() > 5
+    assert np.abs(frames[0].image_rgb.astype(float) - here).mean() < 1.0  # the same view, not a blank one

@@ -8,6 +8,7 @@ best configuration it found either way, like the reference's solver.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
@@ -16,7 +17,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import placo
+
+# libqi (the NAOqi client) and placo ship C++ libraries that clash when placo is loaded first: libqi's
+# event loop then fails with std::bad_alloc. Loading qi first, where it is installed, keeps both working.
+with contextlib.suppress(ImportError):
+    import qi  # noqa: F401
+import placo  # noqa: E402
 
 from backend.config import IkSettings
 from backend.errors import UnknownFrameError

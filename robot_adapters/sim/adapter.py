@@ -41,9 +41,9 @@ from robot_adapters.interface import (
     hand_joint,
 )
 from robot_adapters.postures import posture
-from robot_adapters.watchdog import CommandWatchdog
 from robot_adapters.sim.motion import BaseController, BaseLimits, JointSetpoints, integrate_pose, wrap_angle
 from robot_adapters.sim.world import SimWorld
+from robot_adapters.watchdog import CommandWatchdog
 
 HAND_OPEN = 0.98
 HAND_CLOSED = 0.02
@@ -57,7 +57,7 @@ class SimRobotAdapter(RobotAdapter):
         settings: SimSettings,
         seed: int = 0,
         lock: threading.RLock | None = None,
-        watchdog_timeout_s: float = 0.4,
+        watchdog_timeout_s: float | None = 0.4,  # None: no deadman (the virtual NAOqi robot, like the real one)
     ) -> None:
         self._world = world
         self._settings = settings
@@ -107,7 +107,7 @@ class SimRobotAdapter(RobotAdapter):
             if self._closed:
                 raise RobotConnectionError("this simulated robot was closed; start a new simulation")
             self._connected = True
-            if self._watchdog is None:
+            if self._watchdog is None and self._watchdog_timeout_s is not None:
                 self._watchdog = CommandWatchdog(self._watchdog_timeout_s, self._on_watchdog, "sim-watchdog")
             if self._settings.realtime_factor > 0 and self._thread is None:
                 self._thread = threading.Thread(target=self._run_realtime, name="sim-loop", daemon=True)
@@ -207,6 +207,9 @@ class SimRobotAdapter(RobotAdapter):
         self._advance_until(lambda: self._time_s >= until - 1e-9, None)
 
     def _control_step(self) -> None:
+        self._world.run(self._control_step_in_world)
+
+    def _control_step_in_world(self) -> None:
         w, dt = self._world, self._dt
         if self._stop_requested:
             self._halt()
@@ -447,6 +450,18 @@ class SimRobotAdapter(RobotAdapter):
                 self._tick.notify_all()
             finally:
                 self._lock.release()
+
+    # -- finer stops, for the virtual NAOqi endpoint (ALMotion's stopMove and killAll do not latch) --
+
+    def halt_base(self) -> None:
+        with self._lock:
+            self._base.halt()
+            self._tick.notify_all()
+
+    def halt_joints(self) -> None:
+        with self._lock:
+            self._joints.freeze(self._measured)
+            self._tick.notify_all()
 
     def resume(self) -> None:
         self._require_connected()

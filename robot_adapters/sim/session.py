@@ -101,6 +101,7 @@ class SimSession:
         settings: SimSettings | None = None,
         asset_dir: Path | None = None,
         robot: RobotSettings | None = None,
+        watchdog: bool = True,
     ):
         self.settings = settings or SimSettings()
         robot = robot or RobotSettings()
@@ -111,7 +112,7 @@ class SimSession:
             self.settings,
             seed=world_spec.seed * 1000 + world_spec.trial,
             lock=self.lock,
-            watchdog_timeout_s=robot.watchdog_timeout_s,
+            watchdog_timeout_s=robot.watchdog_timeout_s if watchdog else None,
         )
         self.truth = GroundTruth(self.world, self.lock)
 

@@ -9,8 +9,13 @@ position-controlled motors with Pepper's speed caps applied upstream.
 
 from __future__ import annotations
 
+import functools
 import math
+import threading
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import TypeVar
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +30,7 @@ from robot_adapters.sim.rendering import Lights, load_egl, render
 from robot_adapters.sim.scenario import WorldSpec
 
 pybullet = import_quietly("pybullet")
+T = TypeVar("T")
 
 BASE_LINKS = ("Tibia", "WheelFL_link", "WheelFR_link", "WheelB_link")
 FINGER_LINKS = {"right": ("r_finger", "r_thumb"), "left": ("l_finger", "l_thumb")}
@@ -39,15 +45,42 @@ class Attachment:
     constraint: int
 
 
+def in_world_thread(method: Callable[..., T]) -> Callable[..., T]:
+    """Run a SimWorld method on the world's own thread (directly when already there)."""
+
+    @functools.wraps(method)
+    def wrapper(self: SimWorld, *args, **kwargs):
+        return self.run(method, self, *args, **kwargs)
+
+    return wrapper
+
+
 class SimWorld:
+    """All pybullet work of one world happens on one thread of its own.
+
+    pybullet's EGL renderer only draws from the thread that loaded it, and only shows bodies
+    created from that thread (from any other it draws nothing, or kills the process), so the
+    world is an actor: its methods run there, whoever calls them. Batch work with `run()`.
+    """
+
     def __init__(self, spec: WorldSpec, settings: SimSettings, asset_dir: Path) -> None:
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-world")
+        self._thread = self._executor.submit(threading.current_thread).result()
+        self.run(self._build, spec, settings, asset_dir)
+
+    def run(self, function: Callable[..., T], *args, **kwargs) -> T:
+        if threading.current_thread() is self._thread:
+            return function(*args, **kwargs)
+        return self._executor.submit(function, *args, **kwargs).result()
+
+    def _build(self, spec: WorldSpec, settings: SimSettings, asset_dir: Path) -> None:
         self.spec = spec
         self.settings = settings
         self.client = pybullet.connect(pybullet.DIRECT)
         c = self.client
         self.use_egl = False
-        if settings.renderer in ("auto", "egl"):
-            self.use_egl = load_egl(c) is not None  # must come before any body is created
+        if settings.renderer in ("auto", "egl"):  # must come before any body is created
+            self.use_egl = load_egl(c) is not None
         pybullet.setGravity(0, 0, -9.81, physicsClientId=c)
         pybullet.setTimeStep(settings.physics_dt_s, physicsClientId=c)
         self.lights = Lights(
@@ -101,20 +134,24 @@ class SimWorld:
     def joint_names(self) -> tuple[str, ...]:
         return tuple(self.joint_index)
 
+    @in_world_thread
     def reset_joints(self, q: dict[str, float]) -> None:
         for name, value in q.items():
             pybullet.resetJointState(self.robot, self.joint_index[name], value, physicsClientId=self.client)
 
+    @in_world_thread
     def joint_positions(self) -> dict[str, float]:
         names = self.joint_names
         states = pybullet.getJointStates(self.robot, [self.joint_index[n] for n in names], physicsClientId=self.client)
         return {n: s[0] for n, s in zip(names, states, strict=True)}
 
+    @in_world_thread
     def joint_velocities(self) -> dict[str, float]:
         names = self.joint_names
         states = pybullet.getJointStates(self.robot, [self.joint_index[n] for n in names], physicsClientId=self.client)
         return {n: s[1] for n, s in zip(names, states, strict=True)}
 
+    @in_world_thread
     def apply_setpoints(self, setpoints: dict[str, float], motors_on: bool) -> None:
         names = list(setpoints)
         forces = []
@@ -134,10 +171,12 @@ class SimWorld:
             physicsClientId=self.client,
         )
 
+    @in_world_thread
     def step_physics(self, steps: int) -> None:
         for _ in range(steps):
             pybullet.stepSimulation(physicsClientId=self.client)
 
+    @in_world_thread
     def place_base(self, pose: tuple[float, float, float]) -> None:
         x, y, yaw = pose
         pybullet.resetBasePositionAndOrientation(
@@ -160,6 +199,7 @@ class SimWorld:
                     nearest = min(nearest, point[8])
         return nearest
 
+    @in_world_thread
     def base_blocked_at(self, pose: tuple[float, float, float]) -> bool:
         """Would moving to `pose` bring the base closer than the stop distance to an obstacle?
 
@@ -186,10 +226,12 @@ class SimWorld:
         )
         return {contact[2] for contact in contacts if contact[2] in self.objects}
 
+    @in_world_thread
     def held_by_both_paddles(self, side: str) -> set[int]:
         finger, thumb = FINGER_LINKS[side]
         return self._touching(finger) & self._touching(thumb)
 
+    @in_world_thread
     def attach(self, side: str, body: int) -> None:
         """Fix `body` to the hand where it is now (the deterministic grasp)."""
         c = self.client
@@ -216,24 +258,28 @@ class SimWorld:
         pybullet.changeConstraint(constraint, maxForce=CONSTRAINT_MAX_FORCE_N, physicsClientId=c)
         self.attachments[side] = Attachment(body, constraint)
 
+    @in_world_thread
     def detach(self, side: str) -> None:
         attachment = self.attachments.pop(side, None)
         if attachment is not None:
             pybullet.removeConstraint(attachment.constraint, physicsClientId=self.client)
 
+    @in_world_thread
     def mass_of(self, body: int) -> float:
         return pybullet.getDynamicsInfo(body, -1, physicsClientId=self.client)[0]
 
     # ---------------------------------------------------------- cameras --
 
+    @in_world_thread
     def render(self, camera: PinholeCamera, T_world_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self.use_egl:  # the EGL plugin names its GL vendor on stdout now and then
-            with silenced_stdio():
-                return render(self.client, camera, T_world_camera, self.lights, self.use_egl)
-        return render(self.client, camera, T_world_camera, self.lights, self.use_egl)
+        if self.use_egl:
+            with silenced_stdio():  # the EGL plugin names its GL vendor on stdout now and then
+                return render(self.client, camera, T_world_camera, self.lights, use_egl=True)
+        return render(self.client, camera, T_world_camera, self.lights, use_egl=False)
 
     # ------------------------------------------------------------ truth --
 
+    @in_world_thread
     def prop_pose(self, prop: props.Prop) -> Matrix:
         """Pose of an object's own frame (centre of its base); pybullet reports its centre of mass."""
         pos, orn = pybullet.getBasePositionAndOrientation(prop.body, physicsClientId=self.client)
@@ -241,6 +287,10 @@ class SimWorld:
         return T_world_com @ make_transform(translation=-np.asarray(prop.com_offset_m))
 
     def close(self) -> None:
+        self.run(self._disconnect)
+        self._executor.shutdown(wait=True)
+
+    def _disconnect(self) -> None:
         if pybullet.isConnected(self.client):
             with silenced_stdio():  # the EGL plugin says goodbye on stdout
                 pybullet.disconnect(self.client)

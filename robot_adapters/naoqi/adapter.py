@@ -1,0 +1,555 @@
+"""A real Pepper (NAOqi 2.5 or 2.9) behind the robot-adapter interface, over libqi.
+
+Every NAOqi call is made asynchronously and waited for with a timeout, so a
+frozen robot never hangs the caller. A dropped link (the session's
+`disconnected` signal, or a call failing for it) is recorded and every later
+command fails fast until `connect()` is called again. IK is ours: only joint
+angles, base moves and hand commands are sent. Motion that continues on its own
+(a base velocity, joints still moving) is watched by a deadman on this side.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any
+from urllib.parse import urlparse
+
+import numpy as np
+
+from backend.config import NaoqiSettings, RobotSettings
+from backend.errors import (
+    RobotAsleepError,
+    RobotCommandError,
+    RobotConnectionError,
+    RobotReplyError,
+    RobotStoppedError,
+    RobotTimeoutError,
+)
+from backend.geometry.camera import PinholeCamera
+from backend.kinematics.cameras import optical_frame
+from backend.kinematics.urdf_model import load_urdf
+from backend.pepper import CAMERA_HFOV_DEG, CAMERA_VFOV_DEG, URDF_PATH
+from robot_adapters.interface import (
+    BasePose,
+    CameraFrame,
+    HandCommand,
+    Health,
+    JointCommand,
+    MoveCommand,
+    RobotAdapter,
+    RobotState,
+    VelocityCommand,
+    check_camera,
+    check_finite,
+    clamp_base_velocity,
+    clamp_fraction,
+    clamp_joint_command,
+    hand_joint,
+)
+from robot_adapters.postures import posture
+from robot_adapters.qi_runtime import load_qi
+from robot_adapters.watchdog import CommandWatchdog
+
+try:
+    qi = load_qi()
+except ImportError:  # the optional `pepper` extra; the message below says how to get it
+    qi = None
+
+CAMERA_INDEX = {"top": 0, "bottom": 1}
+RESOLUTION_INDEX = {"qvga": 1, "vga": 2}
+K_RGB, K_BGR = 11, 13
+# libqi's words for a link that is gone.
+LINK_LOST_MARKERS = ("session closed", "socket is not connected", "disconnected", "broken pipe", "reset by peer")
+MOVING_RAD_S = 0.02
+
+
+def require_qi() -> None:
+    if qi is None:
+        raise RobotConnectionError(
+            "the NAOqi adapter needs libqi: pip install -e '.[pepper]' (qi 3.1.5 has wheels for Linux x86_64, "
+            "CPython 3.7-3.12 only)"
+        )
+
+
+def explain_connect_error(url: str, message: str) -> str:
+    """Turn libqi's connect errors into the likely cause."""
+    scheme = urlparse(url).scheme
+    low = message.lower()
+    if "refused" in low:
+        return (
+            f"nothing is listening at {url} ({message}). Is the robot on and the address right? "
+            "NAOqi 2.5 listens on tcp://IP:9559, NAOqi 2.9 on tcps://IP:9503."
+        )
+    if "stream truncated" in low or ("ssl" in low and scheme == "tcps"):
+        return (
+            f"{url} did not speak TLS ({message}): this looks like NAOqi 2.5's plain port; "
+            "use tcp://IP:9559 without a password."
+        )
+    if "disconnected" in low and scheme == "tcp":
+        return (
+            f"{url} closed the connection ({message}): this looks like NAOqi 2.9's TLS port; "
+            "use tcps://IP:9503 with the robot's user and password."
+        )
+    if "auth" in low or "token" in low or "password" in low:
+        return f"{url} refused the credentials ({message}): check the robot's user and password (NAOqi 2.9)."
+    return f"could not connect to {url}: {message}"
+
+
+def decode_image_reply(reply: Any) -> tuple[np.ndarray, float]:
+    """ALVideoDevice.getImageRemote's reply -> (RGB image, robot timestamp in s); refuses anything malformed."""
+    if not isinstance(reply, (list, tuple)) or len(reply) < 7:
+        raise RobotReplyError(f"malformed image reply: expected an ALImage array, got {type(reply).__name__}")
+    width, height, layers, space, seconds, micros, data = reply[:7]
+    if not all(isinstance(v, int) and not isinstance(v, bool) for v in (width, height, layers, space)):
+        raise RobotReplyError("malformed image reply: width, height, layers and colour space must be integers")
+    if width <= 0 or height <= 0 or layers != 3 or space not in (K_RGB, K_BGR):
+        raise RobotReplyError(f"unsupported image: {width}x{height}x{layers}, colour space {space} (want kRGB/kBGR)")
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise RobotReplyError(f"malformed image reply: the pixel buffer is a {type(data).__name__}")
+    expected = width * height * layers
+    if len(data) != expected:
+        raise RobotReplyError(f"malformed image reply: {len(data)} bytes for {width}x{height}x{layers} ({expected})")
+    image = np.frombuffer(bytes(data), dtype=np.uint8).reshape(height, width, 3)
+    if space == K_BGR:
+        image = image[:, :, ::-1]
+    return np.ascontiguousarray(image), float(seconds) + float(micros) * 1e-6
+
+
+class _Authenticator:
+    """NAOqi 2.9's client authentication: user and token (the robot's password)."""
+
+    def __init__(self, user: str, token: str) -> None:
+        self._data = {"user": user, "token": token}
+
+    def initialAuthData(self) -> dict:  # noqa: N802 - libqi's name
+        return dict(self._data)
+
+    def _processAuth(self, data: dict) -> dict:  # noqa: N802 - libqi's name
+        return dict(self._data)
+
+
+class _AuthenticatorFactory:
+    def __init__(self, user: str, token: str) -> None:
+        self._user, self._token = user, token
+
+    def newAuthenticator(self) -> _Authenticator:  # noqa: N802 - libqi's name
+        return _Authenticator(self._user, self._token)
+
+
+class NaoqiRobotAdapter(RobotAdapter):
+    def __init__(
+        self,
+        url: str,
+        password: str | None = None,
+        settings: NaoqiSettings | None = None,
+        robot: RobotSettings | None = None,
+    ) -> None:
+        parsed = urlparse(url)
+        if parsed.scheme not in ("tcp", "tcps") or parsed.hostname is None:
+            raise RobotCommandError(f"robot URL must be tcp://IP:9559 (NAOqi 2.5) or tcps://IP:9503 (2.9), got {url!r}")
+        self.url = url
+        self._password = password  # kept here only; never logged, never sent anywhere but the robot
+        self._settings = settings or NaoqiSettings()
+        self._watchdog_timeout_s = (robot or RobotSettings()).watchdog_timeout_s
+        self._model = load_urdf(URDF_PATH)
+        self._lock = threading.RLock()
+        self._session = None
+        self._services: dict[str, Any] = {}
+        self._dropped: str | None = None
+        self._connected = False
+        self._stopped = False
+        self._fault: str | None = None
+        self._watchdog: CommandWatchdog | None = None
+        self._t0 = time.monotonic()
+        self._body: list[str] = []
+        self._limits: dict[str, tuple[float, float]] = {}
+        self._camera = ("top", "qvga")
+        self._subscriber: str | None = None
+        self._last_joints: tuple[float, dict[str, float]] | None = None
+
+    # ---------------------------------------------------------- lifecycle --
+
+    def connect(self) -> None:
+        require_qi()
+        with self._lock:
+            self._close_session()
+            s = self._settings
+            session = qi.Session()
+            if urlparse(self.url).scheme == "tcps":
+                if self._password is None:
+                    raise RobotConnectionError(f"{self.url} is a NAOqi 2.9 (tcps) address: it needs the password")
+                session.setClientAuthenticatorFactory(_AuthenticatorFactory(s.user, self._password))
+            future = session.connect(self.url, _async=True)
+            future.wait(int(s.connect_timeout_s * 1000))
+            if not future.isFinished():
+                future.cancel()
+                raise RobotTimeoutError(
+                    f"no answer from {self.url} within {s.connect_timeout_s} s: is it a Pepper, and the port right? "
+                    "(NAOqi 2.5: tcp://IP:9559, NAOqi 2.9: tcps://IP:9503)"
+                )
+            if future.hasError():
+                raise RobotConnectionError(explain_connect_error(self.url, future.error()))
+            self._session = session
+            self._dropped = None
+            session.disconnected.connect(self._on_disconnected)
+            try:
+                for name in ("ALMotion", "ALVideoDevice", "ALRobotPosture", "ALAutonomousLife"):
+                    self._services[name] = session.service(name, _async=True).value(int(s.call_timeout_s * 1000))
+            except RuntimeError as error:
+                self._close_session()
+                raise RobotConnectionError(f"{self.url} does not offer the NAOqi services needed: {error}") from None
+            # Autonomous Life would move the head and body on its own: switch it off first.
+            self._call("ALAutonomousLife", "setState", "disabled")
+            self._body = list(self._call("ALMotion", "getBodyNames", "Body"))
+            limits = self._call("ALMotion", "getLimits", "Body")
+            self._limits = {n: (float(lim[0]), float(lim[1])) for n, lim in zip(self._body, limits, strict=True)}
+            self._connected = True
+            self._stopped = False
+            self._subscriber = None
+            if self._watchdog is None:
+                self._watchdog = CommandWatchdog(self._watchdog_timeout_s, self._on_watchdog, "naoqi-watchdog")
+
+    def close(self) -> None:
+        with self._lock:
+            if self._connected and self._dropped is None:
+                try:
+                    self._call("ALMotion", "stopMove")
+                    self._unsubscribe()
+                except (RobotConnectionError, RobotTimeoutError, RobotReplyError, RobotCommandError):
+                    pass
+            self._connected = False
+            self._close_session()
+        if self._watchdog is not None:
+            self._watchdog.close()
+            self._watchdog = None
+
+    def _close_session(self) -> None:
+        if self._session is not None:
+            try:
+                self._session.close()
+            except RuntimeError:
+                pass
+        self._session = None
+        self._services = {}
+
+    def _on_disconnected(self, reason: Any = "") -> None:
+        self._dropped = str(reason) or "disconnected"
+
+    # --------------------------------------------------------------- calls --
+
+    def _require_link(self) -> None:
+        if self._dropped is not None:
+            raise RobotConnectionError(
+                f"the link to the robot at {self.url} dropped ({self._dropped}); call connect() to reconnect"
+            )
+        if self._session is None:
+            raise RobotConnectionError(f"not connected to {self.url}; call connect()")
+
+    def _call(self, service: str, method: str, *args: Any, timeout_s: float | None = None) -> Any:
+        self._require_link()
+        timeout = self._settings.call_timeout_s if timeout_s is None else timeout_s
+        try:
+            future = getattr(self._services[service], method)(*args, _async=True)
+            value = future.value(int(timeout * 1000))
+        except RuntimeError as error:
+            message = str(error)
+            if "future timeout" in message.lower():
+                future.cancel()
+                raise RobotTimeoutError(f"{service}.{method} got no answer within {timeout:.1f} s") from None
+            if any(marker in message.lower() for marker in LINK_LOST_MARKERS) or self._dropped is not None:
+                self._dropped = self._dropped or message
+                raise RobotConnectionError(
+                    f"the link to the robot at {self.url} dropped during {service}.{method} ({message}); "
+                    "call connect() to reconnect"
+                ) from None
+            raise RobotCommandError(f"{service}.{method} was refused: {message.splitlines()[0]}") from None
+        if self._watchdog is not None:
+            self._watchdog.renew()  # only an answered call proves the link and the controller alive
+        return value
+
+    def _send(self, service: str, method: str, *args: Any) -> None:
+        """Fire and forget (used to stop): queued even if the robot does not answer now."""
+        if self._session is None or self._dropped is not None:
+            return
+        try:
+            getattr(self._services[service], method)(*args, _async=True)
+        except RuntimeError:
+            pass
+
+    def _require_motion_allowed(self) -> None:
+        self._require_link()
+        if not self._connected:
+            raise RobotConnectionError(f"not connected to {self.url}; call connect()")
+        if self._stopped:
+            raise RobotStoppedError("the robot is stopped; call resume() before moving it")
+        if not self._call("ALMotion", "robotIsWakeUp"):
+            raise RobotAsleepError("the motors are off; call wake_up() before moving the robot")
+
+    def _busy(self):
+        return self._watchdog.busy() if self._watchdog is not None else contextlib.nullcontext()
+
+    def _on_watchdog(self) -> None:
+        self._send("ALMotion", "stopMove")
+        self._send("ALMotion", "killAll")
+        self._fault = self._watchdog.last_expiry if self._watchdog else "watchdog stopped motion"
+
+    def _arm(self) -> None:
+        self._fault = None
+        if self._watchdog is not None:
+            self._watchdog.arm()
+
+    # --------------------------------------------------------------- state --
+
+    def _now(self) -> float:
+        return time.monotonic() - self._t0
+
+    def _joints(self) -> dict[str, float]:
+        return dict(zip(self._body, map(float, self._call("ALMotion", "getAngles", "Body", True)), strict=True))
+
+    def state(self) -> RobotState:
+        with self._lock:
+            self._require_link()
+            joints = self._joints()
+            now = self._now()
+            pose = self._call("ALMotion", "getRobotPosition", True)
+            moving = False
+            if self._last_joints is not None and now > self._last_joints[0]:
+                dt = now - self._last_joints[0]
+                moving = any(abs(joints[n] - v) / dt > MOVING_RAD_S for n, v in self._last_joints[1].items())
+            self._last_joints = (now, joints)
+            return RobotState(
+                time_s=now,
+                joints_rad=joints,
+                base_odometry=BasePose(*map(float, pose)),
+                hand_opening={"right": joints["RHand"], "left": joints["LHand"]},
+                awake=bool(self._call("ALMotion", "robotIsWakeUp")),
+                stopped=self._stopped,
+                base_moving=bool(self._call("ALMotion", "moveIsActive")),
+                joints_moving=moving,
+            )
+
+    def joint_limits(self) -> dict[str, tuple[float, float]]:
+        self._require_link()
+        return dict(self._limits)
+
+    def heartbeat(self) -> Health:
+        """Health, never an exception: a robot that does not answer is reported as a fault."""
+        try:
+            awake = bool(self._call("ALMotion", "robotIsWakeUp"))
+            fault = self._fault
+        except (RobotConnectionError, RobotTimeoutError) as error:
+            awake, fault = False, str(error)
+            if self._watchdog is not None and self._watchdog.last_expiry:
+                fault = f"{fault}; {self._watchdog.last_expiry}"
+        return Health(self._connected and self._dropped is None, self._now(), awake, self._stopped, fault)
+
+    def wait(self, duration_s: float) -> None:
+        check_finite(duration_s=duration_s)
+        self._require_link()
+        with self._busy():
+            time.sleep(max(0.0, duration_s))
+
+    # -------------------------------------------------------------- cameras --
+
+    def _unsubscribe(self) -> None:
+        if self._subscriber is not None:
+            self._call("ALVideoDevice", "unsubscribe", self._subscriber)
+            self._subscriber = None
+
+    def select_camera(self, camera: str, resolution: str = "qvga") -> None:
+        check_camera(camera, resolution)
+        with self._lock:
+            self._require_link()
+            if (camera, resolution) != self._camera or self._subscriber is None:
+                self._unsubscribe()
+                self._camera = (camera, resolution)
+                self._subscriber = self._call(
+                    "ALVideoDevice",
+                    "subscribeCamera",
+                    "pepper_grasp",
+                    CAMERA_INDEX[camera],
+                    RESOLUTION_INDEX[resolution],
+                    K_RGB,
+                    self._settings.camera_fps,
+                )
+
+    def camera_frame(self, timeout_s: float = 2.0) -> CameraFrame:
+        check_finite(timeout_s=timeout_s)
+        with self._lock:
+            if self._subscriber is None:
+                self.select_camera(*self._camera)
+            reply = self._call("ALVideoDevice", "getImageRemote", self._subscriber, timeout_s=timeout_s)
+            captured = self._now()
+            if reply is None:
+                raise RobotReplyError(f"the {self._camera[0]} camera gave no image")
+            image, _robot_stamp = decode_image_reply(reply)
+            joints = self._joints()  # the pose the frame was taken from, read right after it
+            pose = self._call("ALMotion", "getRobotPosition", True)
+        height, width = image.shape[:2]
+        camera = PinholeCamera.from_fov(width, height, CAMERA_HFOV_DEG, CAMERA_VFOV_DEG)
+        return CameraFrame(
+            camera=self._camera[0],
+            image_rgb=image,
+            intrinsics=camera,
+            capture_time_s=captured,
+            joints_rad=joints,
+            base_odometry=BasePose(*map(float, pose)),
+            T_base_camera=self._model.fk(optical_frame(self._camera[0]), joints),
+        )
+
+    # ----------------------------------------------------------------- base --
+
+    def move_to(self, x_m: float, y_m: float, theta_rad: float, timeout_s: float = 30.0) -> MoveCommand:
+        """Sent as moveTo segments of bounded length: a lost client leaves at most one running."""
+        check_finite(x_m=x_m, y_m=y_m, theta_rad=theta_rad, timeout_s=timeout_s)
+        s = self._settings
+        with self._busy():
+            self._require_motion_allowed()
+            t0 = time.monotonic()
+            start = self._call("ALMotion", "getRobotPosition", True)
+            pieces = max(
+                1, math.ceil(max(math.hypot(x_m, y_m) / s.move_segment_m, abs(theta_rad) / s.move_segment_rad))
+            )
+            completed, timed_out = True, False
+            for _ in range(pieces):
+                if self._stopped:
+                    completed = False
+                    break
+                remaining = timeout_s - (time.monotonic() - t0)
+                if remaining <= 0:
+                    completed, timed_out = False, True
+                    break
+                try:
+                    ok = self._call(
+                        "ALMotion", "moveTo", x_m / pieces, y_m / pieces, theta_rad / pieces, timeout_s=remaining
+                    )
+                except RobotTimeoutError:
+                    self._send("ALMotion", "stopMove")
+                    completed, timed_out = False, True
+                    break
+                if not ok:
+                    completed = False
+                    break
+            end = self._call("ALMotion", "getRobotPosition", True)
+        c, s_ = math.cos(start[2]), math.sin(start[2])
+        dx, dy = end[0] - start[0], end[1] - start[1]
+        achieved = BasePose(
+            c * dx + s_ * dy, -s_ * dx + c * dy, math.atan2(math.sin(end[2] - start[2]), math.cos(end[2] - start[2]))
+        )
+        return MoveCommand(
+            x_m=float(x_m),
+            y_m=float(y_m),
+            theta_rad=float(theta_rad),
+            completed=completed,
+            interrupted=self._stopped,
+            blocked_by_obstacle=not completed and not self._stopped and not timed_out,
+            timed_out=timed_out,
+            achieved=achieved,
+            duration_s=time.monotonic() - t0,
+        )
+
+    def move_toward(self, vx_mps: float, vy_mps: float, wz_rad_s: float) -> VelocityCommand:
+        command = clamp_base_velocity(vx_mps, vy_mps, wz_rad_s)
+        with self._lock:
+            self._require_motion_allowed()
+            self._call("ALMotion", "move", command.vx_mps, command.vy_mps, command.wz_rad_s)
+            if command.vx_mps or command.vy_mps or command.wz_rad_s:
+                self._arm()
+        return command
+
+    # ---------------------------------------------------------------- joints --
+
+    def set_angles(self, names: Sequence[str], angles_rad: Sequence[float], fraction_max_speed: float) -> JointCommand:
+        fraction = clamp_fraction(fraction_max_speed)
+        self._require_link()
+        names, sent, clamped = clamp_joint_command(names, angles_rad, self._limits)
+        with self._lock:
+            self._require_motion_allowed()
+            self._call("ALMotion", "setAngles", list(names), list(sent), fraction)
+            self._arm()
+        return JointCommand(names, sent, clamped, fraction_max_speed=fraction)
+
+    def interpolate_angles(
+        self, names: Sequence[str], angles_rad: Sequence[float], duration_s: float, timeout_s: float | None = None
+    ) -> JointCommand:
+        check_finite(duration_s=duration_s)
+        self._require_link()
+        names, sent, clamped = clamp_joint_command(names, angles_rad, self._limits)
+        duration = max(duration_s, 0.05)
+        limit = timeout_s if timeout_s is not None else duration + self._settings.call_timeout_s + 2.0
+        with self._busy():
+            self._require_motion_allowed()
+            try:
+                self._call(
+                    "ALMotion",
+                    "angleInterpolation",
+                    list(names),
+                    list(sent),
+                    [duration] * len(names),
+                    True,
+                    timeout_s=limit,
+                )
+                completed = not self._stopped
+            except RobotTimeoutError:
+                self._send("ALMotion", "killAll")
+                completed = False
+        return JointCommand(names, sent, clamped, duration_s=duration, completed=completed)
+
+    def go_to_posture(self, name: str, fraction_max_speed: float = 0.5) -> JointCommand:
+        fraction = clamp_fraction(fraction_max_speed)
+        goals = posture(name)
+        with self._busy():
+            self._require_motion_allowed()
+            ok = self._call("ALRobotPosture", "goToPosture", name, fraction, timeout_s=30.0)
+        names = tuple(goals)
+        return JointCommand(
+            names, tuple(goals.values()), (), fraction_max_speed=fraction, completed=bool(ok) and not self._stopped
+        )
+
+    # ----------------------------------------------------------------- hands --
+
+    def _hand(self, side: str, method: str, timeout_s: float) -> HandCommand:
+        joint = hand_joint(side)
+        check_finite(timeout_s=timeout_s)
+        with self._busy():
+            self._require_motion_allowed()
+            try:
+                self._call("ALMotion", method, joint, timeout_s=timeout_s)
+                completed = not self._stopped
+            except RobotTimeoutError:
+                completed = False
+            opening = float(self._call("ALMotion", "getAngles", joint, True)[0])
+        return HandCommand(side, 0.98 if method == "openHand" else 0.02, opening, completed)
+
+    def open_hand(self, side: str, timeout_s: float = 3.0) -> HandCommand:
+        return self._hand(side, "openHand", timeout_s)
+
+    def close_hand(self, side: str, timeout_s: float = 3.0) -> HandCommand:
+        return self._hand(side, "closeHand", timeout_s)
+
+    # ---------------------------------------------------------------- safety --
+
+    def stop(self) -> None:
+        """stopMove + killAll, then hold where the joints are; latched until resume()."""
+        self._stopped = True
+        self._send("ALMotion", "stopMove")
+        self._send("ALMotion", "killAll")
+        try:
+            joints = self._joints()
+            self._send("ALMotion", "setAngles", list(joints), list(joints.values()), 0.2)
+        except (RobotConnectionError, RobotTimeoutError, RobotCommandError):
+            pass  # the stop itself is already queued
+
+    def resume(self) -> None:
+        self._require_link()
+        self._stopped = False
+
+    def wake_up(self) -> None:
+        self._call("ALMotion", "wakeUp", timeout_s=30.0)
+
+    def rest(self) -> None:
+        self._call("ALMotion", "rest", timeout_s=30.0)

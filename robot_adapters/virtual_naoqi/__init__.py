@@ -1,0 +1,1 @@
+"""A NAOqi endpoint hosted with libqi, backed by the simulated Pepper."""

@@ -1,0 +1,217 @@
+"""The NAOqi adapter over a real libqi socket to a virtual Pepper: the contract, and the faults."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import socket
+import threading
+import time
+
+import pytest
+
+pytest.importorskip("qi")
+
+from backend.config import NaoqiSettings  # noqa: E402
+from backend.errors import RobotConnectionError, RobotReplyError, RobotTimeoutError  # noqa: E402
+from robot_adapters.naoqi.adapter import NaoqiRobotAdapter, decode_image_reply  # noqa: E402
+from tests.contract.adapter_contract import AdapterContract, WatchdogContract  # noqa: E402
+from tests.support.virtual_pepper import virtual_pepper  # noqa: E402
+
+FAST = NaoqiSettings(call_timeout_s=1.0, connect_timeout_s=5.0)
+
+
+@pytest.fixture
+def endpoint():
+    with virtual_pepper() as (process, url):
+        yield process, url
+
+
+@pytest.fixture
+def adapter(endpoint):
+    robot = NaoqiRobotAdapter(endpoint[1], settings=FAST)
+    robot.connect()
+    yield robot
+    robot.close()
+
+
+@pytest.mark.slow
+class TestNaoqiAdapterKeepsTheContract(AdapterContract, WatchdogContract):
+    pass
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_nothing_listening_is_a_clear_error():
+    robot = NaoqiRobotAdapter(f"tcp://127.0.0.1:{_free_port()}", settings=FAST)
+    with pytest.raises(RobotConnectionError, match="nothing is listening"):
+        robot.connect()
+
+
+def test_tls_to_a_plain_port_names_naoqi_2_5(endpoint):
+    port = endpoint[1].rsplit(":", 1)[1]
+    robot = NaoqiRobotAdapter(f"tcps://127.0.0.1:{port}", password="secret", settings=FAST)
+    with pytest.raises(RobotConnectionError, match="2.5"):
+        robot.connect()
+
+
+def test_the_tcps_path_with_credentials_through_a_tls_terminator():
+    with virtual_pepper("tcps") as (_, url):
+        assert url.startswith("tcps://")
+        plain = NaoqiRobotAdapter(url.replace("tcps://", "tcp://"), settings=FAST)
+        with pytest.raises((RobotConnectionError, RobotTimeoutError), match="2.9|tcps"):
+            plain.connect()
+        with pytest.raises(RobotConnectionError, match="password"):
+            NaoqiRobotAdapter(url, settings=FAST).connect()
+        robot = NaoqiRobotAdapter(url, password="the robot's password", settings=FAST)
+        robot.connect()
+        try:
+            assert robot.state().awake
+            robot.select_camera("top")
+            assert robot.camera_frame().image_rgb.shape == (240, 320, 3)
+            assert robot.interpolate_angles(["HeadYaw"], [0.3], 0.5).completed
+        finally:
+            robot.close()
+
+
+def test_killing_the_endpoint_mid_move_is_reported_within_a_second(endpoint, adapter):
+    process, _ = endpoint
+    result = {}
+
+    def move():
+        try:
+            adapter.move_to(1.5, 0.0, 0.0, timeout_s=20.0)
+        except RobotConnectionError as error:
+            result["error"], result["at"] = error, time.monotonic()
+
+    thread = threading.Thread(target=move, daemon=True)
+    thread.start()
+    time.sleep(1.0)
+    killed = time.monotonic()
+    os.kill(process.pid, signal.SIGKILL)
+    thread.join(timeout=5)
+    assert "error" in result, "the move did not notice the drop"
+    assert result["at"] - killed <= 1.0
+    started = time.monotonic()
+    with pytest.raises(RobotConnectionError, match="connect()"):
+        adapter.set_angles(["HeadYaw"], [0.1], 0.5)
+    assert time.monotonic() - started < 0.1  # fails fast, no waiting on a dead socket
+    assert not adapter.heartbeat().connected
+
+
+def test_a_frozen_endpoint_times_calls_out_and_the_watchdog_stops_the_base(endpoint, adapter):
+    process, _ = endpoint
+    adapter.move_toward(0.2, 0.0, 0.0)
+    time.sleep(0.3)
+    frozen = time.monotonic()
+    os.kill(process.pid, signal.SIGSTOP)
+    try:
+        with pytest.raises(RobotTimeoutError):
+            adapter.state()
+        assert time.monotonic() - frozen < FAST.call_timeout_s + 0.5  # no hang
+        health = adapter.heartbeat()
+        assert "watchdog stopped motion" in (health.fault or "")
+    finally:
+        os.kill(process.pid, signal.SIGCONT)
+    time.sleep(0.5)  # the queued stop runs as soon as the robot does
+    first = adapter.state()
+    time.sleep(0.3)
+    second = adapter.state()
+    assert not second.base_moving
+    assert math.isclose(first.base_odometry.x_m, second.base_odometry.x_m, abs_tol=0.005)
+
+
+def test_after_a_drop_reconnecting_is_explicit_and_works():
+    with virtual_pepper() as (process, url):
+        robot = NaoqiRobotAdapter(url, settings=FAST)
+        robot.connect()
+        robot._on_disconnected("simulated drop")  # the signal libqi fires when the link goes
+        with pytest.raises(RobotConnectionError, match="reconnect"):
+            robot.state()
+        robot.connect()
+        assert robot.state().awake
+        robot.close()
+
+
+@pytest.mark.parametrize(
+    "reply",
+    [
+        None,
+        [320, 240, 3, 11, 0, 0],
+        [320, 240, 3, 11, 0, 0, b"\x00" * 100],
+        [320, 240, 3, 11, 0, 0, "not bytes"],
+        [320, 240, 1, 11, 0, 0, b"\x00" * 320 * 240],
+        [320, 240, 3, 99, 0, 0, b"\x00" * 320 * 240 * 3],
+        [320.0, 240, 3, 11, 0, 0, b"\x00" * 320 * 240 * 3],
+    ],
+)
+def test_malformed_image_replies_are_refused(reply):
+    with pytest.raises(RobotReplyError):
+        decode_image_reply(reply)
+
+
+def test_a_bgr_image_is_turned_into_rgb():
+    pixel = bytes([10, 20, 30])
+    image, stamp = decode_image_reply([1, 1, 3, 13, 5, 500000, pixel])
+    assert image[0, 0].tolist() == [30, 20, 10] and stamp == 5.5
+
+
+def test_a_malformed_image_over_the_wire_is_refused_not_decoded(tmp_path):
+    import qi
+
+    from backend.config import SimSettings
+    from robot_adapters.sim.scenario import generate_world, load_scenario
+    from robot_adapters.virtual_naoqi.services import IMAGE_SIGNATURE, ALVideoDevice, services_for
+
+    class TruncatingVideoDevice(ALVideoDevice):
+        """A camera service whose buffers come back a row short."""
+
+        @qi.bind(IMAGE_SIGNATURE, (qi.String,))
+        def getImageRemote(self, nameId):
+            reply = list(super().getImageRemote(nameId))
+            reply[6] = reply[6][: -reply[0] * 3]
+            return tuple(reply)
+
+    from robot_adapters.sim.session import SimSession
+
+    with SimSession(
+        generate_world(load_scenario(), 0), SimSettings(realtime_factor=1.0), tmp_path, watchdog=False
+    ) as sim:
+        sim.adapter.connect()
+        services = services_for(sim.adapter)
+        services["ALVideoDevice"] = qi.multiThreaded()(TruncatingVideoDevice)(sim.adapter)
+        server = qi.Session()
+        server.listenStandalone("tcp://127.0.0.1:0")
+        for name, service in services.items():
+            server.registerService(name, service)
+        url = next(e for e in server.endpoints() if e.startswith("tcp://127.0.0.1"))
+        robot = NaoqiRobotAdapter(url, settings=FAST)
+        try:
+            robot.connect()
+            robot.select_camera("top")
+            with pytest.raises(RobotReplyError, match="bytes for 320x240x3"):
+                robot.camera_frame()
+            assert robot.state().awake  # the link itself is fine
+        finally:
+            robot.close()
+            services["ALVideoDevice"].close()
+            server.close()
+
+
+def test_the_naoqi_benchmark_prints_its_figures_as_json():
+    import json
+    import subprocess
+    import sys
+
+    result = subprocess.run(
+        [sys.executable, "-m", "backend.cli", "bench", "naoqi", "--json"], capture_output=True, text=True, timeout=300
+    )
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["image_ms_median"] > 0 and report["call_ms_median"] > 0
+    assert report["watchdog_timeout_s"] <= report["watchdog_stop_latency_s_median"] < 1.0

@@ -25,6 +25,7 @@ from backend.kinematics.ik_problem import (
     validate_orientation,
     validate_start,
     validate_target,
+    within_tolerance,
 )
 from backend.kinematics.urdf_model import RobotModel
 from backend.pepper import URDF_PATH, arm
@@ -113,7 +114,7 @@ class PybulletIk:
         pos = float(np.linalg.norm(end[:3, 3] - target))
         ori = orientation_residual(orientation, end[:3, :3])
         return IkResult(
-            reached=pos <= self.settings.position_tolerance_m and ori <= self.settings.orientation_tolerance_rad,
+            reached=within_tolerance(self.settings, pos, ori),
             residual_m=pos,
             orientation_residual_rad=ori,
             iterations=None,  # pybullet does not report how many it used

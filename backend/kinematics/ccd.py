@@ -27,6 +27,7 @@ from backend.kinematics.ik_problem import (
     validate_orientation,
     validate_start,
     validate_target,
+    within_tolerance,
 )
 from backend.kinematics.urdf_model import RobotModel
 from backend.pepper import BASE_JOINTS, arm
@@ -118,7 +119,7 @@ def solve_ccd(
                 break
     _, pos, ori, q_best = best
     return IkResult(
-        reached=pos <= ik.position_tolerance_m and ori <= ik.orientation_tolerance_rad,
+        reached=within_tolerance(ik, pos, ori),
         residual_m=pos,
         orientation_residual_rad=ori,
         iterations=sweeps,

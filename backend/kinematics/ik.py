@@ -38,6 +38,7 @@ from backend.kinematics.ik_problem import (
     validate_orientation,
     validate_start,
     validate_target,
+    within_tolerance,
 )
 from backend.kinematics.planar_base import with_planar_base
 from backend.kinematics.urdf_model import RobotModel, parse_urdf
@@ -171,7 +172,7 @@ class Kinematics:
         joints = {n: min(max(v, self.limits[n][0]), self.limits[n][1]) for n, v in joints.items()}
         s = self.settings
         return IkResult(
-            reached=best_pos <= s.position_tolerance_m and best_ori <= s.orientation_tolerance_rad,
+            reached=within_tolerance(s, best_pos, best_ori),
             residual_m=best_pos,
             orientation_residual_rad=best_ori,
             iterations=iterations,

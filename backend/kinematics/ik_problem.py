@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from backend.config import IkSettings
 from backend.errors import InvalidJointSetError, InvalidTargetError, JointLimitError, UnknownJointError
 from backend.geometry.transforms import angle_between_vectors, rotation_angle_between
 from backend.pepper import BASE_JOINTS, LEG_JOINTS, HandSide, arm
@@ -164,6 +165,13 @@ def validate_start(start: Mapping[str, float] | None, limits: Mapping[str, tuple
             )
         out[name] = min(max(value, lower), upper)
     return out
+
+
+def within_tolerance(settings: IkSettings, residual_m: float, orientation_residual_rad: float) -> bool:
+    """The one definition of a reached target, shared by every solver and the benchmark."""
+    return (
+        residual_m <= settings.position_tolerance_m and orientation_residual_rad <= settings.orientation_tolerance_rad
+    )
 
 
 def orientation_residual(orientation: HandOrientation | None, R_base_grasp: NDArray[np.float64]) -> float:

@@ -8,6 +8,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+import pydantic
+
 from backend.config import load_settings
 from backend.errors import PepperGraspError
 
@@ -78,19 +80,6 @@ def _bench_naoqi(args: argparse.Namespace) -> int:
     return 0
 
 
-def _guarded(run):
-    """Bad input (a scenario with impossible ranges, a missing file) ends with its message, not a traceback."""
-
-    def wrapper(args: argparse.Namespace) -> int:
-        try:
-            return run(args)
-        except PepperGraspError as error:
-            print(f"pepper-grasp: {error}", file=sys.stderr)
-            return 2
-
-    return wrapper
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pepper-grasp", description="Find, approach and grasp objects with Pepper.")
     parser.add_argument("--config", help="settings file (TOML); default $PEPPER_GRASP_CONFIG or ./pepper-grasp.toml")
@@ -110,18 +99,18 @@ def build_parser() -> argparse.ArgumentParser:
     sim_bench.add_argument("--seed", type=int, help="override the scenario's seed")
     sim_bench.add_argument("--episodes", type=int, default=50, help="scripted grasp episodes (default 50)")
     sim_bench.add_argument("--json", action="store_true", help="print one JSON object")
-    sim_bench.set_defaults(run=_guarded(_bench_sim))
+    sim_bench.set_defaults(run=_bench_sim)
 
     naoqi = benches.add_parser("naoqi", help="image and call latency, watchdog stop, against a virtual Pepper")
     naoqi.add_argument("--json", action="store_true", help="print one JSON object")
-    naoqi.set_defaults(run=_guarded(_bench_naoqi))
+    naoqi.set_defaults(run=_bench_naoqi)
 
     sim = commands.add_parser("sim", help="generate a simulated world and look at it")
     sim.add_argument("--scenario", help="scenario spec (JSON); default: the built-in one")
     sim.add_argument("--seed", type=int, help="override the scenario's seed")
     sim.add_argument("--trial", type=int, default=0, help="which world of the scenario (default 0)")
     sim.add_argument("--snapshot", required=True, metavar="OUT.png", help="write both cameras and an overview")
-    sim.set_defaults(run=_guarded(_sim))
+    sim.set_defaults(run=_sim)
 
     virtual = commands.add_parser("virtual-pepper", help="serve a simulated Pepper as a NAOqi endpoint (libqi)")
     virtual.add_argument(
@@ -139,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar=("X", "Y", "YAW"),
         help="put the robot here in the room instead of the scenario's start",
     )
-    virtual.set_defaults(run=_guarded(_virtual_pepper))
+    virtual.set_defaults(run=_virtual_pepper)
     return parser
 
 
@@ -148,7 +137,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if getattr(args, "targets", 1) < 1:
         print("pepper-grasp: --targets must be at least 1", file=sys.stderr)
         return 2
-    return args.run(args)
+    # Bad input (a settings file with a typo, a scenario with impossible ranges, a missing file) ends with
+    # its message and exit code 2, not a traceback.
+    try:
+        return args.run(args)
+    except (PepperGraspError, pydantic.ValidationError, OSError) as error:
+        print(f"pepper-grasp: {error}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -43,3 +43,11 @@ def test_the_simulator_benchmark_prints_its_figures_as_json():
     for key in ("scripted_grasp", "scripted_grasp_friction"):
         assert report[key]["episodes"] == 2
         assert 0.0 <= report[key]["success_rate"] <= 1.0
+
+
+def test_a_settings_file_with_a_typo_is_refused_without_a_traceback(tmp_path):
+    config = tmp_path / "pepper-grasp.toml"
+    config.write_text("[sim]\nrealtime_factr = 0\n")
+    result = _cli("--config", str(config), "sim", "--snapshot", str(tmp_path / "x.png"))
+    assert result.returncode == 2
+    assert "realtime_factr" in result.stderr and "Traceback" not in result.stderr

@@ -80,6 +80,23 @@ def _bench_naoqi(args: argparse.Namespace) -> int:
     return 0
 
 
+def _models(args: argparse.Namespace) -> int:
+    from models.registry import MODELS, cache_path, fetch, is_cached
+
+    if args.action == "list":
+        for spec in MODELS.values():
+            where = cache_path(spec) if is_cached(spec) else "not fetched"
+            size_mb = spec.size_bytes / 1e6
+            print(f"{spec.name:<12} {spec.kind:<9} {size_mb:6.1f} MB  {spec.licence:<11} {where}")
+            print(f"{'':<12} {spec.description}")
+        return 0
+    if not args.name:
+        print("pepper-grasp: models fetch needs a model name (see `pepper-grasp models list`)", file=sys.stderr)
+        return 2
+    print(fetch(args.name, progress=True))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pepper-grasp", description="Find, approach and grasp objects with Pepper.")
     parser.add_argument("--config", help="settings file (TOML); default $PEPPER_GRASP_CONFIG or ./pepper-grasp.toml")
@@ -111,6 +128,11 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--trial", type=int, default=0, help="which world of the scenario (default 0)")
     sim.add_argument("--snapshot", required=True, metavar="OUT.png", help="write both cameras and an overview")
     sim.set_defaults(run=_sim)
+
+    models = commands.add_parser("models", help="the model manifest, and fetching weights into the cache")
+    models.add_argument("action", choices=("list", "fetch"))
+    models.add_argument("name", nargs="?", help="model to fetch (see `models list`)")
+    models.set_defaults(run=_models)
 
     virtual = commands.add_parser("virtual-pepper", help="serve a simulated Pepper as a NAOqi endpoint (libqi)")
     virtual.add_argument(

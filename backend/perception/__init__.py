@@ -1,0 +1,1 @@
+"""Perception: finding objects in camera images."""

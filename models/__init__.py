@@ -1,0 +1,1 @@
+"""Learned-model manifest and the cache that holds their weights."""

@@ -1,0 +1,82 @@
+"""Depth without learned weights: the support plane and two views, checked against the simulator's truth."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from backend.config import SimSettings
+from backend.geometry.transforms import apply, invert, planar_transform
+from backend.perception.depth import DepthError, Observation, SupportPlaneDepth, TwoViewDepth
+from backend.perception.detection import Detection
+from robot_adapters.sim.oracles import SegmentationDetector
+from robot_adapters.sim.scenario import generate_world, load_scenario
+from robot_adapters.sim.session import SimSession
+
+
+@pytest.fixture(scope="module", params=[0.6, 1.2, 1.8], ids=lambda d: f"{d}m")
+def look(request, tmp_path_factory):
+    """A frame of the bottle from `distance` m, its oracle box, and the truth to compare with."""
+    world = generate_world(load_scenario(), 1)
+    bx, by, _ = world.bottle.position_m
+    world = dataclasses.replace(world, robot_start=(bx - request.param, by + 0.1, 0.0))  # the table faces -x
+    with SimSession(world, SimSettings(realtime_factor=0.0), tmp_path_factory.mktemp("assets")) as sim:
+        adapter, truth = sim.adapter, sim.truth
+        adapter.connect()
+        bottle = truth.bottle_in_base()
+        adapter.move_to(0.0, 0.0, math.atan2(bottle[1], bottle[0]))
+        pitch = math.atan2(1.15 - world.table.height_m, request.param)
+        adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [0.0, pitch], 0.5)
+        frames = []
+        for step in range(2):
+            frame = adapter.camera_frame()
+            detections = SegmentationDetector(truth).detect(frame.image_rgb)
+            T_world_base = planar_transform(*truth.robot_pose())
+            middle = truth.bottle_pose_world()[:3, 3] + (0, 0, world.bottle.height_m / 2)
+            frames.append((frame, detections[0], apply(invert(T_world_base), middle)))
+            if step == 0:
+                adapter.move_to(0.0, 0.12, 0.0)  # a sideways step for the second view
+        yield frames, world
+
+
+def test_the_support_plane_gives_the_bottle_within_two_centimetres(look):
+    frames, world = look
+    frame, detection, truth_point = frames[0]
+    estimate = SupportPlaneDepth(world.table.height_m).estimate(frame, detection)
+    # Exact pose and plane: what is left is the object's shape (a rounded base, a narrower foot).
+    assert np.linalg.norm(estimate.point_base_m - truth_point) < 0.02
+    assert estimate.object_height_m == pytest.approx(world.bottle.height_m, abs=0.01)
+    assert 0 < estimate.uncertainty_m < 0.1
+
+
+def test_two_views_give_the_bottle_and_measure_the_table(look):
+    frames, world = look
+    (first, first_box, _), (second, second_box, truth_point) = frames
+    estimate = TwoViewDepth().estimate(second, second_box, [Observation(first, first_box)])
+    # A 12 cm baseline at up to 1.8 m: the error grows with range, as its uncertainty says.
+    assert np.linalg.norm(estimate.point_base_m - truth_point) < max(0.03, 1.5 * estimate.uncertainty_m)
+    assert estimate.uncertainty_m < 0.25
+    assert estimate.support_height_m == pytest.approx(world.table.height_m, abs=0.03)
+
+
+def test_one_view_is_not_enough_for_two_view_depth(look):
+    frames, _ = look
+    frame, box, _ = frames[0]
+    with pytest.raises(DepthError, match="move the base"):
+        TwoViewDepth().estimate(frame, box, [Observation(frame, box)])
+
+
+def test_a_plane_the_ray_cannot_meet_is_a_clear_error(look):
+    frames, _ = look
+    frame, box, _ = frames[0]
+    with pytest.raises(DepthError, match="behind"):
+        SupportPlaneDepth(2.0).estimate(frame, box)  # a "table" above the camera
+    x0, _, x1, y1 = box.box_xyxy_px
+    flat = Detection("Bottle", 1.0, (x0, y1, x1, y1))  # no height at all
+    with pytest.raises(DepthError, match="top"):
+        SupportPlaneDepth(0.7).estimate(frame, flat)
+    with pytest.raises(DepthError, match="height"):
+        SupportPlaneDepth(math.nan)

@@ -1,0 +1,90 @@
+"""Fuse repeated looks at a static target into one position in the odometry frame.
+
+Each look (a depth estimate, in the base frame of the frame it came from) is moved into the
+odometry frame with the base pose at capture time, then fused by inverse-variance weighting. The
+track's own uncertainty grows with the distance the base has driven since (odometry drifts), a look
+far outside the combined uncertainty is refused as an outlier, and a run of refusals means the track
+was wrong (or the object moved): it restarts from the newest look.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from backend.geometry.transforms import apply, invert, planar_transform
+from backend.perception.depth import DepthEstimate
+from robot_adapters.interface import BasePose
+
+
+@dataclass(frozen=True)
+class TrackSettings:
+    gate_sigmas: float = 3.0
+    min_uncertainty_m: float = 0.005  # no look is trusted beyond this
+    odometry_drift_per_m: float = 0.02  # uncertainty added per metre the base drives
+    restart_after_refusals: int = 3
+
+
+@dataclass
+class TargetTrack:
+    settings: TrackSettings = field(default_factory=TrackSettings)
+    point_odom_m: NDArray[np.float64] | None = None
+    variance_m2: float = math.inf
+    looks: int = 0
+    refusals: int = 0
+    _last_pose: BasePose | None = None
+    _travelled_m: float = 0.0
+
+    @property
+    def uncertainty_m(self) -> float:
+        return math.sqrt(self.variance_m2)
+
+    def _drive(self, pose: BasePose) -> None:
+        if self._last_pose is not None:
+            self._travelled_m += math.hypot(pose.x_m - self._last_pose.x_m, pose.y_m - self._last_pose.y_m)
+        self._last_pose = pose
+
+    def update(self, estimate: DepthEstimate, base_odometry: BasePose) -> bool:
+        """Add a look taken with the base at `base_odometry`; False when it was refused as an outlier."""
+        self._drive(base_odometry)
+        T_odom_base = planar_transform(base_odometry.x_m, base_odometry.y_m, base_odometry.theta_rad)
+        point = apply(T_odom_base, estimate.point_base_m)
+        sigma = max(estimate.uncertainty_m, self.settings.min_uncertainty_m)
+        variance = sigma * sigma
+        if self.point_odom_m is None:
+            self._restart(point, variance)
+            return True
+        drift = self.settings.odometry_drift_per_m * self._travelled_m
+        track_variance = self.variance_m2 + drift * drift
+        self._travelled_m = 0.0
+        gap = float(np.linalg.norm(point - self.point_odom_m))
+        if gap > self.settings.gate_sigmas * math.sqrt(track_variance + variance):
+            self.refusals += 1
+            self.variance_m2 = track_variance
+            if self.refusals >= self.settings.restart_after_refusals:
+                self._restart(point, variance)
+                return True
+            return False
+        weight = track_variance / (track_variance + variance)
+        self.point_odom_m = self.point_odom_m + weight * (point - self.point_odom_m)
+        self.variance_m2 = track_variance * variance / (track_variance + variance)
+        self.looks += 1
+        self.refusals = 0
+        return True
+
+    def _restart(self, point: NDArray[np.float64], variance: float) -> None:
+        self.point_odom_m = point
+        self.variance_m2 = variance
+        self.looks = 1
+        self.refusals = 0
+        self._travelled_m = 0.0
+
+    def in_base(self, base_odometry: BasePose) -> NDArray[np.float64]:
+        """The fused target in the base frame of a robot now at `base_odometry`."""
+        if self.point_odom_m is None:
+            raise ValueError("the track has no look yet")
+        T_odom_base = planar_transform(base_odometry.x_m, base_odometry.y_m, base_odometry.theta_rad)
+        return apply(invert(T_odom_base), self.point_odom_m)

@@ -80,6 +80,17 @@ def _bench_naoqi(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_perception(args: argparse.Namespace) -> int:
+    from backend.benchmarks.perception_bench import run_perception_bench
+    from robot_adapters.sim.scenario import load_scenario
+
+    spec = load_scenario(args.scenarios)
+    plot = Path(args.plot) if args.plot else None
+    report = run_perception_bench(spec, load_settings(args.config), args.scenes, quiet=args.json, plot=plot)
+    print(json.dumps(report) if args.json else json.dumps(report, indent=2))
+    return 0
+
+
 def _models(args: argparse.Namespace) -> int:
     from models.registry import MODELS, cache_path, fetch, is_cached
 
@@ -121,6 +132,13 @@ def build_parser() -> argparse.ArgumentParser:
     naoqi = benches.add_parser("naoqi", help="image and call latency, watchdog stop, against a virtual Pepper")
     naoqi.add_argument("--json", action="store_true", help="print one JSON object")
     naoqi.set_defaults(run=_bench_naoqi)
+
+    perception = benches.add_parser("perception", help="detection and depth by camera and distance band")
+    perception.add_argument("--scenarios", help="scenario spec (JSON); default: the built-in one")
+    perception.add_argument("--scenes", type=int, default=12, help="scenes per camera and band (default 12)")
+    perception.add_argument("--plot", metavar="OUT.png", help="also draw depth RMSE against distance")
+    perception.add_argument("--json", action="store_true", help="print one JSON object")
+    perception.set_defaults(run=_bench_perception)
 
     sim = commands.add_parser("sim", help="generate a simulated world and look at it")
     sim.add_argument("--scenario", help="scenario spec (JSON); default: the built-in one")

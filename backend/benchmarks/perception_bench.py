@@ -1,0 +1,348 @@
+"""`pepper-grasp bench perception`: detection and depth by distance band, like the reference's Tables 5.1-5.2.
+
+Scenes are seeded simulated worlds. For each camera and distance band the robot stands facing the
+bottle with its head aimed at it, takes a frame, steps 10 cm sideways for a second view, and turns
+away for a frame without the bottle. A "look" is one frame: the detector's whole-frame pass plus its
+2x2 tiles. A bottle counts as found when a "Bottle" box contains its true centre.
+
+Depth is scored against the true camera-to-bottle distance (the bottle's axis at mid-height), with
+boxes from the embedded detector and from the simulator's segmentation (which isolates the depth
+method's own error), and again with realistic pose errors injected: about 1 degree of camera tilt,
+1 cm of odometry error between the two views, 1 cm of error in the measured table height.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import platform
+import sys
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from backend.config import Settings
+from backend.geometry.transforms import apply, axis_angle_to_matrix, invert, make_transform, planar_transform
+from backend.perception.depth import DepthError, Observation, SupportPlaneDepth, TwoViewDepth
+from backend.perception.detection import Detection
+from robot_adapters.interface import BasePose, CameraFrame
+from robot_adapters.sim.oracles import SegmentationDetector
+from robot_adapters.sim.scenario import ScenarioSpec, generate_world
+from robot_adapters.sim.session import SimSession
+
+BANDS_M: dict[str, tuple[tuple[float, float], ...]] = {
+    "bottom": ((0.30, 0.47),),
+    "top": ((0.40, 0.60), (0.60, 1.00), (1.00, 1.50), (1.50, 2.00)),
+}
+CAMERA_PITCH_RAD = {"top": 0.0, "bottom": 0.698132}  # optical axis below the head's
+HEAD_PITCH_LIMITS_RAD = (-0.7069, 0.6370)
+SIDE_STEP_M = 0.10
+TILT_ERROR_RAD = math.radians(1.0)
+ODOMETRY_ERROR_M = 0.01
+TABLE_HEIGHT_ERROR_M = 0.01
+MIN_BOTTLE_PIXELS = 30  # a frame with fewer bottle pixels is not a bottle frame
+REFERENCE_RMSE_M = {  # thesis, DAv2-Large at its best max_depth (facts sheet §6)
+    ("bottom", "0.30-0.47"): 0.09,
+    ("top", "0.40-0.60"): 0.103,
+    ("top", "0.60-1.00"): 0.257,
+    ("top", "1.00-1.50"): 0.429,
+    ("top", "1.50-2.00"): 0.986,
+}
+
+
+def band_name(band: tuple[float, float]) -> str:
+    return f"{band[0]:.2f}-{band[1]:.2f}"
+
+
+def band_of(camera: str, distance_m: float) -> str | None:
+    for band in BANDS_M[camera]:
+        if band[0] <= distance_m < band[1]:
+            return band_name(band)
+    return None
+
+
+@dataclass
+class Scene:
+    camera: str
+    band: str
+    distance_m: float
+    frame: CameraFrame
+    truth_point_base: np.ndarray
+    oracle_box: Detection
+    second: tuple[CameraFrame, Detection, np.ndarray] | None
+    negative: CameraFrame | None
+    table_height_m: float
+
+
+def _mid_point_in_base(truth) -> np.ndarray:
+    spec = truth.world_spec
+    middle = truth.bottle_pose_world()[:3, 3] + (0.0, 0.0, spec.bottle.height_m / 2)
+    return apply(invert(planar_transform(*truth.robot_pose())), middle)
+
+
+def _aim_head(adapter, truth, camera: str) -> None:
+    target = _mid_point_in_base(truth)
+    neck_height = 0.820 + 0.1699
+    pitch = math.atan2(neck_height + 0.11 - target[2], math.hypot(target[0], target[1])) - CAMERA_PITCH_RAD[camera]
+    pitch = min(max(pitch, HEAD_PITCH_LIMITS_RAD[0]), HEAD_PITCH_LIMITS_RAD[1])
+    adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [math.atan2(target[1], target[0]), pitch], 0.4)
+
+
+def _capture(adapter, truth, camera: str):
+    adapter.select_camera(camera)
+    frame = adapter.camera_frame()
+    boxes = SegmentationDetector(truth, min_pixels=MIN_BOTTLE_PIXELS).detect(frame.image_rgb)
+    return frame, (boxes[0] if boxes else None), _mid_point_in_base(truth)
+
+
+def make_scene(spec: ScenarioSpec, trial: int, camera: str, band: tuple[float, float], rng, settings) -> Scene | None:
+    world = generate_world(spec, trial % spec.trials)
+    wanted = float(rng.uniform(*band))
+    camera_height = 1.15 if camera == "top" else 1.05
+    drop = camera_height - (world.table.height_m + world.bottle.height_m / 2)
+    horizontal = math.sqrt(max(wanted * wanted - drop * drop, 0.0)) + 0.05  # cameras sit ~5 cm ahead of the base
+    facing = world.table.yaw_rad + math.pi
+    bx, by, _ = world.bottle.position_m
+    lateral = float(rng.uniform(-0.1, 0.1))
+    x = bx - horizontal * math.cos(facing) - lateral * math.sin(facing)
+    y = by - horizontal * math.sin(facing) + lateral * math.cos(facing)
+    world = dataclasses.replace(world, robot_start=(x, y, facing))
+    sim_settings = settings.sim.model_copy(update={"realtime_factor": 0.0})
+    with SimSession(world, sim_settings) as sim:
+        adapter, truth = sim.adapter, sim.truth
+        adapter.connect()
+        target = truth.bottle_in_base()
+        adapter.move_to(0.0, 0.0, math.atan2(target[1], target[0]))
+        _aim_head(adapter, truth, camera)
+        frame, box, point = _capture(adapter, truth, camera)
+        if box is None:
+            return None
+        distance = float(np.linalg.norm(point - frame.T_base_camera[:3, 3]))
+        band_label = band_of(camera, distance)
+        if band_label is None:
+            return None
+        adapter.move_to(0.0, SIDE_STEP_M, 0.0)
+        second_frame, second_box, second_point = _capture(adapter, truth, camera)
+        second = (second_frame, second_box, second_point) if second_box is not None else None
+        adapter.move_to(0.0, 0.0, math.pi / 2 * (1 if rng.uniform() < 0.5 else -1))
+        adapter.interpolate_angles(["HeadYaw"], [0.0], 0.3)
+        negative, negative_box, _ = _capture(adapter, truth, camera)
+        if negative_box is not None:  # the bottle is still in view: not a negative
+            negative = None
+        return Scene(camera, band_label, distance, frame, point, box, second, negative, world.table.height_m)
+
+
+def _found(detections: list[Detection], point_px: tuple[float, float], label: str) -> tuple[bool, int]:
+    """(the bottle is boxed, number of bottle boxes that do not contain it)."""
+    hits = [d for d in detections if d.label == label and d.contains(point_px)]
+    misses = [d for d in detections if d.label == label and not d.contains(point_px)]
+    return bool(hits), len(misses)
+
+
+def _projected_px(frame: CameraFrame, point_base: np.ndarray) -> tuple[float, float]:
+    u, v = frame.intrinsics.project(apply(invert(frame.T_base_camera), point_base))
+    return float(u) + 0.5, float(v) + 0.5  # corner-based, like boxes
+
+
+def _with_tilt(frame: CameraFrame, rng) -> CameraFrame:
+    """The frame as a robot with a miscalibrated head would report it: the pose tilted about its x axis."""
+    tilt = make_transform(axis_angle_to_matrix((1.0, 0.0, 0.0), float(rng.normal(0.0, TILT_ERROR_RAD))))
+    return dataclasses.replace(frame, T_base_camera=frame.T_base_camera @ tilt)
+
+
+def _with_odometry_error(frame: CameraFrame, rng) -> CameraFrame:
+    p = frame.base_odometry
+    dx, dy = rng.normal(0.0, ODOMETRY_ERROR_M / math.sqrt(2), 2)
+    return dataclasses.replace(frame, base_odometry=BasePose(p.x_m + dx, p.y_m + dy, p.theta_rad))
+
+
+def run_perception_bench(
+    spec: ScenarioSpec,
+    settings: Settings | None = None,
+    scenes_per_band: int = 12,
+    quiet: bool = False,
+    plot: Path | None = None,
+) -> dict:
+    from backend.perception.ssd_mobilenet import SsdMobilenetDetector
+
+    settings = settings or Settings()
+    rng = np.random.default_rng(spec.seed)
+    detector = SsdMobilenetDetector()
+    label = "Bottle"
+    jobs = [(camera, band, i) for camera, bands in BANDS_M.items() for band in bands for i in range(scenes_per_band)]
+    scenes: list[Scene] = []
+    for n, (camera, band, _) in enumerate(
+        tqdm(jobs, desc="scenes", file=sys.stderr, disable=True if quiet else None, leave=False)
+    ):
+        scene = make_scene(spec, n, camera, band, rng, settings)
+        if scene is not None:
+            scenes.append(scene)
+
+    detection = {"tp": 0, "fp": 0, "fn": 0, "tn": 0, "frames": 0}
+    by_band: dict[tuple[str, str], list[bool]] = defaultdict(list)
+    detect_ms = []
+    errors: dict[str, dict[tuple[str, str], list[float]]] = defaultdict(lambda: defaultdict(list))
+    estimate_ms: dict[str, list[float]] = defaultdict(list)
+
+    def score_depth(name, key, estimator, frame, box, history, truth_distance: float) -> None:
+        t0 = time.perf_counter()
+        try:
+            estimate = estimator.estimate(frame, box, history)
+        except DepthError:
+            errors[name][key].append(math.inf)
+            return
+        estimate_ms[name].append((time.perf_counter() - t0) * 1e3)
+        errors[name][key].append(estimate.distance_m - truth_distance)
+
+    for scene in scenes:
+        key = (scene.camera, scene.band)
+        t0 = time.perf_counter()
+        found = detector.detect(scene.frame.image_rgb)
+        detect_ms.append((time.perf_counter() - t0) * 1e3)
+        hit, misses = _found(found, _projected_px(scene.frame, scene.truth_point_base), label)
+        detection["frames"] += 1
+        detection["tp"] += hit
+        detection["fn"] += not hit
+        detection["fp"] += misses
+        by_band[key].append(hit)
+        if scene.negative is not None:
+            negatives = [d for d in detector.detect(scene.negative.image_rgb) if d.label == label]
+            detection["frames"] += 1
+            detection["fp"] += len(negatives)
+            detection["tn"] += not negatives
+
+        detector_box = next(
+            (d for d in found if d.label == label and d.contains(_projected_px(scene.frame, scene.truth_point_base))),
+            None,
+        )
+        boxes = {"oracle-boxes": scene.oracle_box, "detector-boxes": detector_box}
+        plane = SupportPlaneDepth(scene.table_height_m)
+        noisy_plane = SupportPlaneDepth(scene.table_height_m + float(rng.normal(0.0, TABLE_HEIGHT_ERROR_M)))
+        for box_source, box in boxes.items():
+            if box is None:
+                continue
+            score_depth(f"support-plane/{box_source}", key, plane, scene.frame, box, (), scene.distance_m)
+            score_depth(
+                f"support-plane/{box_source}/pose-errors",
+                key,
+                noisy_plane,
+                _with_tilt(scene.frame, rng),
+                box,
+                (),
+                scene.distance_m,
+            )
+        if scene.second is not None:
+            second_frame, second_box, second_point = scene.second
+            truth_distance = float(np.linalg.norm(second_point - second_frame.T_base_camera[:3, 3]))
+            first = Observation(scene.frame, scene.oracle_box)
+            score_depth("two-view/oracle-boxes", key, TwoViewDepth(), second_frame, second_box, [first], truth_distance)
+            noisy_first = Observation(_with_odometry_error(_with_tilt(scene.frame, rng), rng), scene.oracle_box)
+            score_depth(
+                "two-view/oracle-boxes/pose-errors",
+                key,
+                TwoViewDepth(),
+                _with_tilt(second_frame, rng),
+                second_box,
+                [noisy_first],
+                truth_distance,
+            )
+
+    def rmse(values: list[float]) -> float | None:
+        finite = [v for v in values if math.isfinite(v)]
+        return round(math.sqrt(sum(v * v for v in finite) / len(finite)), 4) if finite else None
+
+    tp, fp, fn, tn = (detection[k] for k in ("tp", "fp", "fn", "tn"))
+    recall_by_band: dict[str, dict[str, float]] = defaultdict(dict)
+    for (camera, band), hits in sorted(by_band.items()):
+        recall_by_band[camera][band] = round(sum(hits) / len(hits), 3)
+    frames_correct = tp + tn
+    report = {
+        "defaults": {"detector": detector.name, "depth": "support-plane"},
+        "scenes": len(scenes),
+        "look": "one frame: the whole-frame pass plus 2x2 overlapping tiles",
+        "detection": {
+            detector.name: {
+                "precision": round(tp / (tp + fp), 4) if tp + fp else None,
+                "recall": round(tp / (tp + fn), 4) if tp + fn else None,
+                "accuracy": round(frames_correct / detection["frames"], 4) if detection["frames"] else None,
+                "score_threshold": detector.score_threshold,
+                "ms_per_frame": round(float(np.median(detect_ms)), 2) if detect_ms else None,
+                "recall_by_band": dict(recall_by_band),
+                "frames": detection["frames"],
+            }
+        },
+        "depth": {},
+        "reference_rmse_m": {
+            camera: {band: v for (c, band), v in REFERENCE_RMSE_M.items() if c == camera} for camera in BANDS_M
+        },
+    }
+    for name, per_band in sorted(errors.items()):
+        table: dict[str, dict[str, float | None]] = defaultdict(dict)
+        failures = 0
+        for (camera, band), values in sorted(per_band.items()):
+            table[camera][band] = rmse(values)
+            failures += sum(not math.isfinite(v) for v in values)
+        report["depth"][name] = {
+            "rmse_m": dict(table),
+            "estimates": sum(len(v) for v in per_band.values()),
+            "refused": failures,
+            "ms_per_estimate": round(float(np.median(estimate_ms[name])), 3) if estimate_ms[name] else None,
+        }
+    report["machine"] = f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}"
+    if plot is not None:
+        plot_rmse(report, plot)
+    return report
+
+
+def plot_rmse(report: dict, out: Path) -> Path:
+    """RMSE against distance band per depth backend, with the reference's figures (like its Fig. 5.4/5.5)."""
+    from PIL import Image, ImageDraw
+
+    bands = [("bottom", band_name(b)) for b in BANDS_M["bottom"]] + [("top", band_name(b)) for b in BANDS_M["top"]]
+    series = {"reference (DAv2-L)": [REFERENCE_RMSE_M.get(key) for key in bands]}
+    for name, figures in report["depth"].items():
+        series[name] = [figures["rmse_m"].get(camera, {}).get(band) for camera, band in bands]
+    width, height, margin = 900, 520, 70
+    image = Image.new("RGB", (width, height), "white")
+    draw = ImageDraw.Draw(image)
+    top = max([v for values in series.values() for v in values if v is not None] + [0.05])
+    scale = math.log10(top * 1.5), math.log10(0.001)
+
+    def y_of(value: float) -> float:
+        v = math.log10(max(value, 0.001))
+        return margin + (scale[0] - v) / (scale[0] - scale[1]) * (height - 2 * margin)
+
+    x_step = (width - 2 * margin - 220) / (len(bands) - 1)
+    draw.line([(margin, margin), (margin, height - margin), (width - margin - 220, height - margin)], fill="black")
+    for tick in (0.001, 0.01, 0.1, 1.0):
+        if tick <= top * 1.5:
+            draw.text((8, y_of(tick) - 6), f"{tick:g} m", fill="black")
+            draw.line([(margin, y_of(tick)), (width - margin - 220, y_of(tick))], fill=(225, 225, 225))
+    for i, (camera, band) in enumerate(bands):
+        draw.text((margin + i * x_step - 30, height - margin + 8), f"{camera} {band}", fill="black")
+    palette = [
+        (0, 0, 0),
+        (31, 119, 180),
+        (255, 127, 14),
+        (44, 160, 44),
+        (214, 39, 40),
+        (148, 103, 189),
+        (140, 86, 75),
+        (227, 119, 194),
+    ]
+    for k, (name, values) in enumerate(series.items()):
+        colour = palette[k % len(palette)]
+        points = [(margin + i * x_step, y_of(v)) for i, v in enumerate(values) if v is not None]
+        if len(points) > 1:
+            draw.line(points, fill=colour, width=2)
+        for x, y in points:
+            draw.ellipse([x - 3, y - 3, x + 3, y + 3], fill=colour)
+        draw.text((width - margin - 200, margin + 16 * k), name, fill=colour)
+    draw.text((margin, 20), "depth RMSE by camera and distance band (log scale)", fill="black")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    image.save(out)
+    return out

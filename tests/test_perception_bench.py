@@ -1,0 +1,30 @@
+"""`pepper-grasp bench perception --json`: detection and depth figures by camera and distance band."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+pytest.importorskip("ai_edge_litert")
+
+
+@pytest.mark.needs_model
+def test_the_perception_benchmark_reports_every_band_and_draws_its_plot(tmp_path):
+    plot = tmp_path / "rmse.png"
+    result = subprocess.run(
+        [sys.executable, "-m", "backend.cli", "bench", "perception", "--scenes", "1", "--json", "--plot", str(plot)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["defaults"] == {"detector": "ssd-oidv4", "depth": "support-plane"}
+    figures = report["detection"]["ssd-oidv4"]
+    for key in ("precision", "recall", "accuracy", "ms_per_frame", "recall_by_band"):
+        assert key in figures
+    assert set(report["depth"]) >= {"support-plane/detector-boxes", "support-plane/oracle-boxes/pose-errors"}
+    assert plot.stat().st_size > 1000

@@ -80,3 +80,19 @@ def test_a_plane_the_ray_cannot_meet_is_a_clear_error(look):
         SupportPlaneDepth(0.7).estimate(frame, flat)
     with pytest.raises(DepthError, match="height"):
         SupportPlaneDepth(math.nan)
+
+
+def test_the_ground_truth_oracle_is_exact_and_can_be_noisy(tmp_path):
+    from robot_adapters.sim.oracles import GroundTruthDepth
+
+    world = generate_world(load_scenario(), 2)
+    bx, by, _ = world.bottle.position_m
+    world = dataclasses.replace(world, robot_start=(bx - 1.0, by, 0.0))
+    with SimSession(world, SimSettings(realtime_factor=0.0), tmp_path) as sim:
+        sim.adapter.connect()
+        frame = sim.adapter.camera_frame()
+        box = Detection("Bottle", 1.0, (0.0, 0.0, 10.0, 10.0))
+        exact = GroundTruthDepth(sim.truth).estimate(frame, box)
+        noisy = [GroundTruthDepth(sim.truth, noise_m=0.05, seed=s).estimate(frame, box).distance_m for s in range(20)]
+        assert exact.distance_m == pytest.approx(np.linalg.norm(exact.point_base_m - frame.T_base_camera[:3, 3]))
+        assert 0.01 < np.std(np.array(noisy) - exact.distance_m) < 0.1

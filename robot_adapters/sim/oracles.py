@@ -1,13 +1,16 @@
 """Perception oracles from the simulator's ground truth: for tests and ablations only, never the product.
 
 `SegmentationDetector` boxes the bottle exactly from the segmentation mask of the frame the
-adapter rendered last, so depth and planning can be measured apart from detection errors.
+adapter rendered last, and `GroundTruthDepth` gives its true position (with noise if asked), so
+depth and planning can be measured apart from perception errors.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from backend.geometry.transforms import apply, invert, planar_transform
+from backend.perception.depth import DepthEstimate
 from backend.perception.detection import Detection, check_image
 from robot_adapters.sim.session import GroundTruth
 
@@ -34,3 +37,29 @@ class SegmentationDetector:
             return []
         box = (float(cols.min()), float(rows.min()), float(cols.max() + 1), float(rows.max() + 1))
         return [Detection(self._label, 1.0, box)]
+
+
+class GroundTruthDepth:
+    """The bottle's true position (its axis at mid-height), optionally with Gaussian range noise."""
+
+    name = "sim-oracle"
+
+    def __init__(self, truth: GroundTruth, noise_m: float = 0.0, seed: int = 0) -> None:
+        self._truth = truth
+        self._noise_m = noise_m
+        self._rng = np.random.default_rng(seed)
+
+    def estimate(self, frame, detection: Detection, history=()) -> DepthEstimate:
+        """For the frame just taken: the truth is read now, so call it before the robot moves on."""
+        spec = self._truth.world_spec
+        middle = self._truth.bottle_pose_world()[:3, 3] + (0.0, 0.0, spec.bottle.height_m / 2)
+        point = apply(invert(planar_transform(*self._truth.robot_pose())), middle)
+        camera = frame.T_base_camera[:3, 3]
+        distance = float(np.linalg.norm(point - camera))
+        if self._noise_m:
+            noisy = max(distance + float(self._rng.normal(0.0, self._noise_m)), 0.05)
+            point = camera + (point - camera) * (noisy / distance)
+            distance = noisy
+        return DepthEstimate(
+            point, distance, max(self._noise_m, 1e-3), self.name, spec.bottle.height_m, spec.table.height_m
+        )

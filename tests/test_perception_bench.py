@@ -24,7 +24,7 @@ def test_the_perception_benchmark_reports_every_band_and_draws_its_plot(tmp_path
     report = json.loads(result.stdout)
     assert report["defaults"] == {"detector": "ssd-oidv4", "depth": "support-plane"}
     figures = report["detection"]["ssd-oidv4"]
-    for key in ("precision", "recall", "accuracy", "ms_per_frame", "recall_by_band"):
+    for key in ("precision", "recall", "accuracy", "ms_per_frame", "recall_by_band", "precision_by_band", "up_to_1m"):
         assert key in figures
     assert set(report["depth"]) >= {"support-plane/detector-boxes", "support-plane/oracle-boxes/pose-errors"}
     assert plot.stat().st_size > 1000

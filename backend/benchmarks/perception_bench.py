@@ -44,6 +44,7 @@ SIDE_STEP_M = 0.10
 TILT_ERROR_RAD = math.radians(1.0)
 ODOMETRY_ERROR_M = 0.01
 TABLE_HEIGHT_ERROR_M = 0.01
+CONFIRM_THRESHOLD = 0.45  # above the 0.31-0.40 that vases reach, below the 0.46+ of bottles within 1 m
 MIN_BOTTLE_PIXELS = 30  # a frame with fewer bottle pixels is not a bottle frame
 REFERENCE_RMSE_M = {  # thesis, DAv2-Large at its best max_depth (facts sheet §6)
     ("bottom", "0.30-0.47"): 0.09,
@@ -136,11 +137,49 @@ def make_scene(spec: ScenarioSpec, trial: int, camera: str, band: tuple[float, f
         return Scene(camera, band_label, distance, frame, point, box, second, negative, world.table.height_m)
 
 
-def _found(detections: list[Detection], point_px: tuple[float, float], label: str) -> tuple[bool, int]:
-    """(the bottle is boxed, number of bottle boxes that do not contain it)."""
-    hits = [d for d in detections if d.label == label and d.contains(point_px)]
-    misses = [d for d in detections if d.label == label and not d.contains(point_px)]
-    return bool(hits), len(misses)
+@dataclass
+class DetectionLook:
+    key: tuple[str, str]  # camera, band
+    distance_m: float
+    bottle_px: tuple[float, float]
+    bottle_boxes: list[Detection]  # "Bottle" boxes in the frame with the bottle
+    negative_boxes: list[Detection] | None  # "Bottle" boxes in the frame without it (None: no such frame)
+
+
+def detection_figures(looks: list[DetectionLook], threshold: float) -> dict:
+    """Precision, recall and accuracy (bottle vs not-bottle frames) overall, up to 1 m, and per band."""
+
+    def tally(selected: list[DetectionLook]) -> dict:
+        tp = fn = fp = tn = frames = 0
+        for look in selected:
+            boxes = [d for d in look.bottle_boxes if d.score >= threshold]
+            hit = any(d.contains(look.bottle_px) for d in boxes)
+            tp, fn, fp, frames = (
+                tp + hit,
+                fn + (not hit),
+                fp + sum(not d.contains(look.bottle_px) for d in boxes),
+                frames + 1,
+            )
+            if look.negative_boxes is not None:
+                wrong = [d for d in look.negative_boxes if d.score >= threshold]
+                fp, tn, frames = fp + len(wrong), tn + (not wrong), frames + 1
+        return {
+            "precision": round(tp / (tp + fp), 4) if tp + fp else None,
+            "recall": round(tp / (tp + fn), 4) if tp + fn else None,
+            "accuracy": round((tp + tn) / frames, 4) if frames else None,
+            "frames": frames,
+        }
+
+    by_band: dict[str, dict[str, dict]] = defaultdict(dict)
+    for key in sorted({look.key for look in looks}):
+        by_band[key[0]][key[1]] = tally([look for look in looks if look.key == key])
+    overall = tally(looks)
+    return {
+        **overall,
+        "up_to_1m": tally([look for look in looks if look.distance_m < 1.0]),
+        "recall_by_band": {c: {b: f["recall"] for b, f in bands.items()} for c, bands in by_band.items()},
+        "precision_by_band": {c: {b: f["precision"] for b, f in bands.items()} for c, bands in by_band.items()},
+    }
 
 
 def _projected_px(frame: CameraFrame, point_base: np.ndarray) -> tuple[float, float]:
@@ -182,8 +221,7 @@ def run_perception_bench(
         if scene is not None:
             scenes.append(scene)
 
-    detection = {"tp": 0, "fp": 0, "fn": 0, "tn": 0, "frames": 0}
-    by_band: dict[tuple[str, str], list[bool]] = defaultdict(list)
+    looks: list[DetectionLook] = []
     detect_ms = []
     errors: dict[str, dict[tuple[str, str], list[float]]] = defaultdict(lambda: defaultdict(list))
     estimate_ms: dict[str, list[float]] = defaultdict(list)
@@ -203,17 +241,18 @@ def run_perception_bench(
         t0 = time.perf_counter()
         found = detector.detect(scene.frame.image_rgb)
         detect_ms.append((time.perf_counter() - t0) * 1e3)
-        hit, misses = _found(found, _projected_px(scene.frame, scene.truth_point_base), label)
-        detection["frames"] += 1
-        detection["tp"] += hit
-        detection["fn"] += not hit
-        detection["fp"] += misses
-        by_band[key].append(hit)
+        negatives = None
         if scene.negative is not None:
             negatives = [d for d in detector.detect(scene.negative.image_rgb) if d.label == label]
-            detection["frames"] += 1
-            detection["fp"] += len(negatives)
-            detection["tn"] += not negatives
+        looks.append(
+            DetectionLook(
+                key,
+                scene.distance_m,
+                _projected_px(scene.frame, scene.truth_point_base),
+                [d for d in found if d.label == label],
+                negatives,
+            )
+        )
 
         detector_box = next(
             (d for d in found if d.label == label and d.contains(_projected_px(scene.frame, scene.truth_point_base))),
@@ -255,24 +294,18 @@ def run_perception_bench(
         finite = [v for v in values if math.isfinite(v)]
         return round(math.sqrt(sum(v * v for v in finite) / len(finite)), 4) if finite else None
 
-    tp, fp, fn, tn = (detection[k] for k in ("tp", "fp", "fn", "tn"))
-    recall_by_band: dict[str, dict[str, float]] = defaultdict(dict)
-    for (camera, band), hits in sorted(by_band.items()):
-        recall_by_band[camera][band] = round(sum(hits) / len(hits), 3)
-    frames_correct = tp + tn
+    figures = detection_figures(looks, detector.score_threshold)
     report = {
         "defaults": {"detector": detector.name, "depth": "support-plane"},
         "scenes": len(scenes),
         "look": "one frame: the whole-frame pass plus 2x2 overlapping tiles",
         "detection": {
             detector.name: {
-                "precision": round(tp / (tp + fp), 4) if tp + fp else None,
-                "recall": round(tp / (tp + fn), 4) if tp + fn else None,
-                "accuracy": round(frames_correct / detection["frames"], 4) if detection["frames"] else None,
+                **figures,
                 "score_threshold": detector.score_threshold,
                 "ms_per_frame": round(float(np.median(detect_ms)), 2) if detect_ms else None,
-                "recall_by_band": dict(recall_by_band),
-                "frames": detection["frames"],
+                # Searching keeps the low threshold; a candidate is confirmed from closer at a higher one.
+                "confirm": {"score_threshold": CONFIRM_THRESHOLD, **detection_figures(looks, CONFIRM_THRESHOLD)},
             }
         },
         "depth": {},

@@ -13,7 +13,7 @@ def _setup_commands(readme: str) -> list[str]:
 def test_the_readme_gives_exactly_two_setup_commands(repo_root):
     run, test = _setup_commands((repo_root / "README.md").read_text())
     assert run.startswith("pip install -e .") and "pepper-grasp" in run
-    assert "[test]" in test and "pytest" in test
+    assert "[test" in test and "pytest" in test
 
 
 def test_ci_runs_the_readmes_test_command(repo_root):

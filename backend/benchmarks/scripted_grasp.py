@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backend.geometry.transforms import apply, invert, planar_transform
+from backend.geometry.transforms import invert, planar_transform
 from backend.kinematics.ik import Kinematics
 from backend.kinematics.ik_problem import SIDE_GRASP, FullOrientation, IkRequest, preliminary_posture
 from backend.pepper import ARMS, LEG_JOINTS
@@ -126,12 +126,3 @@ def run_episode(adapter: RobotAdapter, truth: GroundTruth, kinematics: Kinematic
     adapter.interpolate_angles(joints, [lift.joints[n] for n in joints], ARM_SPEED_S)
     adapter.wait(0.5)  # a slipping bottle shows itself
     return end(None if truth.held_by() else "grasp_missed")
-
-
-def bottle_visible_from(truth: GroundTruth, frame) -> bool:
-    """Whether the bottle's grasp point projects inside a frame (evaluation helper)."""
-    T_world_base = planar_transform(*truth.robot_pose())
-    point = apply(invert(T_world_base @ frame.T_base_camera), truth.bottle_centre_world())
-    if point[2] <= 0:
-        return False
-    return bool(frame.intrinsics.contains(frame.intrinsics.project(point))[0])

@@ -279,6 +279,30 @@ def run_perception_bench(
             truth_distance = float(np.linalg.norm(second_point - second_frame.T_base_camera[:3, 3]))
             first = Observation(scene.frame, scene.oracle_box)
             score_depth("two-view/oracle-boxes", key, TwoViewDepth(), second_frame, second_box, [first], truth_distance)
+            second_px = _projected_px(second_frame, second_point)
+            second_detected = next(
+                (d for d in detector.detect(second_frame.image_rgb) if d.label == label and d.contains(second_px)), None
+            )
+            if detector_box is not None and second_detected is not None:
+                score_depth(
+                    "two-view/detector-boxes",
+                    key,
+                    TwoViewDepth(),
+                    second_frame,
+                    second_detected,
+                    [Observation(scene.frame, detector_box)],
+                    truth_distance,
+                )
+                noisy = Observation(_with_odometry_error(_with_tilt(scene.frame, rng), rng), detector_box)
+                score_depth(
+                    "two-view/detector-boxes/pose-errors",
+                    key,
+                    TwoViewDepth(),
+                    _with_tilt(second_frame, rng),
+                    second_detected,
+                    [noisy],
+                    truth_distance,
+                )
             noisy_first = Observation(_with_odometry_error(_with_tilt(scene.frame, rng), rng), scene.oracle_box)
             score_depth(
                 "two-view/oracle-boxes/pose-errors",

@@ -9,12 +9,11 @@ import numpy as np
 import pytest
 
 from backend.config import SimSettings
-from backend.geometry.transforms import apply, invert, planar_transform
 from backend.perception.depth import DepthError, Observation, SupportPlaneDepth, TwoViewDepth
 from backend.perception.detection import Detection
 from robot_adapters.sim.oracles import SegmentationDetector
 from robot_adapters.sim.scenario import generate_world, load_scenario
-from robot_adapters.sim.session import SimSession
+from robot_adapters.sim.session import DEPTH_HEIGHT_FRACTION, SimSession
 
 
 @pytest.fixture(scope="module", params=[0.6, 1.2, 1.8], ids=lambda d: f"{d}m")
@@ -34,9 +33,7 @@ def look(request, tmp_path_factory):
         for step in range(2):
             frame = adapter.camera_frame()
             detections = SegmentationDetector(truth).detect(frame.image_rgb)
-            T_world_base = planar_transform(*truth.robot_pose())
-            middle = truth.bottle_pose_world()[:3, 3] + (0, 0, world.bottle.height_m / 2)
-            frames.append((frame, detections[0], apply(invert(T_world_base), middle)))
+            frames.append((frame, detections[0], truth.bottle_point_in_base(DEPTH_HEIGHT_FRACTION)))
             if step == 0:
                 adapter.move_to(0.0, 0.12, 0.0)  # a sideways step for the second view
         yield frames, world

@@ -26,13 +26,13 @@ import numpy as np
 from tqdm import tqdm
 
 from backend.config import Settings
-from backend.geometry.transforms import apply, axis_angle_to_matrix, invert, make_transform, planar_transform
+from backend.geometry.transforms import apply, axis_angle_to_matrix, invert, make_transform
 from backend.perception.depth import DepthError, Observation, SupportPlaneDepth, TwoViewDepth
 from backend.perception.detection import Detection
 from robot_adapters.interface import BasePose, CameraFrame
 from robot_adapters.sim.oracles import SegmentationDetector
 from robot_adapters.sim.scenario import ScenarioSpec, generate_world
-from robot_adapters.sim.session import SimSession
+from robot_adapters.sim.session import DEPTH_HEIGHT_FRACTION, SimSession
 
 BANDS_M: dict[str, tuple[tuple[float, float], ...]] = {
     "bottom": ((0.30, 0.47),),
@@ -79,14 +79,8 @@ class Scene:
     table_height_m: float
 
 
-def _mid_point_in_base(truth) -> np.ndarray:
-    spec = truth.world_spec
-    middle = truth.bottle_pose_world()[:3, 3] + (0.0, 0.0, spec.bottle.height_m / 2)
-    return apply(invert(planar_transform(*truth.robot_pose())), middle)
-
-
 def _aim_head(adapter, truth, camera: str) -> None:
-    target = _mid_point_in_base(truth)
+    target = truth.bottle_point_in_base(DEPTH_HEIGHT_FRACTION)
     neck_height = 0.820 + 0.1699
     pitch = math.atan2(neck_height + 0.11 - target[2], math.hypot(target[0], target[1])) - CAMERA_PITCH_RAD[camera]
     pitch = min(max(pitch, HEAD_PITCH_LIMITS_RAD[0]), HEAD_PITCH_LIMITS_RAD[1])
@@ -97,7 +91,7 @@ def _capture(adapter, truth, camera: str):
     adapter.select_camera(camera)
     frame = adapter.camera_frame()
     boxes = SegmentationDetector(truth, min_pixels=MIN_BOTTLE_PIXELS).detect(frame.image_rgb)
-    return frame, (boxes[0] if boxes else None), _mid_point_in_base(truth)
+    return frame, (boxes[0] if boxes else None), truth.bottle_point_in_base(DEPTH_HEIGHT_FRACTION)
 
 
 def make_scene(spec: ScenarioSpec, trial: int, camera: str, band: tuple[float, float], rng, settings) -> Scene | None:

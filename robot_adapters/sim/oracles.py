@@ -9,10 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from backend.geometry.transforms import apply, invert, planar_transform
 from backend.perception.depth import DepthEstimate
 from backend.perception.detection import Detection, check_image
-from robot_adapters.sim.session import GroundTruth
+from robot_adapters.sim.session import DEPTH_HEIGHT_FRACTION, GroundTruth
 
 BODY_ID_MASK = (1 << 24) - 1  # pybullet packs the link index above the body id
 
@@ -52,8 +51,7 @@ class GroundTruthDepth:
     def estimate(self, frame, detection: Detection, history=()) -> DepthEstimate:
         """For the frame just taken: the truth is read now, so call it before the robot moves on."""
         spec = self._truth.world_spec
-        middle = self._truth.bottle_pose_world()[:3, 3] + (0.0, 0.0, spec.bottle.height_m / 2)
-        point = apply(invert(planar_transform(*self._truth.robot_pose())), middle)
+        point = self._truth.bottle_point_in_base(DEPTH_HEIGHT_FRACTION)
         camera = frame.T_base_camera[:3, 3]
         distance = float(np.linalg.norm(point - camera))
         if self._noise_m:

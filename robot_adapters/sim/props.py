@@ -27,7 +27,6 @@ TABLE_TOP_THICKNESS_M = 0.03
 TABLE_LEG_SIZE_M = 0.05
 TABLE_LEG_INSET_M = 0.06
 OBJECT_FRICTION = 0.9
-DISTRACTOR_MASS_KG = {"cup": 0.25, "mug": 0.35, "vase": 0.6, "box": 0.3, "book": 0.5}
 
 
 @dataclass(frozen=True)
@@ -144,6 +143,6 @@ def spawn_distractor(client: int, item: Placed, asset_dir: Path) -> Prop:
     obj, com_z = meshes.write_distractor(
         asset_dir, item.kind, item.height_m, item.width_m, _rgb255(item.colour), item.texture_seed
     )
-    body = _mesh_body(client, obj, DISTRACTOR_MASS_KG[item.kind], item.position_m, item.yaw_rad, com_z)
+    body = _mesh_body(client, obj, item.mass_kg, item.position_m, item.yaw_rad, com_z)
     pybullet.changeDynamics(body, -1, lateralFriction=OBJECT_FRICTION, physicsClientId=client)
     return Prop(body, item.kind, (0.0, 0.0, com_z))

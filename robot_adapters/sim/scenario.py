@@ -21,6 +21,7 @@ from backend.errors import ScenarioError
 DEFAULT_SCENARIO_PATH = Path(__file__).with_name("scenarios") / "default.json"
 BOTTLE_MAX_MASS_KG = 0.2
 DISTRACTOR_KINDS = ("cup", "mug", "vase", "box", "book")
+DISTRACTOR_MASS_KG = {"cup": 0.25, "mug": 0.35, "vase": 0.6, "box": 0.3, "book": 0.5}
 BOTTLE_SHAPE_NAMES = ("water", "soda", "flask", "slim")
 START_CLEARANCE_M = 0.4  # robot start to any obstacle: Pepper's 0.225 m skirt plus room to turn
 
@@ -293,7 +294,7 @@ def generate_world(spec: ScenarioSpec, trial: int) -> WorldSpec:
                         yaw_rad=float(rng.uniform(-math.pi, math.pi)),
                         height_m=size[0],
                         width_m=size[1],
-                        mass_kg=0.25,
+                        mass_kg=DISTRACTOR_MASS_KG[kind],
                         colour=tuple(float(c) for c in rng.uniform(0.15, 0.9, 3)),
                         texture_seed=int(rng.integers(1 << 30)),
                     )

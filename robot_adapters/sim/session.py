@@ -27,6 +27,9 @@ from robot_adapters.sim.adapter import SimRobotAdapter
 from robot_adapters.sim.scenario import ScenarioSpec, WorldSpec, generate_world
 from robot_adapters.sim.world import SimWorld
 
+GRASP_HEIGHT_FRACTION = 0.4  # a grasp aims at the body, below the shoulder
+DEPTH_HEIGHT_FRACTION = 0.5  # depth estimators report the axis at mid-height
+
 
 class GroundTruth:
     """What the simulator knows and the robot does not. For evaluation and oracles, never the planner."""
@@ -54,15 +57,23 @@ class GroundTruth:
         with self._lock:
             return self._world.prop_pose(self._world.bottle)
 
-    def bottle_centre_world(self) -> np.ndarray:
-        """The point a grasp aims at: on the bottle's axis, at 40 % of its height (the body)."""
+    def bottle_point_world(self, height_fraction: float) -> np.ndarray:
+        """The point on the bottle's axis at this fraction of its height (0 base, 1 top)."""
         T = self.bottle_pose_world()
-        return apply(T, (0.0, 0.0, 0.4 * self._world.spec.bottle.height_m))
+        return apply(T, (0.0, 0.0, height_fraction * self._world.spec.bottle.height_m))
 
-    def bottle_in_base(self) -> np.ndarray:
+    def bottle_point_in_base(self, height_fraction: float) -> np.ndarray:
+        """The same point in the robot's true base frame."""
         with self._lock:
             T_world_base = self._world.T_world_base()
-        return apply(invert(T_world_base), self.bottle_centre_world())
+        return apply(invert(T_world_base), self.bottle_point_world(height_fraction))
+
+    def bottle_centre_world(self) -> np.ndarray:
+        """The point a grasp aims at: on the bottle's axis, at 40 % of its height (the body)."""
+        return self.bottle_point_world(GRASP_HEIGHT_FRACTION)
+
+    def bottle_in_base(self) -> np.ndarray:
+        return self.bottle_point_in_base(GRASP_HEIGHT_FRACTION)
 
     def camera_to_bottle_distance(self, camera: str) -> float:
         """Range from the camera's optical centre to the bottle's grasp point, in metres."""

@@ -111,6 +111,100 @@ class SimSettings(_Section):
     hand_stall_s: float = Field(0.15, gt=0)  # a closing hand that has not moved for this long is done
 
 
+DepthBackend = Literal["fused", "support-plane", "two-view", "depth-anything-v2", "sim-oracle"]
+DetectorBackend = Literal["ssd-oidv4", "yolo", "yolo-onnx", "sim-oracle"]
+
+
+class DepthCalibration(_Section):
+    """Per camera: calibrated distance = scale * estimated distance + offset_m (`pepper-grasp calibrate depth`)."""
+
+    scale: float = Field(1.0, gt=0)
+    offset_m: float = Field(0.0, ge=-1.0, le=1.0)
+
+
+class PerceptionSettings(_Section):
+    """Which detector and depth method run, and their thresholds. sim-oracle is for tests and ablations."""
+
+    detector: DetectorBackend = "ssd-oidv4"
+    # yolo: a .pt file (ultralytics) ; yolo-onnx: an .onnx export; ssd-oidv4: empty = the cached default.
+    detector_model_path: str = ""
+    # Matched case-insensitively against the model's label map ("Bottle" in OpenImages, "bottle" in COCO).
+    target_label: str = "bottle"
+    tiles: bool = True  # the SSD also runs on 2x2 overlapping tiles: small, far objects
+    # A candidate needs search_score_min in the frame; it is confirmed when the look score (the mean of
+    # its frame score and its scores in crops zoomed to zoom_factors times its size) reaches
+    # confirm_score_min. Measured: vases reach 0.38 as a look, bottles within 1 m 0.40+.
+    search_score_min: float = Field(0.3, gt=0, lt=1)
+    confirm_score_min: float = Field(0.4, gt=0, lt=1)
+    zoom_factors: tuple[float, ...] = (2.0, 3.0)
+    # Depth per camera. fused = support plane and two views, weighed by their uncertainties. The bottom
+    # camera sees the bottle from 0.3-0.5 m, where a detector's box stops short of the foot and biases the
+    # support plane (4.7 cm RMSE measured, against 1.6 cm for two views alone).
+    depth_top: DepthBackend = "fused"
+    depth_bottom: DepthBackend = "two-view"
+    # Support plane assumed until one is measured (two views measure it): 0 = the floor.
+    support_height_m: float = Field(0.0, ge=0, le=2.0)
+    # Error models the estimators report uncertainties with.
+    tilt_error_rad: float = Field(math.radians(1.0), ge=0)
+    odometry_error_m: float = Field(0.01, ge=0)
+    pixel_error_px: float = Field(1.5, ge=0)
+    # A second look is taken this far sideways per metre of range (bounded), so two views stay useful far out.
+    baseline_per_range: float = Field(0.15, gt=0)
+    baseline_min_m: float = Field(0.10, gt=0)
+    baseline_max_m: float = Field(0.30, gt=0)
+    # Depth Anything V2 (metric indoor, transformers folder); the reference's max_depth: top 20, bottom 13.
+    depth_anything_model_dir: str = ""
+    depth_anything_max_depth_top_m: float = Field(20.0, gt=0)
+    depth_anything_max_depth_bottom_m: float = Field(13.0, gt=0)
+    depth_anything_input_size_px: int = Field(252, ge=14)
+    depth_calibration_top: DepthCalibration = DepthCalibration()
+    depth_calibration_bottom: DepthCalibration = DepthCalibration()
+
+
+class GraspSettings(_Section):
+    """The grasp phases: search, approach, refine, reach, grasp, verify, lift. Reference values in comments."""
+
+    # search: turn the base in steps, scanning with the head at each stop (reference: pi/3 turns, no head scan).
+    rotation_step_rad: float = Field(math.pi / 3, gt=0, le=math.pi)
+    head_scan_yaws_rad: tuple[float, ...] = (0.0, -0.5, 0.5)
+    head_scan_pitch_rad: float = Field(0.15, ge=-0.7, le=0.63)  # tables 0.5-3 m away fill the top camera's view
+    # With no bottle in sight but a table, drive towards it and look again, ending this far from it.
+    table_look_distance_m: float = Field(1.1, gt=0.3)
+    max_table_approaches: int = Field(2, ge=0)
+    # approach: the top camera steers the base to a stand-off; a new look every approach_step_m.
+    approach_step_m: float = Field(0.8, gt=0.1)
+    # Stand-off: the grasp point this far ahead of the base centre before refining (reference: proximity 0.5 m).
+    approach_standoff_m: float = Field(0.6, gt=0.3)
+    # refine: the bottom camera; small moves until the grasp point is within max_error_m of the ideal one.
+    hand: Literal["right", "left", "auto"] = "right"  # auto: the hand on the target's side
+    ideal_grasp_x_m: float = Field(0.33, gt=0.2, lt=0.6)  # ahead of the base centre
+    ideal_grasp_lateral_m: float = Field(0.14, ge=0.0, lt=0.4)  # to the grasping hand's side
+    max_error_m: float = Field(0.03, gt=0)  # reference: max_error (a few cm)
+    max_heading_error_rad: float = Field(0.08, gt=0)  # square to the table's edge within this
+    # With the table's edge measured: the base centre this far back from it (skirt 0.225 m + collision
+    # margin), the grasp point between ideal_grasp_x_m and max_grasp_x_m ahead.
+    edge_clearance_m: float = Field(0.27, gt=0.2)
+    max_grasp_x_m: float = Field(0.37, gt=0.2, lt=0.6)
+    via_point_m: float = Field(0.2, gt=0)  # long refine moves back out this far square to the stance first
+    max_refine_iterations: int = Field(5, ge=1)
+    # reach: a pre-grasp point this far back along the approach, then the grasp, then a lift.
+    pregrasp_backoff_m: float = Field(0.10, gt=0)
+    lift_m: float = Field(0.10, gt=0)
+    arm_move_s: float = Field(1.2, gt=0.2)  # each arm motion
+    # Step-through: the reach waits for the operator to approve the IK preview; autonomous runs approve it.
+    auto_approve_preview: bool = True
+    # verify: a hand that closes below this on nothing is empty (Pepper's hand closes to 0.02).
+    empty_hand_opening: float = Field(0.12, gt=0, lt=1)
+    # recovery
+    max_grasp_attempts: int = Field(2, ge=1)
+    max_searches: int = Field(2, ge=1)
+    backoff_after_miss_m: float = Field(0.15, ge=0)
+    # Every phase ends with "timeout" after this much robot time.
+    phase_timeout_s: float = Field(90.0, gt=0)
+    session_timeout_s: float = Field(240.0, gt=0)
+    keep_frames: bool = True  # store the frames each phase decided on
+
+
 class Settings(_Section):
     camera: CameraSettings = CameraSettings()
     ik: IkSettings = IkSettings()
@@ -118,6 +212,8 @@ class Settings(_Section):
     sim: SimSettings = SimSettings()
     robot: RobotSettings = RobotSettings()
     naoqi: NaoqiSettings = NaoqiSettings()
+    perception: PerceptionSettings = PerceptionSettings()
+    grasp: GraspSettings = GraspSettings()
 
 
 def config_path(path: str | Path | None = None) -> Path | None:

@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 
 from backend.config import SimSettings
-from backend.perception.depth import DepthError, Observation, SupportPlaneDepth, TwoViewDepth
+from backend.perception.depth import (
+    CalibratedDepth,
+    DepthError,
+    FusedDepth,
+    Observation,
+    SupportPlaneDepth,
+    TwoViewDepth,
+)
 from backend.perception.detection import Detection
 from robot_adapters.sim.oracles import SegmentationDetector
 from robot_adapters.sim.scenario import generate_world, load_scenario
@@ -93,3 +100,47 @@ def test_the_ground_truth_oracle_is_exact_and_can_be_noisy(tmp_path):
         noisy = [GroundTruthDepth(sim.truth, noise_m=0.05, seed=s).estimate(frame, box).distance_m for s in range(20)]
         assert exact.distance_m == pytest.approx(np.linalg.norm(exact.point_base_m - frame.T_base_camera[:3, 3]))
         assert 0.01 < np.std(np.array(noisy) - exact.distance_m) < 0.1
+
+
+def test_fused_depth_is_no_worse_than_its_better_half_and_measures_the_table(look):
+    frames, world = look
+    (first, first_box, _), (second, second_box, truth_point) = frames
+    fused = FusedDepth(support_height_m=0.0)  # only the floor is assumed at first
+    estimate = fused.estimate(second, second_box, [Observation(first, first_box)])
+    two_view = TwoViewDepth().estimate(second, second_box, [Observation(first, first_box)])
+    assert np.linalg.norm(estimate.point_base_m - truth_point) <= max(
+        0.02, np.linalg.norm(two_view.point_base_m - truth_point) * 1.2
+    )
+    assert estimate.uncertainty_m <= two_view.uncertainty_m + 1e-9
+    # The floor was wrong for a bottle on a table: the two views replaced it when they were sure enough.
+    if two_view.uncertainty_m <= fused.plane_trust_m:
+        assert fused.plane_measured
+        assert fused.support_height_m == pytest.approx(world.table.height_m, abs=0.03)
+
+
+def test_fused_depth_falls_back_to_the_plane_with_one_look_and_fails_only_when_both_fail(look):
+    frames, world = look
+    frame, box, truth_point = frames[0]
+    fused = FusedDepth()
+    fused.measure_support(world.table.height_m)
+    alone = fused.estimate(frame, box)
+    assert alone.method == "support-plane"
+    assert np.linalg.norm(alone.point_base_m - truth_point) < 0.02
+    with pytest.raises(DepthError, match="fused depth: two-view depth: no earlier look"):
+        FusedDepth(support_height_m=2.0).estimate(frame, box, [Observation(frame, box)])
+
+
+def test_a_calibration_rescales_the_distance_along_the_same_ray(look):
+    frames, world = look
+    frame, box, _ = frames[0]
+    plane = SupportPlaneDepth(world.table.height_m)
+    raw = plane.estimate(frame, box)
+    calibrated = CalibratedDepth(plane, scale=1.1, offset_m=-0.02).estimate(frame, box)
+    assert calibrated.distance_m == pytest.approx(1.1 * raw.distance_m - 0.02)
+    camera = frame.T_base_camera[:3, 3]
+    direction = (raw.point_base_m - camera) / raw.distance_m
+    assert (calibrated.point_base_m - camera) / calibrated.distance_m == pytest.approx(direction)
+    with pytest.raises(DepthError, match="positive scale"):
+        CalibratedDepth(plane, scale=0.0)
+    with pytest.raises(DepthError, match="does not fit"):
+        CalibratedDepth(plane, scale=1.0, offset_m=-10.0).estimate(frame, box)

@@ -22,9 +22,22 @@ def test_the_perception_benchmark_reports_every_band_and_draws_its_plot(tmp_path
     )
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
-    assert report["defaults"] == {"detector": "ssd-oidv4", "depth": "support-plane"}
+    assert report["defaults"] == {
+        "detector": "ssd-oidv4",
+        "depth": "embedded",
+        "depth_by_camera": {"top": "fused", "bottom": "two-view"},
+    }
     figures = report["detection"]["ssd-oidv4"]
     for key in ("precision", "recall", "accuracy", "ms_per_frame", "recall_by_band", "precision_by_band", "up_to_1m"):
         assert key in figures
-    assert set(report["depth"]) >= {"support-plane/detector-boxes", "support-plane/oracle-boxes/pose-errors"}
+    for key in ("precision", "recall", "accuracy", "up_to_1m", "score_threshold"):
+        assert key in figures["single_pass"]
+    assert set(report["depth"]) >= {
+        "embedded/detector-boxes",
+        "embedded/detector-boxes/pose-errors",
+        "fused/detector-boxes",
+        "fused/detector-boxes/pose-errors",
+        "support-plane/oracle-boxes/pose-errors",
+        "two-view/oracle-boxes",
+    }
     assert plot.stat().st_size > 1000

@@ -1,9 +1,11 @@
 """`pepper-grasp bench perception`: detection and depth by distance band, like the reference's Tables 5.1-5.2.
 
 Scenes are seeded simulated worlds. For each camera and distance band the robot stands facing the
-bottle with its head aimed at it, takes a frame, steps 10 cm sideways for a second view, and turns
-away for a frame without the bottle. A "look" is one frame: the detector's whole-frame pass plus its
-2x2 tiles. A bottle counts as found when a "Bottle" box contains its true centre.
+bottle with its head aimed at it, takes a frame, steps sideways for a second view (15 cm per metre
+of range, 10-30 cm), and turns away for a frame without the bottle. A "look" is one frame: the
+detector's whole-frame pass plus its 2x2 tiles, and each candidate bottle scored again in crops
+zoomed to 2x and 3x its size (`backend/perception/look.py`). A bottle counts as found when a
+confirmed box contains its true centre; the single-pass figures (frame score only) are reported too.
 
 Depth is scored against the true camera-to-bottle distance (the bottle's axis at mid-height), with
 boxes from the embedded detector and from the simulator's segmentation (which isolates the depth
@@ -27,7 +29,7 @@ from tqdm import tqdm
 
 from backend.config import Settings
 from backend.geometry.transforms import apply, axis_angle_to_matrix, invert, make_transform
-from backend.perception.depth import DepthError, Observation, SupportPlaneDepth, TwoViewDepth
+from backend.perception.depth import DepthError, FusedDepth, Observation, SupportPlaneDepth, TwoViewDepth
 from backend.perception.detection import Detection
 from robot_adapters.interface import BasePose, CameraFrame
 from robot_adapters.sim.oracles import SegmentationDetector
@@ -40,11 +42,10 @@ BANDS_M: dict[str, tuple[tuple[float, float], ...]] = {
 }
 CAMERA_PITCH_RAD = {"top": 0.0, "bottom": 0.698132}  # optical axis below the head's
 HEAD_PITCH_LIMITS_RAD = (-0.7069, 0.6370)
-SIDE_STEP_M = 0.10
 TILT_ERROR_RAD = math.radians(1.0)
 ODOMETRY_ERROR_M = 0.01
 TABLE_HEIGHT_ERROR_M = 0.01
-CONFIRM_THRESHOLD = 0.45  # above the 0.31-0.40 that vases reach, below the 0.46+ of bottles within 1 m
+EMBEDDED_DEPTH = "embedded"  # each camera's configured method ([perception] depth_top, depth_bottom)
 MIN_BOTTLE_PIXELS = 30  # a frame with fewer bottle pixels is not a bottle frame
 REFERENCE_RMSE_M = {  # thesis, DAv2-Large at its best max_depth (facts sheet §6)
     ("bottom", "0.30-0.47"): 0.09,
@@ -94,6 +95,12 @@ def _capture(adapter, truth, camera: str):
     return frame, (boxes[0] if boxes else None), truth.bottle_point_in_base(DEPTH_HEIGHT_FRACTION)
 
 
+def side_step_m(distance_m: float, settings: Settings) -> float:
+    """How far the robot steps sideways for a second view: wider far out, where a narrow baseline says little."""
+    p = settings.perception
+    return min(max(p.baseline_per_range * distance_m, p.baseline_min_m), p.baseline_max_m)
+
+
 def make_scene(spec: ScenarioSpec, trial: int, camera: str, band: tuple[float, float], rng, settings) -> Scene | None:
     world = generate_world(spec, trial % spec.trials)
     wanted = float(rng.uniform(*band))
@@ -120,7 +127,7 @@ def make_scene(spec: ScenarioSpec, trial: int, camera: str, band: tuple[float, f
         band_label = band_of(camera, distance)
         if band_label is None:
             return None
-        adapter.move_to(0.0, SIDE_STEP_M, 0.0)
+        adapter.move_to(0.0, side_step_m(distance, settings), 0.0)
         second_frame, second_box, second_point = _capture(adapter, truth, camera)
         second = (second_frame, second_box, second_point) if second_box is not None else None
         adapter.move_to(0.0, 0.0, math.pi / 2 * (1 if rng.uniform() < 0.5 else -1))
@@ -200,12 +207,12 @@ def run_perception_bench(
     quiet: bool = False,
     plot: Path | None = None,
 ) -> dict:
-    from backend.perception.ssd_mobilenet import SsdMobilenetDetector
+    from backend.perception.factory import build_look
 
     settings = settings or Settings()
+    perception = settings.perception
     rng = np.random.default_rng(spec.seed)
-    detector = SsdMobilenetDetector()
-    label = "Bottle"
+    looker = build_look(perception)
     jobs = [(camera, band, i) for camera, bands in BANDS_M.items() for band in bands for i in range(scenes_per_band)]
     scenes: list[Scene] = []
     for n, (camera, band, _) in enumerate(
@@ -215,8 +222,9 @@ def run_perception_bench(
         if scene is not None:
             scenes.append(scene)
 
+    single_pass: list[DetectionLook] = []
     looks: list[DetectionLook] = []
-    detect_ms = []
+    look_ms = []
     errors: dict[str, dict[tuple[str, str], list[float]]] = defaultdict(lambda: defaultdict(list))
     estimate_ms: dict[str, list[float]] = defaultdict(list)
 
@@ -230,100 +238,110 @@ def run_perception_bench(
         estimate_ms[name].append((time.perf_counter() - t0) * 1e3)
         errors[name][key].append(estimate.distance_m - truth_distance)
 
+    def target_box(result, frame, point) -> Detection | None:
+        px = _projected_px(frame, point)
+        return next((d for d in result.confirmed if d.contains(px)), None)
+
     for scene in scenes:
         key = (scene.camera, scene.band)
         t0 = time.perf_counter()
-        found = detector.detect(scene.frame.image_rgb)
-        detect_ms.append((time.perf_counter() - t0) * 1e3)
-        negatives = None
-        if scene.negative is not None:
-            negatives = [d for d in detector.detect(scene.negative.image_rgb) if d.label == label]
+        result = looker.look(scene.frame.image_rgb)
+        look_ms.append((time.perf_counter() - t0) * 1e3)
+        negative = looker.look(scene.negative.image_rgb) if scene.negative is not None else None
+        bottle_px = _projected_px(scene.frame, scene.truth_point_base)
+        frame_boxes = [d for d in result.detections if looker.is_target(d)]
+        single_pass.append(
+            DetectionLook(
+                key,
+                scene.distance_m,
+                bottle_px,
+                frame_boxes,
+                None if negative is None else [d for d in negative.detections if looker.is_target(d)],
+            )
+        )
         looks.append(
             DetectionLook(
                 key,
                 scene.distance_m,
-                _projected_px(scene.frame, scene.truth_point_base),
-                [d for d in found if d.label == label],
-                negatives,
+                bottle_px,
+                list(result.candidates),
+                None if negative is None else list(negative.candidates),
             )
         )
 
-        detector_box = next(
-            (d for d in found if d.label == label and d.contains(_projected_px(scene.frame, scene.truth_point_base))),
-            None,
-        )
-        boxes = {"oracle-boxes": scene.oracle_box, "detector-boxes": detector_box}
+        detector_box = target_box(result, scene.frame, scene.truth_point_base)
+        measured_table = scene.table_height_m + float(rng.normal(0.0, TABLE_HEIGHT_ERROR_M))
         plane = SupportPlaneDepth(scene.table_height_m)
-        noisy_plane = SupportPlaneDepth(scene.table_height_m + float(rng.normal(0.0, TABLE_HEIGHT_ERROR_M)))
-        for box_source, box in boxes.items():
+        noisy_plane = SupportPlaneDepth(measured_table)
+        tilted_first = _with_tilt(scene.frame, rng)
+        for box_source, box in {"oracle-boxes": scene.oracle_box, "detector-boxes": detector_box}.items():
             if box is None:
                 continue
             score_depth(f"support-plane/{box_source}", key, plane, scene.frame, box, (), scene.distance_m)
             score_depth(
-                f"support-plane/{box_source}/pose-errors",
-                key,
-                noisy_plane,
-                _with_tilt(scene.frame, rng),
-                box,
-                (),
-                scene.distance_m,
+                f"support-plane/{box_source}/pose-errors", key, noisy_plane, tilted_first, box, (), scene.distance_m
             )
-        if scene.second is not None:
-            second_frame, second_box, second_point = scene.second
-            truth_distance = float(np.linalg.norm(second_point - second_frame.T_base_camera[:3, 3]))
-            first = Observation(scene.frame, scene.oracle_box)
-            score_depth("two-view/oracle-boxes", key, TwoViewDepth(), second_frame, second_box, [first], truth_distance)
-            second_px = _projected_px(second_frame, second_point)
-            second_detected = next(
-                (d for d in detector.detect(second_frame.image_rgb) if d.label == label and d.contains(second_px)), None
-            )
-            if detector_box is not None and second_detected is not None:
+        if scene.second is None:
+            continue
+        second_frame, second_box, second_point = scene.second
+        truth_distance = float(np.linalg.norm(second_point - second_frame.T_base_camera[:3, 3]))
+        second_detected = target_box(looker.look(second_frame.image_rgb), second_frame, second_point)
+        noisy_first_frame = _with_odometry_error(tilted_first, rng)
+        tilted_second = _with_tilt(second_frame, rng)
+        pairs = {"oracle-boxes": (scene.oracle_box, second_box)}
+        if detector_box is not None and second_detected is not None:
+            pairs["detector-boxes"] = (detector_box, second_detected)
+        for box_source, (first_box, box) in pairs.items():
+            exact = [Observation(scene.frame, first_box)]
+            noisy = [Observation(noisy_first_frame, first_box)]
+            for method, exact_estimator, noisy_estimator in (
+                ("two-view", TwoViewDepth(), TwoViewDepth()),
+                ("fused", _fused(perception, scene.table_height_m), _fused(perception, measured_table)),
+            ):
+                score_depth(f"{method}/{box_source}", key, exact_estimator, second_frame, box, exact, truth_distance)
                 score_depth(
-                    "two-view/detector-boxes",
+                    f"{method}/{box_source}/pose-errors",
                     key,
-                    TwoViewDepth(),
-                    second_frame,
-                    second_detected,
-                    [Observation(scene.frame, detector_box)],
+                    noisy_estimator,
+                    tilted_second,
+                    box,
+                    noisy,
                     truth_distance,
                 )
-                noisy = Observation(_with_odometry_error(_with_tilt(scene.frame, rng), rng), detector_box)
-                score_depth(
-                    "two-view/detector-boxes/pose-errors",
-                    key,
-                    TwoViewDepth(),
-                    _with_tilt(second_frame, rng),
-                    second_detected,
-                    [noisy],
-                    truth_distance,
-                )
-            noisy_first = Observation(_with_odometry_error(_with_tilt(scene.frame, rng), rng), scene.oracle_box)
-            score_depth(
-                "two-view/oracle-boxes/pose-errors",
-                key,
-                TwoViewDepth(),
-                _with_tilt(second_frame, rng),
-                second_box,
-                [noisy_first],
-                truth_distance,
-            )
+
+    # The embedded default: each camera's configured method, with the detector's boxes.
+    chosen = {"top": perception.depth_top, "bottom": perception.depth_bottom}
+    for suffix in ("", "/pose-errors"):
+        name = f"{EMBEDDED_DEPTH}/detector-boxes{suffix}"
+        for camera, method in chosen.items():
+            source = f"{method}/detector-boxes{suffix}"
+            for (cam, band), values in errors.get(source, {}).items():
+                if cam == camera:
+                    errors[name][(cam, band)] = values
+            estimate_ms[name] += estimate_ms.get(source, [])
 
     def rmse(values: list[float]) -> float | None:
         finite = [v for v in values if math.isfinite(v)]
         return round(math.sqrt(sum(v * v for v in finite) / len(finite)), 4) if finite else None
 
-    figures = detection_figures(looks, detector.score_threshold)
+    detector_name = looker.detector.name
     report = {
-        "defaults": {"detector": detector.name, "depth": "support-plane"},
+        "defaults": {"detector": detector_name, "depth": EMBEDDED_DEPTH, "depth_by_camera": chosen},
         "scenes": len(scenes),
-        "look": "one frame: the whole-frame pass plus 2x2 overlapping tiles",
+        "look": (
+            "one frame: the whole-frame pass plus 2x2 overlapping tiles; each candidate above "
+            f"{perception.search_score_min} is scored again in crops zoomed {list(perception.zoom_factors)}x, "
+            f"and confirmed when the mean score reaches {perception.confirm_score_min}"
+        ),
         "detection": {
-            detector.name: {
-                **figures,
-                "score_threshold": detector.score_threshold,
-                "ms_per_frame": round(float(np.median(detect_ms)), 2) if detect_ms else None,
-                # Searching keeps the low threshold; a candidate is confirmed from closer at a higher one.
-                "confirm": {"score_threshold": CONFIRM_THRESHOLD, **detection_figures(looks, CONFIRM_THRESHOLD)},
+            detector_name: {
+                **detection_figures(looks, perception.confirm_score_min),
+                "score_threshold": perception.confirm_score_min,
+                "ms_per_frame": round(float(np.median(look_ms)), 2) if look_ms else None,
+                "single_pass": {
+                    "score_threshold": perception.search_score_min,
+                    **detection_figures(single_pass, perception.search_score_min),
+                },
             }
         },
         "depth": {},
@@ -347,6 +365,13 @@ def run_perception_bench(
     if plot is not None:
         plot_rmse(report, plot)
     return report
+
+
+def _fused(perception, table_height_m: float) -> FusedDepth:
+    """The default estimator, given the table's height as the robot measures it from close by."""
+    estimator = FusedDepth(0.0, perception.pixel_error_px, perception.tilt_error_rad, perception.odometry_error_m)
+    estimator.measure_support(table_height_m, TABLE_HEIGHT_ERROR_M)
+    return estimator
 
 
 def plot_rmse(report: dict, out: Path) -> Path:

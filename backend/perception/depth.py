@@ -9,6 +9,8 @@ one every estimator here reports, so that their errors compare.
   Exact pose, exact plane: errors of millimetres; it degrades with camera tilt errors at range.
 - `TwoViewDepth`: the box centres of two looks from known, different camera poses (a base or head
   move between them) are triangulated; it needs no plane, and measures one (`support_height_m`).
+- `FusedDepth`: both of the above where each applies, weighed by their uncertainties; the support
+  plane it assumes is replaced by the one its two-view looks measure.
 
 Box coordinates are corner-based (a full-image box is (0, 0, W, H)); the camera model's pixels are
 centre-based, hence the half-pixel shift in `_camera_pixel`.
@@ -32,6 +34,8 @@ from robot_adapters.interface import CameraFrame
 
 UP = np.array([0.0, 0.0, 1.0])
 MIN_BASELINE_M = 0.03  # two looks closer than this add nothing over one
+ASSUMED_PLANE_UNCERTAINTY_M = 0.5  # a plane assumed, not measured: the floor, or a table up to a metre high
+BOX_EDGE_ERROR_FRACTION = 0.05  # one-sigma error of a detected box's bottom edge, of the box height
 
 
 class DepthError(PepperGraspError):
@@ -84,7 +88,13 @@ class SupportPlaneDepth:
 
     name = "support-plane"
 
-    def __init__(self, support_height_m: float, pixel_noise_px: float = 1.0, tilt_noise_rad: float = 0.005) -> None:
+    def __init__(
+        self,
+        support_height_m: float,
+        pixel_noise_px: float = 1.0,
+        tilt_noise_rad: float = 0.005,
+        plane_uncertainty_m: float = 0.0,
+    ) -> None:
         if not math.isfinite(support_height_m) or support_height_m < 0:
             raise DepthError(
                 f"the support plane height must be a finite height above the floor, got {support_height_m}"
@@ -92,6 +102,7 @@ class SupportPlaneDepth:
         self.support_height_m = support_height_m
         self.pixel_noise_px = pixel_noise_px
         self.tilt_noise_rad = tilt_noise_rad
+        self.plane_uncertainty_m = plane_uncertainty_m  # of the plane's height: large when only assumed
 
     def estimate(self, frame: CameraFrame, detection: Detection, history: Sequence[Observation] = ()) -> DepthEstimate:
         x0, y0, x1, y1 = detection.box_xyxy_px
@@ -116,8 +127,12 @@ class SupportPlaneDepth:
         distance = float(np.linalg.norm(point - camera))
         # A ray grazing the plane turns small angle errors into large range errors.
         grazing = abs(float(bottom_ray.direction @ UP))
-        angle_error = self.tilt_noise_rad + self.pixel_noise_px / frame.intrinsics.fy_px
-        uncertainty = range_to_foot * angle_error / max(grazing, 1e-3)
+        # A detector's bottom edge is off by a few per cent of the box height (a foot in shadow, a cut
+        # anchor), which at close range outweighs the pixel noise.
+        edge_error_px = max(self.pixel_noise_px, BOX_EDGE_ERROR_FRACTION * detection.height_px)
+        angle_error = self.tilt_noise_rad + edge_error_px / frame.intrinsics.fy_px
+        # A plane higher by dh moves the foot dh / grazing along the ray.
+        uncertainty = math.hypot(range_to_foot * angle_error, self.plane_uncertainty_m) / max(grazing, 1e-3)
         return DepthEstimate(point, distance, uncertainty, self.name, height, self.support_height_m)
 
 
@@ -126,9 +141,12 @@ class TwoViewDepth:
 
     name = "two-view"
 
-    def __init__(self, pixel_noise_px: float = 1.5, min_baseline_m: float = MIN_BASELINE_M) -> None:
+    def __init__(
+        self, pixel_noise_px: float = 1.5, min_baseline_m: float = MIN_BASELINE_M, odometry_noise_m: float = 0.01
+    ) -> None:
         self.pixel_noise_px = pixel_noise_px
         self.min_baseline_m = min_baseline_m
+        self.odometry_noise_m = odometry_noise_m
 
     def estimate(self, frame: CameraFrame, detection: Detection, history: Sequence[Observation] = ()) -> DepthEstimate:
         T_odom_now = _T_odom_base(frame)
@@ -144,7 +162,7 @@ class TwoViewDepth:
                 f"two-view depth: no earlier look from at least {self.min_baseline_m * 100:.0f} cm away; "
                 "move the base (sideways is best) and look again"
             )
-        _, earlier = best
+        baseline, earlier = best
         rays = []
         for obs in (earlier, Observation(frame, detection)):
             x0, y0, x1, y1 = obs.detection.box_xyxy_px
@@ -157,9 +175,12 @@ class TwoViewDepth:
             raise DepthError(f"two-view depth: {error}") from None
         point_base = apply(invert(T_odom_now), result.point)
         distance = float(np.linalg.norm(point_base - frame.T_base_camera[:3, 3]))
-        # Range error of a triangulation: the angular error, magnified by how narrow the ray angle is.
+        # Range error of a triangulation: the angular error, magnified by how narrow the ray angle is,
+        # and the error of the baseline itself (odometry), as a fraction of it.
         angle_error = self.pixel_noise_px / frame.intrinsics.fx_px
-        uncertainty = distance * angle_error / max(math.sin(result.angle_rad), 1e-6)
+        uncertainty = distance * math.hypot(
+            angle_error / max(math.sin(result.angle_rad), 1e-6), self.odometry_noise_m / baseline
+        )
         x0, y0, x1, y1 = detection.box_xyxy_px
         bottom = _ray_in_base(frame, (x0 + x1) / 2, y1)
         support = None
@@ -169,3 +190,118 @@ class TwoViewDepth:
         except GeometryError:
             pass
         return DepthEstimate(point_base, distance, uncertainty, self.name, None, support)
+
+
+def fuse_estimates(estimates: Sequence[DepthEstimate], camera_m: NDArray[np.float64], method: str) -> DepthEstimate:
+    """Inverse-variance mean of estimates of one point, in one base frame."""
+    if not estimates:
+        raise DepthError("no estimate to fuse")
+    weights = np.array([1.0 / max(e.uncertainty_m, 1e-6) ** 2 for e in estimates])
+    point = sum(w * e.point_base_m for w, e in zip(weights, estimates, strict=True)) / weights.sum()
+    heights = [e.object_height_m for e in estimates if e.object_height_m is not None]
+    supports = [e.support_height_m for e in estimates if e.support_height_m is not None]
+    return DepthEstimate(
+        np.asarray(point, dtype=float),
+        float(np.linalg.norm(point - camera_m)),
+        float(1.0 / math.sqrt(weights.sum())),
+        method,
+        heights[0] if heights else None,
+        supports[0] if supports else None,
+    )
+
+
+class FusedDepth:
+    """Support plane and two views together, each weighed by its uncertainty; either alone when only it applies.
+
+    The plane starts at `support_height_m` (0: the floor), assumed rather than measured: alone, its
+    estimates carry a large uncertainty (ASSUMED_PLANE_UNCERTAINTY_M of plane height), and beside
+    two views they are not used. A two-view estimate certain to `plane_trust_m` measures the plane
+    the object stands on, replacing the plane held when it is more certain. A measured plane's
+    estimate that disagrees with the two views (beyond `gate_sigmas`) is dropped: the object does
+    not stand on that plane.
+    """
+
+    name = "fused"
+
+    def __init__(
+        self,
+        support_height_m: float = 0.0,
+        pixel_noise_px: float = 1.5,
+        tilt_noise_rad: float = math.radians(1.0),
+        odometry_noise_m: float = 0.01,
+        plane_trust_m: float = 0.03,
+        gate_sigmas: float = 3.0,
+    ) -> None:
+        self.plane = SupportPlaneDepth(support_height_m, pixel_noise_px, tilt_noise_rad, ASSUMED_PLANE_UNCERTAINTY_M)
+        self.two_view = TwoViewDepth(pixel_noise_px, odometry_noise_m=odometry_noise_m)
+        self.plane_trust_m = plane_trust_m
+        self.gate_sigmas = gate_sigmas
+        self.plane_measured = False
+        self._plane_sigma_m = math.inf
+
+    @property
+    def support_height_m(self) -> float:
+        return self.plane.support_height_m
+
+    def measure_support(self, height_m: float, uncertainty_m: float = 0.01) -> None:
+        """Use a support plane measured elsewhere (e.g. a table the robot has seen), to `uncertainty_m`."""
+        self.plane = SupportPlaneDepth(height_m, self.plane.pixel_noise_px, self.plane.tilt_noise_rad, uncertainty_m)
+        self.plane_measured = True
+        self._plane_sigma_m = uncertainty_m
+
+    def estimate(self, frame: CameraFrame, detection: Detection, history: Sequence[Observation] = ()) -> DepthEstimate:
+        reasons: list[str] = []
+        triangulated = planar = None
+        if history:
+            try:
+                triangulated = self.two_view.estimate(frame, detection, history)
+            except DepthError as error:
+                reasons.append(str(error))
+        if triangulated is not None and triangulated.support_height_m is not None:
+            support, sigma = triangulated.support_height_m, triangulated.uncertainty_m
+            if support >= 0 and sigma <= self.plane_trust_m and sigma < self._plane_sigma_m:
+                self.measure_support(support, sigma)
+        try:
+            planar = self.plane.estimate(frame, detection)
+        except DepthError as error:
+            reasons.append(str(error))
+        if triangulated is None and planar is None:
+            raise DepthError("fused depth: " + "; ".join(reasons))
+        if triangulated is None or planar is None:
+            return triangulated or planar  # type: ignore[return-value]
+        if not self.plane_measured:  # an assumed plane is a guess, not a measurement: the two views alone
+            return triangulated
+        gap = float(np.linalg.norm(triangulated.point_base_m - planar.point_base_m))
+        if gap > self.gate_sigmas * math.hypot(triangulated.uncertainty_m, planar.uncertainty_m):
+            return triangulated  # the object does not stand on the plane measured before
+        return fuse_estimates([triangulated, planar], frame.T_base_camera[:3, 3], self.name)
+
+
+class CalibratedDepth:
+    """Another estimator's distance corrected per camera: scale * distance + offset, along the same ray."""
+
+    def __init__(self, inner: DepthEstimator, scale: float = 1.0, offset_m: float = 0.0) -> None:
+        if not (math.isfinite(scale) and scale > 0 and math.isfinite(offset_m)):
+            raise DepthError(f"a depth calibration needs a positive scale and a finite offset, got {scale}, {offset_m}")
+        self.inner = inner
+        self.name = inner.name
+        self.scale = scale
+        self.offset_m = offset_m
+
+    def estimate(self, frame: CameraFrame, detection: Detection, history: Sequence[Observation] = ()) -> DepthEstimate:
+        raw = self.inner.estimate(frame, detection, history)
+        if self.scale == 1.0 and self.offset_m == 0.0:
+            return raw
+        distance = self.scale * raw.distance_m + self.offset_m
+        if distance <= 0:
+            raise DepthError(f"the calibrated distance is {distance:.3f} m: the calibration does not fit this range")
+        camera = frame.T_base_camera[:3, 3]
+        point = camera + (raw.point_base_m - camera) * (distance / raw.distance_m)
+        return DepthEstimate(
+            point,
+            distance,
+            raw.uncertainty_m * self.scale,
+            raw.method,
+            raw.object_height_m,
+            raw.support_height_m,
+        )

@@ -1,0 +1,130 @@
+"""Build the configured detector, target look and per-camera depth estimator from `[perception]`.
+
+`sim-oracle` backends read the simulator's ground truth and need its `truth` handle: they exist for
+tests and ablations, and refuse to be built without one.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from backend.config import PerceptionSettings
+from backend.perception.depth import CalibratedDepth, DepthEstimator, FusedDepth, SupportPlaneDepth, TwoViewDepth
+from backend.perception.detection import Detector, DetectorConfigError
+from backend.perception.look import TargetLook
+
+if TYPE_CHECKING:
+    from robot_adapters.sim.session import GroundTruth
+
+ZOOM_SCORE_FLOOR = 0.05  # crops report scores down to this, so a weak confirmation still counts
+
+
+def _needs_truth(truth: GroundTruth | None, what: str) -> GroundTruth:
+    if truth is None:
+        raise DetectorConfigError(
+            f"the sim-oracle {what} reads the simulator's ground truth: it runs only in simulation"
+        )
+    return truth
+
+
+def _resolve_label(labels: list[str], wanted: str) -> str:
+    for label in labels:
+        if label.casefold() == wanted.casefold():
+            return label
+    raise DetectorConfigError(f"the model has no label {wanted!r}; it knows {sorted(set(labels))}")
+
+
+def build_detector(
+    settings: PerceptionSettings,
+    truth: GroundTruth | None = None,
+    tiles: bool | None = None,
+    score_min: float | None = None,
+) -> Detector:
+    score = settings.search_score_min if score_min is None else score_min
+    path = settings.detector_model_path
+    if settings.detector == "ssd-oidv4":
+        from backend.perception.ssd_mobilenet import SsdMobilenetDetector
+
+        return SsdMobilenetDetector(
+            model_path=Path(path).expanduser() if path else None,
+            score_threshold=score,
+            tiles=settings.tiles if tiles is None else tiles,
+        )
+    if settings.detector == "sim-oracle":
+        from robot_adapters.sim.oracles import SegmentationDetector
+
+        return SegmentationDetector(_needs_truth(truth, "detector"), label=settings.target_label)
+    if not path:
+        raise DetectorConfigError(
+            f"detector {settings.detector!r} needs [perception] detector_model_path (a local file)"
+        )
+    if settings.detector == "yolo":
+        from backend.perception.yolo import YoloDetector
+
+        return YoloDetector(Path(path).expanduser(), score_threshold=score)
+    from backend.perception.yolo import OnnxYoloDetector
+
+    return OnnxYoloDetector(Path(path).expanduser(), score_threshold=score)
+
+
+def build_look(settings: PerceptionSettings, truth: GroundTruth | None = None) -> TargetLook:
+    """The detector for whole frames and, for crops, the same model without tiles and with a low score floor."""
+    detector = build_detector(settings, truth)
+    if settings.detector == "sim-oracle":  # the segmentation is exact: nothing to confirm
+        return TargetLook(detector, settings.target_label, settings.search_score_min, settings.confirm_score_min, ())
+    labels = getattr(detector, "labels", None)
+    if labels:
+        _resolve_label(list(labels), settings.target_label)
+    zoom = build_detector(settings, truth, tiles=False, score_min=ZOOM_SCORE_FLOOR) if settings.zoom_factors else None
+    return TargetLook(
+        detector,
+        settings.target_label,
+        settings.search_score_min,
+        settings.confirm_score_min,
+        settings.zoom_factors,
+        zoom,
+    )
+
+
+def build_depth(
+    settings: PerceptionSettings, camera: str, truth: GroundTruth | None = None, calibrated: bool = True
+) -> DepthEstimator:
+    """The depth estimator configured for `camera` ("top" or "bottom"), with its calibration applied."""
+    if camera not in ("top", "bottom"):
+        raise ValueError(f"camera must be 'top' or 'bottom', not {camera!r}")
+    backend = settings.depth_top if camera == "top" else settings.depth_bottom
+    estimator: DepthEstimator
+    if backend == "fused":
+        estimator = FusedDepth(
+            settings.support_height_m, settings.pixel_error_px, settings.tilt_error_rad, settings.odometry_error_m
+        )
+    elif backend == "support-plane":
+        estimator = SupportPlaneDepth(settings.support_height_m, settings.pixel_error_px, settings.tilt_error_rad)
+    elif backend == "two-view":
+        estimator = TwoViewDepth(settings.pixel_error_px, odometry_noise_m=settings.odometry_error_m)
+    elif backend == "depth-anything-v2":
+        from backend.perception.depth import DepthError
+        from backend.perception.depth_anything import DepthAnythingDepth
+
+        if not settings.depth_anything_model_dir:
+            raise DepthError(
+                "depth-anything-v2 needs [perception] depth_anything_model_dir: a local folder holding the "
+                "Depth-Anything-V2-Metric-Indoor -hf checkpoint"
+            )
+        max_depth = (
+            settings.depth_anything_max_depth_top_m if camera == "top" else settings.depth_anything_max_depth_bottom_m
+        )
+        estimator = DepthAnythingDepth(
+            settings.depth_anything_model_dir,
+            max_depth_m=max_depth,
+            input_size_px=settings.depth_anything_input_size_px,
+        )
+    else:
+        from robot_adapters.sim.oracles import GroundTruthDepth
+
+        return GroundTruthDepth(_needs_truth(truth, "depth"))
+    if not calibrated:
+        return estimator
+    calibration = settings.depth_calibration_top if camera == "top" else settings.depth_calibration_bottom
+    return CalibratedDepth(estimator, calibration.scale, calibration.offset_m)

@@ -108,6 +108,91 @@ def _models(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate_depth(args: argparse.Namespace) -> int:
+    from backend.config import DEFAULT_CONFIG_NAME, Settings, config_path
+    from backend.perception.calibration import calibrate, multi_view_cameras, section_name, write_calibration
+
+    resolved = config_path(args.calibrate_config or args.config)
+    target = resolved or Path.cwd() / DEFAULT_CONFIG_NAME
+    # No settings file yet (or one --write is to create): the defaults hold.
+    settings = load_settings(resolved) if resolved is not None and (resolved.exists() or not args.write) else Settings()
+    cameras = ("top", "bottom") if args.camera == "both" else (args.camera,)
+    fits = calibrate(args.dataset, settings, cameras, fit_offset=not args.no_offset)
+    left_out = [c for c in multi_view_cameras(settings, cameras) if c not in {f.camera for f in fits}]
+    written = None
+    if args.write:
+        write_calibration(target, fits)
+        written = str(target)
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "dataset": str(args.dataset),
+                    "cameras": {f.camera: f.as_dict() for f in fits},
+                    "not_calibrated": left_out,
+                    "written": written,
+                }
+            )
+        )
+        return 0
+    for fit in fits:
+        print(f"{fit.camera} camera ({fit.estimator}): {fit.samples_used} samples used, {len(fit.skipped)} skipped")
+        print(f"  scale {fit.scale:.4f}, offset {fit.offset_m:+.4f} m")
+        print(f"  RMSE {fit.rmse_before_m:.4f} m before, {fit.rmse_after_m:.4f} m after")
+        for image, reason in fit.skipped:
+            print(f"  skipped {image}: {reason}")
+    for camera in left_out:
+        print(f"{camera} camera: its depth needs two looks (metric by the robot's own motion); not calibrated")
+    if written:
+        sections = ", ".join(f"[perception.{section_name(f.camera)}]" for f in fits)
+        print(f"wrote {sections} to {written}")
+    else:
+        print("not written: add --write to store it in the settings file")
+    return 0
+
+
+def _store(args: argparse.Namespace):
+    from backend.sessions.store import SessionStore
+
+    return SessionStore(Path(args.store) if getattr(args, "store", None) else None)
+
+
+def _bench_grasp(args: argparse.Namespace) -> int:
+    from backend.benchmarks.grasp_bench import run_grasp_bench
+    from robot_adapters.sim.scenario import load_scenario
+
+    spec = load_scenario(args.scenarios)
+    if args.seed is not None:
+        spec = spec.model_copy(update={"seed": args.seed})
+    if args.trials < 1:
+        print("pepper-grasp: --trials must be at least 1", file=sys.stderr)
+        return 2
+    store = _store(args) if args.store else None
+    report = run_grasp_bench(
+        spec,
+        args.trials,
+        load_settings(args.config),
+        args.perception,
+        quiet=args.json,
+        report=Path(args.report) if args.report else None,
+        store=store,
+    )
+    print(json.dumps(report) if args.json else json.dumps(report, indent=2))
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    from backend.planner.operator_console import run_from_console
+
+    return run_from_console(args, load_settings(args.config), _store(args))
+
+
+def _sessions(args: argparse.Namespace) -> int:
+    from backend.sessions.cli import run_sessions
+
+    return run_sessions(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pepper-grasp", description="Find, approach and grasp objects with Pepper.")
     parser.add_argument("--config", help="settings file (TOML); default $PEPPER_GRASP_CONFIG or ./pepper-grasp.toml")
@@ -140,6 +225,36 @@ def build_parser() -> argparse.ArgumentParser:
     perception.add_argument("--json", action="store_true", help="print one JSON object")
     perception.set_defaults(run=_bench_perception)
 
+    grasp = benches.add_parser("grasp", help="autonomous grasp sessions on seeded simulated worlds")
+    grasp.add_argument("--trials", type=int, default=20, help="sessions, one world each (default 20)")
+    grasp.add_argument("--seed", type=int, help="override the scenario's seed")
+    grasp.add_argument("--scenarios", help="scenario spec (JSON); default: the built-in one")
+    grasp.add_argument(
+        "--perception",
+        choices=("embedded", "oracle", "oracle-boxes", "oracle-depth"),
+        default="embedded",
+        help="embedded: the configured detector and depth (default); oracle: the simulator's truth",
+    )
+    grasp.add_argument("--report", metavar="OUT.html", help="also write an HTML report with a PNG beside it")
+    grasp.add_argument("--store", metavar="DIR", help="keep every session in this session store")
+    grasp.add_argument("--json", action="store_true", help="print one JSON object")
+    grasp.set_defaults(run=_bench_grasp)
+
+    run = commands.add_parser("run", help="one grasp session, with a progress line per phase")
+    run.add_argument("--robot", default="sim", help="sim (default) or a NAOqi URL: tcp://IP:9559, tcps://IP:9503")
+    run.add_argument("--scenario", help="scenario spec (JSON) for --robot sim; default: the built-in one")
+    run.add_argument("--seed", type=int, help="override the scenario's seed")
+    run.add_argument("--trial", type=int, default=0, help="which world of the scenario (default 0)")
+    run.add_argument("--step", action="store_true", help="step through: press Enter before each phase")
+    run.add_argument("--perception", choices=("embedded", "oracle", "oracle-boxes", "oracle-depth"), default="embedded")
+    run.add_argument("--store", metavar="DIR", help="session store folder (default: the user cache)")
+    run.add_argument("--password", help="for tcps:// robots (NAOqi 2.9); default $PEPPER_PASSWORD")
+    run.set_defaults(run=_run)
+
+    from backend.sessions.cli import add_sessions_parser
+
+    add_sessions_parser(commands).set_defaults(run=_sessions)
+
     sim = commands.add_parser("sim", help="generate a simulated world and look at it")
     sim.add_argument("--scenario", help="scenario spec (JSON); default: the built-in one")
     sim.add_argument("--seed", type=int, help="override the scenario's seed")
@@ -169,6 +284,25 @@ def build_parser() -> argparse.ArgumentParser:
         help="put the robot here in the room instead of the scenario's start",
     )
     virtual.set_defaults(run=_virtual_pepper)
+
+    calibrate = commands.add_parser("calibrate", help="fit calibrations from labelled data")
+    calibrations = calibrate.add_subparsers(dest="calibration", required=True, metavar="WHAT")
+    depth = calibrations.add_parser(
+        "depth", help="per-camera depth scale and offset from images with tape-measured distances"
+    )
+    depth.add_argument("dataset", help="folder holding samples.csv and its images (see README: Depth calibration)")
+    depth.add_argument("--camera", choices=("top", "bottom", "both"), default="both", help="default both")
+    depth.add_argument("--no-offset", action="store_true", help="fit the scale alone (offset 0)")
+    depth.add_argument("--write", action="store_true", help="store the fit in the settings file")
+    depth.add_argument(
+        "--config",
+        dest="calibrate_config",
+        metavar="PATH",
+        help="settings file to read and, with --write, update (created if missing); default "
+        "$PEPPER_GRASP_CONFIG or ./pepper-grasp.toml",
+    )
+    depth.add_argument("--json", action="store_true", help="print one JSON object")
+    depth.set_defaults(run=_calibrate_depth)
     return parser
 
 

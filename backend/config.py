@@ -170,27 +170,31 @@ class GraspSettings(_Section):
     head_scan_pitch_rad: float = Field(0.15, ge=-0.7, le=0.63)  # tables 0.5-3 m away fill the top camera's view
     # With no bottle in sight but a table, drive towards it and look again, ending this far from it.
     table_look_distance_m: float = Field(1.1, gt=0.3)
-    max_table_approaches: int = Field(2, ge=0)
+    max_table_approaches: int = Field(3, ge=0)
+    lead_max_travel_m: float = Field(1.5, gt=0)  # at most this far towards a table or an unconfirmed bottle
     # approach: the top camera steers the base to a stand-off; a new look every approach_step_m.
     approach_step_m: float = Field(0.8, gt=0.1)
     # Stand-off: the grasp point this far ahead of the base centre before refining (reference: proximity 0.5 m).
     approach_standoff_m: float = Field(0.6, gt=0.3)
     # refine: the bottom camera; small moves until the grasp point is within max_error_m of the ideal one.
     hand: Literal["right", "left", "auto"] = "right"  # auto: the hand on the target's side
+    switch_hand_when_blocked: bool = True  # an arm stopped by clutter: retry with the other hand
     ideal_grasp_x_m: float = Field(0.33, gt=0.2, lt=0.6)  # ahead of the base centre
     ideal_grasp_lateral_m: float = Field(0.14, ge=0.0, lt=0.4)  # to the grasping hand's side
     max_error_m: float = Field(0.03, gt=0)  # reference: max_error (a few cm)
     max_heading_error_rad: float = Field(0.08, gt=0)  # square to the table's edge within this
     # With the table's edge measured: the base centre this far back from it (skirt 0.225 m + collision
     # margin), the grasp point between ideal_grasp_x_m and max_grasp_x_m ahead.
-    edge_clearance_m: float = Field(0.27, gt=0.2)
-    max_grasp_x_m: float = Field(0.37, gt=0.2, lt=0.6)
+    edge_clearance_m: float = Field(0.34, gt=0.2)
+    max_grasp_x_m: float = Field(0.46, gt=0.2, lt=0.6)
     via_point_m: float = Field(0.2, gt=0)  # long refine moves back out this far square to the stance first
     max_refine_iterations: int = Field(5, ge=1)
+    refine_range_m: float = Field(0.8, gt=0.3)  # a target further than this is approached again first
     # reach: a pre-grasp point this far back along the approach, then the grasp, then a lift.
     pregrasp_backoff_m: float = Field(0.10, gt=0)
     lift_m: float = Field(0.10, gt=0)
     arm_move_s: float = Field(1.2, gt=0.2)  # each arm motion
+    arm_blocked_m: float = Field(0.02, gt=0)  # a hand further than this from its goal was stopped by something
     # Step-through: the reach waits for the operator to approve the IK preview; autonomous runs approve it.
     auto_approve_preview: bool = True
     # verify: a hand that closes below this on nothing is empty (Pepper's hand closes to 0.02).

@@ -216,7 +216,9 @@ class SimRobotAdapter(RobotAdapter):
             self._stop_requested = False
         self._time_s += dt
         self._step_base(dt)
-        setpoints = self._joints.step(self._time_s, dt)
+        # A copy: the thumbs mirror their hand here, in what is sent, not in the controller's own setpoints
+        # (its goals for them never change, so writing there would leave the joints "moving" for ever).
+        setpoints = dict(self._joints.step(self._time_s, dt))
         setpoints["RHandThumb"], setpoints["LHandThumb"] = -setpoints["RHand"], -setpoints["LHand"]
         w.apply_setpoints(setpoints, motors_on=self._awake)
         w.step_physics(self._substeps)

@@ -1,0 +1,136 @@
+"""`pepper-grasp bench grasp`: autonomous grasp sessions on seeded simulated worlds, and what stopped the rest.
+
+Each trial is a fresh world (scenario seed, trial index): table, bottle, distractors, lighting and
+a start 0.5-3 m from the bottle at any heading. Times are simulated robot time from the session's
+start to the object lifted; wall time is what the trial took on this machine.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from backend.config import Settings
+from backend.planner.records import PHASE_ORDER
+from backend.planner.sim_runs import TrialResult, run_sim_session, with_perception
+from robot_adapters.sim.scenario import ScenarioSpec
+
+
+def _quantile(values: list[float], q: float) -> float | None:
+    return round(float(np.quantile(values, q)), 2) if values else None
+
+
+def summarize(results: list[TrialResult], perception: str, spec: ScenarioSpec) -> dict:
+    successes = [r for r in results if r.success]
+    times = [r.robot_time_s for r in successes]
+    phase_medians = {}
+    for phase in PHASE_ORDER:
+        spent = [r.phase_times_s[phase.value] for r in results if phase.value in r.phase_times_s]
+        phase_medians[phase.value] = _quantile(spent, 0.5)
+    return {
+        "trials": len(results),
+        "successes": len(successes),
+        "success_rate": round(len(successes) / len(results), 4) if results else None,
+        "failure_causes": dict(Counter(r.cause or "unknown" for r in results if not r.success)),
+        "median_time_s": _quantile(times, 0.5),
+        "p90_time_s": _quantile(times, 0.9),
+        "phase_median_s": phase_medians,
+        "wall_s_per_trial": round(float(np.mean([r.wall_time_s for r in results])), 2) if results else None,
+        "perception": perception,
+        "scenario": spec.name,
+        "seed": spec.seed,
+        "failed_trials": [{"trial": r.trial, "cause": r.cause, "message": r.message} for r in results if not r.success],
+        "machine": f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}",
+    }
+
+
+def run_grasp_bench(
+    spec: ScenarioSpec,
+    trials: int,
+    settings: Settings | None = None,
+    perception: str = "embedded",
+    quiet: bool = False,
+    report: Path | None = None,
+    store=None,
+) -> dict:
+    settings = with_perception(settings or Settings(), perception)
+    spec = spec.model_copy(update={"trials": max(trials, 1)})
+    results = []
+    for trial in tqdm(range(trials), desc="trials", file=sys.stderr, disable=True if quiet else None, leave=False):
+        results.append(run_sim_session(spec, trial, settings, store))
+    figures = summarize(results, perception, spec)
+    if report is not None:
+        write_report(figures, results, report)
+    return figures
+
+
+def write_report(figures: dict, results: list[TrialResult], out: Path) -> Path:
+    """An HTML page (figures, failures, per-trial table) with a PNG of robot times and failure causes."""
+    from PIL import Image, ImageDraw
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    png = out.with_suffix(".png")
+    width, height, margin = 900, 420, 50
+    image = Image.new("RGB", (width, height), "white")
+    draw = ImageDraw.Draw(image)
+    times = [r.robot_time_s for r in results if r.success]
+    left = (margin, margin, width // 2 - 20, height - margin)
+    draw.text((left[0], 15), "robot time to lifted (s), successful trials", fill="black")
+    if times:
+        top = max(60.0, max(times))
+        bins = np.linspace(0.0, top, 13)
+        counts, _ = np.histogram(times, bins)
+        bar_w = (left[2] - left[0]) / len(counts)
+        peak = max(int(counts.max()), 1)
+        for i, c in enumerate(counts):
+            h = (left[3] - left[1]) * c / peak
+            draw.rectangle(
+                [left[0] + i * bar_w + 1, left[3] - h, left[0] + (i + 1) * bar_w - 1, left[3]], fill=(31, 119, 180)
+            )
+            if i % 3 == 0:
+                draw.text((left[0] + i * bar_w, left[3] + 5), f"{bins[i]:.0f}", fill="black")
+    causes = figures["failure_causes"]
+    right = (width // 2 + 20, margin, width - margin, height - margin)
+    draw.text(
+        (right[0], 15),
+        f"failure causes ({figures['trials'] - figures['successes']} of {figures['trials']})",
+        fill="black",
+    )
+    if causes:
+        peak = max(causes.values())
+        row = (right[3] - right[1]) / max(len(causes), 1)
+        for i, (cause, count) in enumerate(sorted(causes.items(), key=lambda kv: -kv[1])):
+            y = right[1] + i * row
+            bar = (right[2] - right[0] - 140) * count / peak
+            draw.rectangle([right[0] + 140, y + 4, right[0] + 140 + bar, y + row - 4], fill=(214, 39, 40))
+            draw.text((right[0], y + row / 2 - 6), f"{cause} ({count})", fill="black")
+    image.save(png)
+    rows = "\n".join(
+        f"<tr><td>{r.trial}</td><td>{'yes' if r.success else 'no'}</td><td>{r.cause or ''}</td>"
+        f"<td>{r.robot_time_s:.1f}</td><td>{r.wall_time_s:.1f}</td><td>{_html(r.message)}</td></tr>"
+        for r in results
+    )
+    shown = {k: v for k, v in figures.items() if k != "failed_trials"}
+    out.write_text(
+        "<!doctype html><meta charset='utf-8'><title>pepper-grasp: grasp benchmark</title>"
+        "<style>body{font-family:sans-serif;margin:2em}td,th{padding:2px 8px;border-bottom:1px solid #ddd}</style>"
+        f"<h1>Grasp benchmark</h1><p>{figures['successes']} of {figures['trials']} grasps "
+        f"({figures['success_rate']:.0%}), median {figures['median_time_s']} s, p90 {figures['p90_time_s']} s "
+        f"of robot time; perception {figures['perception']}, scenario {figures['scenario']} seed {figures['seed']}.</p>"
+        f"<img src='{png.name}' alt='robot times and failure causes'>"
+        f"<h2>Figures</h2><pre>{_html(json.dumps(shown, indent=2))}</pre>"
+        "<h2>Trials</h2><table><tr><th>trial</th><th>grasped</th><th>cause</th><th>robot s</th><th>wall s</th>"
+        f"<th>message</th></tr>{rows}</table>"
+    )
+    return out
+
+
+def _html(text: str) -> str:
+    return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")

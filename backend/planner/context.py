@@ -1,0 +1,166 @@
+"""What every phase works with: the robot (commands recorded as sent), the perceiver, IK, settings, and the plan.
+
+A phase ends by returning (success) or by raising `PhaseFailure` with a cause from the fixed list.
+Robot errors are turned into causes here, in one place: a stop latched by the operator is
+`stopped_by_operator`, a robot that does not answer in time `timeout`, anything else the robot
+raises `robot_fault`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from backend.config import Settings
+from backend.errors import RobotError, RobotStoppedError, RobotTimeoutError
+from backend.kinematics.ik import Kinematics
+from backend.kinematics.ik_problem import IkResult
+from backend.kinematics.urdf_model import RobotModel
+from backend.planner.perceiver import Perceiver, Sighting
+from backend.planner.records import FailureCause, jsonable
+from robot_adapters.interface import RobotAdapter
+
+RECORDED_COMMANDS = (
+    "move_to",
+    "move_toward",
+    "set_angles",
+    "interpolate_angles",
+    "open_hand",
+    "close_hand",
+    "go_to_posture",
+    "select_camera",
+    "stop",
+    "resume",
+    "wake_up",
+    "rest",
+)
+
+
+class PhaseFailure(Exception):
+    def __init__(self, cause: FailureCause, message: str) -> None:
+        super().__init__(message)
+        self.cause = cause
+        self.message = message
+
+
+def cause_of(error: BaseException) -> FailureCause:
+    if isinstance(error, RobotStoppedError):
+        return FailureCause.STOPPED_BY_OPERATOR
+    if isinstance(error, RobotTimeoutError):
+        return FailureCause.TIMEOUT
+    return FailureCause.ROBOT_FAULT
+
+
+class RecordingAdapter:
+    """The robot adapter, with every command's returned record (what was actually sent) logged."""
+
+    def __init__(self, adapter: RobotAdapter, log: Callable[[dict[str, Any]], None]) -> None:
+        self._adapter = adapter
+        self._log = log
+
+    def __getattr__(self, name: str) -> Any:
+        attribute = getattr(self._adapter, name)
+        if name not in RECORDED_COMMANDS:
+            return attribute
+
+        def recorded(*args: Any, **kwargs: Any) -> Any:
+            entry: dict[str, Any] = {"command": name, "args": jsonable(list(args)), **jsonable(kwargs)}
+            try:
+                result = attribute(*args, **kwargs)
+            except Exception as exc:
+                self._log({**entry, "error": f"{type(exc).__name__}: {exc}"})
+                raise
+            self._log({**entry, "sent": jsonable(result)})
+            return result
+
+        return recorded
+
+
+@dataclass
+class ReachPlan:
+    """The IK preview: the solved postures, shown to the operator before anything moves."""
+
+    hand: str
+    target_base_m: list[float]
+    pregrasp: IkResult
+    grasp: IkResult
+    lift: IkResult
+
+    def summary(self) -> dict[str, Any]:
+        def one(result: IkResult) -> dict[str, Any]:
+            return {
+                "reached": result.reached,
+                "residual_m": round(result.residual_m, 5),
+                "joints_rad": {k: round(v, 4) for k, v in result.joints.items()},
+            }
+
+        return {
+            "hand": self.hand,
+            "target_base_m": [round(v, 4) for v in self.target_base_m],
+            "pregrasp": one(self.pregrasp),
+            "grasp": one(self.grasp),
+            "lift": one(self.lift),
+        }
+
+
+@dataclass
+class GraspPlan:
+    """State the phases hand on to each other."""
+
+    hand: str | None = None
+    reach: ReachPlan | None = None
+    searches: int = 0
+    grasp_attempts: int = 0
+    table_approaches: int = 0
+    blocked_at_table: bool = False
+    last_sighting: Sighting | None = None
+    # The front edge of the surface under the target, once measured (odometry frame).
+    edge_point_odom: np.ndarray | None = None
+    edge_normal_odom: np.ndarray | None = None
+    edge_inside_m: float = 0.0
+
+
+@dataclass
+class PhaseContext:
+    adapter: RobotAdapter  # a RecordingAdapter in a running machine
+    perceiver: Perceiver
+    kinematics: Kinematics
+    model: RobotModel
+    settings: Settings
+    plan: GraspPlan
+    observe: Callable[[dict[str, Any]], None] = lambda _: None
+    keep_frame: Callable[[str, Any], None] = lambda _name, _frame: None
+    # Returns True when the operator approves the reach preview (autonomous runs approve at once).
+    approve: Callable[[ReachPlan], bool] = lambda _plan: True
+    started_robot_s: float = 0.0
+    started_wall_s: float = field(default_factory=time.perf_counter)
+
+    def robot_time_s(self) -> float:
+        return self.adapter.state().time_s
+
+    def check_time(self) -> None:
+        if self.robot_time_s() - self.started_robot_s > self.settings.grasp.phase_timeout_s:
+            raise PhaseFailure(
+                FailureCause.TIMEOUT, f"the phase ran past {self.settings.grasp.phase_timeout_s:.0f} s of robot time"
+            )
+
+    def target(self) -> np.ndarray:
+        point = self.perceiver.target_in_base()
+        if point is None:
+            raise PhaseFailure(FailureCause.LOST_TARGET, "there is no target: run the search or pick one")
+        return point
+
+
+def run_guarded(body: Callable[[], None]) -> tuple[FailureCause | None, str]:
+    """Run a phase body; its failure as (cause, message), robot errors mapped to causes."""
+    try:
+        body()
+    except PhaseFailure as failure:
+        return failure.cause, failure.message
+    except RobotError as error:
+        return cause_of(error), f"{type(error).__name__}: {error}"
+    return None, ""

@@ -1,0 +1,114 @@
+"""Pure geometry of the grasp phases: where the target should sit relative to the base, and how to get it there.
+
+All points are in the robot's base frame (base_footprint: x forward, y left, z up, metres). A base
+move (dx, dy, dtheta) is NAOqi's moveTo: a translation in the frame the robot has when the move
+starts, then the heading change; it ends with the robot at that pose.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from backend.geometry.transforms import apply, invert
+from backend.kinematics.cameras import T_base_camera
+from backend.kinematics.urdf_model import RobotModel
+
+HEAD_YAW_LIMITS_RAD = (-2.0857, 2.0857)
+HEAD_PITCH_LIMITS_RAD = (-0.7069, 0.6371)
+
+
+@dataclass(frozen=True)
+class BaseMove:
+    x_m: float
+    y_m: float
+    theta_rad: float
+
+    @property
+    def distance_m(self) -> float:
+        return math.hypot(self.x_m, self.y_m)
+
+
+def wrap_angle(angle_rad: float) -> float:
+    return math.atan2(math.sin(angle_rad), math.cos(angle_rad))
+
+
+def ideal_grasp_point(hand: str, x_m: float, lateral_m: float) -> NDArray[np.float64]:
+    """Where the target's (x, y) should be for `hand`: ahead of the base and to that hand's side."""
+    return np.array([x_m, -lateral_m if hand == "right" else lateral_m])
+
+
+def move_placing_target(target_base: ArrayLike, wanted_xy: ArrayLike, theta_rad: float | None = None) -> BaseMove:
+    """The base move after which the target, now at `target_base`, sits at `wanted_xy` in the new base frame.
+
+    `theta_rad` is the heading change wanted (e.g. to square up to a table); by default the heading
+    turns so that the target's bearing becomes the wanted point's bearing.
+    """
+    t = np.asarray(target_base, dtype=float)[:2]
+    w = np.asarray(wanted_xy, dtype=float)[:2]
+    if theta_rad is None:
+        theta = wrap_angle(math.atan2(t[1], t[0]) - math.atan2(w[1], w[0]))
+    else:
+        theta = wrap_angle(theta_rad)
+    c, s = math.cos(theta), math.sin(theta)
+    origin = t - np.array([[c, -s], [s, c]]) @ w
+    return BaseMove(float(origin[0]), float(origin[1]), theta)
+
+
+def move_towards(target_base: ArrayLike, standoff_m: float, max_step_m: float) -> BaseMove:
+    """Face the target and drive towards it, stopping `standoff_m` short, at most `max_step_m` this move."""
+    t = np.asarray(target_base, dtype=float)[:2]
+    distance = float(np.linalg.norm(t))
+    theta = math.atan2(t[1], t[0])
+    travel = min(max(distance - standoff_m, 0.0), max_step_m)
+    return BaseMove(travel * math.cos(theta), travel * math.sin(theta), theta)
+
+
+def target_after_move(target_base: ArrayLike, move: BaseMove) -> NDArray[np.float64]:
+    """Where a static point in the old base frame is in the base frame after `move`."""
+    c, s = math.cos(move.theta_rad), math.sin(move.theta_rad)
+    T = np.array([[c, -s, 0.0, move.x_m], [s, c, 0.0, move.y_m], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    return apply(invert(T), np.asarray(target_base, dtype=float))
+
+
+def choose_hand(target_base: ArrayLike, preferred: str) -> str:
+    """`preferred` when it is "right" or "left"; for "auto", the hand on the target's side."""
+    if preferred in ("right", "left"):
+        return preferred
+    return "left" if float(np.asarray(target_base, dtype=float)[1]) > 0.0 else "right"
+
+
+def aim_head(
+    model: RobotModel,
+    joints: Mapping[str, float],
+    camera: str,
+    point_base: ArrayLike,
+    iterations: int = 6,
+) -> tuple[float, float]:
+    """HeadYaw and HeadPitch that put `point_base` on `camera`'s optical axis (within the joint limits)."""
+    target = np.asarray(point_base, dtype=float)
+    current = dict(joints)
+    yaw, pitch = float(current.get("HeadYaw", 0.0)), float(current.get("HeadPitch", 0.0))
+    for _ in range(iterations):
+        current["HeadYaw"], current["HeadPitch"] = yaw, pitch
+        p = apply(invert(T_base_camera(model, camera, current)), target)  # optical frame: x right, y down, z ahead
+        if p[2] <= 1e-6:  # behind the camera: turn the head halfway towards it first
+            yaw = float(np.clip(math.atan2(target[1], target[0]), *HEAD_YAW_LIMITS_RAD))
+            continue
+        yaw = float(np.clip(yaw - math.atan2(p[0], p[2]), *HEAD_YAW_LIMITS_RAD))
+        pitch = float(np.clip(pitch + math.atan2(p[1], p[2]), *HEAD_PITCH_LIMITS_RAD))
+    return yaw, pitch
+
+
+def in_view(
+    point_base: ArrayLike, T_base_cam: np.ndarray, hfov_rad: float, vfov_rad: float, margin: float = 0.9
+) -> bool:
+    """Whether a point lies inside the camera's field of view (shrunk by `margin`)."""
+    p = apply(invert(T_base_cam), np.asarray(point_base, dtype=float))
+    if p[2] <= 0:
+        return False
+    return abs(math.atan2(p[0], p[2])) <= margin * hfov_rad / 2 and abs(math.atan2(p[1], p[2])) <= margin * vfov_rad / 2

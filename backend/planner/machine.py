@@ -1,0 +1,409 @@
+"""The grasp phase machine: one session, run autonomously or stepped through by an operator, with the same code.
+
+    machine = GraspMachine.create(adapter, settings, store)
+    machine.start()
+    machine.run()                 # autonomous: phases chain until lifted, failed or stopped
+    # or, step-through:
+    machine.run_phase()           # the next phase (or a named one: retry, skip ahead)
+
+Each phase is recorded as it runs (its inputs, every look, every command as sent, its outcome and
+cause); observations and commands also go to the store as events the moment they happen, so a
+killed process loses nothing but the phase's ending. Operator controls (stop, pause, resume, take
+over, approve the reach preview, pick a target) may come from any thread.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from backend.config import Settings
+from backend.errors import PepperGraspError
+from backend.kinematics.ik import Kinematics
+from backend.kinematics.urdf_model import RobotModel, load_urdf
+from backend.pepper import URDF_PATH
+from backend.planner.context import GraspPlan, PhaseContext, PhaseFailure, ReachPlan, RecordingAdapter, run_guarded
+from backend.planner.perceiver import Perceiver, TargetRejected
+from backend.planner.phases import PHASE_BODIES, recover_arm
+from backend.planner.records import (
+    PHASE_ORDER,
+    FailureCause,
+    Phase,
+    PhaseOutcome,
+    PhaseRecord,
+    RunMode,
+    SessionEvent,
+    SessionRecord,
+    SessionStatus,
+    jsonable,
+)
+from robot_adapters.interface import RobotAdapter
+
+Listener = Callable[[SessionRecord | PhaseRecord | SessionEvent], None]
+APPROVAL_POLL_S = 0.05
+RETRY_BACK_OFF_M = 0.05  # after an IK failure: a small step back before refining again
+ENDING_CAUSES = (FailureCause.STOPPED_BY_OPERATOR, FailureCause.ROBOT_FAULT, FailureCause.TIMEOUT)
+
+
+class SessionStateError(PepperGraspError, RuntimeError):
+    """An operator action that does not fit the session's state (the message says why)."""
+
+
+class GraspMachine:
+    def __init__(
+        self,
+        adapter: RobotAdapter,
+        perceiver: Perceiver,
+        kinematics: Kinematics,
+        model: RobotModel,
+        settings: Settings,
+        store: Any | None = None,  # a SessionStore; None keeps the session in memory only
+        mode: RunMode = RunMode.AUTONOMOUS,
+        robot_name: str = "sim",
+        scenario: str | None = None,
+        seed: int | None = None,
+        trial: int | None = None,
+        listeners: tuple[Listener, ...] = (),
+    ) -> None:
+        self.adapter = adapter
+        self.perceiver = perceiver
+        self.kinematics = kinematics
+        self.model = model
+        self.settings = settings
+        self.store = store
+        self.listeners = list(listeners)
+        self.plan = GraspPlan()
+        self.phases: list[PhaseRecord] = []
+        self.next_phase: Phase | None = Phase.SEARCH
+        self.session = SessionRecord(
+            id=time.strftime("%Y%m%d-%H%M%S-") + uuid.uuid4().hex[:6],
+            started_wall_s=time.time(),
+            mode=mode,
+            robot=robot_name,
+            scenario=scenario,
+            seed=seed,
+            trial=trial,
+            parameters=settings.grasp.model_dump(mode="json"),
+        )
+        self._lock = threading.RLock()
+        self._running_phase: Phase | None = None
+        self._paused = threading.Event()
+        self._stop_requested = threading.Event()
+        self._approval: bool | None = None
+        self.pending_preview: ReachPlan | None = None
+        self._started_robot_s = 0.0
+
+    @classmethod
+    def create(
+        cls,
+        adapter: RobotAdapter,
+        settings: Settings,
+        store: Any | None = None,
+        truth: Any | None = None,  # the simulator's ground truth, only for sim-oracle perception
+        **kwargs: Any,
+    ) -> GraspMachine:
+        from backend.perception.factory import build_depth, build_look
+
+        look = build_look(settings.perception, truth)
+        depth = {camera: build_depth(settings.perception, camera, truth) for camera in ("top", "bottom")}
+        perceiver = Perceiver(adapter, look, depth, settings)
+        return cls(adapter, perceiver, Kinematics(settings.ik), load_urdf(URDF_PATH), settings, store, **kwargs)
+
+    # -- lifecycle ---------------------------------------------------------------------
+
+    @property
+    def finished(self) -> bool:
+        return self.session.status != SessionStatus.RUNNING
+
+    def start(self) -> SessionRecord:
+        state = self.adapter.state()
+        if state.stopped:
+            raise SessionStateError("the robot is stopped: release the stop (resume) before starting a session")
+        self._started_robot_s = state.time_s
+        if self.store is not None:
+            self.store.create_session(self.session)
+        self._emit(self.session)
+        self._event("session_started", data={"mode": self.session.mode.value})
+        return self.session
+
+    def run(self) -> SessionRecord:
+        """Chain phases until the session ends, the operator takes over (step mode), or it is stopped."""
+        while not self.finished and self.session.mode == RunMode.AUTONOMOUS:
+            while self._paused.is_set() and not self._stop_requested.is_set():
+                time.sleep(APPROVAL_POLL_S)
+            if self._stop_requested.is_set():
+                self._finish(SessionStatus.STOPPED, FailureCause.STOPPED_BY_OPERATOR, "stopped by the operator")
+                break
+            self.run_phase()
+        return self.session
+
+    def run_phase(self, phase: Phase | None = None) -> PhaseRecord:
+        """Run `phase`, or the next one; afterwards `next_phase` says what comes next (None: the session ended)."""
+        with self._lock:
+            if self.finished:
+                raise SessionStateError(f"the session has ended ({self.session.status.value})")
+            if self._running_phase is not None:
+                raise SessionStateError(f"the {self._running_phase.value} phase is running")
+            phase = phase or self.next_phase
+            if phase is None:
+                raise SessionStateError("no phase is left to run")
+            self._running_phase = phase
+        try:
+            return self._run(Phase(phase))
+        finally:
+            self._running_phase = None
+
+    def _run(self, phase: Phase) -> PhaseRecord:
+        g = self.settings.grasp
+        now = self.adapter.state().time_s
+        record = PhaseRecord(
+            session_id=self.session.id,
+            seq=len(self.phases),
+            phase=phase,
+            attempt=1 + sum(p.phase == phase for p in self.phases),
+            started_robot_s=now,
+            started_wall_s=time.time(),
+            inputs=self._inputs(),
+        )
+        self.phases.append(record)
+        if self.store is not None:
+            self.store.begin_phase(record)
+        self._emit(record)
+        self._event("phase_started", phase)
+
+        def observe(item: dict[str, Any]) -> None:
+            item = jsonable(item)
+            record.observations.append(item)
+            self._event("observation", phase, item)
+
+        def command(item: dict[str, Any]) -> None:
+            record.commands.append(item)
+            self._event("command", phase, item)
+
+        ctx = PhaseContext(
+            adapter=RecordingAdapter(self.adapter, command),  # type: ignore[arg-type]
+            perceiver=self.perceiver,
+            kinematics=self.kinematics,
+            model=self.model,
+            settings=self.settings,
+            plan=self.plan,
+            observe=observe,
+            keep_frame=lambda name, frame: self._keep_frame(phase, name, frame),
+            approve=self._approve,
+            started_robot_s=now,
+        )
+        if now - self._started_robot_s > g.session_timeout_s:
+            cause, message = FailureCause.TIMEOUT, f"the session ran past {g.session_timeout_s:.0f} s of robot time"
+        elif self._stop_requested.is_set():
+            cause, message = FailureCause.STOPPED_BY_OPERATOR, "stopped by the operator"
+        else:
+            if phase == Phase.REACH:
+                self.plan.grasp_attempts += 1
+            cause, message = run_guarded(lambda: PHASE_BODIES[phase](ctx))
+        next_phase = self._following(phase) if cause is None else self._recover(ctx, phase, cause)
+        record.ended_robot_s = self._robot_time()
+        record.ended_wall_s = time.time()
+        record.outcome = PhaseOutcome.SUCCEEDED if cause is None else PhaseOutcome.FAILED
+        record.cause, record.message = cause, message
+        if self.store is not None:
+            self.store.end_phase(record)
+        self._emit(record)
+        self._event("phase_ended", phase, {"outcome": record.outcome.value, "cause": cause, "message": message})
+        self.next_phase = next_phase
+        if cause is None and next_phase is None:
+            self._finish(SessionStatus.SUCCEEDED, None, "lifted")
+        elif cause is not None and next_phase is None:
+            status = SessionStatus.STOPPED if cause == FailureCause.STOPPED_BY_OPERATOR else SessionStatus.FAILED
+            self._finish(status, cause, f"{phase.value}: {message}")
+        return record
+
+    def _following(self, phase: Phase) -> Phase | None:
+        index = PHASE_ORDER.index(phase)
+        return PHASE_ORDER[index + 1] if index + 1 < len(PHASE_ORDER) else None
+
+    def _recover(self, ctx: PhaseContext, phase: Phase, cause: FailureCause) -> Phase | None:
+        """What to do after a failure: search again, back off and retry the grasp, or end the session."""
+        g = self.settings.grasp
+        if cause in ENDING_CAUSES:
+            return None
+        if cause == FailureCause.LOST_TARGET and phase in (Phase.APPROACH, Phase.REFINE, Phase.SEARCH):
+            if self.plan.searches < g.max_searches:
+                return Phase.SEARCH
+            return None
+        blocked_arm = phase == Phase.REACH and cause == FailureCause.COLLISION_BLOCKED
+        retry_grasp = blocked_arm or (
+            (phase == Phase.REACH and cause in (FailureCause.IK_FAILED, FailureCause.UNREACHABLE))
+            or cause in (FailureCause.GRASP_MISSED, FailureCause.DROPPED)
+        )
+        if retry_grasp and self.plan.grasp_attempts < g.max_grasp_attempts:
+            if blocked_arm and g.switch_hand_when_blocked:
+                # Something beside the target is in this arm's way: the other hand comes from the other side.
+                self.plan.hand = "left" if self.plan.hand == "right" else "right"
+                ctx.observe({"recovery": f"switching to the {self.plan.hand} hand"})
+            back_off = RETRY_BACK_OFF_M if phase == Phase.REACH else g.backoff_after_miss_m
+            recovery_cause, message = run_guarded(lambda: recover_arm(ctx, back_off))
+            if recovery_cause is not None:
+                ctx.observe({"recovery_failed": message})
+                return None
+            ctx.observe({"recovery": f"arm back, {back_off * 100:.0f} cm back; refining again"})
+            return Phase.REFINE
+        return None
+
+    def _finish(self, status: SessionStatus, cause: FailureCause | None, message: str) -> None:
+        with self._lock:
+            if self.finished:
+                return
+            self.session.status = status
+            self.session.cause = cause
+            self.session.message = message
+            self.session.ended_wall_s = time.time()
+            self.session.robot_time_s = self._robot_time() - self._started_robot_s
+            self.next_phase = None
+        if self.store is not None:
+            self.store.update_session(self.session)
+        self._emit(self.session)
+        self._event("session_ended", data={"status": status.value, "cause": cause, "message": message})
+
+    # -- operator controls (any thread) -------------------------------------------------
+
+    def stop(self) -> None:
+        """Stop the robot now (latched in the adapter) and end the session as stopped."""
+        self._stop_requested.set()
+        self.adapter.stop()
+        self._event("operator", data={"action": "stop"})
+        if self._running_phase is None:
+            self._finish(SessionStatus.STOPPED, FailureCause.STOPPED_BY_OPERATOR, "stopped by the operator")
+
+    def pause(self) -> None:
+        """Autonomous runs hold before the next phase (the current one finishes)."""
+        self._paused.set()
+        self._event("operator", data={"action": "pause"})
+
+    def resume(self) -> None:
+        self._paused.clear()
+        self._event("operator", data={"action": "resume"})
+
+    def take_over(self) -> None:
+        """Switch to step-through: the autonomous run returns after the current phase."""
+        self.session.mode = RunMode.STEP
+        self._event("operator", data={"action": "take_over"})
+        if self.store is not None:
+            self.store.update_session(self.session)
+
+    def approve_preview(self, approved: bool = True) -> None:
+        with self._lock:
+            if self.pending_preview is None:
+                raise SessionStateError("no reach preview is waiting for approval")
+            self.pending_preview = None  # answered: the same preview is not asked about twice
+            self._approval = bool(approved)
+        self._event("operator", data={"action": "approve" if approved else "reject"})
+
+    def set_target_point(self, point_base_m: Any) -> np.ndarray:
+        """An operator's 3D target in the current base frame; rejected when it is behind the robot or far out."""
+        point = np.asarray(point_base_m, dtype=float)
+        if point.shape != (3,) or not np.all(np.isfinite(point)):
+            raise TargetRejected(f"a target must be three finite coordinates in metres, got {point_base_m!r}")
+        if point[0] <= 0.05:
+            raise TargetRejected(
+                f"the target is behind or beside the robot (x = {point[0]:.2f} m ahead): turn towards it first"
+            )
+        reach = float(np.hypot(point[0], point[1]))
+        if reach > 5.0 or not 0.0 <= point[2] <= 1.6:
+            raise TargetRejected(
+                f"the target ({reach:.2f} m away, {point[2]:.2f} m high) is outside what Pepper can get to "
+                "(within 5 m, 0-1.6 m high)"
+            )
+        self.perceiver.set_operator_point(point)
+        self._event("operator", data={"action": "target", "point_base_m": point.round(4).tolist()})
+        return point
+
+    def set_target_pixel(self, camera: str, pixel: tuple[float, float]) -> np.ndarray:
+        """An operator's click on a fresh frame of `camera`: the object under it, placed in 3D."""
+        frame = self.perceiver.capture(camera)
+        height, width = frame.image_rgb.shape[:2]
+        u, v = pixel
+        if not (np.isfinite(u) and np.isfinite(v) and 0 <= u < width and 0 <= v < height):
+            raise TargetRejected(f"pixel {pixel} is outside the {width}x{height} {camera} image")
+        point = self.perceiver.point_from_pixel(frame, (float(u), float(v)))
+        return self.set_target_point(point)
+
+    # -- internals ----------------------------------------------------------------------------
+
+    def _approve(self, preview: ReachPlan) -> bool:
+        if self.session.mode == RunMode.AUTONOMOUS and self.settings.grasp.auto_approve_preview:
+            return True
+        self._approval = None
+        self.pending_preview = preview
+        self._event("preview", Phase.REACH, preview.summary())
+        try:
+            while self._approval is None:
+                if self._stop_requested.is_set():
+                    raise PhaseFailure(FailureCause.STOPPED_BY_OPERATOR, "stopped while the preview waited")
+                time.sleep(APPROVAL_POLL_S)
+            return self._approval
+        finally:
+            self.pending_preview = None
+
+    def _inputs(self) -> dict[str, Any]:
+        target = self.perceiver.target_in_base()
+        return jsonable(
+            {
+                "target_base_m": None if target is None else target.round(4),
+                "target_uncertainty_m": self.perceiver.target_uncertainty_m() if target is not None else None,
+                "target_source": "operator" if self.perceiver.operator_point_odom is not None else "detector",
+                "hand": self.plan.hand,
+                "grasp_attempts": self.plan.grasp_attempts,
+                "searches": self.plan.searches,
+                "base_odometry": self.adapter.state().base_odometry,
+            }
+        )
+
+    def _keep_frame(self, phase: Phase, name: str, frame: Any) -> None:
+        if self.store is None or not self.settings.grasp.keep_frames:
+            return
+        path = self.store.save_frame(
+            self.session.id, f"{phase.value}-{name}-{frame.camera}", frame.image_rgb, frame.capture_time_s
+        )
+        # The store logged the frame itself; listeners (the app, the bus) hear of it too.
+        self._emit(
+            SessionEvent(
+                session_id=self.session.id,
+                wall_time_s=time.time(),
+                robot_time_s=frame.capture_time_s,
+                kind="frame",
+                phase=phase,
+                data={"path": str(path), "camera": frame.camera, "name": name},
+            )
+        )
+
+    def _robot_time(self) -> float:
+        try:
+            return self.adapter.state().time_s
+        except PepperGraspError:  # a dropped link: the last time known
+            return self._started_robot_s + (self.session.robot_time_s or 0.0)
+
+    def _event(self, kind: str, phase: Phase | None = None, data: dict[str, Any] | None = None) -> None:
+        try:
+            robot_time = self.adapter.state().time_s
+        except PepperGraspError:
+            robot_time = None
+        event = SessionEvent(
+            session_id=self.session.id,
+            wall_time_s=time.time(),
+            robot_time_s=robot_time,
+            kind=kind,
+            phase=phase,
+            data=jsonable(data or {}),
+        )
+        if self.store is not None:
+            self.store.add_event(event)
+        self._emit(event)
+
+    def _emit(self, item: SessionRecord | PhaseRecord | SessionEvent) -> None:
+        for listener in self.listeners:
+            listener(item)

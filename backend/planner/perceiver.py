@@ -1,0 +1,210 @@
+"""The planner's eyes: take frames, find the target in them, measure it, and keep one track of it.
+
+Looks from each camera are kept (a few) so that a two-view estimate can use an earlier one; the
+base is stepped sideways between looks when a phase wants a triangulation. Every estimate goes
+into one `TargetTrack` in the odometry frame, so later phases plan from all the looks so far.
+An operator can override the target with a 3D point or a pixel.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from backend.config import Settings
+from backend.errors import GeometryError, PepperGraspError
+from backend.geometry.rays import Ray, intersect_plane
+from backend.geometry.transforms import apply, invert
+from backend.perception.depth import DepthError, DepthEstimate, DepthEstimator, Observation, SupportPlaneDepth
+from backend.perception.detection import Detection
+from backend.perception.look import LookResult, TargetLook
+from backend.perception.tracking import TargetTrack
+from robot_adapters.interface import BasePose, CameraFrame, RobotAdapter
+
+HISTORY_LOOKS = 6  # per camera: enough for a baseline, few enough that the odometry between them is fresh
+OPERATOR_POINT_UNCERTAINTY_M = 0.01
+OTHER_LABELS_FOR_TABLES = ("table", "desk")
+SUPPORT_FLOOR_M = 0.005  # no single look measures the support plane better than this
+SUPPORT_TRUST_M = 0.03  # a support plane known this well is used by the plane-based estimators
+
+
+class TargetRejected(PepperGraspError, ValueError):
+    """An operator's target the planner cannot use (the message says why)."""
+
+
+@dataclass(frozen=True)
+class Sighting:
+    """One look: the frame, what the detector made of it, the target box chosen, and its depth if measured."""
+
+    frame: CameraFrame
+    look: LookResult
+    target: Detection | None
+    estimate: DepthEstimate | None = None
+    depth_error: str | None = None
+
+    def summary(self) -> dict:
+        """What a phase records about the look (JSON-safe)."""
+        return {
+            "camera": self.frame.camera,
+            "capture_time_s": self.frame.capture_time_s,
+            "detections": [
+                {"label": d.label, "score": round(d.score, 3), "box_xyxy_px": [round(v, 1) for v in d.box_xyxy_px]}
+                for d in self.look.detections[:12]
+            ],
+            "target": None
+            if self.target is None
+            else {"score": round(self.target.score, 3), "box_xyxy_px": [round(v, 1) for v in self.target.box_xyxy_px]},
+            "estimate": None
+            if self.estimate is None
+            else {
+                "point_base_m": [round(float(v), 4) for v in self.estimate.point_base_m],
+                "distance_m": round(self.estimate.distance_m, 4),
+                "uncertainty_m": round(self.estimate.uncertainty_m, 4),
+                "method": self.estimate.method,
+                "support_height_m": self.estimate.support_height_m,
+            },
+            "depth_error": self.depth_error,
+        }
+
+
+def T_odom_base(pose: BasePose) -> np.ndarray:
+    c, s = math.cos(pose.theta_rad), math.sin(pose.theta_rad)
+    return np.array([[c, -s, 0, pose.x_m], [s, c, 0, pose.y_m], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=float)
+
+
+@dataclass
+class Perceiver:
+    adapter: RobotAdapter
+    look: TargetLook
+    depth: dict[str, DepthEstimator]  # per camera
+    settings: Settings
+    track: TargetTrack = field(default_factory=TargetTrack)
+    operator_point_odom: NDArray[np.float64] | None = None
+    _support_weights: list[tuple[float, float]] = field(default_factory=list)  # (weight, support height)
+    _history: dict[str, deque[Observation]] = field(default_factory=dict)
+
+    # -- frames and looks --------------------------------------------------------
+
+    def capture(self, camera: str) -> CameraFrame:
+        self.adapter.select_camera(camera)  # type: ignore[arg-type]
+        return self.adapter.camera_frame()
+
+    def sight(self, camera: str, measure: bool = True) -> Sighting:
+        """A look from `camera`: the target box (nearest the track, else the best) and, if asked, its depth."""
+        frame = self.capture(camera)
+        result = self.look.look(frame.image_rgb)
+        target = self._pick(frame, result)
+        if target is None or not measure:
+            return Sighting(frame, result, target)
+        history = list(self._history.get(camera, ()))
+        estimate, error = None, None
+        try:
+            estimate = self.depth[camera].estimate(frame, target, history)
+        except DepthError as exc:
+            error = str(exc)
+        self._history.setdefault(camera, deque(maxlen=HISTORY_LOOKS)).append(Observation(frame, target))
+        if estimate is not None:
+            self.track.update(estimate, frame.base_odometry)
+            if estimate.support_height_m is not None and estimate.support_height_m >= 0:
+                weight = 1.0 / max(estimate.uncertainty_m, SUPPORT_FLOOR_M) ** 2
+                self._support_weights.append((weight, estimate.support_height_m))
+                self._share_support()
+        return Sighting(frame, result, target, estimate, error)
+
+    def support_uncertainty_m(self) -> float:
+        total = sum(w for w, _ in self._support_weights)
+        return 1.0 / math.sqrt(total) if total > 0 else math.inf
+
+    def _share_support(self) -> None:
+        """Hand the support plane measured over all looks to the estimators that use one."""
+        sigma = self.support_uncertainty_m()
+        if sigma > SUPPORT_TRUST_M:
+            return
+        for estimator in self.depth.values():
+            inner = getattr(estimator, "inner", estimator)  # under a calibration
+            if hasattr(inner, "measure_support"):
+                inner.measure_support(self.support_height_m(), sigma)
+
+    def candidates(self, sighting: Sighting) -> list[Detection]:
+        """Target-label boxes seen but not confirmed: leads worth a closer look."""
+        return [d for d in sighting.look.candidates if d not in sighting.look.confirmed]
+
+    def tables(self, sighting: Sighting) -> list[Detection]:
+        return [d for d in sighting.look.detections if d.label.casefold() in OTHER_LABELS_FOR_TABLES and d.score >= 0.3]
+
+    def _pick(self, frame: CameraFrame, result: LookResult) -> Detection | None:
+        if not result.confirmed:
+            return None
+        expected = self.expected_pixel(frame)
+        if expected is None:
+            return result.confirmed[0]
+        # The confirmed box nearest where the track says the target is: another bottle is not this one.
+        return min(result.confirmed, key=lambda d: math.dist(d.centre_px, expected))
+
+    def expected_pixel(self, frame: CameraFrame) -> tuple[float, float] | None:
+        point = self.target_in_base(frame.base_odometry)
+        if point is None:
+            return None
+        p = apply(invert(frame.T_base_camera), point)
+        if p[2] <= 0:
+            return None
+        u, v = frame.intrinsics.project(p)
+        return float(u) + 0.5, float(v) + 0.5
+
+    # -- the target ----------------------------------------------------------------
+
+    def forget_views(self) -> None:
+        """Drop the kept looks (after the target was lost, or moved)."""
+        self._history.clear()
+
+    def reset_track(self) -> None:
+        self.track = TargetTrack(self.track.settings)
+        self.operator_point_odom = None
+        self._support_weights.clear()
+        self.forget_views()
+
+    def target_in_base(self, odometry: BasePose | None = None) -> NDArray[np.float64] | None:
+        """The target in the current base frame: the operator's point if set, else the track's."""
+        pose = odometry or self.adapter.state().base_odometry
+        if self.operator_point_odom is not None:
+            return apply(invert(T_odom_base(pose)), self.operator_point_odom)
+        if self.track.point_odom_m is None:
+            return None
+        return self.track.in_base(pose)
+
+    def target_uncertainty_m(self) -> float:
+        if self.operator_point_odom is not None:
+            return OPERATOR_POINT_UNCERTAINTY_M
+        return self.track.uncertainty_m
+
+    def set_operator_point(self, point_base: NDArray[np.float64]) -> None:
+        """An operator's 3D target, in the current base frame; it stands until the track is reset."""
+        pose = self.adapter.state().base_odometry
+        self.operator_point_odom = apply(T_odom_base(pose), np.asarray(point_base, dtype=float))
+
+    def support_height_m(self) -> float:
+        """The plane the target stands on: the looks' measurements weighed by certainty, else the configured one."""
+        if not self._support_weights:
+            return self.settings.perception.support_height_m
+        total = sum(w for w, _ in self._support_weights)
+        return sum(w * h for w, h in self._support_weights) / total
+
+    def point_from_pixel(self, frame: CameraFrame, pixel: tuple[float, float]) -> NDArray[np.float64]:
+        """An operator's click: the detected box under it on the support plane, else the click's ray on that plane."""
+        plane = SupportPlaneDepth(self.support_height_m())
+        under = [d for d in self.look.look(frame.image_rgb).detections if d.contains(pixel)]
+        try:
+            if under:
+                return plane.estimate(frame, min(under, key=lambda d: d.width_px * d.height_px)).point_base_m
+            ray = Ray.make(
+                frame.T_base_camera[:3, 3],
+                frame.T_base_camera[:3, :3] @ frame.intrinsics.pixel_to_ray((pixel[0] - 0.5, pixel[1] - 0.5)),
+            )
+            point, _ = intersect_plane(ray, (0.0, 0.0, self.support_height_m()), (0.0, 0.0, 1.0))
+        except (DepthError, GeometryError) as exc:
+            raise TargetRejected(f"no target under that pixel: {exc}") from None
+        return np.asarray(point, dtype=float)

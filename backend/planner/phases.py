@@ -1,0 +1,519 @@
+"""The grasp phases, each a function of the phase context: it returns when the phase succeeded, or raises
+`PhaseFailure` with the cause.
+
+search   turn in steps, scanning with the head; no bottle but a table in sight: drive to it, look again;
+         found: face it and triangulate it from two looks a sideways step apart.
+approach the top camera steers the base to a stand-off in front of the target, a look after each leg.
+refine   the bottom camera, two looks a sideways step apart (then back), measures the target; small base
+         moves until it sits within max_error of the ideal grasp point for the chosen hand.
+reach    preliminary arm posture, whole-body IK (arm, hip, knee; the base stays still) to a pre-grasp
+         point, the grasp point and a lift point: the preview; approved, the arm goes to the grasp.
+grasp    close the hand.
+verify   a hand that closed on nothing is nearly shut: the grasp missed.
+lift     raise the object, wait, check the hand again: it dropped, or it is held.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from backend.errors import GeometryError
+from backend.geometry.rays import Ray, intersect_plane
+from backend.geometry.transforms import apply, invert
+from backend.kinematics.ik_problem import SIDE_GRASP, FullOrientation, IkRequest, preliminary_posture
+from backend.pepper import ARMS, LEG_JOINTS
+from backend.perception.detection import Detection
+from backend.perception.support_edge import EdgeNotFound, find_support_edge
+from backend.planner.context import GraspPlan, PhaseContext, PhaseFailure, ReachPlan
+from backend.planner.grasp_geometry import (
+    aim_head,
+    choose_hand,
+    ideal_grasp_point,
+    move_placing_target,
+    move_towards,
+)
+from backend.planner.perceiver import Sighting, T_odom_base
+from backend.planner.records import FailureCause, Phase
+from robot_adapters.interface import CameraFrame
+
+HEAD_MOVE_S = 0.35
+UNREACHABLE_RESIDUAL_M = 0.05  # an IK this far off is a target out of reach, not a solver failure
+GRASP_BELOW_MID_HEIGHT_M = 0.02  # grasp the body a little below the middle the estimators report
+SETTLE_AFTER_LIFT_S = 0.5  # a slipping object shows itself in this time
+UNKNOWN_LEAD_DISTANCE_M = 2.0  # an unconfirmed bottle with no table under it: assume this far
+MAX_LOST_IN_SEARCH = 3  # a bottle confirmed, then not found again when faced, this often: it is not there
+
+
+# -- shared moves ------------------------------------------------------------------
+
+
+def look_at(ctx: PhaseContext, camera: str, point_base: np.ndarray) -> None:
+    yaw, pitch = aim_head(ctx.model, ctx.adapter.state().joints_rad, camera, point_base)
+    ctx.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [yaw, pitch], HEAD_MOVE_S)
+
+
+def sight(ctx: PhaseContext, camera: str, keep_as: str | None = None) -> Sighting:
+    seen = ctx.perceiver.sight(camera)
+    ctx.observe({"look": seen.summary()})
+    ctx.plan.last_sighting = seen
+    if keep_as is not None:
+        ctx.keep_frame(keep_as, seen.frame)
+    return seen
+
+
+def side_step_m(ctx: PhaseContext, distance_m: float) -> float:
+    p = ctx.settings.perception
+    return min(max(p.baseline_per_range * distance_m, p.baseline_min_m), p.baseline_max_m)
+
+
+def triangulate(ctx: PhaseContext, camera: str, first: Sighting, come_back: bool, keep_as: str) -> Sighting:
+    """A second look a sideways step from the first (the step grows with range); back again if asked.
+
+    The step goes to the side that brings the target towards the image centre.
+    """
+    guess = first.estimate.distance_m if first.estimate is not None else 1.5
+    step = side_step_m(ctx, min(guess, 3.0))
+    u = first.target.centre_px[0] if first.target is not None else first.frame.image_rgb.shape[1] / 2
+    direction = -1.0 if u > first.frame.image_rgb.shape[1] / 2 else 1.0
+    move = ctx.adapter.move_to(0.0, direction * step, 0.0)
+    if move.blocked_by_obstacle:  # something on that side: the other side instead
+        ctx.adapter.move_to(-move.achieved.x_m, -move.achieved.y_m, 0.0)
+        move = ctx.adapter.move_to(0.0, -direction * step, 0.0)
+    second = sight(ctx, camera, keep_as)
+    if second.target is None and first.target is not None:
+        # Look where the first look's ray was, from here (at its distance guess).
+        seen_at = ray_point_base(first.frame, first.target, guess)
+        here = np.array([seen_at[0] - move.achieved.x_m, seen_at[1] - move.achieved.y_m, seen_at[2]])
+        yaw, pitch = aim_head(ctx.model, ctx.adapter.state().joints_rad, camera, here)
+        second = sweep(ctx, camera, yaw, pitch) or second
+    if come_back:
+        ctx.adapter.move_to(-move.achieved.x_m, -move.achieved.y_m, 0.0)
+    return second
+
+
+def measured_look(ctx: PhaseContext, camera: str, come_back: bool, keep_as: str) -> Sighting:
+    """Aim at the target, look, and triangulate it; lost_target when it is not seen."""
+    look_at(ctx, camera, ctx.target())
+    first = sight(ctx, camera)
+    if first.target is None:
+        first = rescan(ctx, camera)
+    second = triangulate(ctx, camera, first, come_back, keep_as)
+    if second.target is None or second.estimate is None:
+        raise PhaseFailure(
+            FailureCause.LOST_TARGET, f"the {camera} camera lost the target on its second look ({second.depth_error})"
+        )
+    return second
+
+
+def rescan(ctx: PhaseContext, camera: str) -> Sighting:
+    """The target is not where the track says: small head sweeps around it before giving up."""
+    point = ctx.target()
+    yaw, pitch = aim_head(ctx.model, ctx.adapter.state().joints_rad, camera, point)
+    for dyaw, dpitch in ((0.25, 0.0), (-0.25, 0.0), (0.0, 0.2), (0.0, -0.2)):
+        ctx.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [yaw + dyaw, pitch + dpitch], HEAD_MOVE_S)
+        seen = sight(ctx, camera)
+        if seen.target is not None:
+            return seen
+    raise PhaseFailure(FailureCause.LOST_TARGET, f"the {camera} camera no longer sees the target")
+
+
+# -- search ------------------------------------------------------------------------
+
+
+def run_search(ctx: PhaseContext) -> None:
+    g = ctx.settings.grasp
+    plan = ctx.plan
+    plan.searches += 1
+    if ctx.perceiver.operator_point_odom is not None:
+        ctx.observe({"note": "the operator gave the target"})
+        return
+    ctx.perceiver.reset_track()
+    plan.hand = None
+    plan.edge_normal_odom = plan.edge_point_odom = None
+    drives = lost = 0
+    while True:
+        found, lead = scan_around(ctx)
+        if found is not None:
+            if face_and_measure(ctx, found):
+                break
+            lost += 1
+            if lost >= MAX_LOST_IN_SEARCH:
+                raise PhaseFailure(FailureCause.LOST_TARGET, f"the bottle vanished {lost} times when turned to")
+            # Seen but not confirmed again: far away, most likely. It is ahead now: go closer.
+            lead = (0.0, lead_distance_m(found, found.target), "bottle")
+        if lead is None or drives >= g.max_table_approaches:
+            what = "no bottle confirmed in a full turn" + ("" if lead is not None else ", and no table or lead seen")
+            raise PhaseFailure(FailureCause.NOT_FOUND, what)
+        drives += 1
+        plan.table_approaches += 1
+        bearing, distance, kind = lead
+        travel = min(max(distance - g.table_look_distance_m, 0.0), g.lead_max_travel_m)
+        ctx.observe({"lead": {"kind": kind, "bearing_rad": round(bearing, 3), "distance_m": round(distance, 3)}})
+        ctx.adapter.move_to(travel * math.cos(bearing), travel * math.sin(bearing), bearing, timeout_s=30.0)
+    point = ctx.target()
+    ctx.adapter.move_to(0.0, 0.0, math.atan2(point[1], point[0]))
+    ctx.observe({"target_base_m": [round(float(v), 4) for v in ctx.target()]})
+
+
+def face_and_measure(ctx: PhaseContext, found: Sighting) -> bool:
+    """Turn the base to the bottle just seen, find it again, and measure it from two looks."""
+    assert found.target is not None
+    point = ray_point_base(found.frame, found.target, 2.0)  # along the box centre's ray; the distance matters little
+    bearing = math.atan2(point[1], point[0])
+    ctx.adapter.move_to(0.0, 0.0, bearing)
+    c, s_ = math.cos(-bearing), math.sin(-bearing)
+    turned = np.array([c * point[0] - s_ * point[1], s_ * point[0] + c * point[1], point[2]])
+    yaw, pitch = aim_head(ctx.model, ctx.adapter.state().joints_rad, "top", turned)
+    first = sweep(ctx, "top", yaw, pitch)
+    if first is None:
+        ctx.observe({"note": "the bottle was not there after turning to it"})
+        return False
+    second = triangulate(ctx, "top", first, come_back=False, keep_as="search")
+    return second.target is not None and ctx.perceiver.target_in_base() is not None
+
+
+def sweep(ctx: PhaseContext, camera: str, yaw: float, pitch: float) -> Sighting | None:
+    """Look at (yaw, pitch), then a little around it, until the target is confirmed."""
+    for dyaw, dpitch in ((0.0, 0.0), (0.12, 0.0), (-0.12, 0.0), (0.0, 0.12), (0.0, -0.12)):
+        ctx.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [yaw + dyaw, pitch + dpitch], HEAD_MOVE_S)
+        seen = sight(ctx, camera)
+        if seen.target is not None:
+            return seen
+    return None
+
+
+def scan_around(ctx: PhaseContext) -> tuple[Sighting | None, tuple[float, float, str] | None]:
+    """A full turn in steps with a head scan at each: the first confirmed bottle, else the best lead.
+
+    A lead is an unconfirmed bottle (best score), else the best table, as (bearing, distance, kind) in
+    the base frame at the end of the scan; an unconfirmed bottle's distance is the table's behind it, if
+    one was seen in that direction.
+    """
+    g = ctx.settings.grasp
+    stops = max(1, math.ceil(2 * math.pi / g.rotation_step_rad - 1e-6))
+    tables: list[tuple[float, np.ndarray]] = []  # score, floor point in odometry
+    bottles: list[tuple[float, np.ndarray]] = []  # score, a point 2 m along the ray, in odometry
+    for stop in range(stops):
+        if stop:
+            ctx.adapter.move_to(0.0, 0.0, g.rotation_step_rad)
+        for yaw in g.head_scan_yaws_rad:
+            ctx.check_time()
+            ctx.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [yaw, g.head_scan_pitch_rad], HEAD_MOVE_S)
+            seen = sight(ctx, "top")
+            if seen.target is not None:
+                return seen, None
+            for table in ctx.perceiver.tables(seen):
+                point = floor_point_odom(seen, table)
+                if point is not None:
+                    tables.append((table.score, point))
+            for candidate in ctx.perceiver.candidates(seen):
+                bottles.append((candidate.score, ray_point_odom(seen, candidate, 2.0)))
+    T_base_odom = invert(T_odom_base(ctx.adapter.state().base_odometry))
+
+    def polar(point_odom: np.ndarray) -> tuple[float, float]:
+        p = apply(T_base_odom, point_odom)
+        return math.atan2(p[1], p[0]), float(math.hypot(p[0], p[1]))
+
+    if bottles:
+        bearing, distance = polar(max(bottles, key=lambda b: b[0])[1])
+        behind = [polar(point) for _, point in tables if abs(wrap(polar(point)[0] - bearing)) < 0.3]
+        return None, (bearing, min((d for _, d in behind), default=distance), "bottle")
+    if tables:
+        bearing, distance = polar(max(tables, key=lambda t: t[0])[1])
+        return None, (bearing, distance, "table")
+    return None, None
+
+
+def lead_distance_m(seen: Sighting, box: Detection) -> float:
+    """How far an unconfirmed bottle is: to the table it stands on, if a table box holds its foot; else a guess."""
+    foot = box.bottom_centre_px
+    for table in seen.look.detections:
+        if table.label.casefold() in ("table", "desk") and table.contains(foot):
+            point = floor_point_odom(seen, table)
+            if point is not None:
+                p = apply(invert(T_odom_base(seen.frame.base_odometry)), point)
+                return float(math.hypot(p[0], p[1]))
+    return UNKNOWN_LEAD_DISTANCE_M
+
+
+def wrap(angle: float) -> float:
+    return math.atan2(math.sin(angle), math.cos(angle))
+
+
+def ray_point_base(frame: CameraFrame, box: Detection, distance_m: float) -> np.ndarray:
+    """The point `distance_m` along the ray through the box's centre, in the frame's base frame."""
+    T = frame.T_base_camera
+    direction = T[:3, :3] @ frame.intrinsics.pixel_to_ray((box.centre_px[0] - 0.5, box.centre_px[1] - 0.5))
+    return T[:3, 3] + direction * distance_m
+
+
+def ray_point_odom(seen: Sighting, box: Detection, distance_m: float) -> np.ndarray:
+    return apply(T_odom_base(seen.frame.base_odometry), ray_point_base(seen.frame, box, distance_m))
+
+
+def floor_point_odom(seen: Sighting, box: Detection) -> np.ndarray | None:
+    """Where the box's bottom centre meets the floor, in the odometry frame (a table's legs stand there)."""
+    frame = seen.frame
+    x, y = box.bottom_centre_px
+    T = frame.T_base_camera
+    ray = Ray.make(T[:3, 3], T[:3, :3] @ frame.intrinsics.pixel_to_ray((x - 0.5, y - 0.5)))
+    try:
+        point, _ = intersect_plane(ray, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+    except GeometryError:
+        return None
+    return apply(T_odom_base(frame.base_odometry), point)
+
+
+# -- approach and refine ---------------------------------------------------------------
+
+
+def run_approach(ctx: PhaseContext) -> None:
+    approach_legs(ctx)
+
+
+def approach_legs(ctx: PhaseContext) -> None:
+    """Legs towards the stand-off, a top-camera look after each, until the target is that close."""
+    g = ctx.settings.grasp
+    ctx.plan.blocked_at_table = False
+    for _leg in range(12):
+        ctx.check_time()
+        target = ctx.target()
+        distance = math.hypot(target[0], target[1])
+        if distance <= g.approach_standoff_m + 0.05:
+            break
+        move = move_towards(target, g.approach_standoff_m, g.approach_step_m)
+        sent = ctx.adapter.move_to(move.x_m, move.y_m, move.theta_rad, timeout_s=30.0)
+        if sent.blocked_by_obstacle:
+            ctx.plan.blocked_at_table = True
+            ctx.observe({"note": "the base stopped at an obstacle on the way in"})
+            break
+        look_at(ctx, "top", ctx.target())
+        seen = sight(ctx, "top")
+        if seen.target is None:
+            rescan(ctx, "top")
+    else:
+        raise PhaseFailure(FailureCause.TIMEOUT, "the stand-off was not reached in 12 legs")
+    target = ctx.target()
+    ctx.adapter.move_to(0.0, 0.0, math.atan2(target[1], target[0]))
+    ctx.observe({"target_base_m": [round(float(v), 4) for v in ctx.target()]})
+
+
+def run_refine(ctx: PhaseContext) -> None:
+    g = ctx.settings.grasp
+    plan = ctx.plan
+    plan.hand = plan.hand or choose_hand(ctx.target(), g.hand)  # a recovery may have chosen the other one
+    position_error = heading_error = math.inf
+    for iteration in range(g.max_refine_iterations):
+        ctx.check_time()
+        if math.hypot(*ctx.target()[:2]) > g.refine_range_m:  # the refined target is further than thought
+            ctx.observe({"note": "the target is beyond the bottom camera's range: approaching again"})
+            approach_legs(ctx)
+        seen = measured_look(ctx, "bottom", come_back=True, keep_as=f"refine-{iteration}")
+        update_edge(ctx, seen)
+        target = ctx.target()
+        ideal, facing, normal = grasp_stance(ctx, target)
+        position_error = float(np.linalg.norm(target[:2] - ideal))
+        heading_error = abs(facing) if facing is not None else 0.0
+        ctx.observe(
+            {
+                "iteration": iteration,
+                "target_base_m": target.round(4).tolist(),
+                "ideal_base_m": ideal.round(4).tolist(),
+                "error_m": round(position_error, 4),
+                "heading_error_rad": round(heading_error, 4),
+            }
+        )
+        if position_error <= g.max_error_m and heading_error <= g.max_heading_error_rad:
+            return
+        move = move_placing_target(target, ideal, facing)
+        if move.distance_m > g.via_point_m or abs(move.theta_rad) > g.max_heading_error_rad * 3:
+            # Out from the table first, then to a point square in front of the stance, then straight in:
+            # a slanted path along the table would meet its legs.
+            back = g.via_point_m
+            out = back * (normal if normal is not None else np.array([-1.0, 0.0]))
+            pre = np.array([move.x_m - back * math.cos(move.theta_rad), move.y_m - back * math.sin(move.theta_rad)])
+            ctx.adapter.move_to(float(out[0]), float(out[1]), 0.0)
+            ctx.adapter.move_to(float(pre[0] - out[0]), float(pre[1] - out[1]), move.theta_rad)
+            sent = ctx.adapter.move_to(back, 0.0, 0.0)
+        else:
+            sent = ctx.adapter.move_to(move.x_m, move.y_m, move.theta_rad)
+        plan.blocked_at_table = sent.blocked_by_obstacle
+    if plan.blocked_at_table and position_error <= 3 * g.max_error_m:
+        ctx.observe({"note": f"the base is blocked {position_error * 100:.1f} cm from the stance; the reach decides"})
+        return
+    raise PhaseFailure(
+        FailureCause.UNREACHABLE,
+        f"the target is still {position_error * 100:.1f} cm and {math.degrees(heading_error):.0f} deg from the grasp "
+        f"stance after {g.max_refine_iterations} moves",
+    )
+
+
+def update_edge(ctx: PhaseContext, seen: Sighting) -> None:
+    """Measure the edge of the surface under the target from this look; keep it in the odometry frame."""
+    if seen.target is None or seen.estimate is None:
+        return
+    height = ctx.perceiver.support_height_m()
+    try:
+        edge = find_support_edge(seen.frame, seen.target, seen.estimate.point_base_m, height)
+    except EdgeNotFound as why:
+        ctx.observe({"edge": None, "edge_error": str(why)})
+        return
+    T = T_odom_base(seen.frame.base_odometry)
+    ctx.plan.edge_point_odom = apply(T, edge.point_base_m)
+    ctx.plan.edge_normal_odom = T[:3, :3] @ edge.normal_base
+    ctx.plan.edge_inside_m = edge.inside_m
+    ctx.observe({"edge": {"inside_m": round(edge.inside_m, 4), "inliers": edge.inliers, "line_px": edge.line_px}})
+
+
+def grasp_stance(ctx: PhaseContext, target: np.ndarray) -> tuple[np.ndarray, float | None, np.ndarray | None]:
+    """Where the target should sit in the base frame for the grasp, the heading change to square up, and
+    the edge's outward normal (x, y) in the base frame.
+
+    With a measured edge the base faces square across it, standing `edge_clearance_m` back from it;
+    without one, it keeps facing the target.
+    """
+    g = ctx.settings.grasp
+    hand = ctx.plan.hand or "right"
+    if ctx.plan.edge_normal_odom is None:
+        return ideal_grasp_point(hand, g.ideal_grasp_x_m, g.ideal_grasp_lateral_m), None, None
+    x = min(max(ctx.plan.edge_inside_m + g.edge_clearance_m, g.ideal_grasp_x_m), g.max_grasp_x_m)
+    pose = ctx.adapter.state().base_odometry
+    normal = invert(T_odom_base(pose))[:3, :3] @ ctx.plan.edge_normal_odom
+    facing = math.atan2(-normal[1], -normal[0])
+    return ideal_grasp_point(hand, x, g.ideal_grasp_lateral_m), facing, normal[:2]
+
+
+# -- reach, grasp, verify, lift ----------------------------------------------------------
+
+
+def plan_reach(ctx: PhaseContext) -> ReachPlan:
+    g = ctx.settings.grasp
+    hand = ctx.plan.hand or choose_hand(ctx.target(), g.hand)
+    ctx.plan.hand = hand
+    target = ctx.target() - np.array([0.0, 0.0, GRASP_BELOW_MID_HEIGHT_M])
+    start = {n: v for n, v in ctx.adapter.state().joints_rad.items() if n in ctx.kinematics.limits}
+    start.update(preliminary_posture(hand))
+    grasp = ctx.kinematics.solve(IkRequest(hand, tuple(target), SIDE_GRASP, start=start, use_preliminary_posture=False))
+    if not grasp.reached:
+        cause = FailureCause.UNREACHABLE if grasp.residual_m > UNREACHABLE_RESIDUAL_M else FailureCause.IK_FAILED
+        raise PhaseFailure(cause, f"the grasp point is {grasp.residual_m * 100:.1f} cm out of the hand's reach")
+    T_grasp = ctx.kinematics.fk(ARMS[hand].grasp_frame, grasp.joints)
+    approach = T_grasp[:3, 0].copy()
+    approach[2] = 0.0
+    approach /= max(float(np.linalg.norm(approach)), 1e-9)
+    orientation = FullOrientation(tuple(map(tuple, T_grasp[:3, :3])))
+
+    def solve(point: np.ndarray):
+        return ctx.kinematics.solve(
+            IkRequest(hand, tuple(point), orientation, start=grasp.joints, use_preliminary_posture=False)
+        )
+
+    pregrasp = solve(target - g.pregrasp_backoff_m * approach)
+    lift = solve(target + np.array([0.0, 0.0, g.lift_m]))
+    for name, result in (("pre-grasp", pregrasp), ("lift", lift)):
+        if not result.reached:
+            raise PhaseFailure(
+                FailureCause.IK_FAILED, f"no IK solution for the {name} point ({result.residual_m * 100:.1f} cm off)"
+            )
+    return ReachPlan(hand, [float(v) for v in target], pregrasp, grasp, lift)
+
+
+def arm_and_legs(hand: str) -> list[str]:
+    return [*ARMS[hand].joints, *LEG_JOINTS]
+
+
+def run_reach(ctx: PhaseContext) -> None:
+    plan = plan_reach(ctx)
+    ctx.plan.reach = plan
+    ctx.observe({"preview": plan.summary()})
+    if not ctx.approve(plan):
+        raise PhaseFailure(FailureCause.STOPPED_BY_OPERATOR, "the operator turned the reach preview down")
+    g = ctx.settings.grasp
+    ctx.adapter.open_hand(plan.hand)
+    prelim = preliminary_posture(plan.hand)
+    ctx.adapter.interpolate_angles(list(prelim), list(prelim.values()), g.arm_move_s)
+    joints = arm_and_legs(plan.hand)
+    for name, solution in (("pre-grasp", plan.pregrasp), ("grasp", plan.grasp)):
+        ctx.adapter.interpolate_angles(joints, [solution.joints[n] for n in joints], g.arm_move_s)
+        missed = hand_error_m(ctx, plan.hand, solution.joints)
+        if missed > g.arm_blocked_m:
+            raise PhaseFailure(
+                FailureCause.COLLISION_BLOCKED,
+                f"the hand stopped {missed * 100:.1f} cm short of the {name} point: something is in the arm's way",
+            )
+
+
+def hand_error_m(ctx: PhaseContext, hand: str, goal: dict[str, float]) -> float:
+    """How far the hand is from where the goal posture puts it, by the measured joints."""
+    frame = ARMS[hand].grasp_frame
+    measured = {n: v for n, v in ctx.adapter.state().joints_rad.items() if n in ctx.kinematics.limits}
+    return float(np.linalg.norm(ctx.kinematics.fk(frame, measured)[:3, 3] - ctx.kinematics.fk(frame, goal)[:3, 3]))
+
+
+def run_grasp(ctx: PhaseContext) -> None:
+    hand = _hand(ctx.plan)
+    sent = ctx.adapter.close_hand(hand)
+    ctx.observe({"hand_opening": round(sent.achieved_opening, 3)})
+
+
+def hand_is_empty(ctx: PhaseContext, hand: str) -> tuple[bool, float]:
+    opening = float(ctx.adapter.state().hand_opening[hand])
+    return opening < ctx.settings.grasp.empty_hand_opening, opening
+
+
+def run_verify(ctx: PhaseContext) -> None:
+    hand = _hand(ctx.plan)
+    empty, opening = hand_is_empty(ctx, hand)
+    ctx.observe({"hand_opening": round(opening, 3), "empty": empty})
+    if empty:
+        raise PhaseFailure(FailureCause.GRASP_MISSED, f"the {hand} hand closed to {opening:.2f}: it holds nothing")
+
+
+def run_lift(ctx: PhaseContext) -> None:
+    hand = _hand(ctx.plan)
+    reach = ctx.plan.reach
+    if reach is None:
+        raise PhaseFailure(FailureCause.IK_FAILED, "no reach plan to lift from: run the reach first")
+    joints = arm_and_legs(hand)
+    ctx.adapter.interpolate_angles(joints, [reach.lift.joints[n] for n in joints], ctx.settings.grasp.arm_move_s)
+    ctx.adapter.wait(SETTLE_AFTER_LIFT_S)
+    empty, opening = hand_is_empty(ctx, hand)
+    ctx.observe({"hand_opening": round(opening, 3)})
+    if empty:
+        raise PhaseFailure(FailureCause.DROPPED, f"the {hand} hand lost the object while lifting")
+    look_at(ctx, "bottom", np.array(reach.target_base_m) + np.array([0.0, 0.0, ctx.settings.grasp.lift_m]))
+    ctx.keep_frame("lifted", ctx.perceiver.capture("bottom"))
+
+
+def recover_arm(ctx: PhaseContext, back_off_m: float) -> None:
+    """After a miss or a drop: open the hand, bring the arm back, step away from the table."""
+    hand = ctx.plan.hand or "right"
+    ctx.adapter.open_hand(hand)
+    if ctx.plan.reach is not None:
+        joints = arm_and_legs(hand)
+        pre = ctx.plan.reach.pregrasp
+        ctx.adapter.interpolate_angles(joints, [pre.joints[n] for n in joints], ctx.settings.grasp.arm_move_s)
+    ctx.adapter.go_to_posture("Stand")
+    if back_off_m > 0:
+        ctx.adapter.move_to(-back_off_m, 0.0, 0.0)
+    ctx.plan.reach = None
+    ctx.plan.blocked_at_table = False
+
+
+def _hand(plan: GraspPlan) -> str:
+    if plan.hand is None:
+        raise PhaseFailure(FailureCause.IK_FAILED, "no hand chosen yet: run the refine or the reach first")
+    return plan.hand
+
+
+PHASE_BODIES = {
+    Phase.SEARCH: run_search,
+    Phase.APPROACH: run_approach,
+    Phase.REFINE: run_refine,
+    Phase.REACH: run_reach,
+    Phase.GRASP: run_grasp,
+    Phase.VERIFY: run_verify,
+    Phase.LIFT: run_lift,
+}

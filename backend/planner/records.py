@@ -1,0 +1,129 @@
+"""What a grasp session records: one schema for the session store, the API and the state bus.
+
+A session is a sequence of phase records; each says what the phase was given, what it saw, what it
+commanded (as the robot adapter reported it sent), and how it ended. Events are the finer, timestamped
+log (frames kept, operator actions, notes). Everything here is JSON-safe.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class Phase(enum.StrEnum):
+    SEARCH = "search"
+    APPROACH = "approach"
+    REFINE = "refine"
+    REACH = "reach"
+    GRASP = "grasp"
+    VERIFY = "verify"
+    LIFT = "lift"
+
+
+PHASE_ORDER: tuple[Phase, ...] = tuple(Phase)
+
+
+class FailureCause(enum.StrEnum):
+    NOT_FOUND = "not_found"
+    LOST_TARGET = "lost_target"
+    UNREACHABLE = "unreachable"
+    IK_FAILED = "ik_failed"
+    COLLISION_BLOCKED = "collision_blocked"
+    GRASP_MISSED = "grasp_missed"
+    DROPPED = "dropped"
+    TIMEOUT = "timeout"
+    STOPPED_BY_OPERATOR = "stopped_by_operator"
+    ROBOT_FAULT = "robot_fault"
+
+
+class PhaseOutcome(enum.StrEnum):
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+    SKIPPED = "skipped"  # by the operator
+
+
+class SessionStatus(enum.StrEnum):
+    RUNNING = "running"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+    STOPPED = "stopped"  # by the operator
+    INTERRUPTED = "interrupted"  # the process ended while it ran
+
+
+class RunMode(enum.StrEnum):
+    AUTONOMOUS = "autonomous"
+    STEP = "step"  # the operator starts each phase
+
+
+class _Record(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class PhaseRecord(_Record):
+    session_id: str
+    seq: int = Field(ge=0)  # order within the session, retries included
+    phase: Phase
+    attempt: int = Field(1, ge=1)  # 2 on the first retry of this phase
+    started_robot_s: float
+    ended_robot_s: float | None = None
+    started_wall_s: float
+    ended_wall_s: float | None = None
+    outcome: PhaseOutcome | None = None  # None while it runs
+    cause: FailureCause | None = None
+    message: str = ""
+    inputs: dict[str, Any] = Field(default_factory=dict)
+    observations: list[dict[str, Any]] = Field(default_factory=list)
+    commands: list[dict[str, Any]] = Field(default_factory=list)
+
+
+class SessionEvent(_Record):
+    session_id: str
+    wall_time_s: float
+    robot_time_s: float | None = None
+    kind: str  # session_started, phase_started, phase_ended, frame, operator, note, session_ended
+    phase: Phase | None = None
+    data: dict[str, Any] = Field(default_factory=dict)
+
+
+class SessionRecord(_Record):
+    id: str
+    started_wall_s: float
+    ended_wall_s: float | None = None
+    mode: RunMode
+    robot: str  # "sim", "virtual", or the NAOqi URL without credentials
+    scenario: str | None = None
+    seed: int | None = None
+    trial: int | None = None
+    parameters: dict[str, Any] = Field(default_factory=dict)  # the [grasp] settings it ran with
+    status: SessionStatus = SessionStatus.RUNNING
+    cause: FailureCause | None = None
+    message: str = ""
+    robot_time_s: float | None = None  # from start to the end (lifted, on success)
+    frames_dir: str | None = None  # where its key frames are, relative to the store's folder
+
+
+def jsonable(value: Any) -> Any:
+    """Dataclasses, numpy values, tuples and enums as plain JSON values; non-finite floats as None."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, BaseModel):
+        return value.model_dump(mode="json")
+    if isinstance(value, enum.Enum):
+        return value.value
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple | set):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return jsonable(value.item())
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    return value

@@ -1,0 +1,115 @@
+"""Grasp sessions on the simulated Pepper: one world, one session, judged against the simulator's truth.
+
+The phase machine never sees the truth (except through the sim-oracle perception, for ablations);
+the judging here does: a session counts as a success when it says it lifted the object and the
+simulator agrees that a hand holds it clear of the table.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from backend.config import Settings
+from backend.planner.machine import GraspMachine, Listener
+from backend.planner.records import RunMode, SessionStatus
+from robot_adapters.sim.scenario import ScenarioSpec, generate_world
+from robot_adapters.sim.session import SimSession
+
+LIFTED_SUCCESS_M = 0.05  # the object this far above the table, in a hand, is a grasp
+PerceptionPreset = Literal["embedded", "oracle", "oracle-boxes", "oracle-depth"]
+PERCEPTION_PRESETS: dict[str, dict[str, str]] = {
+    "embedded": {},  # whatever [perception] configures: the embedded SSD and geometric depth by default
+    "oracle": {"detector": "sim-oracle", "depth_top": "sim-oracle", "depth_bottom": "sim-oracle"},
+    "oracle-boxes": {"detector": "sim-oracle"},  # true boxes, estimated depth
+    "oracle-depth": {"depth_top": "sim-oracle", "depth_bottom": "sim-oracle"},  # detected boxes, true depth
+}
+NOT_HELD_DESPITE_SUCCESS = "not_held"  # the session said "lifted" but no hand holds the object
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    trial: int
+    success: bool
+    status: str
+    cause: str | None
+    message: str
+    robot_time_s: float
+    wall_time_s: float
+    phase_times_s: dict[str, float] = field(default_factory=dict)  # robot seconds per phase, retries summed
+    phases_run: int = 0
+    lifted_m: float = 0.0
+    session_id: str = ""
+
+
+def with_perception(settings: Settings, preset: str) -> Settings:
+    if preset not in PERCEPTION_PRESETS:
+        raise ValueError(f"unknown perception {preset!r}; use one of {', '.join(PERCEPTION_PRESETS)}")
+    perception = settings.perception.model_copy(update=PERCEPTION_PRESETS[preset])
+    return settings.model_copy(update={"perception": perception})
+
+
+def run_sim_session(
+    spec: ScenarioSpec,
+    trial: int,
+    settings: Settings,
+    store: Any | None = None,
+    mode: RunMode = RunMode.AUTONOMOUS,
+    listeners: Sequence[Listener] = (),
+    drive: Callable[[GraspMachine], None] | None = None,
+) -> TrialResult:
+    """One session in world `trial` of `spec`, stepping the simulator only while the robot works.
+
+    `drive` runs a step-through session (it calls `run_phase` as an operator would); autonomous
+    sessions run by themselves.
+    """
+    wall0 = time.perf_counter()
+    world = generate_world(spec, trial)
+    sim_settings = settings.sim.model_copy(update={"realtime_factor": 0.0})
+    with SimSession(world, sim_settings, robot=settings.robot) as sim:
+        sim.adapter.connect()
+        machine = GraspMachine.create(
+            sim.adapter,
+            settings,
+            store,
+            truth=sim.truth,
+            mode=mode,
+            robot_name="sim",
+            scenario=spec.name,
+            seed=spec.seed,
+            trial=trial,
+            listeners=tuple(listeners),
+        )
+        machine.start()
+        if drive is not None:
+            drive(machine)
+        else:
+            machine.run()
+        session = machine.session
+        lifted = sim.truth.bottle_height_above_table_m()
+        held = sim.truth.held_by() is not None
+    said_success = session.status == SessionStatus.SUCCEEDED
+    success = said_success and held and lifted >= LIFTED_SUCCESS_M
+    cause = session.cause.value if session.cause is not None else None
+    if said_success and not success:
+        cause = NOT_HELD_DESPITE_SUCCESS
+    times: dict[str, float] = defaultdict(float)
+    for record in machine.phases:
+        if record.ended_robot_s is not None:
+            times[record.phase.value] += record.ended_robot_s - record.started_robot_s
+    return TrialResult(
+        trial=trial,
+        success=success,
+        status=session.status.value,
+        cause=cause,
+        message=session.message,
+        robot_time_s=session.robot_time_s or 0.0,
+        wall_time_s=time.perf_counter() - wall0,
+        phase_times_s=dict(times),
+        phases_run=len(machine.phases),
+        lifted_m=lifted,
+        session_id=session.id,
+    )

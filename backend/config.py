@@ -209,6 +209,30 @@ class GraspSettings(_Section):
     keep_frames: bool = True  # store the frames each phase decided on
 
 
+class AppSettings(_Section):
+    """The operator's app: HTTP API and pages, the 3D view, the state bus. Loopback unless told otherwise."""
+
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)  # 0 picks a free port
+    viewer_port: int = Field(0, ge=0, le=65535)  # the 3D view's own server, on loopback; 0 picks one
+    # The control token; empty: one is generated at start and printed ($PEPPER_GRASP_TOKEN overrides).
+    token: str = ""
+    state_rate_hz: float = Field(10.0, gt=0, le=50)
+    camera_rate_hz: float = Field(5.0, gt=0, le=30)
+    jpeg_quality: int = Field(80, ge=10, le=95)
+    # A jog ends by itself this long after the last renewal: a browser that goes away stops the base.
+    jog_deadman_s: float = Field(0.5, gt=0.05, le=2.0)
+    max_jog_speed_mps: float = Field(0.3, gt=0, le=0.55)
+    max_jog_yaw_rate_rad_s: float = Field(0.8, gt=0, le=2.0)
+    # zenoh: peer mode on loopback, multicast scouting off; list routers in bus_connect to reach other machines.
+    bus_enabled: bool = True
+    bus_key_prefix: str = "pepper-grasp"
+    robot_id: str = "pepper"
+    bus_listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
+    bus_connect: tuple[str, ...] = ()
+    bus_multicast: bool = False
+
+
 class Settings(_Section):
     camera: CameraSettings = CameraSettings()
     ik: IkSettings = IkSettings()
@@ -218,6 +242,7 @@ class Settings(_Section):
     naoqi: NaoqiSettings = NaoqiSettings()
     perception: PerceptionSettings = PerceptionSettings()
     grasp: GraspSettings = GraspSettings()
+    app: AppSettings = AppSettings()
 
 
 def config_path(path: str | Path | None = None) -> Path | None:

@@ -117,6 +117,10 @@ class GraspMachine:
     # -- lifecycle ---------------------------------------------------------------------
 
     @property
+    def running_phase(self) -> Phase | None:
+        return self._running_phase
+
+    @property
     def finished(self) -> bool:
         return self.session.status != SessionStatus.RUNNING
 

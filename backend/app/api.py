@@ -1,0 +1,337 @@
+"""The operator's HTTP API (FastAPI; the OpenAPI schema at /openapi.json, docs at /docs).
+
+Reading (state, camera, plan, sessions, config) needs a login; commanding needs control (one operator
+at a time, `backend.app.control`). The e-stop needs only a login: anyone watching may stop the robot.
+Errors are JSON `{"detail": message}`: 401 not logged in, 403 someone else controls, 409 not now
+(a phase is running, no session...), 422 a malformed or out-of-range request, 503 the robot is not
+answering. A rejected command changes nothing.
+"""
+
+# No `from __future__ import annotations` here: FastAPI reads these annotations at run time.
+import re
+from pathlib import Path
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Request, Response
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, ValidationError
+
+from backend.app.control import AuthError, ControlDesk, ControlError, Operator
+from backend.app.runtime import AppCommandError, AppRuntime
+from backend.app.schemas import (
+    ApproveCommand,
+    ArmCommand,
+    BaseJogCommand,
+    CameraFrameInfo,
+    ConfigUpdate,
+    ControlStatus,
+    HandAction,
+    HeadCommand,
+    LoginReply,
+    LoginRequest,
+    PhaseRecord,
+    PhaseRequest,
+    PlanInfo,
+    RobotStateMessage,
+    SessionEvent,
+    SessionRecord,
+    SessionRequest,
+    StopReply,
+    TargetPixelCommand,
+    TargetPointCommand,
+)
+from backend.errors import PepperGraspError, RobotError
+from backend.paths import cache_dir
+from backend.planner.machine import SessionStateError
+from backend.planner.perceiver import TargetRejected
+
+FRAME_NAME = re.compile(r"[A-Za-z0-9_.-]{1,200}")
+REPORT_TYPES = {".html": "text/html", ".png": "image/png", ".json": "application/json"}
+
+
+def reports_dir() -> Path:
+    """Where `bench ... --report` pages are looked for: $PEPPER_GRASP_CACHE/reports."""
+    return cache_dir("reports")
+
+
+class TakeControl(BaseModel):
+    takeover: bool = False
+
+
+class CameraChoice(BaseModel):
+    camera: str
+
+
+class SessionDetail(BaseModel):
+    session: SessionRecord
+    phases: list[PhaseRecord]
+
+
+def _bearer(authorization: Annotated[str | None, Header()] = None) -> str | None:
+    if authorization and authorization.lower().startswith("bearer "):
+        return authorization[7:].strip()
+    return None
+
+
+def build_router(runtime_of, desk_of) -> APIRouter:
+    """Routes over the app's runtime and control desk (looked up per request: they live in app.state)."""
+    router = APIRouter(prefix="/api")
+
+    def watcher(request: Request, token: Annotated[str | None, Depends(_bearer)]) -> Operator:
+        return desk_of(request).who(token or request.cookies.get("pepper_grasp_session"))
+
+    def controller(request: Request, token: Annotated[str | None, Depends(_bearer)]) -> Operator:
+        return desk_of(request).require_control(token or request.cookies.get("pepper_grasp_session"))
+
+    Watcher = Annotated[Operator, Depends(watcher)]
+    Controller = Annotated[Operator, Depends(controller)]
+
+    @router.get("/health")
+    def health(request: Request) -> dict:
+        runtime: AppRuntime = runtime_of(request)
+        return {"ok": True, "robot": runtime.robot if "://" not in runtime.robot else "naoqi", "fault": runtime.fault}
+
+    @router.post("/login")
+    def login(body: LoginRequest, request: Request, response: Response) -> LoginReply:
+        operator = desk_of(request).login(body.token, body.name)
+        response.set_cookie("pepper_grasp_session", operator.session_token, httponly=True, samesite="strict")
+        return LoginReply(session_token=operator.session_token, name=operator.name)
+
+    @router.get("/control")
+    def control_status(request: Request, you: Watcher) -> ControlStatus:
+        holder = desk_of(request).controller()
+        return ControlStatus(
+            controller=None if holder is None else holder.name,
+            you=you.name,
+            you_control=holder is not None and holder.session_token == you.session_token,
+        )
+
+    @router.post("/control")
+    def take_control(body: TakeControl, request: Request, you: Watcher) -> ControlStatus:
+        desk_of(request).take(you.session_token, takeover=body.takeover)
+        return ControlStatus(controller=you.name, you=you.name, you_control=True)
+
+    @router.delete("/control")
+    def release_control(request: Request, you: Watcher) -> ControlStatus:
+        desk_of(request).release(you.session_token)
+        holder = desk_of(request).controller()
+        return ControlStatus(controller=None if holder is None else holder.name, you=you.name, you_control=False)
+
+    @router.get("/state")
+    def state(request: Request, _: Watcher) -> RobotStateMessage:
+        runtime: AppRuntime = runtime_of(request)
+        message = runtime.latest_state().model_copy(update={"fault": runtime.fault, "connected": runtime.fault is None})
+        return message
+
+    @router.get("/camera")
+    def camera_info(request: Request, _: Watcher) -> CameraFrameInfo:
+        packet = runtime_of(request).latest_frame()
+        if packet is None:
+            raise HTTPException(503, "no camera frame yet")
+        return packet.info
+
+    @router.get("/camera/latest.jpg", response_class=Response, responses={200: {"content": {"image/jpeg": {}}}})
+    def camera_jpeg(request: Request, _: Watcher) -> Response:
+        packet = runtime_of(request).latest_frame()
+        if packet is None:
+            raise HTTPException(503, "no camera frame yet")
+        return Response(packet.jpeg, media_type="image/jpeg", headers={"Cache-Control": "no-store"})
+
+    @router.post("/camera")
+    def choose_camera(body: CameraChoice, request: Request, _: Controller) -> dict:
+        if body.camera not in ("top", "bottom"):
+            raise HTTPException(422, "camera must be 'top' or 'bottom'")
+        runtime_of(request).select_camera(body.camera)
+        return {"camera": body.camera}
+
+    @router.get("/plan")
+    def plan(request: Request, _: Watcher) -> PlanInfo:
+        return runtime_of(request).plan()
+
+    @router.post("/sessions")
+    def start_session(body: SessionRequest, request: Request, _: Controller) -> SessionRecord:
+        return runtime_of(request).start_session(body.mode)
+
+    @router.get("/sessions")
+    def list_sessions(request: Request, _: Watcher, limit: int = 50) -> list[SessionRecord]:
+        store = runtime_of(request).store
+        if limit < 1 or limit > 1000:
+            raise HTTPException(422, "limit must be within 1..1000")
+        return [] if store is None else store.list_sessions(limit=limit)
+
+    @router.get("/sessions/{session_id}")
+    def get_session(session_id: str, request: Request, _: Watcher) -> SessionDetail:
+        store = runtime_of(request).store
+        if store is None:
+            raise HTTPException(404, "this app keeps no session store")
+        try:
+            return SessionDetail(session=store.get_session(session_id), phases=store.phases(session_id))
+        except KeyError as error:
+            raise HTTPException(404, str(error.args[0] if error.args else error)) from None
+
+    @router.get("/sessions/{session_id}/events")
+    def session_events(session_id: str, request: Request, _: Watcher, kind: str | None = None) -> list[SessionEvent]:
+        store = runtime_of(request).store
+        if store is None:
+            raise HTTPException(404, "this app keeps no session store")
+        try:
+            store.get_session(session_id)
+            return store.events(session_id, [kind] if kind else None)
+        except KeyError as error:
+            raise HTTPException(404, str(error.args[0] if error.args else error)) from None
+
+    @router.get(
+        "/sessions/{session_id}/frames/{name}",
+        response_class=Response,
+        responses={200: {"content": {"image/jpeg": {}}}},
+    )
+    def session_frame(session_id: str, name: str, request: Request, _: Watcher) -> Response:
+        store = runtime_of(request).store
+        if store is None or not FRAME_NAME.fullmatch(name) or not FRAME_NAME.fullmatch(session_id):
+            raise HTTPException(404, "no such frame")
+        path = store.folder / "frames" / session_id / name
+        if not path.is_file():
+            raise HTTPException(404, "no such frame")
+        return Response(path.read_bytes(), media_type="image/jpeg")
+
+    @router.get("/reports")
+    def reports(request: Request, _: Watcher) -> list[dict]:
+        """Benchmark and perception reports (HTML and PNG) kept in the reports folder."""
+        folder = reports_dir()
+        return [
+            {"name": p.name, "size_bytes": p.stat().st_size, "modified_s": p.stat().st_mtime}
+            for p in sorted(folder.glob("*"))
+            if p.suffix in (".html", ".png", ".json")
+        ]
+
+    @router.get("/reports/{name}", response_class=Response)
+    def report(name: str, request: Request, _: Watcher) -> Response:
+        path = reports_dir() / name
+        if not FRAME_NAME.fullmatch(name) or not path.is_file() or path.suffix not in REPORT_TYPES:
+            raise HTTPException(404, "no such report")
+        return Response(path.read_bytes(), media_type=REPORT_TYPES[path.suffix])
+
+    @router.post("/session/pause")
+    def pause(request: Request, _: Controller) -> PlanInfo:
+        runtime_of(request).pause()
+        return runtime_of(request).plan()
+
+    @router.post("/session/resume")
+    def resume(request: Request, _: Controller) -> PlanInfo:
+        runtime_of(request).resume_session()
+        return runtime_of(request).plan()
+
+    @router.post("/session/take-over")
+    def take_over(request: Request, _: Controller) -> PlanInfo:
+        runtime_of(request).take_over()
+        return runtime_of(request).plan()
+
+    @router.post("/session/autonomous")
+    def autonomous(request: Request, _: Controller) -> PlanInfo:
+        runtime_of(request).continue_autonomously()
+        return runtime_of(request).plan()
+
+    @router.post("/session/stop")
+    def stop_session(request: Request, _: Controller) -> StopReply:
+        return StopReply(stopped=True, latency_s=runtime_of(request).estop())
+
+    @router.post("/phases/run")
+    def run_phase(body: PhaseRequest, request: Request, _: Controller) -> dict:
+        phase = runtime_of(request).run_phase(body.phase)
+        return {"running": phase.value}
+
+    @router.post("/preview")
+    def approve(body: ApproveCommand, request: Request, _: Controller) -> PlanInfo:
+        runtime_of(request).approve(body.approved)
+        return runtime_of(request).plan()
+
+    @router.post("/target/pixel")
+    def target_pixel(body: TargetPixelCommand, request: Request, _: Controller) -> dict:
+        point = runtime_of(request).set_target_pixel(body.camera, (body.u_px, body.v_px))
+        return {"point_base_m": point}
+
+    @router.post("/target/point")
+    def target_point(body: TargetPointCommand, request: Request, _: Controller) -> dict:
+        return {"point_base_m": runtime_of(request).set_target_point(body.point_base_m)}
+
+    @router.post("/teleop/jog")
+    def jog(body: BaseJogCommand, request: Request, _: Controller) -> dict:
+        return runtime_of(request).jog(body.vx_mps, body.vy_mps, body.wz_rad_s)
+
+    @router.post("/teleop/head")
+    def head(body: HeadCommand, request: Request, _: Controller) -> dict:
+        return runtime_of(request).head(body.yaw_rad, body.pitch_rad, body.duration_s)
+
+    @router.post("/teleop/arm")
+    def arm(body: ArmCommand, request: Request, _: Controller) -> dict:
+        return runtime_of(request).arm(body.names, body.angles_rad, body.duration_s)
+
+    @router.post("/teleop/hand")
+    def hand(body: HandAction, request: Request, _: Controller) -> dict:
+        return runtime_of(request).hand(body.side, body.action)
+
+    @router.post("/estop")
+    def estop(request: Request, _: Watcher) -> StopReply:
+        return StopReply(stopped=True, latency_s=runtime_of(request).estop())
+
+    @router.post("/estop/release")
+    def release(request: Request, _: Controller) -> dict:
+        runtime_of(request).release_stop()
+        return {"stopped": False}
+
+    @router.get("/config")
+    def read_config(request: Request, _: Watcher) -> dict[str, Any]:
+        settings = runtime_of(request).settings.model_dump(mode="json")
+        settings["app"]["token"] = "********"  # never shown
+        return settings
+
+    @router.patch("/config")
+    def update_config(body: ConfigUpdate, request: Request, _: Controller) -> dict[str, Any]:
+        runtime: AppRuntime = runtime_of(request)
+        if body.section == "app" and "token" in body.values:
+            raise HTTPException(422, "the control token is set at start, not through the API")
+        current = getattr(runtime.settings, body.section)
+        try:
+            updated = type(current).model_validate({**current.model_dump(), **body.values})
+        except ValidationError as error:
+            raise HTTPException(422, _validation_message(error)) from None
+        runtime.settings = runtime.settings.model_copy(update={body.section: updated})
+        return {body.section: updated.model_dump(mode="json")}
+
+    return router
+
+
+def _validation_message(error: ValidationError) -> str:
+    return "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in error.errors())
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    """Typed errors to status codes, with the message as the detail."""
+
+    def reply(status: int):
+        async def handler(_request: Request, error: Exception) -> JSONResponse:
+            return JSONResponse({"detail": str(error)}, status_code=status)
+
+        return handler
+
+    async def invalid_request(_request: Request, error: RequestValidationError) -> JSONResponse:
+        # Not the default handler: it echoes the input, which may hold NaN and then fails to encode.
+        problems = [
+            {"loc": [str(p) for p in e.get("loc", ())], "msg": str(e.get("msg", "")), "type": str(e.get("type", ""))}
+            for e in error.errors()
+        ]
+        message = "; ".join(f"{'.'.join(p['loc'])}: {p['msg']}" for p in problems)
+        return JSONResponse({"detail": message or "malformed request", "errors": problems}, status_code=422)
+
+    app.add_exception_handler(RequestValidationError, invalid_request)
+    app.add_exception_handler(AuthError, reply(401))
+    app.add_exception_handler(ControlError, reply(403))
+    app.add_exception_handler(AppCommandError, reply(409))
+    app.add_exception_handler(SessionStateError, reply(409))
+    app.add_exception_handler(TargetRejected, reply(422))
+    app.add_exception_handler(RobotError, reply(503))
+    app.add_exception_handler(PepperGraspError, reply(409))
+
+
+__all__ = ["ControlDesk", "build_router", "install_error_handlers"]

@@ -1,0 +1,118 @@
+"""Who may command the robot: a login with the app's token, and one controlling operator at a time.
+
+Logging in with the token gives a session token (a bearer token for the API). Anyone logged in may
+watch; commanding needs control. Control is taken when nobody holds it, released by its holder, or
+taken over explicitly, which is logged. A controller that has not been heard from for
+`idle_release_s` loses control, so a closed browser does not lock the robot away.
+"""
+
+from __future__ import annotations
+
+import hmac
+import logging
+import secrets
+import threading
+import time
+from dataclasses import dataclass
+
+from backend.errors import PepperGraspError
+
+log = logging.getLogger(__name__)
+
+
+class AuthError(PepperGraspError):
+    """Not logged in, or a wrong token."""
+
+
+class ControlError(PepperGraspError):
+    """Logged in, but another operator controls the robot (the message says who)."""
+
+
+@dataclass
+class Operator:
+    name: str
+    session_token: str
+    last_seen_s: float
+
+
+class ControlDesk:
+    def __init__(self, token: str, idle_release_s: float = 60.0) -> None:
+        if not token:
+            raise ValueError("the control token must not be empty")
+        self._token = token
+        self.idle_release_s = idle_release_s
+        self._operators: dict[str, Operator] = {}
+        self._controller: str | None = None  # a session token
+        self._lock = threading.Lock()
+        self.log: list[dict] = []  # control changes: take, release, takeover
+
+    @staticmethod
+    def generate_token() -> str:
+        return secrets.token_urlsafe(18)
+
+    def login(self, token: str, name: str) -> Operator:
+        if not hmac.compare_digest(token.encode(), self._token.encode()):
+            raise AuthError("wrong token")
+        operator = Operator(name, secrets.token_urlsafe(24), time.monotonic())
+        with self._lock:
+            self._operators[operator.session_token] = operator
+        return operator
+
+    def who(self, session_token: str | None) -> Operator:
+        with self._lock:
+            operator = self._operators.get(session_token or "")
+            if operator is None:
+                raise AuthError("log in first (POST /api/login with the app's token)")
+            operator.last_seen_s = time.monotonic()
+            return operator
+
+    def controller(self) -> Operator | None:
+        with self._lock:
+            self._expire()
+            return self._operators.get(self._controller or "")
+
+    def _expire(self) -> None:
+        holder = self._operators.get(self._controller or "")
+        if holder is not None and time.monotonic() - holder.last_seen_s > self.idle_release_s:
+            self._record("released (idle)", holder.name)
+            self._controller = None
+
+    def take(self, session_token: str, takeover: bool = False) -> Operator:
+        operator = self.who(session_token)
+        with self._lock:
+            self._expire()
+            holder = self._operators.get(self._controller or "")
+            if holder is not None and holder.session_token != session_token:
+                if not takeover:
+                    raise ControlError(
+                        f"{holder.name} controls the robot: ask them to release it, or take over explicitly"
+                    )
+                self._record("taken over", operator.name, previous=holder.name)
+                log.warning("%s took control over from %s", operator.name, holder.name)
+            elif holder is None:
+                self._record("taken", operator.name)
+            self._controller = session_token
+        return operator
+
+    def release(self, session_token: str) -> None:
+        operator = self.who(session_token)
+        with self._lock:
+            if self._controller == session_token:
+                self._controller = None
+                self._record("released", operator.name)
+
+    def require_control(self, session_token: str | None) -> Operator:
+        operator = self.who(session_token)
+        with self._lock:
+            self._expire()
+            if self._controller != operator.session_token:
+                holder = self._operators.get(self._controller or "")
+                raise ControlError(
+                    "take control first (POST /api/control)"
+                    if holder is None
+                    else f"{holder.name} controls the robot; you are watching"
+                )
+        return operator
+
+    def _record(self, action: str, name: str, previous: str | None = None) -> None:
+        self.log.append({"time_s": time.time(), "action": action, "operator": name, "previous": previous})

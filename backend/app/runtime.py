@@ -1,0 +1,427 @@
+"""The app's live side: the robot, the grasp session running on it, teleop with a deadman, and the feeds.
+
+One `AppRuntime` per server process. It opens the robot (the simulated Pepper in real time, a virtual
+Pepper on loopback, or a real one by its NAOqi URL), runs at most one grasp session at a time on a
+worker thread, and publishes the robot's state and camera frames to its listeners (the bus and the
+3D view) at fixed rates. Every method is safe to call from any thread; operator commands are
+validated (`backend.app.schemas`) before they get here.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import threading
+import time
+from collections.abc import Callable
+from contextlib import ExitStack
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from backend.app.schemas import CameraFrameInfo, DetectionInfo, PlanInfo, RobotStateMessage
+from backend.config import Settings
+from backend.errors import PepperGraspError, RobotError
+from backend.planner.machine import GraspMachine, SessionStateError
+from backend.planner.records import Phase, PhaseRecord, RunMode, SessionEvent, SessionRecord
+from robot_adapters.interface import CameraFrame, RobotAdapter
+
+log = logging.getLogger(__name__)
+SIGHTING_FRESH_S = 2.0  # the planner's boxes are drawn on frames this close to their look
+Listener = Callable[[str, Any], None]  # (topic, message): "state", "frame", "plan", "record", "event", "fault"
+
+
+class AppCommandError(PepperGraspError, RuntimeError):
+    """An operator command the runtime cannot carry out now (the message says why)."""
+
+
+@dataclass
+class FramePacket:
+    info: CameraFrameInfo
+    jpeg: bytes
+
+
+def encode_jpeg(image_rgb: np.ndarray, quality: int) -> bytes:
+    from PIL import Image
+
+    out = io.BytesIO()
+    Image.fromarray(image_rgb).save(out, format="JPEG", quality=quality)
+    return out.getvalue()
+
+
+def state_message(adapter: RobotAdapter, camera: str | None) -> RobotStateMessage:
+    s = adapter.state()
+    return RobotStateMessage(
+        time_s=s.time_s,
+        joints_rad=dict(s.joints_rad),
+        base_odometry={"x_m": s.base_odometry.x_m, "y_m": s.base_odometry.y_m, "theta_rad": s.base_odometry.theta_rad},
+        hand_opening=dict(s.hand_opening),
+        awake=s.awake,
+        stopped=s.stopped,
+        base_moving=s.base_moving,
+        joints_moving=s.joints_moving,
+        camera=camera,
+    )
+
+
+class AppRuntime:
+    def __init__(
+        self,
+        settings: Settings,
+        robot: str = "sim",
+        scenario: str | None = None,
+        trial: int = 0,
+        store: Any | None = None,
+        password: str | None = None,
+    ) -> None:
+        self.settings = settings
+        self.robot = robot
+        self.scenario = scenario
+        self.trial = trial
+        self.store = store
+        self._password = password  # a NAOqi 2.9 robot's; kept here, never sent to a browser or the bus
+        self.adapter: RobotAdapter | None = None
+        self.truth = None  # the simulator's ground truth: for the sim-oracle perception only
+        self.machine: GraspMachine | None = None
+        self.camera = "top"
+        self.fault: str | None = None
+        self._listeners: list[Listener] = []
+        self._lock = threading.RLock()
+        self._stack = ExitStack()
+        self._stop_feeds = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._worker: threading.Thread | None = None
+        self._jog_until = 0.0
+        self._jogging = False
+        self._latest_frame: FramePacket | None = None
+        self._latest_state: RobotStateMessage | None = None
+        self._last_sighting: dict | None = None
+        self.frames_published = 0
+
+    # -- lifecycle -----------------------------------------------------------------------
+
+    def open(self) -> None:
+        self.adapter = self._open_robot()
+        self.adapter.connect()
+        self.adapter.wake_up()
+        for name, loop in (("state-feed", self._state_loop), ("camera-feed", self._camera_loop)):
+            thread = threading.Thread(target=loop, name=name, daemon=True)
+            thread.start()
+            self._threads.append(thread)
+
+    def _open_robot(self) -> RobotAdapter:
+        if self.robot == "sim":
+            from robot_adapters.sim.scenario import generate_world, load_scenario
+            from robot_adapters.sim.session import SimSession
+
+            world = generate_world(load_scenario(self.scenario), self.trial)
+            sim_settings = self.settings.sim.model_copy(update={"realtime_factor": 1.0})
+            sim = self._stack.enter_context(SimSession(world, sim_settings, robot=self.settings.robot))
+            self.truth = sim.truth
+            return sim.adapter
+        from robot_adapters.naoqi.adapter import NaoqiRobotAdapter
+
+        url = self.robot
+        if self.robot == "virtual":
+            from robot_adapters.virtual_naoqi.process import running_virtual_pepper
+
+            extra = [] if self.scenario is None else ["--scenario", self.scenario]
+            _, url = self._stack.enter_context(
+                running_virtual_pepper(robot_start=None, extra=[*extra, "--trial", str(self.trial)])
+            )
+        return NaoqiRobotAdapter(url, self._password, self.settings.naoqi, self.settings.robot)
+
+    def close(self) -> None:
+        self._stop_feeds.set()
+        if self.machine is not None and not self.machine.finished:
+            try:
+                self.machine.stop()
+            except PepperGraspError:
+                pass
+        for thread in self._threads:
+            thread.join(timeout=2.0)
+        if self._worker is not None:
+            self._worker.join(timeout=5.0)
+        if self.adapter is not None:
+            try:
+                self.adapter.close()
+            except PepperGraspError:
+                pass
+        self._stack.close()
+
+    # -- listeners -------------------------------------------------------------------------
+
+    def subscribe(self, listener: Listener) -> Callable[[], None]:
+        with self._lock:
+            self._listeners.append(listener)
+
+        def unsubscribe() -> None:
+            with self._lock:
+                if listener in self._listeners:
+                    self._listeners.remove(listener)
+
+        return unsubscribe
+
+    def _publish(self, topic: str, message: Any) -> None:
+        with self._lock:
+            listeners = list(self._listeners)
+        for listener in listeners:
+            try:
+                listener(topic, message)
+            except Exception:  # a listener's failure must not stop the feeds
+                log.exception("listener failed on %s", topic)
+
+    def _on_machine(self, item: SessionRecord | PhaseRecord | SessionEvent) -> None:
+        if isinstance(item, SessionEvent):
+            if item.kind == "observation" and "look" in item.data:
+                self._last_sighting = item.data["look"]
+            self._publish("event", item)
+        else:
+            self._publish("record", item)
+        self._publish("plan", self.plan())
+
+    # -- feeds -------------------------------------------------------------------------------
+
+    def _state_loop(self) -> None:
+        period = 1.0 / self.settings.app.state_rate_hz
+        while not self._stop_feeds.wait(period):
+            try:
+                state = state_message(self.adapter, self.camera)
+                if self.fault is not None:
+                    self.fault = None
+                    self._publish("fault", None)
+            except RobotError as error:
+                if self.fault is None:
+                    self.fault = f"{type(error).__name__}: {error}"
+                    self._publish("fault", self.fault)
+                continue
+            self._latest_state = state
+            self._publish("state", state)
+            with self._lock:
+                lapsed = self._jogging and time.monotonic() > self._jog_until
+                if lapsed:
+                    self._jogging = False
+            if lapsed:  # the deadman: nobody renewed the jog
+                self._safe(lambda: self.adapter.move_toward(0.0, 0.0, 0.0))
+
+    def _camera_loop(self) -> None:
+        period = 1.0 / self.settings.app.camera_rate_hz
+        while not self._stop_feeds.wait(period):
+            try:
+                frame = self.adapter.camera_frame()
+            except RobotError:
+                continue
+            self._latest_frame = self._packet(frame)
+            self.frames_published += 1
+            self._publish("frame", self._latest_frame)
+
+    def _packet(self, frame: CameraFrame) -> FramePacket:
+        self.camera = frame.camera
+        k = frame.intrinsics
+        detections, target = [], None
+        seen = self._last_sighting
+        if (
+            seen
+            and seen.get("camera") == frame.camera
+            and abs(frame.capture_time_s - seen["capture_time_s"]) < SIGHTING_FRESH_S
+        ):
+            detections = [DetectionInfo(**d) for d in seen.get("detections", [])]
+            if seen.get("target"):
+                target = DetectionInfo(label="target", **seen["target"])
+        height, width = frame.image_rgb.shape[:2]
+        info = CameraFrameInfo(
+            camera=frame.camera,
+            capture_time_s=frame.capture_time_s,
+            width_px=width,
+            height_px=height,
+            T_base_camera=np.asarray(frame.T_base_camera).round(6).tolist(),
+            fx_px=k.fx_px,
+            fy_px=k.fy_px,
+            cx_px=k.cx_px,
+            cy_px=k.cy_px,
+            detections=detections,
+            target=target,
+        )
+        return FramePacket(info, encode_jpeg(frame.image_rgb, self.settings.app.jpeg_quality))
+
+    def latest_state(self) -> RobotStateMessage:
+        if self._latest_state is None:
+            self._latest_state = state_message(self.adapter, self.camera)
+        return self._latest_state
+
+    def latest_frame(self) -> FramePacket | None:
+        return self._latest_frame
+
+    # -- sessions ------------------------------------------------------------------------------
+
+    def plan(self) -> PlanInfo:
+        m = self.machine
+        if m is None:
+            return PlanInfo()
+        target = m.perceiver.target_in_base() if m.adapter is not None else None
+        preview = m.pending_preview or m.plan.reach
+        return PlanInfo(
+            session_id=m.session.id,
+            status=m.session.status.value,
+            mode=m.session.mode,
+            running_phase=m.running_phase,
+            next_phase=m.next_phase,
+            target_base_m=None if target is None else [round(float(v), 4) for v in target],
+            target_uncertainty_m=m.perceiver.target_uncertainty_m() if target is not None else None,
+            hand=m.plan.hand,
+            preview_pending=m.pending_preview is not None,
+            preview=None if preview is None else preview.summary(),
+            phases=list(m.phases),
+        )
+
+    def start_session(self, mode: RunMode) -> SessionRecord:
+        with self._lock:
+            if self.machine is not None and not self.machine.finished:
+                raise AppCommandError(f"session {self.machine.session.id} is still running: stop it first")
+            machine = GraspMachine.create(
+                self.adapter,
+                self.settings,
+                self.store,
+                truth=self.truth,
+                mode=mode,
+                robot_name=self.robot if "://" not in self.robot else self.robot.split("@")[-1],
+                scenario=self.scenario,
+                trial=self.trial,
+                listeners=(self._on_machine,),
+            )
+            machine.start()
+            self.machine = machine
+        if mode == RunMode.AUTONOMOUS:
+            self._spawn(machine.run)
+        self._publish("plan", self.plan())
+        return machine.session
+
+    def run_phase(self, phase: Phase | None) -> Phase:
+        machine = self._require_machine()
+        with self._lock:
+            if self._worker is not None and self._worker.is_alive():
+                raise AppCommandError("a phase is running: wait for it, or stop")
+            chosen = phase or machine.next_phase
+            if chosen is None:
+                raise AppCommandError("no phase is left to run in this session")
+            self._spawn(lambda: machine.run_phase(chosen))
+        return chosen
+
+    def _spawn(self, body: Callable[[], Any]) -> None:
+        def guarded() -> None:
+            try:
+                body()
+            except SessionStateError as error:
+                self._publish("fault", str(error))
+            except Exception as error:  # the page hears of it; the server keeps serving
+                log.exception("session worker failed")
+                self._publish("fault", f"{type(error).__name__}: {error}")
+
+        self._worker = threading.Thread(target=guarded, name="grasp-session", daemon=True)
+        self._worker.start()
+
+    def _require_machine(self) -> GraspMachine:
+        if self.machine is None:
+            raise AppCommandError("no session: start one first")
+        return self.machine
+
+    def pause(self) -> None:
+        self._require_machine().pause()
+
+    def resume_session(self) -> None:
+        self._require_machine().resume()
+
+    def take_over(self) -> None:
+        self._require_machine().take_over()
+
+    def continue_autonomously(self) -> None:
+        machine = self._require_machine()
+        if machine.finished:
+            raise AppCommandError("the session has ended")
+        machine.session.mode = RunMode.AUTONOMOUS
+        with self._lock:
+            if self._worker is not None and self._worker.is_alive():
+                raise AppCommandError("a phase is running: wait for it")
+            self._spawn(machine.run)
+
+    def approve(self, approved: bool) -> None:
+        self._require_machine().approve_preview(approved)
+
+    def set_target_point(self, point: tuple[float, float, float]) -> list[float]:
+        return [float(v) for v in self._require_machine().set_target_point(point)]
+
+    def set_target_pixel(self, camera: str, pixel: tuple[float, float]) -> list[float]:
+        machine = self._require_machine()
+        if self._worker is not None and self._worker.is_alive():
+            raise AppCommandError("a phase is running: pick the target between phases")
+        return [float(v) for v in machine.set_target_pixel(camera, pixel)]
+
+    # -- teleop and safety --------------------------------------------------------------------------
+
+    def _require_idle(self, what: str) -> None:
+        if self._worker is not None and self._worker.is_alive():
+            raise AppCommandError(f"a grasp phase is moving the robot: {what} waits until it ends (or stop)")
+
+    def jog(self, vx: float, vy: float, wz: float) -> dict:
+        self._require_idle("teleop")
+        a = self.settings.app
+        vx, vy = (max(-a.max_jog_speed_mps, min(a.max_jog_speed_mps, v)) for v in (vx, vy))
+        wz = max(-a.max_jog_yaw_rate_rad_s, min(a.max_jog_yaw_rate_rad_s, wz))
+        sent = self.adapter.move_toward(vx, vy, wz)
+        with self._lock:
+            self._jogging = bool(vx or vy or wz)
+            self._jog_until = time.monotonic() + a.jog_deadman_s
+        return {
+            "vx_mps": sent.vx_mps,
+            "vy_mps": sent.vy_mps,
+            "wz_rad_s": sent.wz_rad_s,
+            "expires_in_s": a.jog_deadman_s,
+        }
+
+    def head(self, yaw: float, pitch: float, duration_s: float) -> dict:
+        self._require_idle("teleop")
+        sent = self.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [yaw, pitch], duration_s)
+        return {"names": list(sent.names), "angles_rad": list(sent.angles_rad), "clamped": list(sent.clamped)}
+
+    def arm(self, names: list[str], angles: list[float], duration_s: float) -> dict:
+        self._require_idle("teleop")
+        limits = self.adapter.joint_limits()
+        unknown = [n for n in names if n not in limits]
+        if unknown:
+            raise AppCommandError(f"unknown joints {unknown}")
+        sent = self.adapter.interpolate_angles(names, angles, duration_s)
+        return {"names": list(sent.names), "angles_rad": list(sent.angles_rad), "clamped": list(sent.clamped)}
+
+    def hand(self, side: str, action: str) -> dict:
+        self._require_idle("teleop")
+        sent = self.adapter.open_hand(side) if action == "open" else self.adapter.close_hand(side)
+        return {"side": sent.side, "opening": sent.achieved_opening}
+
+    def select_camera(self, camera: str) -> None:
+        self._require_idle("switching cameras")
+        self.adapter.select_camera(camera)  # type: ignore[arg-type]
+        self.camera = camera
+
+    def estop(self) -> float:
+        """Stop everything now; the seconds from here to the adapter's stop returning."""
+        t0 = time.perf_counter()
+        with self._lock:
+            self._jogging = False
+        if self.machine is not None and not self.machine.finished:
+            self.machine.stop()
+        else:
+            self.adapter.stop()
+        latency = time.perf_counter() - t0
+        self._publish("plan", self.plan())
+        return latency
+
+    def release_stop(self) -> None:
+        self._require_idle("releasing the stop")
+        self.adapter.resume()
+
+    def _safe(self, call: Callable[[], Any]) -> None:
+        try:
+            call()
+        except RobotError:
+            pass

@@ -1,0 +1,181 @@
+"""What crosses the operator API and the state bus: one set of pydantic models for both.
+
+Session, phase and event records are the session store's own (`backend.planner.records`); the rest
+are the robot's state, what the cameras and perception produced, and the operator's commands. Every
+command is validated here (finite numbers, ranges, known names) before it reaches the robot, so a
+malformed request changes nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from backend.planner.records import Phase, PhaseRecord, RunMode, SessionEvent, SessionRecord
+
+__all__ = [
+    "ApproveCommand",
+    "ArmCommand",
+    "BaseJogCommand",
+    "CameraFrameInfo",
+    "ConfigUpdate",
+    "ControlStatus",
+    "DetectionInfo",
+    "HandAction",
+    "HeadCommand",
+    "LoginRequest",
+    "LoginReply",
+    "PhaseRecord",
+    "PhaseRequest",
+    "PlanInfo",
+    "RobotStateMessage",
+    "SessionEvent",
+    "SessionRecord",
+    "SessionRequest",
+    "StopReply",
+    "TargetPixelCommand",
+    "TargetPointCommand",
+]
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class RobotStateMessage(_Message):
+    time_s: float
+    joints_rad: dict[str, float]
+    base_odometry: dict[str, float]  # x_m, y_m, theta_rad
+    hand_opening: dict[str, float]
+    awake: bool
+    stopped: bool
+    base_moving: bool
+    joints_moving: bool
+    connected: bool = True
+    fault: str | None = None
+    camera: str | None = None  # the camera streaming now
+
+
+class DetectionInfo(_Message):
+    label: str
+    score: float
+    box_xyxy_px: tuple[float, float, float, float]
+
+
+class CameraFrameInfo(_Message):
+    camera: str
+    capture_time_s: float
+    width_px: int
+    height_px: int
+    T_base_camera: list[list[float]]
+    fx_px: float
+    fy_px: float
+    cx_px: float
+    cy_px: float
+    detections: list[DetectionInfo] = Field(default_factory=list)  # from the planner's latest look, if recent
+    target: DetectionInfo | None = None
+
+
+class PlanInfo(_Message):
+    """What the planner is doing and means to do: for the page and bus listeners."""
+
+    session_id: str | None = None
+    status: str | None = None
+    mode: RunMode | None = None
+    running_phase: Phase | None = None
+    next_phase: Phase | None = None
+    target_base_m: list[float] | None = None
+    target_uncertainty_m: float | None = None
+    hand: str | None = None
+    preview_pending: bool = False
+    preview: dict | None = None  # the reach preview: hand, target, IK joint solutions
+    phases: list[PhaseRecord] = Field(default_factory=list)
+
+
+class LoginRequest(_Message):
+    token: str = Field(min_length=1, max_length=256)
+    name: str = Field("operator", min_length=1, max_length=64, pattern=r"^[\w .@-]+$")
+
+
+class LoginReply(_Message):
+    session_token: str  # send as "Authorization: Bearer <session_token>"
+    name: str
+
+
+class ControlStatus(_Message):
+    controller: str | None  # the operator holding control, if any
+    you: str | None = None
+    you_control: bool = False
+
+
+class SessionRequest(_Message):
+    mode: RunMode = RunMode.STEP
+
+
+class PhaseRequest(_Message):
+    phase: Phase | None = None  # None: the next one
+
+
+class ApproveCommand(_Message):
+    approved: bool = True
+
+
+class TargetPixelCommand(_Message):
+    camera: Literal["top", "bottom"]
+    u_px: Finite = Field(ge=0, le=4096)
+    v_px: Finite = Field(ge=0, le=4096)
+
+
+class TargetPointCommand(_Message):
+    point_base_m: tuple[Finite, Finite, Finite]
+
+
+class BaseJogCommand(_Message):
+    """A velocity for the base, robot frame; it lapses unless renewed within the deadman time."""
+
+    vx_mps: Finite = Field(0.0, ge=-0.55, le=0.55)
+    vy_mps: Finite = Field(0.0, ge=-0.55, le=0.55)
+    wz_rad_s: Finite = Field(0.0, ge=-2.0, le=2.0)
+
+
+class HeadCommand(_Message):
+    yaw_rad: Finite = Field(ge=-2.0857, le=2.0857)
+    pitch_rad: Finite = Field(ge=-0.7069, le=0.6371)
+    duration_s: Finite = Field(0.5, gt=0.05, le=5.0)
+
+
+class ArmCommand(_Message):
+    names: list[str] = Field(min_length=1, max_length=12)
+    angles_rad: list[Finite] = Field(min_length=1, max_length=12)
+    duration_s: Finite = Field(1.0, gt=0.1, le=10.0)
+
+    @field_validator("angles_rad")
+    @classmethod
+    def _same_length(cls, angles: list[float], info):  # noqa: ANN001 - pydantic's signature
+        names = info.data.get("names")
+        if names is not None and len(names) != len(angles):
+            raise ValueError(f"{len(names)} joint names but {len(angles)} angles")
+        if any(not math.isfinite(a) for a in angles):
+            raise ValueError("angles must be finite")
+        return angles
+
+
+class HandAction(_Message):
+    side: Literal["right", "left"]
+    action: Literal["open", "close"]
+
+
+class ConfigUpdate(_Message):
+    """New values for one settings section, validated as the settings file would be."""
+
+    section: Literal["grasp", "perception", "app"]
+    values: dict[str, float | int | bool | str | list[float]]
+
+
+class StopReply(_Message):
+    stopped: bool
+    latency_s: float  # from the request's arrival to the adapter's stop returning

@@ -1,0 +1,129 @@
+"""`pepper-grasp serve`: one uvicorn process whose lifespan opens the robot, the planner's runtime, the
+state bus and the 3D view, and closes them on SIGINT/SIGTERM.
+
+    app = create_app(settings, robot="sim")   # for tests: starts nothing until its lifespan runs
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.staticfiles import StaticFiles
+
+from backend.app.api import build_router, install_error_handlers
+from backend.app.control import ControlDesk
+from backend.app.runtime import AppRuntime
+from backend.config import Settings
+
+log = logging.getLogger(__name__)
+WEB_DIR = Path(__file__).resolve().parents[2] / "web"
+TOKEN_ENV = "PEPPER_GRASP_TOKEN"
+
+
+def resolve_token(settings: Settings) -> tuple[str, bool]:
+    """The control token, and whether it was generated here (then it is printed at start)."""
+    token = os.environ.get(TOKEN_ENV) or settings.app.token
+    if token:
+        return token, False
+    return ControlDesk.generate_token(), True
+
+
+def create_app(
+    settings: Settings,
+    robot: str = "sim",
+    scenario: str | None = None,
+    trial: int = 0,
+    store: Any | None = None,
+    password: str | None = None,
+    token: str | None = None,
+    on_ready: Callable[[FastAPI], None] | None = None,
+) -> FastAPI:
+    token = token or resolve_token(settings)[0]
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        runtime = AppRuntime(settings, robot, scenario, trial, store, password)
+        app.state.runtime = runtime
+        app.state.desk = ControlDesk(token)
+        app.state.extras = []
+        runtime.open()
+        try:
+            for start in _extras():
+                extra = start(app, runtime, settings)
+                if extra is not None:
+                    app.state.extras.append(extra)
+            if on_ready is not None:
+                on_ready(app)
+            yield
+        finally:
+            for extra in reversed(app.state.extras):
+                try:
+                    extra.close()
+                except Exception:  # closing must go on
+                    log.exception("closing %s failed", extra)
+            runtime.close()
+
+    app = FastAPI(
+        title="pepper-grasp",
+        summary="Operate a Pepper that finds, approaches and grasps objects",
+        lifespan=lifespan,
+    )
+    install_error_handlers(app)
+    app.include_router(build_router(lambda request: request.app.state.runtime, lambda request: request.app.state.desk))
+
+    @app.get("/api/extras", include_in_schema=False)
+    def extras(request: Request) -> dict:
+        return {type(e).__name__: getattr(e, "describe", lambda: {})() for e in request.app.state.extras}
+
+    if WEB_DIR.is_dir():
+        app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="web")
+    return app
+
+
+def _extras() -> list[Callable[[FastAPI, AppRuntime, Settings], Any]]:
+    """The parts beside the API: the state bus and the 3D view, each optional by configuration."""
+    starters: list[Callable[[FastAPI, AppRuntime, Settings], Any]] = []
+    try:
+        from backend.app.bus import start_bus
+
+        starters.append(start_bus)
+    except ImportError:
+        pass
+    try:
+        from backend.app.viewer import start_viewer
+
+        starters.append(start_viewer)
+    except ImportError:
+        pass
+    return starters
+
+
+def serve(
+    settings: Settings,
+    robot: str,
+    host: str,
+    port: int,
+    scenario: str | None,
+    trial: int,
+    store: Any,
+    password: str | None,
+) -> int:
+    import uvicorn
+
+    token, generated = resolve_token(settings)
+
+    def ready(app: FastAPI) -> None:
+        print(f"pepper-grasp: serving the {robot} robot at http://{host}:{port}/", flush=True)
+        if generated:
+            print(f"pepper-grasp: control token for this run: {token}", flush=True)
+
+    app = create_app(settings, robot, scenario, trial, store, password, token, on_ready=ready)
+    # One worker: the robot and its session live in this process.
+    uvicorn.run(app, host=host, port=port, workers=1, log_level="warning")
+    return 0

@@ -187,6 +187,18 @@ def _run(args: argparse.Namespace) -> int:
     return run_from_console(args, load_settings(args.config), _store(args))
 
 
+def _serve(args: argparse.Namespace) -> int:
+    import os
+
+    from backend.app.server import serve
+
+    settings = load_settings(args.config)
+    host = args.host or settings.app.host
+    port = settings.app.port if args.port is None else args.port
+    password = args.password or os.environ.get("PEPPER_PASSWORD")
+    return serve(settings, args.robot, host, port, args.scenario, args.trial, _store(args), password)
+
+
 def _sessions(args: argparse.Namespace) -> int:
     from backend.sessions.cli import run_sessions
 
@@ -250,6 +262,18 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--store", metavar="DIR", help="session store folder (default: the user cache)")
     run.add_argument("--password", help="for tcps:// robots (NAOqi 2.9); default $PEPPER_PASSWORD")
     run.set_defaults(run=_run)
+
+    serve = commands.add_parser("serve", help="the operator's app: API, pages, 3D view and state bus")
+    serve.add_argument(
+        "--robot", default="sim", help="sim (default), virtual (a NAOqi endpoint on loopback), or tcp(s)://IP:PORT"
+    )
+    serve.add_argument("--host", help="address to listen on (default [app] host: 127.0.0.1)")
+    serve.add_argument("--port", type=int, help="port (default [app] port: 8000)")
+    serve.add_argument("--scenario", help="scenario spec (JSON) for the simulated robot")
+    serve.add_argument("--trial", type=int, default=0, help="which world of the scenario (default 0)")
+    serve.add_argument("--store", metavar="DIR", help="session store folder (default: the user cache)")
+    serve.add_argument("--password", help="for tcps:// robots (NAOqi 2.9); default $PEPPER_PASSWORD")
+    serve.set_defaults(run=_serve)
 
     from backend.sessions.cli import add_sessions_parser
 

@@ -12,9 +12,10 @@ import re
 from pathlib import Path
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Request, Response
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ValidationError
 
 from backend.app.control import AuthError, ControlDesk, ControlError, Operator
@@ -68,10 +69,11 @@ class SessionDetail(BaseModel):
     phases: list[PhaseRecord]
 
 
-def _bearer(authorization: Annotated[str | None, Header()] = None) -> str | None:
-    if authorization and authorization.lower().startswith("bearer "):
-        return authorization[7:].strip()
-    return None
+BEARER = HTTPBearer(auto_error=False, description="the session token from POST /api/login")
+
+
+def _bearer(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]) -> str | None:
+    return credentials.credentials if credentials is not None else None
 
 
 def build_router(runtime_of, desk_of) -> APIRouter:

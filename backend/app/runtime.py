@@ -116,7 +116,9 @@ class AppRuntime:
             from robot_adapters.sim.session import SimSession
 
             world = generate_world(load_scenario(self.scenario), self.trial)
-            sim_settings = self.settings.sim.model_copy(update={"realtime_factor": 1.0})
+            # The app runs the simulator against the clock (1.0 unless configured faster); never stepped.
+            factor = self.settings.sim.realtime_factor or 1.0
+            sim_settings = self.settings.sim.model_copy(update={"realtime_factor": factor})
             sim = self._stack.enter_context(SimSession(world, sim_settings, robot=self.settings.robot))
             self.truth = sim.truth
             return sim.adapter
@@ -246,8 +248,13 @@ class AppRuntime:
         return FramePacket(info, encode_jpeg(frame.image_rgb, self.settings.app.jpeg_quality))
 
     def latest_state(self) -> RobotStateMessage:
-        if self._latest_state is None:
+        """The robot's state now; the last one known (with the fault) when it does not answer."""
+        try:
             self._latest_state = state_message(self.adapter, self.camera)
+        except RobotError as error:
+            if self._latest_state is None:
+                raise
+            self.fault = self.fault or f"{type(error).__name__}: {error}"
         return self._latest_state
 
     def latest_frame(self) -> FramePacket | None:

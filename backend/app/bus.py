@@ -1,0 +1,406 @@
+"""The state bus: the robot's state, camera frames and planner news on zenoh, and the operator's commands.
+
+One zenoh session in peer mode per server process, configured from `[app]`: it listens on `bus_listen`
+(loopback, a free port, unless told otherwise), joins the routers in `bus_connect`, and scouts by
+multicast only when `bus_multicast` is set. Everything lives under `{bus_key_prefix}/{robot_id}/`:
+
+    state                   RobotStateMessage (JSON), at `state_rate_hz`
+    camera/{top|bottom}/jpeg  the frame's JPEG bytes (encoding image/jpeg), at `camera_rate_hz`
+    camera/{top|bottom}/info  CameraFrameInfo (JSON): intrinsics, pose, the planner's boxes
+    detections              the frame's detections (JSON list of DetectionInfo), when it has any
+    plan                    PlanInfo (JSON), whenever the planner moves on
+    phase / session         PhaseRecord / SessionRecord (JSON), as the session store writes them
+    event                   SessionEvent (JSON)
+    fault                   {"fault": message or null}
+    cmd/<name>              a queryable: the operator's commands (below)
+
+A command is a zenoh query on `cmd/<name>` whose payload is JSON
+`{"session_token": "...", "command": {...}}`: the session token from the HTTP API's login, and the body the
+matching API route takes. It is validated with the API's models and the same control rule (commanding
+needs control; the e-stop needs only a login). The reply is JSON `{"ok": true, "result": ...}` or
+`{"ok": false, "status": 401|403|409|422|503, "detail": message}`, statuses as in the API. A rejected
+command changes nothing. Publishing never blocks the runtime's feeds: samples are dropped under
+congestion, and a failed put is logged, not raised.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic_core import to_jsonable_python
+
+from backend.app.control import AuthError, ControlDesk, ControlError
+from backend.app.runtime import AppCommandError, AppRuntime, FramePacket
+from backend.app.schemas import (
+    ApproveCommand,
+    ArmCommand,
+    BaseJogCommand,
+    HandAction,
+    HeadCommand,
+    PhaseRecord,
+    PhaseRequest,
+    PlanInfo,
+    RobotStateMessage,
+    SessionEvent,
+    SessionRecord,
+    SessionRequest,
+    StopReply,
+    TargetPixelCommand,
+    TargetPointCommand,
+)
+from backend.config import Settings
+from backend.errors import PepperGraspError, RobotError
+from backend.planner.machine import SessionStateError
+from backend.planner.perceiver import TargetRejected
+
+log = logging.getLogger(__name__)
+CAMERAS = ("top", "bottom")
+MAX_COMMAND_BYTES = 64 * 1024
+# The API's error statuses (backend.app.api.install_error_handlers): the most specific class wins.
+ERROR_STATUS: dict[type[Exception], int] = {
+    AuthError: 401,
+    ControlError: 403,
+    AppCommandError: 409,
+    SessionStateError: 409,
+    TargetRejected: 422,
+    RobotError: 503,
+    PepperGraspError: 409,
+}
+
+
+class BusCommandError(Exception):
+    """A command rejected before it reaches the runtime; carries its status."""
+
+    def __init__(self, status: int, detail: str) -> None:
+        super().__init__(detail)
+        self.status = status
+
+
+class _Envelope(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    session_token: str | None = Field(None, max_length=256)
+    command: dict[str, Any] = Field(default_factory=dict)
+
+
+class _Empty(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class _CameraChoice(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    camera: str
+
+
+@dataclass(frozen=True)
+class Command:
+    model: type[BaseModel]
+    run: Callable[[AppRuntime, Any], Any]
+    needs_control: bool = True
+    inline: bool = False  # answered on zenoh's own thread at once: never queued behind a slow command
+
+
+def _select_camera(runtime: AppRuntime, body: _CameraChoice) -> dict:
+    if body.camera not in CAMERAS:
+        raise BusCommandError(422, "camera must be 'top' or 'bottom'")
+    runtime.select_camera(body.camera)
+    return {"camera": body.camera}
+
+
+def _then_plan(action: Callable[[AppRuntime], Any]) -> Callable[[AppRuntime, Any], PlanInfo]:
+    def run(runtime: AppRuntime, _body: Any) -> PlanInfo:
+        action(runtime)
+        return runtime.plan()
+
+    return run
+
+
+def _release(runtime: AppRuntime, _body: Any) -> dict:
+    runtime.release_stop()
+    return {"stopped": False}
+
+
+# The API's commands, by the name after `cmd/`; each replies what its API route returns.
+COMMANDS: dict[str, Command] = {
+    "jog": Command(BaseJogCommand, lambda r, b: r.jog(b.vx_mps, b.vy_mps, b.wz_rad_s)),
+    "head": Command(HeadCommand, lambda r, b: r.head(b.yaw_rad, b.pitch_rad, b.duration_s)),
+    "arm": Command(ArmCommand, lambda r, b: r.arm(b.names, b.angles_rad, b.duration_s)),
+    "hand": Command(HandAction, lambda r, b: r.hand(b.side, b.action)),
+    "camera": Command(_CameraChoice, _select_camera),
+    "estop": Command(_Empty, lambda r, b: StopReply(stopped=True, latency_s=r.estop()), False, True),
+    "release": Command(_Empty, _release),
+    "session": Command(SessionRequest, lambda r, b: r.start_session(b.mode)),
+    "phase": Command(PhaseRequest, lambda r, b: {"running": r.run_phase(b.phase).value}),
+    "approve": Command(ApproveCommand, lambda r, b: (r.approve(b.approved), r.plan())[1]),
+    "target_point": Command(TargetPointCommand, lambda r, b: {"point_base_m": r.set_target_point(b.point_base_m)}),
+    "target_pixel": Command(
+        TargetPixelCommand, lambda r, b: {"point_base_m": r.set_target_pixel(b.camera, (b.u_px, b.v_px))}
+    ),
+    "pause": Command(_Empty, _then_plan(lambda r: r.pause())),
+    "resume": Command(_Empty, _then_plan(lambda r: r.resume_session())),
+    "take_over": Command(_Empty, _then_plan(lambda r: r.take_over())),
+    "autonomous": Command(_Empty, _then_plan(lambda r: r.continue_autonomously())),
+}
+
+
+def _status_of(error: Exception) -> int:
+    for cls in type(error).__mro__:
+        if cls in ERROR_STATUS:
+            return ERROR_STATUS[cls]
+    return 500
+
+
+def _validation_detail(error: ValidationError) -> str:
+    # The message only, never the input: it may hold NaN, or a token.
+    problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or 'command'}: {e['msg']}" for e in error.errors())
+    return problems or "malformed command"
+
+
+def _refuse_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def parse_envelope(payload: bytes) -> _Envelope:
+    """The query's payload as an envelope; a BusCommandError(422) when it is not one."""
+    if len(payload) > MAX_COMMAND_BYTES:
+        raise BusCommandError(422, f"a command is at most {MAX_COMMAND_BYTES} bytes")
+    try:
+        data = json.loads(payload.decode("utf-8"), parse_constant=_refuse_constant) if payload else {}
+    except (UnicodeDecodeError, ValueError) as error:
+        raise BusCommandError(422, f"the payload is not JSON: {error}") from None
+    if not isinstance(data, dict):
+        raise BusCommandError(422, 'the payload must be a JSON object {"session_token": ..., "command": {...}}')
+    try:
+        return _Envelope.model_validate(data)
+    except ValidationError as error:
+        raise BusCommandError(422, _validation_detail(error)) from None
+
+
+def zenoh_config(settings: Settings) -> zenoh.Config:
+    """The bus's zenoh configuration: a peer on `bus_listen`, joining `bus_connect`, multicast by choice."""
+    app = settings.app
+    config = zenoh.Config()
+    for key, value in (
+        ("mode", "peer"),
+        ("listen/endpoints", list(app.bus_listen)),
+        ("connect/endpoints", list(app.bus_connect)),
+        ("scouting/multicast/enabled", bool(app.bus_multicast)),
+        ("scouting/gossip/enabled", bool(app.bus_connect)),
+        # Read-only, for the session's own listening locators (a free port is only known once bound).
+        ("adminspace", {"enabled": True, "permissions": {"read": True, "write": False}}),
+    ):
+        config.insert_json5(key, json.dumps(value))
+    return config
+
+
+class StateBus:
+    """The runtime's feeds published on zenoh, and a queryable for the operator's commands."""
+
+    def __init__(self, runtime: AppRuntime, desk: ControlDesk, settings: Settings) -> None:
+        self.runtime = runtime
+        self.desk = desk
+        self.settings = settings
+        app = settings.app
+        self.prefix = f"{app.bus_key_prefix.strip('/')}/{app.robot_id.strip('/')}"
+        zenoh.KeyExpr(self.prefix)  # a ZError now, not at the first put, when the prefix is no key
+        self._closed = False
+        self._close_lock = threading.Lock()
+        self._failing: set[str] = set()  # topics whose last put failed: logged once, not per sample
+        self._unsubscribe: Callable[[], None] | None = None
+        self._executor = ThreadPoolExecutor(max_workers=2, thread_name_prefix="bus-command")
+        self.session = zenoh.open(zenoh_config(settings))
+        try:
+            self._publishers = self._declare_publishers()
+            self._queryable = self.session.declare_queryable(f"{self.prefix}/cmd/*", self._on_query)
+            self.locators = self._own_locators()
+        except Exception:
+            self.session.close()
+            self._executor.shutdown(wait=False)
+            raise
+        self._unsubscribe = runtime.subscribe(self._on_runtime)
+        log.info("state bus on %s under %s/", ", ".join(self.locators) or "no locator", self.prefix)
+
+    # -- publishing ------------------------------------------------------------------------------
+
+    def _declare_publishers(self) -> dict[str, zenoh.Publisher]:
+        json_, jpeg = zenoh.Encoding.APPLICATION_JSON, zenoh.Encoding.IMAGE_JPEG
+        drop = zenoh.CongestionControl.DROP
+        topics: dict[str, tuple[zenoh.Encoding, zenoh.Priority]] = {
+            "state": (json_, zenoh.Priority.DATA),
+            "detections": (json_, zenoh.Priority.DATA),
+            "plan": (json_, zenoh.Priority.DATA_HIGH),
+            "phase": (json_, zenoh.Priority.DATA_HIGH),
+            "session": (json_, zenoh.Priority.DATA_HIGH),
+            "event": (json_, zenoh.Priority.DATA_HIGH),
+            "fault": (json_, zenoh.Priority.INTERACTIVE_HIGH),
+        }
+        for camera in CAMERAS:
+            topics[f"camera/{camera}/jpeg"] = (jpeg, zenoh.Priority.DATA_LOW)
+            topics[f"camera/{camera}/info"] = (json_, zenoh.Priority.DATA_LOW)
+        return {
+            topic: self.session.declare_publisher(
+                f"{self.prefix}/{topic}", encoding=encoding, congestion_control=drop, priority=priority
+            )
+            for topic, (encoding, priority) in topics.items()
+        }
+
+    def _on_runtime(self, topic: str, message: Any) -> None:
+        if self._closed:
+            return
+        if topic == "state":
+            fault = self.runtime.fault
+            state: RobotStateMessage = message.model_copy(update={"fault": fault, "connected": fault is None})
+            self._put("state", state.model_dump_json())
+        elif topic == "frame":
+            self._put_frame(message)
+        elif topic == "plan":
+            self._put("plan", message.model_dump_json())
+        elif topic == "record":
+            if isinstance(message, SessionRecord):
+                self._put("session", message.model_dump_json())
+            elif isinstance(message, PhaseRecord):
+                self._put("phase", message.model_dump_json())
+        elif topic == "event" and isinstance(message, SessionEvent):
+            self._put("event", message.model_dump_json())
+        elif topic == "fault":
+            self._put("fault", json.dumps({"fault": message}))
+
+    def _put_frame(self, packet: FramePacket) -> None:
+        camera = packet.info.camera
+        if camera not in CAMERAS:
+            return
+        self._put(f"camera/{camera}/jpeg", packet.jpeg)
+        self._put(f"camera/{camera}/info", packet.info.model_dump_json())
+        if packet.info.detections:
+            self._put("detections", json.dumps([d.model_dump(mode="json") for d in packet.info.detections]))
+
+    def _put(self, topic: str, payload: str | bytes) -> None:
+        try:
+            self._publishers[topic].put(payload)
+        except Exception:  # the feeds go on whatever the bus does
+            if not self._closed and topic not in self._failing:
+                self._failing.add(topic)
+                log.exception("state bus: publishing %s failed (logged once until it works again)", topic)
+            return
+        self._failing.discard(topic)
+
+    # -- commands ----------------------------------------------------------------------------------
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        """zenoh's thread: the e-stop is answered here and now, the rest on the bus's own workers."""
+        name = str(query.key_expr).rsplit("/", 1)[-1]
+        command = COMMANDS.get(name)
+        if command is not None and command.inline:
+            self._answer(query, name)
+            return
+        try:
+            self._executor.submit(self._answer, query, name)
+        except RuntimeError:  # closing: no new work
+            query.drop()
+
+    def _answer(self, query: zenoh.Query, name: str) -> None:
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            reply = self.handle(name, payload)
+            body = json.dumps(reply, allow_nan=False)
+            key = str(query.key_expr)
+            if "*" in key or "$" in key:  # a wildcard query names no command: nothing to reply on
+                query.reply_err(body, encoding=zenoh.Encoding.APPLICATION_JSON)
+            else:
+                query.reply(key, body, encoding=zenoh.Encoding.APPLICATION_JSON)
+        except Exception:
+            if not self._closed:
+                log.exception("state bus: answering cmd/%s failed", name)
+        finally:
+            query.drop()
+
+    def handle(self, name: str, payload: bytes) -> dict:
+        """One command: its reply, `{"ok": true, "result": ...}` or `{"ok": false, "status": ..., "detail": ...}`."""
+        try:
+            command = COMMANDS.get(name)
+            if command is None:
+                raise BusCommandError(422, f"unknown command {name!r}; known: {', '.join(sorted(COMMANDS))}")
+            envelope = parse_envelope(payload)
+            if command.needs_control:
+                self.desk.require_control(envelope.session_token)
+            else:
+                self.desk.who(envelope.session_token)
+            try:
+                body = command.model.model_validate(envelope.command)
+            except ValidationError as error:
+                raise BusCommandError(422, _validation_detail(error)) from None
+            result = to_jsonable_python(command.run(self.runtime, body))
+            json.dumps(result, allow_nan=False)  # a result JSON cannot carry is a failure, not a reply
+            return {"ok": True, "result": result}
+        except BusCommandError as error:
+            return {"ok": False, "status": error.status, "detail": str(error)}
+        except PepperGraspError as error:
+            return {"ok": False, "status": _status_of(error), "detail": str(error)}
+        except Exception as error:
+            log.exception("state bus: cmd/%s failed", name)
+            return {"ok": False, "status": 500, "detail": f"{type(error).__name__}: {error}"}
+
+    # -- lifecycle ---------------------------------------------------------------------------------
+
+    def _own_locators(self) -> list[str]:
+        """Where this session listens, ports resolved (from its own read-only admin space)."""
+        zid = str(self.session.zid())
+        for reply in self.session.get(f"@/{zid}/peer", timeout=2.0):
+            if reply.ok is not None:
+                try:
+                    return [str(x) for x in json.loads(reply.ok.payload.to_bytes()).get("locators", [])]
+                except (ValueError, AttributeError):
+                    break
+        return [e for e in self.settings.app.bus_listen if not e.endswith(":0")]
+
+    def describe(self) -> dict:
+        app = self.settings.app
+        return {
+            "key_prefix": self.prefix,
+            "locators": list(self.locators),
+            "connect": list(app.bus_connect),
+            "multicast": app.bus_multicast,
+            "zid": str(self.session.zid()) if not self._closed else None,
+            "commands": sorted(COMMANDS),
+            "closed": self._closed,
+        }
+
+    def close(self) -> None:
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closed = True
+        if self._unsubscribe is not None:
+            self._unsubscribe()
+        try:
+            self._queryable.undeclare()
+        except Exception:
+            log.debug("state bus: undeclaring the queryable failed", exc_info=True)
+        self._executor.shutdown(wait=True, cancel_futures=True)
+        for publisher in self._publishers.values():
+            try:
+                publisher.undeclare()
+            except Exception:
+                log.debug("state bus: undeclaring a publisher failed", exc_info=True)
+        self.session.close()
+        log.info("state bus closed")
+
+    def __repr__(self) -> str:
+        return f"StateBus({self.prefix!r}, locators={self.locators!r}, closed={self._closed})"
+
+
+def start_bus(app: Any, runtime: AppRuntime, settings: Settings) -> StateBus | None:
+    """The server's starter: a bus over the app's runtime and control desk, or None when it is off."""
+    if not settings.app.bus_enabled:
+        return None
+    return StateBus(runtime, app.state.desk, settings)
+
+
+__all__ = ["COMMANDS", "StateBus", "parse_envelope", "start_bus", "zenoh_config"]

@@ -1,0 +1,222 @@
+"""The operator API over a live simulated Pepper: login, one controller at a time, bad requests, and a fuzz."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+pytest.importorskip("fastapi")
+
+from fastapi.testclient import TestClient  # noqa: E402
+
+from backend.app.server import create_app  # noqa: E402
+from backend.config import Settings  # noqa: E402
+from backend.sessions.store import SessionStore  # noqa: E402
+
+TOKEN = "test-token"
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    settings = Settings()
+    # The simulator runs against the clock, three times faster, so that fuzzed motions end quickly.
+    settings = settings.model_copy(
+        update={
+            "sim": settings.sim.model_copy(update={"realtime_factor": 3.0}),
+            "app": settings.app.model_copy(update={"bus_enabled": False}),
+        }
+    )
+    store = SessionStore(tmp_path_factory.mktemp("sessions"))
+    application = create_app(settings, token=TOKEN, store=store)
+    with TestClient(application) as client:
+        application.state.test_client = client
+        yield application
+
+
+def login(app, name: str) -> dict[str, str]:
+    client: TestClient = app.state.test_client
+    reply = client.post("/api/login", json={"token": TOKEN, "name": name})
+    assert reply.status_code == 200, reply.text
+    client.cookies.clear()  # each test operator speaks with its bearer token only
+    return {"Authorization": f"Bearer {reply.json()['session_token']}"}
+
+
+@pytest.fixture
+def client(app) -> TestClient:
+    client = app.state.test_client
+    client.cookies.clear()
+    return client
+
+
+@pytest.fixture
+def alice(app, client):
+    headers = login(app, "alice")
+    assert client.post("/api/control", json={"takeover": True}, headers=headers).status_code == 200
+    yield headers
+    client.delete("/api/control", headers=headers)
+
+
+def test_nothing_is_served_to_someone_not_logged_in(client):
+    assert client.post("/api/login", json={"token": "wrong", "name": "mallory"}).status_code == 401
+    for path in ("/api/state", "/api/plan", "/api/camera", "/api/config", "/api/sessions"):
+        reply = client.get(path)
+        assert reply.status_code == 401, path
+        assert "log in" in reply.json()["detail"]
+    assert client.post("/api/estop").status_code == 401
+    assert client.get("/api/health").status_code == 200  # only liveness is public
+
+
+def test_a_watcher_sees_the_robot_and_a_camera_image(app, client):
+    watcher = login(app, "watcher")
+    state = client.get("/api/state", headers=watcher).json()
+    assert state["connected"] and "HeadYaw" in state["joints_rad"]
+    deadline = time.monotonic() + 10
+    while client.get("/api/camera", headers=watcher).status_code != 200 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    info = client.get("/api/camera", headers=watcher).json()
+    assert info["camera"] in ("top", "bottom") and info["width_px"] == 320
+    jpeg = client.get("/api/camera/latest.jpg", headers=watcher)
+    assert jpeg.headers["content-type"] == "image/jpeg" and jpeg.content[:2] == b"\xff\xd8"
+
+
+def test_only_the_controller_commands_and_a_takeover_is_explicit_and_logged(app, client, alice):
+    bob = login(app, "bob")
+    refused = client.post("/api/teleop/hand", json={"side": "right", "action": "open"}, headers=bob)
+    assert refused.status_code == 403 and "alice controls" in refused.json()["detail"]
+    assert client.post("/api/control", json={}, headers=bob).status_code == 403
+    status = client.get("/api/control", headers=bob).json()
+    assert status == {"controller": "alice", "you": "bob", "you_control": False}
+    taken = client.post("/api/control", json={"takeover": True}, headers=bob)
+    assert taken.status_code == 200
+    assert app.state.desk.log[-1]["action"] == "taken over" and app.state.desk.log[-1]["previous"] == "alice"
+    assert client.post("/api/teleop/hand", json={"side": "right", "action": "open"}, headers=alice).status_code == 403
+    client.delete("/api/control", headers=bob)
+
+
+def test_anyone_logged_in_may_press_the_estop(app, client, alice):
+    watcher = login(app, "watcher")
+    reply = client.post("/api/estop", headers=watcher)
+    assert reply.status_code == 200 and reply.json()["stopped"]
+    assert client.get("/api/state", headers=watcher).json()["stopped"]
+    # Stopped means stopped: motion is refused until the controller releases it.
+    assert client.post("/api/teleop/jog", json={"vx_mps": 0.1}, headers=alice).status_code == 503
+    assert client.post("/api/estop/release", headers=alice).status_code == 200
+    assert not client.get("/api/state", headers=watcher).json()["stopped"]
+
+
+def test_a_jog_lapses_unless_renewed(client, alice):
+    reply = client.post("/api/teleop/jog", json={"vx_mps": 0.2}, headers=alice)
+    assert reply.status_code == 200 and reply.json()["expires_in_s"] == pytest.approx(0.5)
+    time.sleep(0.2)
+    assert client.get("/api/state", headers=alice).json()["base_moving"]
+    time.sleep(1.5)  # nobody renewed it
+    assert not client.get("/api/state", headers=alice).json()["base_moving"]
+
+
+@pytest.mark.parametrize(
+    ("path", "body"),
+    [
+        ("/api/teleop/jog", b'{"vx_mps": NaN}'),
+        ("/api/teleop/jog", b'{"vx_mps": 3.0}'),
+        ("/api/teleop/jog", b"not json"),
+        ("/api/teleop/head", b'{"yaw_rad": 5.0, "pitch_rad": 0.0}'),
+        ("/api/teleop/arm", b'{"names": ["RElbowRoll"], "angles_rad": [0.1, 0.2]}'),
+        ("/api/teleop/hand", b'{"side": "middle", "action": "open"}'),
+        ("/api/phases/run", b'{"phase": "dance"}'),
+        ("/api/target/pixel", b'{"camera": "top", "u_px": -4, "v_px": 10}'),
+        ("/api/target/point", b'{"point_base_m": [1.0, "x", 0.8]}'),
+        ("/api/sessions", b'{"mode": "sometimes"}'),
+    ],
+)
+def test_malformed_and_out_of_range_commands_get_422_and_change_nothing(client, alice, path, body):
+    before = client.get("/api/state", headers=alice).json()
+    reply = client.post(path, content=body, headers={**alice, "content-type": "application/json"})
+    assert reply.status_code == 422, reply.text
+    assert reply.json()["detail"]
+    after = client.get("/api/state", headers=alice).json()
+    assert after["joints_rad"] == pytest.approx(before["joints_rad"], abs=1e-3)
+    assert after["base_odometry"] == pytest.approx(before["base_odometry"], abs=1e-3)
+
+
+def test_unknown_joints_and_phases_out_of_turn_are_refused_with_the_reason(client, alice):
+    reply = client.post("/api/teleop/arm", json={"names": ["Tail"], "angles_rad": [0.0]}, headers=alice)
+    assert reply.status_code == 409 and "Tail" in reply.json()["detail"]
+    plan = client.get("/api/plan", headers=alice).json()
+    if plan["status"] in (None, "succeeded", "failed", "stopped"):
+        reply = client.post("/api/phases/run", json={}, headers=alice)
+        assert reply.status_code == 409 and "session" in reply.json()["detail"]
+
+
+def test_an_operator_target_behind_the_robot_is_rejected_with_the_reason(client, alice):
+    started = client.post("/api/sessions", json={"mode": "step"}, headers=alice)
+    assert started.status_code == 200, started.text
+    reply = client.post("/api/target/point", json={"point_base_m": [-0.5, 0.0, 0.8]}, headers=alice)
+    assert reply.status_code == 422 and "behind" in reply.json()["detail"]
+    reply = client.post("/api/target/pixel", json={"camera": "top", "u_px": 4000, "v_px": 10}, headers=alice)
+    assert reply.status_code == 422 and "outside" in reply.json()["detail"]
+    assert client.post("/api/session/stop", headers=alice).status_code == 200
+    assert client.post("/api/estop/release", headers=alice).status_code == 200
+
+
+def test_the_config_is_readable_without_the_token_and_updates_are_validated(client, alice):
+    config = client.get("/api/config", headers=alice).json()
+    assert config["app"]["token"] == "********" and TOKEN not in str(config)
+    bad = client.patch("/api/config", json={"section": "grasp", "values": {"max_error_m": -1.0}}, headers=alice)
+    assert bad.status_code == 422
+    assert client.get("/api/config", headers=alice).json()["grasp"]["max_error_m"] == config["grasp"]["max_error_m"]
+    good = client.patch("/api/config", json={"section": "grasp", "values": {"max_error_m": 0.025}}, headers=alice)
+    assert good.status_code == 200 and good.json()["grasp"]["max_error_m"] == 0.025
+    assert (
+        client.patch("/api/config", json={"section": "app", "values": {"token": "x"}}, headers=alice).status_code == 422
+    )
+
+
+def test_the_openapi_schema_is_served(client):
+    schema = client.get("/openapi.json").json()
+    assert {"/api/login", "/api/state", "/api/estop", "/api/teleop/jog", "/api/sessions"} <= set(schema["paths"])
+
+
+@pytest.mark.slow
+def test_a_schema_driven_fuzz_finds_no_server_error(app, alice):
+    schemathesis = pytest.importorskip("schemathesis")
+    from hypothesis import HealthCheck, given, settings
+
+    client: TestClient = app.state.test_client
+    # From the served document, not from the app: loading it through the app would run its lifespan again.
+    schema = schemathesis.openapi.from_dict(client.get("/openapi.json").json())
+    failures: list[str] = []
+    calls: list[int] = []
+    for operation in schema.get_all_operations():
+        op = operation.ok()
+
+        @settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+        @given(case=op.as_strategy())
+        def check(case):
+            if case.path in ("/api/estop", "/api/session/stop"):  # a stop is fine, but it would stall the rest
+                return
+
+            def given_or_none(value):
+                return None if type(value).__name__ == "NotSet" else value
+
+            body = given_or_none(case.body)
+            response = client.request(
+                case.method,
+                case.formatted_path,
+                headers={
+                    **{k: v for k, v in (given_or_none(case.headers) or {}).items() if k.lower() != "authorization"},
+                    **alice,
+                },
+                params=given_or_none(case.query),
+                json=body if not isinstance(body, bytes) else None,
+            )
+            calls.append(response.status_code)
+            if response.status_code >= 500:
+                failures.append(f"{case.method} {case.formatted_path} {case.body!r}: {response.status_code}")
+
+        check()
+    client.post("/api/estop/release", headers=alice)
+    assert not failures, "\n".join(failures[:20])
+    import collections
+
+    assert len(calls) > 100 and sum(code == 200 for code in calls) > 20, collections.Counter(calls)

@@ -181,6 +181,14 @@ def _bench_grasp(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_serve(args: argparse.Namespace) -> int:
+    from backend.benchmarks.serve_bench import run_serve_bench
+
+    report = run_serve_bench(load_settings(args.config))
+    print(json.dumps(report) if args.json else json.dumps(report, indent=2))
+    return 0
+
+
 def _run(args: argparse.Namespace) -> int:
     from backend.planner.operator_console import run_from_console
 
@@ -251,6 +259,12 @@ def build_parser() -> argparse.ArgumentParser:
     grasp.add_argument("--store", metavar="DIR", help="keep every session in this session store")
     grasp.add_argument("--json", action="store_true", help="print one JSON object")
     grasp.set_defaults(run=_bench_grasp)
+
+    serve_bench = benches.add_parser(
+        "serve", help="the app under load: browser frame rate, API latency with 20 watchers, bus, e-stop"
+    )
+    serve_bench.add_argument("--json", action="store_true", help="print one JSON object")
+    serve_bench.set_defaults(run=_bench_serve)
 
     run = commands.add_parser("run", help="one grasp session, with a progress line per phase")
     run.add_argument("--robot", default="sim", help="sim (default) or a NAOqi URL: tcp://IP:9559, tcps://IP:9503")

@@ -168,6 +168,7 @@ class GraspSettings(_Section):
     rotation_step_rad: float = Field(math.pi / 3, gt=0, le=math.pi)
     head_scan_yaws_rad: tuple[float, ...] = (0.0, -0.5, 0.5)
     head_scan_pitch_rad: float = Field(0.15, ge=-0.7, le=0.63)  # tables 0.5-3 m away fill the top camera's view
+    head_scan_near_pitch_rad: float = Field(0.45, ge=-0.7, le=0.63)  # and, after driving to a lead, the near ones
     # With no bottle in sight but a table, drive towards it and look again, ending this far from it.
     table_look_distance_m: float = Field(1.1, gt=0.3)
     max_table_approaches: int = Field(3, ge=0)

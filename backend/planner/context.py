@@ -8,6 +8,7 @@ raises `robot_fault`.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -16,13 +17,15 @@ from typing import Any
 import numpy as np
 
 from backend.config import Settings
-from backend.errors import RobotError, RobotStoppedError, RobotTimeoutError
+from backend.errors import KinematicsError, RobotError, RobotStoppedError, RobotTimeoutError
 from backend.kinematics.ik import Kinematics
 from backend.kinematics.ik_problem import IkResult
 from backend.kinematics.urdf_model import RobotModel
 from backend.planner.perceiver import Perceiver, Sighting
 from backend.planner.records import FailureCause, jsonable
 from robot_adapters.interface import RobotAdapter
+
+log = logging.getLogger(__name__)
 
 RECORDED_COMMANDS = (
     "move_to",
@@ -156,11 +159,20 @@ class PhaseContext:
 
 
 def run_guarded(body: Callable[[], None]) -> tuple[FailureCause | None, str]:
-    """Run a phase body; its failure as (cause, message), robot errors mapped to causes."""
+    """Run a phase body; its failure as (cause, message), robot errors mapped to causes.
+
+    Nothing escapes: an IK refusing its input is ik_failed, anything unforeseen a robot_fault with
+    its message (and a logged traceback), so that the session always ends with its record.
+    """
     try:
         body()
     except PhaseFailure as failure:
         return failure.cause, failure.message
     except RobotError as error:
         return cause_of(error), f"{type(error).__name__}: {error}"
+    except KinematicsError as error:
+        return FailureCause.IK_FAILED, f"{type(error).__name__}: {error}"
+    except Exception as error:  # noqa: BLE001 - the phase ends, the session record survives
+        log.exception("a phase failed unexpectedly")
+        return FailureCause.ROBOT_FAULT, f"unexpected {type(error).__name__}: {error}"
     return None, ""

@@ -42,11 +42,30 @@ HEAD_MOVE_S = 0.35
 UNREACHABLE_RESIDUAL_M = 0.05  # an IK this far off is a target out of reach, not a solver failure
 GRASP_BELOW_MID_HEIGHT_M = 0.02  # grasp the body a little below the middle the estimators report
 SETTLE_AFTER_LIFT_S = 0.5  # a slipping object shows itself in this time
+TURN_BACK_OFF_M = 0.2  # a turn refused by collision protection is tried again this far away
 UNKNOWN_LEAD_DISTANCE_M = 2.0  # an unconfirmed bottle with no table under it: assume this far
 MAX_LOST_IN_SEARCH = 3  # a bottle confirmed, then not found again when faced, this often: it is not there
 
 
 # -- shared moves ------------------------------------------------------------------
+
+
+def turn(ctx: PhaseContext, angle_rad: float) -> None:
+    """Turn the base in place; when collision protection refuses (a leg or a wall by a wheel), step away
+    (back, else sideways) and finish the turn there."""
+    sent = ctx.adapter.move_to(0.0, 0.0, angle_rad)
+    if not sent.blocked_by_obstacle:
+        return
+    left = wrap(angle_rad - sent.achieved.theta_rad)
+    for dx, dy in ((-TURN_BACK_OFF_M, 0.0), (0.0, TURN_BACK_OFF_M), (0.0, -TURN_BACK_OFF_M)):
+        step = ctx.adapter.move_to(dx, dy, 0.0)
+        if step.blocked_by_obstacle:
+            continue
+        again = ctx.adapter.move_to(0.0, 0.0, left)
+        if not again.blocked_by_obstacle:
+            return
+        left = wrap(left - again.achieved.theta_rad)
+    ctx.observe({"note": f"the base could not turn the last {math.degrees(left):.0f} deg: something is in the way"})
 
 
 def look_at(ctx: PhaseContext, camera: str, point_base: np.ndarray) -> None:
@@ -134,7 +153,7 @@ def run_search(ctx: PhaseContext) -> None:
     plan.edge_normal_odom = plan.edge_point_odom = None
     drives = lost = 0
     while True:
-        found, lead = scan_around(ctx)
+        found, lead = scan_around(ctx, near=drives > 0)
         if found is not None:
             if face_and_measure(ctx, found):
                 break
@@ -153,7 +172,7 @@ def run_search(ctx: PhaseContext) -> None:
         ctx.observe({"lead": {"kind": kind, "bearing_rad": round(bearing, 3), "distance_m": round(distance, 3)}})
         ctx.adapter.move_to(travel * math.cos(bearing), travel * math.sin(bearing), bearing, timeout_s=30.0)
     point = ctx.target()
-    ctx.adapter.move_to(0.0, 0.0, math.atan2(point[1], point[0]))
+    turn(ctx, math.atan2(point[1], point[0]))
     ctx.observe({"target_base_m": [round(float(v), 4) for v in ctx.target()]})
 
 
@@ -162,7 +181,7 @@ def face_and_measure(ctx: PhaseContext, found: Sighting) -> bool:
     assert found.target is not None
     point = ray_point_base(found.frame, found.target, 2.0)  # along the box centre's ray; the distance matters little
     bearing = math.atan2(point[1], point[0])
-    ctx.adapter.move_to(0.0, 0.0, bearing)
+    turn(ctx, bearing)
     c, s_ = math.cos(-bearing), math.sin(-bearing)
     turned = np.array([c * point[0] - s_ * point[1], s_ * point[0] + c * point[1], point[2]])
     yaw, pitch = aim_head(ctx.model, ctx.adapter.state().joints_rad, "top", turned)
@@ -184,7 +203,7 @@ def sweep(ctx: PhaseContext, camera: str, yaw: float, pitch: float) -> Sighting 
     return None
 
 
-def scan_around(ctx: PhaseContext) -> tuple[Sighting | None, tuple[float, float, str] | None]:
+def scan_around(ctx: PhaseContext, near: bool = False) -> tuple[Sighting | None, tuple[float, float, str] | None]:
     """A full turn in steps with a head scan at each: the first confirmed bottle, else the best lead.
 
     A lead is an unconfirmed bottle (best score), else the best table, as (bearing, distance, kind) in
@@ -197,10 +216,14 @@ def scan_around(ctx: PhaseContext) -> tuple[Sighting | None, tuple[float, float,
     bottles: list[tuple[float, np.ndarray]] = []  # score, a point 2 m along the ray, in odometry
     for stop in range(stops):
         if stop:
-            ctx.adapter.move_to(0.0, 0.0, g.rotation_step_rad)
-        for yaw in g.head_scan_yaws_rad:
+            turn(ctx, g.rotation_step_rad)
+        # After driving up to a lead, the first stop also looks down: a table close by fills the lower view.
+        pitches = (
+            (g.head_scan_pitch_rad, g.head_scan_near_pitch_rad) if near and stop == 0 else (g.head_scan_pitch_rad,)
+        )
+        for yaw, pitch in ((y, p) for p in pitches for y in g.head_scan_yaws_rad):
             ctx.check_time()
-            ctx.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [yaw, g.head_scan_pitch_rad], HEAD_MOVE_S)
+            ctx.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [yaw, pitch], HEAD_MOVE_S)
             seen = sight(ctx, "top")
             if seen.target is not None:
                 return seen, None
@@ -296,7 +319,7 @@ def approach_legs(ctx: PhaseContext) -> None:
     else:
         raise PhaseFailure(FailureCause.TIMEOUT, "the stand-off was not reached in 12 legs")
     target = ctx.target()
-    ctx.adapter.move_to(0.0, 0.0, math.atan2(target[1], target[0]))
+    turn(ctx, math.atan2(target[1], target[0]))
     ctx.observe({"target_base_m": [round(float(v), 4) for v in ctx.target()]})
 
 
@@ -393,7 +416,11 @@ def plan_reach(ctx: PhaseContext) -> ReachPlan:
     hand = ctx.plan.hand or choose_hand(ctx.target(), g.hand)
     ctx.plan.hand = hand
     target = ctx.target() - np.array([0.0, 0.0, GRASP_BELOW_MID_HEIGHT_M])
-    start = {n: v for n, v in ctx.adapter.state().joints_rad.items() if n in ctx.kinematics.limits}
+    # Measured angles can sit a hair outside the limits (an arm pushed against something): clamp them.
+    limits = ctx.kinematics.limits
+    start = {
+        n: min(max(v, limits[n][0]), limits[n][1]) for n, v in ctx.adapter.state().joints_rad.items() if n in limits
+    }
     start.update(preliminary_posture(hand))
     grasp = ctx.kinematics.solve(IkRequest(hand, tuple(target), SIDE_GRASP, start=start, use_preliminary_posture=False))
     if not grasp.reached:
@@ -448,7 +475,10 @@ def run_reach(ctx: PhaseContext) -> None:
 def hand_error_m(ctx: PhaseContext, hand: str, goal: dict[str, float]) -> float:
     """How far the hand is from where the goal posture puts it, by the measured joints."""
     frame = ARMS[hand].grasp_frame
-    measured = {n: v for n, v in ctx.adapter.state().joints_rad.items() if n in ctx.kinematics.limits}
+    limits = ctx.kinematics.limits
+    measured = {
+        n: min(max(v, limits[n][0]), limits[n][1]) for n, v in ctx.adapter.state().joints_rad.items() if n in limits
+    }
     return float(np.linalg.norm(ctx.kinematics.fk(frame, measured)[:3, 3] - ctx.kinematics.fk(frame, goal)[:3, 3]))
 
 

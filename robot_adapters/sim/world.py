@@ -32,7 +32,9 @@ from robot_adapters.sim.scenario import WorldSpec
 pybullet = import_quietly("pybullet")
 T = TypeVar("T")
 
-BASE_LINKS = ("Tibia", "WheelFL_link", "WheelFR_link", "WheelB_link")
+# Collision protection watches these: the skirt and wheels, and the body above them, which a table top
+# overhanging the skirt would hit (Pepper's base can roll under a table top, its chest cannot).
+BASE_LINKS = ("Tibia", "WheelFL_link", "WheelFR_link", "WheelB_link", "Pelvis", "Hip", "torso")
 FINGER_LINKS = {"right": ("r_finger", "r_thumb"), "left": ("l_finger", "l_thumb")}
 HAND_LINKS = {"right": "r_hand", "left": "l_hand"}
 GRIP_LEVER_M = 0.04  # from the paddle hinge to where it touches a bottle

@@ -1,0 +1,230 @@
+"""`pepper-grasp bench serve`: the operator app under load, on the simulated Pepper, all on loopback.
+
+- camera to browser: headless Chromium (Debian's, never a downloaded one) logs in on the app's page and
+  counts the camera images it shows per second, and how many of them were new frames;
+- API latency: 20 watchers, each logged in, reading /api/state as fast as they can: p50 and p99;
+- bus throughput: a zenoh subscriber on the app's keys counts messages and bytes per second;
+- e-stop latency: from sending POST /api/estop to the robot adapter's stop() returning.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import platform
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from backend.config import Settings
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMEDRIVER = Path("/usr/bin/chromedriver")
+TOKEN = "bench-token"
+COUNTER_READY_JS = "return !!document.getElementById('camera').naturalWidth"
+# Counts the camera images the page shows, and the distinct frames among them (by the caption's capture time).
+COUNT_FRAMES_JS = """
+window.__shown = 0; window.__distinct = new Set();
+const img = document.getElementById('camera');
+img.addEventListener('load', () => {
+  window.__shown += 1;
+  const info = document.getElementById('camera-info');
+  window.__distinct.add(info ? info.textContent : img.src);
+});
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def running_app(settings: Settings) -> Iterator[tuple[str, object]]:
+    """The app served by uvicorn on a free loopback port in this process: (base URL, FastAPI app)."""
+    import uvicorn
+
+    from backend.app.server import create_app
+
+    port = free_port()
+    app = create_app(settings, token=TOKEN)
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 60
+    while not server.started and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if not server.started:
+        raise RuntimeError("the app did not start within 60 s")
+    try:
+        yield f"http://127.0.0.1:{port}", app
+    finally:
+        server.should_exit = True
+        thread.join(timeout=15)
+
+
+def _login(base: str, name: str) -> str:
+    import httpx
+
+    reply = httpx.post(f"{base}/api/login", json={"token": TOKEN, "name": name}, timeout=10)
+    reply.raise_for_status()
+    return reply.json()["session_token"]
+
+
+def api_latency(base: str, watchers: int = 20, duration_s: float = 5.0) -> dict:
+    import httpx
+
+    tokens = [_login(base, f"watcher{i}") for i in range(watchers)]
+    samples: list[list[float]] = [[] for _ in range(watchers)]
+    errors = [0] * watchers
+    stop = time.monotonic() + duration_s
+
+    def watch(i: int) -> None:
+        with httpx.Client(headers={"Authorization": f"Bearer {tokens[i]}"}, timeout=10) as client:
+            while time.monotonic() < stop:
+                t0 = time.perf_counter()
+                reply = client.get(f"{base}/api/state")
+                samples[i].append(time.perf_counter() - t0)
+                errors[i] += reply.status_code != 200
+
+    threads = [threading.Thread(target=watch, args=(i,)) for i in range(watchers)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    flat = np.array([s for per in samples for s in per]) * 1e3
+    return {
+        "watchers": watchers,
+        "requests": int(flat.size),
+        "errors": int(sum(errors)),
+        "requests_per_s": round(flat.size / duration_s, 1),
+        "p50_ms": round(float(np.percentile(flat, 50)), 2),
+        "p99_ms": round(float(np.percentile(flat, 99)), 2),
+    }
+
+
+def estop_latency(base: str, app, repeats: int = 10) -> dict:
+    """Client send to adapter stop() returning, timed on one clock (the app runs in this process)."""
+    import httpx
+
+    runtime = app.state.runtime
+    token = _login(base, "estop")
+    headers = {"Authorization": f"Bearer {token}"}
+    httpx.post(f"{base}/api/control", json={"takeover": True}, headers=headers, timeout=10).raise_for_status()
+    adapter = runtime.adapter
+    original = adapter.stop
+    stopped_at: list[float] = []
+
+    def timed_stop() -> None:
+        original()
+        stopped_at.append(time.perf_counter())
+
+    adapter.stop = timed_stop  # type: ignore[method-assign]
+    latencies, replies = [], []
+    try:
+        for _ in range(repeats):
+            httpx.post(f"{base}/api/teleop/jog", json={"vx_mps": 0.05}, headers=headers, timeout=10)
+            stopped_at.clear()
+            t0 = time.perf_counter()
+            httpx.post(f"{base}/api/estop", headers=headers, timeout=10).raise_for_status()
+            replies.append(time.perf_counter() - t0)
+            if stopped_at:
+                latencies.append(stopped_at[0] - t0)
+            httpx.post(f"{base}/api/estop/release", headers=headers, timeout=10)
+            time.sleep(0.1)
+    finally:
+        adapter.stop = original  # type: ignore[method-assign]
+        httpx.delete(f"{base}/api/control", headers=headers, timeout=10)
+    ms = np.array(latencies) * 1e3
+    return {
+        "repeats": len(latencies),
+        "to_adapter_stop_median_ms": round(float(np.median(ms)), 2),
+        "to_adapter_stop_max_ms": round(float(ms.max()), 2),
+        "reply_median_ms": round(float(np.median(replies) * 1e3), 2),
+    }
+
+
+def bus_throughput(app, duration_s: float = 5.0) -> dict | None:
+    import zenoh
+
+    bus = next((e for e in app.state.extras if type(e).__name__ == "StateBus"), None)
+    if bus is None:
+        return None
+    info = bus.describe()
+    locators = [loc for loc in info.get("locators", []) if loc.startswith("tcp/127.0.0.1")]
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("connect/endpoints", str(locators).replace("'", '"'))
+    config.insert_json5("listen/endpoints", "[]")
+    config.insert_json5("scouting/multicast/enabled", "false")
+    counts = {"messages": 0, "bytes": 0, "jpeg": 0}
+    lock = threading.Lock()
+
+    def heard(sample) -> None:
+        size = len(sample.payload.to_bytes())
+        with lock:
+            counts["messages"] += 1
+            counts["bytes"] += size
+            counts["jpeg"] += str(sample.key_expr).endswith("/jpeg")
+
+    with zenoh.open(config) as session:
+        session.declare_subscriber(f"{info['key_prefix']}/**", heard)
+        time.sleep(0.5)
+        with lock:
+            counts.update(messages=0, bytes=0, jpeg=0)
+        time.sleep(duration_s)
+        with lock:
+            heard_counts = dict(counts)
+    return {
+        "messages_per_s": round(heard_counts["messages"] / duration_s, 1),
+        "kbytes_per_s": round(heard_counts["bytes"] / duration_s / 1e3, 1),
+        "camera_frames_per_s": round(heard_counts["jpeg"] / duration_s, 1),
+    }
+
+
+def browser_frame_rate(base: str, duration_s: float = 10.0) -> dict | None:
+    """Frames the app's page shows per second in headless Chromium, and the distinct ones among them."""
+    if not (CHROMIUM.exists() and CHROMEDRIVER.exists()):
+        return None
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support import expected_conditions as ec
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = str(CHROMIUM)
+    for argument in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"):
+        options.add_argument(argument)
+    driver = webdriver.Chrome(service=Service(str(CHROMEDRIVER)), options=options)
+    try:
+        driver.get(f"{base}/")
+        WebDriverWait(driver, 20).until(ec.presence_of_element_located((By.ID, "login-token")))
+        driver.find_element(By.ID, "login-token").send_keys(TOKEN)
+        driver.find_element(By.ID, "login-button").click()
+        WebDriverWait(driver, 20).until(lambda d: d.execute_script(COUNTER_READY_JS))
+        driver.execute_script(COUNT_FRAMES_JS)
+        time.sleep(duration_s)
+        shown, distinct = driver.execute_script("return [window.__shown, window.__distinct.size]")
+    finally:
+        driver.quit()
+    return {"shown_per_s": round(shown / duration_s, 2), "new_frames_per_s": round(distinct / duration_s, 2)}
+
+
+def run_serve_bench(settings: Settings | None = None) -> dict:
+    settings = settings or Settings()
+    with running_app(settings) as (base, app):
+        time.sleep(2.0)  # the feeds are running
+        report = {
+            "camera_rate_hz": settings.app.camera_rate_hz,
+            "browser": browser_frame_rate(base),
+            "api": api_latency(base),
+            "bus": bus_throughput(app),
+            "estop": estop_latency(base, app),
+        }
+    report["machine"] = f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}"
+    return report

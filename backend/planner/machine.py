@@ -371,7 +371,7 @@ class GraspMachine:
         if self.store is None or not self.settings.grasp.keep_frames:
             return
         path = self.store.save_frame(
-            self.session.id, f"{phase.value}-{name}-{frame.camera}", frame.image_rgb, frame.capture_time_s
+            self.session.id, f"{phase.value}-{name}-{frame.camera}", frame.image_rgb, frame.capture_time_s, phase=phase
         )
         # The store logged the frame itself; listeners (the app, the bus) hear of it too.
         self._emit(

@@ -98,6 +98,7 @@ class AppRuntime:
         self._latest_state: RobotStateMessage | None = None
         self._last_sighting: dict | None = None
         self.frames_published = 0
+        self.virtual_process = None  # the virtual Pepper's process, for --robot virtual
 
     # -- lifecycle -----------------------------------------------------------------------
 
@@ -129,7 +130,7 @@ class AppRuntime:
             from robot_adapters.virtual_naoqi.process import running_virtual_pepper
 
             extra = [] if self.scenario is None else ["--scenario", self.scenario]
-            _, url = self._stack.enter_context(
+            self.virtual_process, url = self._stack.enter_context(
                 running_virtual_pepper(robot_start=None, extra=[*extra, "--trial", str(self.trial)])
             )
         return NaoqiRobotAdapter(url, self._password, self.settings.naoqi, self.settings.robot)

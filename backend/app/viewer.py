@@ -13,10 +13,13 @@ preview's grasp posture. The panel lists the session's phases and their outcomes
 of phase outcomes and robot faults.
 
 Watching needs nothing (the viewer's own server listens on loopback only). Commanding obeys the app's
-control rule: the viewer page has no bearer token, so each browser enters the session token it got by
-logging in on the app page; the controls stay disabled until the token is accepted, and every command
-is checked with the control desk (the e-stop, as in the API, needs a login only; everything else
-needs control).
+control rule: the viewer page holds no bearer token, so each browser's panel finds its operator through
+the app page's login. The panel carries an invisible image at /view/_link/<nonce> (a nonce per panel);
+the browser fetches it with the app's login cookie (same origin, httpOnly) and the proxy hands the
+cookie's session to that panel, so the session token never reaches the page. A "session token" field
+takes one by hand instead (for a browser that logged in elsewhere). The controls stay disabled until a
+login is known, and every command is checked with the control desk (the e-stop, as in the API, needs a
+login only; everything else needs control).
 
 Picking a target: with "pick by clicking the 3D view" ticked, a click on a camera frustum's image
 picks that pixel of that camera; a click elsewhere picks the point where the click's ray meets the
@@ -29,6 +32,7 @@ from __future__ import annotations
 import io
 import logging
 import math
+import secrets
 import threading
 import time
 from collections import deque
@@ -52,14 +56,14 @@ from backend.app.viewer_proxy import ViewerProxy
 from backend.config import Settings
 from backend.errors import PepperGraspError
 from backend.geometry.transforms import apply, invert, planar_transform
-from backend.pepper import URDF_PATH
+from backend.pepper import BASE_JOINTS, URDF_PATH
 from backend.planner.records import PHASE_ORDER, PhaseOutcome, PhaseRecord, RunMode, SessionRecord, SessionStatus
 
 log = logging.getLogger(__name__)
 
 VIEW_PATH = "/view/"
 CAMERAS = ("top", "bottom")
-FRUSTUM_SCALE = 0.12
+FRUSTUM_SCALE = 0.08
 DEFAULT_SUPPORT_HEIGHT_M = 0.75
 OBJECT_RADIUS_M = 0.035  # the estimated object: a bottle-sized cylinder about the target
 OBJECT_HEIGHT_M = 0.20
@@ -68,6 +72,7 @@ JOG_HOLD_HZ = 5.0  # a held jog button renews the jog this often; the runtime's 
 HEAD_MOVE_S = 0.4
 PLAN_REFRESH_S = 1.0  # while a session exists, the plan is re-read this often
 ERROR_REPEAT_S = 2.0  # the same error is not notified again this soon (held buttons repeat)
+NOT_LOGGED_IN = "_Watching. To command, log in on the app page in this browser, then press **use my app login**._"
 
 
 # -- geometry ----------------------------------------------------------------------------------
@@ -227,6 +232,7 @@ class Viewer:
             self._model = load_urdf(URDF_PATH)  # the cameras' poses when they are not streaming
             self._ghost_base = scene.add_frame("/preview", show_axes=False, visible=False)
             self.ghost: Any = None  # the preview's Pepper, loaded by the worker
+            self._ghost_offset = np.eye(4)  # the preview's base motion (a whole-body reach moves the base)
             self._frustums: dict[str, Any] = {}
             self._frustum_T: dict[str, np.ndarray] = {}  # base frame
             self._frustum_info: dict[str, CameraFrameInfo] = {}
@@ -258,7 +264,7 @@ class Viewer:
             self._pending["plan"] = runtime.plan()
             self._worker = threading.Thread(target=self._work, name="viewer", daemon=True)
             self._worker.start()
-            self.proxy = ViewerProxy(self.server.get_port(), VIEW_PATH)
+            self.proxy = ViewerProxy(self.server.get_port(), VIEW_PATH, link=self.link)
             self.proxy.install(app)
         except BaseException:
             self.server.stop()
@@ -364,13 +370,17 @@ class Viewer:
             self._cfg = cfg
             self._base.position = T[:3, 3]
             self._base.wxyz = wxyz_of(T)
-            self._ghost_base.position = T[:3, 3]
-            self._ghost_base.wxyz = wxyz_of(T)
+            self._place_ghost(T)
             now = time.monotonic()
             for camera in CAMERAS:
                 streaming = camera == state.camera and now - self._frame_seen.get(camera, -1e9) < 1.0
                 if not streaming:
                     self._place_frustum(camera, self._camera_fk(camera, joints))
+
+    def _place_ghost(self, T_odom_base: np.ndarray) -> None:
+        T = T_odom_base @ self._ghost_offset
+        self._ghost_base.position = T[:3, 3]
+        self._ghost_base.wxyz = wxyz_of(T)
 
     def _camera_fk(self, camera: str, joints: dict[str, float]) -> np.ndarray:
         from backend.kinematics.cameras import T_base_camera
@@ -448,6 +458,8 @@ class Viewer:
         if plan.preview_pending and joints:
             current = self.joint_configuration()
             ghost.update_cfg(np.array([joints.get(n, current[n]) for n in self._names], dtype=float))
+            self._ghost_offset = planar_transform(*(float(joints.get(n, 0.0)) for n in BASE_JOINTS))
+            self._place_ghost(base_pose_matrix(self._state))
             self._ghost_base.visible = True
         else:
             self._ghost_base.visible = False
@@ -489,24 +501,33 @@ class Viewer:
     # -- clients ---------------------------------------------------------------------------------
 
     def _panel_list(self) -> list[_Panel]:
+        connected = self.server.get_clients()  # a browser that has just gone may still have its panel
         with self._panels_lock:
-            return list(self._panels.values())
+            return [p for client_id, p in self._panels.items() if client_id in connected and p.ready]
 
     def panel(self, client_id: int) -> _Panel | None:
         with self._panels_lock:
-            return self._panels.get(client_id)
+            panel = self._panels.get(client_id)
+        return panel if panel is not None and panel.ready else None
 
     def _on_connect(self, client: Any) -> None:
-        panel = _Panel(self, client)
-        with self._panels_lock:
-            self._panels[client.client_id] = panel
+        panel = _Panel(self, client)  # it registers itself before its link image can be fetched
         panel.show_plan(phase_markdown(self._plan))
         if self._frame is not None and "frame" not in self._pending:
             self._listen("frame", self._frame)  # the latest picture, even if nobody was watching when it came
 
-    def _on_disconnect(self, client: Any) -> None:
+    async def _on_disconnect(self, client: Any) -> None:  # in viser's loop: it runs even while viser stops
         with self._panels_lock:
             self._panels.pop(client.client_id, None)
+
+    def link(self, nonce: str, session_token: str | None) -> bool:
+        """A browser fetched its panel's link image: give that panel the browser's app login, if it has one."""
+        with self._panels_lock:
+            panels = list(self._panels.values())
+        for panel in panels:
+            if secrets.compare_digest(panel.nonce, nonce):
+                return panel.linked(session_token)
+        return False
 
     @property
     def desk(self) -> ControlDesk:
@@ -526,7 +547,7 @@ class Viewer:
         """Pick the target under a click: a camera image's pixel, else the support plane's point."""
         T_odom_base = base_pose_matrix(self._state)
         hits: list[tuple[float, str, Any]] = []
-        for camera, info in self._frustum_info.items():
+        for camera, info in list(self._frustum_info.items()):
             T_world_camera = T_odom_base @ self._frustum_T[camera]
             hit = pixel_on_frustum(T_world_camera, info, vertical_fov(info), origin, direction)
             if hit is not None:
@@ -537,7 +558,7 @@ class Viewer:
         if on_plane is not None:
             hits.append((on_plane[0], "plane", on_plane[1]))
         if not hits:
-            raise PickError("the click's ray meets neither a camera image nor the support plane")
+            raise ViewerCommandError("the click's ray meets neither a camera image nor the support plane")
         _, what, where = min(hits, key=lambda h: h[0])
         if what == "plane":
             point_base = apply(invert(T_odom_base), where)
@@ -556,8 +577,18 @@ class Viewer:
         self._listen("plan", self.runtime.plan())
 
 
-class PickError(PepperGraspError):
-    """A click that picks nothing."""
+class ViewerCommandError(PepperGraspError):
+    """A command from the 3D view that cannot be carried out now (the message says why)."""
+
+
+def _said(action: Callable[[], Any], message: str) -> Callable[[], str]:
+    """The action, then a line for the operator's notification."""
+
+    def run() -> str:
+        action()
+        return message
+
+    return run
 
 
 def _fmt(values: Any) -> str:
@@ -575,10 +606,18 @@ class _Panel:
         self.runtime = viewer.runtime
         self._last_error: tuple[str, float] = ("", 0.0)
         self._controls: list[Any] = []
+        self._session: str | None = None  # the app page's login in this browser, once linked
+        self._linked = threading.Event()
+        self.nonce = secrets.token_urlsafe(18)
+        self.ready = False  # the worker draws on it once it is built
+        with viewer._panels_lock:
+            viewer._panels[client.client_id] = self
         Icon = viser.Icon
         gui = client.gui
-        self.token = gui.add_text("session token", "", hint="The session token from logging in on the app page")
-        self.who = gui.add_markdown("_Enter your session token to command the robot; watching needs none._")
+        self.who = gui.add_markdown(NOT_LOGGED_IN)
+        self.use_login = gui.add_button("use my app login", icon=Icon.LOGIN, hint="After logging in on the app page")
+        self.use_login.on_click(lambda _event: self.relink())
+        self.token = gui.add_text("session token", "", hint="Optional: a session token from POST /api/login")
 
         def button(label: str, need: str, action: Callable[[], Any], **kwargs: Any) -> Any:
             handle = gui.add_button(label, disabled=True, **kwargs)
@@ -587,7 +626,8 @@ class _Panel:
             return handle
 
         self.estop = button("E-STOP", "login", self._estop, color="red", icon=Icon.HAND_STOP)
-        button("release stop", "control", self.runtime.release_stop, icon=Icon.LOCK_OPEN)
+        release = _said(self.runtime.release_stop, "the robot may move again")
+        button("release stop", "control", release, icon=Icon.LOCK_OPEN)
         button("take control", "login", self._take_control, icon=Icon.KEY)
 
         with gui.add_folder("Session"):
@@ -595,11 +635,12 @@ class _Panel:
             button("start step-through session", "control", self._start_step, icon=Icon.PLAYER_PLAY)
             button("run next phase", "control", lambda: self._ran(self.runtime.run_phase(None)))
             button("retry last phase", "control", self._retry, icon=Icon.REFRESH)
-            button("approve preview", "control", lambda: self.runtime.approve(True), color="green", icon=Icon.CHECK)
-            button("reject preview", "control", lambda: self.runtime.approve(False), icon=Icon.X)
+            approve = _said(lambda: self.runtime.approve(True), "the reach goes ahead")
+            button("approve preview", "control", approve, color="green", icon=Icon.CHECK)
+            button("reject preview", "control", _said(lambda: self.runtime.approve(False), "rejected"), icon=Icon.X)
             button("run autonomously", "control", self._autonomous, icon=Icon.PLAYER_TRACK_NEXT)
-            button("pause", "control", self.runtime.pause, icon=Icon.PLAYER_PAUSE)
-            button("resume", "control", self.runtime.resume_session, icon=Icon.PLAYER_PLAY)
+            button("pause", "control", _said(self.runtime.pause, "paused"), icon=Icon.PLAYER_PAUSE)
+            button("resume", "control", _said(self.runtime.resume_session, "resumed"), icon=Icon.PLAYER_PLAY)
 
         with gui.add_folder("Target"):
             self.image = gui.add_image(np.zeros((24, 32, 3), dtype=np.uint8), label="camera (no frame yet)")
@@ -643,11 +684,44 @@ class _Panel:
                     button(f"{side} hand {action}", "control", self._hand(side, action), icon=Icon.HAND_GRAB)
 
         self.token.on_update(lambda _event: self._token_changed())
+        # Last, so that everything exists when the browser fetches it and the login arrives.
+        self._link_image = gui.add_html(self._link_html())
+        self.ready = True
 
     # -- the gate ------------------------------------------------------------------------------
 
+    def _link_html(self) -> str:
+        src = f"{VIEW_PATH}_link/{self.nonce}"
+        return f'<img src="{src}" alt="" width="1" height="1" style="position:absolute;opacity:0">'
+
+    def relink(self, wait_s: float = 3.0) -> bool:
+        """Ask the browser again for its app login (a fresh nonce makes it fetch the link image anew)."""
+        self._linked.clear()
+        self.nonce = secrets.token_urlsafe(18)
+        self._link_image.content = self._link_html()
+        if self._linked.wait(wait_s):
+            return True
+        self.notify("No app login here", "Log in on the app page in this browser first (or paste a token).", "red")
+        return False
+
+    def linked(self, session_token: str | None) -> bool:
+        """The browser's app login, from the link image's cookie; kept if the control desk knows it."""
+        try:
+            operator = self.viewer.desk.who(session_token)
+        except PepperGraspError:
+            return False
+        self._session = session_token
+        self._token_changed()
+        self._linked.set()
+        self.notify("Logged in", f"as {operator.name}, from the app page", "green", auto_close_s=4.0)
+        return True
+
+    def session_token(self) -> str | None:
+        """The one typed in the field, else the app page's login linked to this browser."""
+        return self.token.value.strip() or self._session
+
     def authorize(self, need: str) -> Any:
-        token = self.token.value.strip() or None
+        token = self.session_token()
         desk = self.viewer.desk
         return desk.who(token) if need == "login" else desk.require_control(token)
 
@@ -672,10 +746,10 @@ class _Panel:
             operator = self.authorize("login")
         except PepperGraspError:  # typing goes through wrong tokens: the status line says it, quietly
             self._enable(False)
-            self.who.content = "_Not logged in: enter the session token from the app page._"
+            self.who.content = NOT_LOGGED_IN
             return
-        self._enable(True)
         self._show_who(operator)
+        self._enable(True)
 
     def _show_who(self, operator: Any) -> None:
         holder = self.viewer.desk.controller()
@@ -720,7 +794,7 @@ class _Panel:
         return f"stopped in {latency * 1000:.0f} ms"
 
     def _take_control(self) -> str:
-        operator = self.viewer.desk.take(self.token.value.strip())
+        operator = self.viewer.desk.take(self.session_token() or "")
         self._show_who(operator)
         return f"{operator.name} controls the robot"
 
@@ -734,7 +808,7 @@ class _Panel:
     def _retry(self) -> str:
         plan = self.runtime.plan()
         if not plan.phases:
-            raise PickError("no phase has run yet in this session")
+            raise ViewerCommandError("no phase has run yet in this session")
         return self._ran(self.runtime.run_phase(plan.phases[-1].phase))
 
     def _autonomous(self) -> str:

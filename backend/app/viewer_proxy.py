@@ -5,13 +5,20 @@ The viewer's page takes its websocket address from the page's own address (`/vie
 opened under the prefix is piped both ways to the viewer's websocket, its subprotocol (the client's
 version) passed through. The routes are put ahead of the page's static files at "/", which would
 otherwise answer every path.
+
+One more route, `/view/_link/<nonce>`, tells the viewer who a browser is: the viewer's panel for each
+browser carries an invisible image at that address with a nonce of its own, and the browser fetches it
+with the app's login cookie (same origin), so the panel learns its operator's session without the
+session token ever reaching the page.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import io
 import logging
+from collections.abc import Callable
 
 import httpx
 import websockets
@@ -25,11 +32,29 @@ from websockets.asyncio.client import connect
 log = logging.getLogger(__name__)
 # What an upstream reply keeps; the rest (hop-by-hop headers, the length) is the app server's to set.
 KEPT_HEADERS = ("content-type", "content-encoding", "cache-control", "etag", "last-modified")
+SESSION_COOKIE = "pepper_grasp_session"  # set by POST /api/login (backend.app.api)
+Linker = Callable[[str, str | None], bool]  # (a panel's nonce, the browser's session token) -> linked
+
+
+def _blank_png() -> bytes:
+    from PIL import Image
+
+    out = io.BytesIO()
+    Image.new("RGBA", (1, 1), (0, 0, 0, 0)).save(out, format="PNG")
+    return out.getvalue()
 
 
 class ViewerProxy:
-    def __init__(self, upstream_port: int, prefix: str = "/view", upstream_host: str = "127.0.0.1") -> None:
+    def __init__(
+        self,
+        upstream_port: int,
+        prefix: str = "/view",
+        upstream_host: str = "127.0.0.1",
+        link: Linker | None = None,
+    ) -> None:
         self.prefix = prefix.rstrip("/")
+        self.link = link
+        self._blank = _blank_png()
         self.http_base = f"http://{upstream_host}:{upstream_port}"
         self.ws_base = f"ws://{upstream_host}:{upstream_port}"
         self._routes: list[BaseRoute] = []
@@ -41,6 +66,7 @@ class ViewerProxy:
         p = self.prefix
         self._routes = [
             Route(p, self._redirect, methods=["GET", "HEAD"], name="view-root"),
+            Route(p + "/_link/{nonce}", self._link, methods=["GET"], name="view-link"),
             Route(p + "/{path:path}", self._http, methods=["GET", "HEAD"], name="view-files"),
             WebSocketRoute(p, self._websocket, name="view-socket"),
             WebSocketRoute(p + "/{path:path}", self._websocket, name="view-socket-path"),
@@ -59,6 +85,11 @@ class ViewerProxy:
         query = request.url.query
         return RedirectResponse(self.prefix + "/" + (f"?{query}" if query else ""), status_code=307)
 
+    async def _link(self, request: Request) -> Response:
+        if self.link is not None:
+            self.link(request.path_params["nonce"], request.cookies.get(SESSION_COOKIE))
+        return Response(self._blank, media_type="image/png", headers={"Cache-Control": "no-store"})
+
     async def _http(self, request: Request) -> Response:
         path = request.path_params.get("path", "")
         url = f"{self.http_base}/{path}"
@@ -66,7 +97,8 @@ class ViewerProxy:
         try:
             async with httpx.AsyncClient(timeout=10.0) as client:
                 upstream = await client.send(
-                    client.build_request(request.method, url, params=request.query_params, headers=headers),
+                    # The viewer's server answers GET only: a HEAD is asked as a GET and its body dropped.
+                    client.build_request("GET", url, params=request.query_params, headers=headers),
                     stream=True,
                 )
                 try:
@@ -76,8 +108,7 @@ class ViewerProxy:
         except httpx.HTTPError as error:
             return Response(f"the 3D view is not answering: {error}", status_code=502, media_type="text/plain")
         kept = {k: v for k, v in upstream.headers.items() if k.lower() in KEPT_HEADERS}
-        if request.method == "HEAD":
-            body = b""
+        # For a HEAD the app server sends the headers only (the length is the GET's).
         return Response(body, status_code=upstream.status_code, headers=kept)
 
     # -- websocket -----------------------------------------------------------------------

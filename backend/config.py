@@ -189,6 +189,7 @@ class GraspSettings(_Section):
     edge_clearance_m: float = Field(0.34, gt=0.2)
     max_grasp_x_m: float = Field(0.46, gt=0.2, lt=0.6)
     via_point_m: float = Field(0.2, gt=0)  # long refine moves back out this far square to the stance first
+    orbit_step_rad: float = Field(0.5, gt=0, lt=1.6)  # blocked with no table edge seen: circle the target this much
     max_refine_iterations: int = Field(5, ge=1)
     refine_range_m: float = Field(0.8, gt=0.3)  # a target further than this is approached again first
     # reach: a pre-grasp point this far back along the approach, then the grasp, then a lift.

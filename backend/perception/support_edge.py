@@ -26,9 +26,10 @@ COLUMN_STEP_PX = 2
 SAMPLE_GAP_PX = 3  # the surface is sampled this far beside the object's box ...
 SAMPLE_WIDTH_PX = 12  # ... over this width on each side ...
 SAMPLE_ROWS_PX = 4  # ... and this many rows above its foot
-MIN_RUN_PX = 4  # a colour change must last this long down the column: texture lines do not
+MIN_RUN_PX = 7  # a colour change must last this long down the column: texture lines do not
 MIN_COLOUR_DISTANCE = 30.0  # RGB distance from the surface colour that counts as "not the surface"
-SPREAD_FACTOR = 3.5  # ... or this many standard deviations of the sampled surface, if larger
+SPREAD_FACTOR = 3.5  # ... or this many (robust) standard deviations of the sampled surface, if larger ...
+MAX_COLOUR_DISTANCE = 80.0  # ... but never more: a busy sample must not hide the edge
 RANSAC_ITERATIONS = 200
 INLIER_TOLERANCE_PX = 2.0
 MIN_INLIERS = 12
@@ -57,7 +58,7 @@ class SupportEdge:
 
 
 def surface_colour(image: np.ndarray, box: Detection) -> tuple[NDArray[np.float64], float]:
-    """Mean colour of the surface beside the object's foot, and the distance that counts as another colour."""
+    """Median colour of the surface beside the object's foot, and the distance that counts as another colour."""
     height, width = image.shape[:2]
     x0, _, x1, y1 = (int(round(v)) for v in box.box_xyxy_px)
     rows = slice(max(y1 - SAMPLE_ROWS_PX, 0), min(y1, height))
@@ -72,9 +73,10 @@ def surface_colour(image: np.ndarray, box: Detection) -> tuple[NDArray[np.float6
     if not patches:
         raise EdgeNotFound("the object's foot is at the image border: no surface beside it to sample")
     pixels = np.concatenate(patches)
-    mean = np.median(pixels, axis=0)
-    spread = float(np.sqrt(np.mean(np.sum((pixels - mean) ** 2, axis=1))))
-    return mean, max(MIN_COLOUR_DISTANCE, SPREAD_FACTOR * spread)
+    median = np.median(pixels, axis=0)
+    # A robust spread: a shadow or another object's corner in the sample must not raise the threshold.
+    spread = 1.4826 * float(np.median(np.linalg.norm(pixels - median, axis=1)))
+    return median, min(max(MIN_COLOUR_DISTANCE, SPREAD_FACTOR * spread), MAX_COLOUR_DISTANCE)
 
 
 def edge_candidates(image_rgb: np.ndarray, box: Detection) -> NDArray[np.float64]:
@@ -83,9 +85,11 @@ def edge_candidates(image_rgb: np.ndarray, box: Detection) -> NDArray[np.float64
     height, width = image.shape[:2]
     colour, threshold = surface_colour(image, box)
     other = np.linalg.norm(image.astype(float) - colour, axis=2) > threshold  # (H, W)
-    start = max(int(box.box_xyxy_px[3]) - int(box.height_px // 2), 0)
+    x0, _, x1, y1 = box.box_xyxy_px
+    beside = max(int(y1) - int(box.height_px // 2), 0)  # beside the object the surface may rise in the image
     points = []
     for u in range(0, width, COLUMN_STEP_PX):
+        start = int(y1) if x0 <= u + 0.5 <= x1 else beside  # under the object: below its foot only
         column = other[start:, u]
         surface_rows = np.flatnonzero(~column)
         if len(surface_rows) == 0:

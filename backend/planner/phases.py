@@ -43,6 +43,7 @@ UNREACHABLE_RESIDUAL_M = 0.05  # an IK this far off is a target out of reach, no
 GRASP_BELOW_MID_HEIGHT_M = 0.02  # grasp the body a little below the middle the estimators report
 SETTLE_AFTER_LIFT_S = 0.5  # a slipping object shows itself in this time
 TURN_BACK_OFF_M = 0.2  # a turn refused by collision protection is tried again this far away
+ORBIT_BACK_OFF_M = 0.2  # out from the table before walking round the target
 UNKNOWN_LEAD_DISTANCE_M = 2.0  # an unconfirmed bottle with no table under it: assume this far
 MAX_LOST_IN_SEARCH = 3  # a bottle confirmed, then not found again when faced, this often: it is not there
 
@@ -362,6 +363,10 @@ def run_refine(ctx: PhaseContext) -> None:
             sent = ctx.adapter.move_to(back, 0.0, 0.0)
         else:
             sent = ctx.adapter.move_to(move.x_m, move.y_m, move.theta_rad)
+        if sent.blocked_by_obstacle and plan.edge_normal_odom is None:
+            # Blocked, and no table edge to square up to (a pale table on a pale floor, seen from its
+            # corner): walk round the target to another side and look again from there.
+            orbit(ctx, target, g.orbit_step_rad * (1 if iteration % 2 == 0 else -2))
         plan.blocked_at_table = sent.blocked_by_obstacle
     if plan.blocked_at_table and position_error <= 3 * g.max_error_m:
         ctx.observe({"note": f"the base is blocked {position_error * 100:.1f} cm from the stance; the reach decides"})
@@ -371,6 +376,16 @@ def run_refine(ctx: PhaseContext) -> None:
         f"the target is still {position_error * 100:.1f} cm and {math.degrees(heading_error):.0f} deg from the grasp "
         f"stance after {g.max_refine_iterations} moves",
     )
+
+
+def orbit(ctx: PhaseContext, target: np.ndarray, angle_rad: float) -> None:
+    """Back out, then circle the target by `angle_rad` at the same distance, still facing it."""
+    ctx.adapter.move_to(-ORBIT_BACK_OFF_M, 0.0, 0.0)
+    t = np.array([target[0] + ORBIT_BACK_OFF_M, target[1]])
+    c, s_ = math.cos(angle_rad), math.sin(angle_rad)
+    origin = t - np.array([[c, -s_], [s_, c]]) @ t
+    ctx.adapter.move_to(float(origin[0]), float(origin[1]), angle_rad)
+    ctx.observe({"note": f"walked {math.degrees(angle_rad):.0f} deg round the target to see its table's edge"})
 
 
 def update_edge(ctx: PhaseContext, seen: Sighting) -> None:

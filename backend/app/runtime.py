@@ -103,6 +103,10 @@ class AppRuntime:
     # -- lifecycle -----------------------------------------------------------------------
 
     def open(self) -> None:
+        if self.settings.perception.detector == "ssd-oidv4" and not self.settings.perception.detector_model_path:
+            from models.registry import ensure
+
+            ensure("ssd-oidv4")  # the embedded detector: fetched (and hash-checked) on first use, then cached
         self.adapter = self._open_robot()
         self.adapter.connect()
         self.adapter.wake_up()

@@ -119,7 +119,7 @@ def serve(
     token, generated = resolve_token(settings)
 
     def ready(app: FastAPI) -> None:
-        print(f"pepper-grasp: serving the {robot} robot at http://{host}:{port}/", flush=True)
+        print(f"pepper-grasp: serving the {robot} robot at http://{host}:{port}/ (3D view: /view/)", flush=True)
         if generated:
             print(f"pepper-grasp: control token for this run: {token}", flush=True)
 

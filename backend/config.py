@@ -192,6 +192,8 @@ class GraspSettings(_Section):
     orbit_step_rad: float = Field(0.5, gt=0, lt=1.6)  # blocked with no table edge seen: circle the target this much
     max_refine_iterations: int = Field(5, ge=1)
     refine_range_m: float = Field(0.8, gt=0.3)  # a target further than this is approached again first
+    # Out of refine moves but this close to the stance: grasp if the IK reaches the target from here.
+    refine_accept_m: float = Field(0.08, gt=0)
     # reach: a pre-grasp point this far back along the approach, then the grasp, then a lift.
     pregrasp_backoff_m: float = Field(0.10, gt=0)
     lift_m: float = Field(0.10, gt=0)

@@ -368,8 +368,14 @@ def run_refine(ctx: PhaseContext) -> None:
             # corner): walk round the target to another side and look again from there.
             orbit(ctx, target, g.orbit_step_rad * (1 if iteration % 2 == 0 else -2))
         plan.blocked_at_table = sent.blocked_by_obstacle
-    if plan.blocked_at_table and position_error <= 3 * g.max_error_m:
-        ctx.observe({"note": f"the base is blocked {position_error * 100:.1f} cm from the stance; the reach decides"})
+    if position_error <= g.refine_accept_m and reach_is_feasible(ctx):
+        # Not at the stance, but close, and the arm reaches the target from here: good enough to grasp.
+        ctx.observe(
+            {
+                "note": f"{position_error * 100:.1f} cm from the stance after {g.max_refine_iterations} moves; "
+                "the IK reaches the target from here"
+            }
+        )
         return
     raise PhaseFailure(
         FailureCause.UNREACHABLE,
@@ -386,6 +392,14 @@ def orbit(ctx: PhaseContext, target: np.ndarray, angle_rad: float) -> None:
     origin = t - np.array([[c, -s_], [s_, c]]) @ t
     ctx.adapter.move_to(float(origin[0]), float(origin[1]), angle_rad)
     ctx.observe({"note": f"walked {math.degrees(angle_rad):.0f} deg round the target to see its table's edge"})
+
+
+def reach_is_feasible(ctx: PhaseContext) -> bool:
+    try:
+        plan_reach(ctx)
+    except PhaseFailure:
+        return False
+    return True
 
 
 def update_edge(ctx: PhaseContext, seen: Sighting) -> None:

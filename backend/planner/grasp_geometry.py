@@ -112,3 +112,16 @@ def in_view(
     if p[2] <= 0:
         return False
     return abs(math.atan2(p[0], p[2])) <= margin * hfov_rad / 2 and abs(math.atan2(p[1], p[2])) <= margin * vfov_rad / 2
+
+
+def ray_point_base(frame, pixel_px: tuple[float, float], distance_m: float) -> NDArray[np.float64]:
+    """The point `distance_m` along the ray through a (corner-based) pixel of a camera frame, in its base frame."""
+    T = frame.T_base_camera
+    direction = T[:3, :3] @ frame.intrinsics.pixel_to_ray((pixel_px[0] - 0.5, pixel_px[1] - 0.5))
+    return T[:3, 3] + direction * distance_m
+
+
+def project_to_pixel(frame, point_base: ArrayLike) -> tuple[float, float]:
+    """The (corner-based) pixel where a base-frame point appears in a camera frame."""
+    u, v = frame.intrinsics.project(apply(invert(frame.T_base_camera), np.asarray(point_base, dtype=float)))
+    return float(u) + 0.5, float(v) + 0.5

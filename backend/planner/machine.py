@@ -28,7 +28,8 @@ from backend.kinematics.ik import Kinematics
 from backend.kinematics.urdf_model import RobotModel, load_urdf
 from backend.pepper import URDF_PATH
 from backend.planner.context import GraspPlan, PhaseContext, PhaseFailure, ReachPlan, RecordingAdapter, run_guarded
-from backend.planner.perceiver import Perceiver, TargetRejected
+from backend.planner.grasp_geometry import aim_head, project_to_pixel, ray_point_base
+from backend.planner.perceiver import ObjectCutOff, Perceiver, TargetRejected
 from backend.planner.phases import PHASE_BODIES, recover_arm
 from backend.planner.records import (
     PHASE_ORDER,
@@ -47,6 +48,9 @@ from robot_adapters.interface import RobotAdapter
 Listener = Callable[[SessionRecord | PhaseRecord | SessionEvent], None]
 APPROVAL_POLL_S = 0.05
 RETRY_BACK_OFF_M = 0.05  # after an IK failure: a small step back before refining again
+LOOK_LOWER_TRIES = 3  # a clicked object cut off by the image's edge: centre the head on it, this often
+CLICK_LOOK_DISTANCE_M = 1.5  # how far along the click's ray the head is aimed
+HEAD_MOVE_S = 0.4
 ENDING_CAUSES = (FailureCause.STOPPED_BY_OPERATOR, FailureCause.ROBOT_FAULT, FailureCause.TIMEOUT)
 
 
@@ -333,7 +337,20 @@ class GraspMachine:
         u, v = pixel
         if not (np.isfinite(u) and np.isfinite(v) and 0 <= u < width and 0 <= v < height):
             raise TargetRejected(f"pixel {pixel} is outside the {width}x{height} {camera} image")
-        point = self.perceiver.point_from_pixel(frame, (float(u), float(v)))
+        pixel = (float(u), float(v))
+        for _ in range(LOOK_LOWER_TRIES):
+            try:
+                point = self.perceiver.point_from_pixel(frame, pixel)
+                break
+            except ObjectCutOff:
+                # Centre the head on what was clicked, so that the object's foot comes into view.
+                along = ray_point_base(frame, pixel, CLICK_LOOK_DISTANCE_M)
+                yaw, pitch = aim_head(self.model, self.adapter.state().joints_rad, camera, along)
+                self.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [yaw, pitch], HEAD_MOVE_S)
+                frame = self.perceiver.capture(camera)
+                pixel = project_to_pixel(frame, along)
+        else:
+            raise TargetRejected("the object under that pixel stays cut off by the image's edge: pick its foot")
         return self.set_target_point(point)
 
     # -- internals ----------------------------------------------------------------------------

@@ -28,12 +28,17 @@ from robot_adapters.interface import BasePose, CameraFrame, RobotAdapter
 HISTORY_LOOKS = 6  # per camera: enough for a baseline, few enough that the odometry between them is fresh
 OPERATOR_POINT_UNCERTAINTY_M = 0.01
 OTHER_LABELS_FOR_TABLES = ("table", "desk")
+CUT_OFF_MARGIN_PX = 2  # a box this close to the image's bottom edge is cut off by it
 SUPPORT_FLOOR_M = 0.005  # no single look measures the support plane better than this
 SUPPORT_TRUST_M = 0.03  # a support plane known this well is used by the plane-based estimators
 
 
 class TargetRejected(PepperGraspError, ValueError):
     """An operator's target the planner cannot use (the message says why)."""
+
+
+class ObjectCutOff(TargetRejected):
+    """The clicked object's box ends at the image border: look lower and try again."""
 
 
 @dataclass(frozen=True)
@@ -199,7 +204,11 @@ class Perceiver:
         under = [d for d in self.look.look(frame.image_rgb).detections if d.contains(pixel)]
         try:
             if under:
-                return plane.estimate(frame, min(under, key=lambda d: d.width_px * d.height_px)).point_base_m
+                box = min(under, key=lambda d: d.width_px * d.height_px)
+                if box.box_xyxy_px[3] >= frame.image_rgb.shape[0] - CUT_OFF_MARGIN_PX:
+                    # The box ends at the image's edge, not where the object stands: no distance from it.
+                    raise ObjectCutOff("the object under that pixel runs off the bottom of the image")
+                return plane.estimate(frame, box).point_base_m
             ray = Ray.make(
                 frame.T_base_camera[:3, 3],
                 frame.T_base_camera[:3, :3] @ frame.intrinsics.pixel_to_ray((pixel[0] - 0.5, pixel[1] - 0.5)),

@@ -224,6 +224,10 @@ class AppSettings(_Section):
     state_rate_hz: float = Field(10.0, gt=0, le=50)
     camera_rate_hz: float = Field(5.0, gt=0, le=30)
     jpeg_quality: int = Field(80, ge=10, le=95)
+    # The 3D view's depth point cloud, when the camera's depth estimator is dense (depth-anything-v2); 0: off.
+    depth_cloud_rate_hz: float = Field(1.0, ge=0, le=10)
+    depth_cloud_stride_px: int = Field(4, ge=1, le=32)  # every n-th pixel of each row and column
+    depth_cloud_max_range_m: float = Field(4.0, gt=0, le=20)
     # A jog ends by itself this long after the last renewal: a browser that goes away stops the base.
     jog_deadman_s: float = Field(0.5, gt=0.05, le=2.0)
     max_jog_speed_mps: float = Field(0.3, gt=0, le=0.55)

@@ -8,6 +8,7 @@ start a grasp session with the default perception run the embedded SSD detector 
 
 from __future__ import annotations
 
+import math
 import time
 
 import pytest
@@ -247,6 +248,10 @@ def test_run_next_steps_the_search_phase_on_the_robot(server: Served, operator: 
     assert [(r["phase"], r["outcome"]) for r in plan["phases"]] == [("search", outcome)]
     if outcome == "succeeded":
         assert plan["next_phase"] == "approach"
+        path = plan["base_path_base_m"]  # the way in that the 3D view draws: here, the stand-off, the stance
+        assert path[0] == [0.0, 0.0] and len(path) in (2, 3)
+        target_xy = plan["target_base_m"][:2]
+        assert math.dist(path[-1], target_xy) < 0.6, "the stance is not beside the target"
         page.wait_phase("approach", ("next",), 3.0)
         page.wait_toast("success", "search: succeeded")
     turned = wrap_angle(theta(server) - theta_before)

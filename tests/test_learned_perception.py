@@ -25,11 +25,11 @@ from backend.perception import yolo
 from backend.perception.depth import DepthError, DepthEstimate
 from backend.perception.detection import Detection, DetectorConfigError, InvalidImageError
 from robot_adapters.interface import BasePose, CameraFrame
+from tests.support.tiny_models import TINY_MAX_DEPTH_M, tiny_depth_anything
 
 OFFLINE_ENV = {"YOLO_OFFLINE": "1", "YOLO_AUTOINSTALL": "False", "YOLO_VERBOSE": "False", "HF_HUB_OFFLINE": "1"}
 YOLO_INPUT_PX = 320
 FRAME_HW_PX = (240, 320)
-TINY_MAX_DEPTH_M = 20  # an int: transformers 5 types DepthAnythingConfig.max_depth so
 COCO_CLASSES = 80
 IOU_OFF_GRID = 0.47  # an NMS threshold no IoU of stride-aligned boxes is likely to hit exactly
 
@@ -115,52 +115,11 @@ def yolo_end2end_onnx(tmp_path_factory, yolo_files):
     return _export_onnx(pt, nms=False)
 
 
-def _tiny_depth_anything(folder: Path, depth_type: str = "metric", processor: bool = False) -> Path:
-    import torch
-    from transformers import AutoModelForDepthEstimation, DepthAnythingConfig, Dinov2Config
-
-    backbone = Dinov2Config(
-        hidden_size=32,
-        num_hidden_layers=4,
-        num_attention_heads=2,
-        out_features=["stage1", "stage2", "stage3", "stage4"],
-        reshape_hidden_states=False,  # Depth Anything reshapes the tokens itself, as the released configs say
-    )
-    config = DepthAnythingConfig(
-        backbone_config=backbone,
-        reassemble_hidden_size=32,
-        neck_hidden_sizes=[8, 16, 32, 32],
-        fusion_hidden_size=16,
-        head_hidden_size=8,
-        depth_estimation_type=depth_type,
-        max_depth=TINY_MAX_DEPTH_M,
-    )
-    torch.manual_seed(0)
-    model = AutoModelForDepthEstimation.from_config(config)
-    with torch.no_grad():  # a fresh head outputs a constant map; give it some texture
-        for name, param in model.named_parameters():
-            if name.startswith("head."):
-                param.normal_(0.0, 0.5)
-    model.save_pretrained(folder)
-    if processor:
-        from transformers import DPTImageProcessor
-
-        DPTImageProcessor(
-            size={"height": 518, "width": 518},
-            keep_aspect_ratio=True,
-            ensure_multiple_of=14,
-            resample=3,
-            image_mean=list(dav2.IMAGENET_MEAN),
-            image_std=list(dav2.IMAGENET_STD),
-        ).save_pretrained(folder)
-    return folder
-
-
 @pytest.fixture(scope="module")
 def dav2_dir(tmp_path_factory):
     """A tiny randomly initialised Depth Anything V2 metric model (max depth 20 m), saved without a processor."""
     _require("torch", "transformers", "transformers.models.depth_anything.modeling_depth_anything")
-    return _tiny_depth_anything(tmp_path_factory.mktemp("dav2"))
+    return tiny_depth_anything(tmp_path_factory.mktemp("dav2"))
 
 
 def _assert_detections_fit(detections: list[Detection], width: int, height: int) -> None:
@@ -577,14 +536,14 @@ def test_estimate_gives_a_finite_distance_with_an_uncertainty(dav2_dir, rendered
 
 def test_the_folders_image_processor_and_the_built_in_preprocessing_agree(dav2_dir, rendered, tmp_path):
     frame, _ = rendered
-    with_processor = _tiny_depth_anything(tmp_path, processor=True)
+    with_processor = tiny_depth_anything(tmp_path, processor=True)
     a = dav2.DepthAnythingDepth(with_processor, device="cpu").dense(frame)
     b = dav2.DepthAnythingDepth(dav2_dir, device="cpu").dense(frame)
     np.testing.assert_allclose(a, b, atol=1e-3)
 
 
 def test_a_relative_depth_model_is_refused(tmp_path, dav2_dir):
-    relative = _tiny_depth_anything(tmp_path, depth_type="relative")
+    relative = tiny_depth_anything(tmp_path, depth_type="relative")
     with pytest.raises(DepthError, match="relative-depth"):
         dav2.DepthAnythingDepth(relative, device="cpu")
 

@@ -38,6 +38,7 @@ from backend.app.viewer import (  # noqa: E402
     vertical_fov,
 )
 from backend.config import Settings  # noqa: E402
+from backend.perception.depth_cloud import DepthCloud  # noqa: E402
 from backend.planner.records import FailureCause, Phase, PhaseOutcome, PhaseRecord, RunMode  # noqa: E402
 
 TOKEN = "secret"
@@ -250,6 +251,29 @@ def test_the_plan_shows_the_target_and_a_ghost_of_the_reach_preview(served, view
     assert np.asarray(viewer._ghost_base.position) == pytest.approx((T @ [0.1, 0.0, 0.0, 1.0])[:3], abs=0.02)
     viewer._listen("plan", PlanInfo())
     assert wait_for(lambda: not viewer._ghost_base.visible and not viewer._target.visible, 2.0)
+
+
+def test_the_planned_base_path_is_drawn_on_the_floor_and_cleared_when_the_base_stands(served, viewer):
+    T = base_pose_matrix(viewer._state)
+    path = [[0.0, 0.0], [1.2, 0.3], [1.5, 0.45]]
+    viewer._listen("plan", PlanInfo(session_id="s1", running_phase=Phase.APPROACH, base_path_base_m=path))
+    assert wait_for(lambda: viewer._path is not None, 2.0), "no path drawn"
+    segments = np.asarray(viewer._path.points)
+    assert segments.shape == (2, 2, 3)  # two segments, each from one waypoint to the next
+    assert segments[0, 1] == pytest.approx((T @ [1.2, 0.3, 0.01, 1.0])[:3], abs=1e-3)
+    assert segments[1, 1] == pytest.approx((T @ [1.5, 0.45, 0.01, 1.0])[:3], abs=1e-3)
+    viewer._listen("plan", PlanInfo(session_id="s1", running_phase=Phase.REACH))
+    assert wait_for(lambda: viewer._path is None, 2.0)
+
+
+def test_a_depth_cloud_replaces_the_previous_one(served, viewer):
+    first = DepthCloud("top", 1.0, np.zeros((10, 3), np.float32), np.zeros((10, 3), np.uint8))
+    second = DepthCloud("top", 2.0, np.ones((4, 3), np.float32), np.full((4, 3), 200, np.uint8))
+    viewer._listen("cloud", first)
+    assert wait_for(lambda: viewer._cloud is not None and len(viewer._cloud.points) == 10, 2.0)
+    viewer._listen("cloud", second)
+    assert wait_for(lambda: len(viewer._cloud.points) == 4, 2.0)
+    assert np.asarray(viewer._cloud.points, dtype=float) == pytest.approx(np.ones((4, 3)))
 
 
 @pytest.mark.slow

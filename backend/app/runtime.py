@@ -23,13 +23,19 @@ import numpy as np
 from backend.app.schemas import CameraFrameInfo, DetectionInfo, PlanInfo, RobotStateMessage
 from backend.config import Settings
 from backend.errors import PepperGraspError, RobotError
+from backend.geometry.transforms import invert, planar_transform
+from backend.perception.depth_cloud import depth_cloud
+from backend.perception.factory import build_depth
+from backend.planner.grasp_geometry import choose_hand, planned_base_path, stance_for
 from backend.planner.machine import GraspMachine, SessionStateError
 from backend.planner.records import Phase, PhaseRecord, RunMode, SessionEvent, SessionRecord
 from robot_adapters.interface import CameraFrame, RobotAdapter
 
 log = logging.getLogger(__name__)
 SIGHTING_FRESH_S = 2.0  # the planner's boxes are drawn on frames this close to their look
-Listener = Callable[[str, Any], None]  # (topic, message): "state", "frame", "plan", "record", "event", "fault"
+DENSE_DEPTH = {"depth-anything-v2"}  # depth backends that give a whole map, shown as a cloud in the 3D view
+# (topic, message): "state", "frame", "cloud", "plan", "record", "event", "fault"
+Listener = Callable[[str, Any], None]
 
 
 class AppCommandError(PepperGraspError, RuntimeError):
@@ -95,6 +101,7 @@ class AppRuntime:
         self._jog_until = 0.0
         self._jogging = False
         self._latest_frame: FramePacket | None = None
+        self._latest_raw_frame: CameraFrame | None = None
         self._latest_state: RobotStateMessage | None = None
         self._last_sighting: dict | None = None
         self.frames_published = 0
@@ -110,7 +117,10 @@ class AppRuntime:
         self.adapter = self._open_robot()
         self.adapter.connect()
         self.adapter.wake_up()
-        for name, loop in (("state-feed", self._state_loop), ("camera-feed", self._camera_loop)):
+        feeds = [("state-feed", self._state_loop), ("camera-feed", self._camera_loop)]
+        if self.settings.app.depth_cloud_rate_hz > 0 and self._dense_cameras():
+            feeds.append(("depth-cloud", self._cloud_loop))
+        for name, loop in feeds:
             thread = threading.Thread(target=loop, name=name, daemon=True)
             thread.start()
             self._threads.append(thread)
@@ -219,9 +229,34 @@ class AppRuntime:
                 frame = self.adapter.camera_frame()
             except RobotError:
                 continue
+            self._latest_raw_frame = frame
             self._latest_frame = self._packet(frame)
             self.frames_published += 1
             self._publish("frame", self._latest_frame)
+
+    def _dense_cameras(self) -> set[str]:
+        p = self.settings.perception
+        return {c for c, backend in (("top", p.depth_top), ("bottom", p.depth_bottom)) if backend in DENSE_DEPTH}
+
+    def _cloud_loop(self) -> None:
+        """The latest frame's dense depth as a point cloud for the 3D view, at `depth_cloud_rate_hz`."""
+        app = self.settings.app
+        estimators: dict[str, Any] = {}
+        last_time = None
+        while not self._stop_feeds.wait(1.0 / app.depth_cloud_rate_hz):
+            frame = self._latest_raw_frame
+            if frame is None or frame.capture_time_s == last_time or frame.camera not in self._dense_cameras():
+                continue
+            last_time = frame.capture_time_s
+            try:
+                if frame.camera not in estimators:
+                    estimators[frame.camera] = build_depth(self.settings.perception, frame.camera)
+                depth = estimators[frame.camera].dense(frame)
+                cloud = depth_cloud(frame, depth, app.depth_cloud_stride_px, app.depth_cloud_max_range_m)
+            except (PepperGraspError, ValueError, OSError, ImportError) as error:
+                log.warning("no depth cloud: %s; the 3D view goes without one", error)
+                return
+            self._publish("cloud", cloud)
 
     def _packet(self, frame: CameraFrame) -> FramePacket:
         self.camera = frame.camera
@@ -285,7 +320,26 @@ class AppRuntime:
             preview_pending=m.pending_preview is not None,
             preview=None if preview is None else preview.summary(),
             phases=list(m.phases),
+            base_path_base_m=self._planned_path(m, target),
         )
+
+    def _planned_path(self, m: GraspMachine, target: np.ndarray | None) -> list[list[float]]:
+        """Where the base means to go while the approach or refine lies ahead; nothing once it stands."""
+        phase = m.running_phase or m.next_phase
+        if target is None or phase not in (Phase.SEARCH, Phase.APPROACH, Phase.REFINE):
+            return []
+        g = self.settings.grasp
+        normal = None
+        if m.plan.edge_normal_odom is not None:
+            try:
+                pose = self.adapter.state().base_odometry
+            except RobotError:
+                return []
+            normal = invert(planar_transform(pose.x_m, pose.y_m, pose.theta_rad))[:3, :3] @ m.plan.edge_normal_odom
+        hand = m.plan.hand or choose_hand(target, g.hand)
+        wanted, facing, _ = stance_for(hand, g, normal, m.plan.edge_inside_m)
+        standoff = g.approach_standoff_m if phase in (Phase.SEARCH, Phase.APPROACH) else None
+        return [[round(x, 4), round(y, 4)] for x, y in planned_base_path(target, wanted, facing, standoff)]
 
     def start_session(self, mode: RunMode) -> SessionRecord:
         with self._lock:

@@ -94,6 +94,8 @@ class PlanInfo(_Message):
     preview_pending: bool = False
     preview: dict | None = None  # the reach preview: hand, target, IK joint solutions
     phases: list[PhaseRecord] = Field(default_factory=list)
+    # The base's planned way in, (x, y) waypoints in the base frame now: here, the stand-off, the stance.
+    base_path_base_m: list[list[float]] = Field(default_factory=list)
 
 
 class LoginRequest(_Message):

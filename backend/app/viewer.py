@@ -8,8 +8,9 @@ operator's controls beside it, served through the app's own port at /view/.
 What it shows, in the odometry frame (z up): Pepper's model posed from the state feed (joints and base
 pose), both camera frustums placed by the camera's pose in the base frame with the latest image (the
 planner's detection boxes and scores drawn on it, the target's box highlighted), the target and the
-estimated object, and, while a reach preview waits for approval, a translucent second Pepper in the
-preview's grasp posture. The panel lists the session's phases and their outcomes; notifications tell
+estimated object, the planned base path on the floor, the dense depth as a point cloud when the
+camera's depth estimator makes one, and, while a reach preview waits for approval, a translucent second
+Pepper in the preview's grasp posture. The panel lists the session's phases and their outcomes; notifications tell
 of phase outcomes and robot faults.
 
 Watching needs nothing (the viewer's own server listens on loopback only). Commanding obeys the app's
@@ -57,6 +58,7 @@ from backend.config import Settings
 from backend.errors import PepperGraspError
 from backend.geometry.transforms import apply, invert, planar_transform
 from backend.pepper import BASE_JOINTS, URDF_PATH
+from backend.perception.depth_cloud import DepthCloud
 from backend.planner.records import PHASE_ORDER, PhaseOutcome, PhaseRecord, RunMode, SessionRecord, SessionStatus
 
 log = logging.getLogger(__name__)
@@ -68,6 +70,10 @@ DEFAULT_SUPPORT_HEIGHT_M = 0.75
 OBJECT_RADIUS_M = 0.035  # the estimated object: a bottle-sized cylinder about the target
 OBJECT_HEIGHT_M = 0.20
 GHOST_RGBA = (0.35, 0.65, 1.0, 0.35)
+PATH_RGB = (40, 200, 120)
+PATH_HEIGHT_M = 0.01  # just above the floor grid
+PATH_THICKNESS_M = 0.02
+CLOUD_POINT_M = 0.012
 JOG_HOLD_HZ = 5.0  # a held jog button renews the jog this often; the runtime's deadman ends it after release
 HEAD_MOVE_S = 0.4
 PLAN_REFRESH_S = 1.0  # while a session exists, the plan is re-read this often
@@ -246,6 +252,8 @@ class Viewer:
                 visible=False,
             )
             self._pick = scene.add_icosphere("/pick", radius=0.015, color=(255, 220, 0), visible=False)
+            self._path: Any = None  # the planned base path, redrawn as the plan changes
+            self._cloud: Any = None  # the dense depth's point cloud, when the depth estimator makes one
             self._state: RobotStateMessage | None = None
             self._plan: PlanInfo | None = None
             self._frame: FramePacket | None = None
@@ -307,7 +315,7 @@ class Viewer:
 
     def _listen(self, topic: str, message: Any) -> None:
         with self._cond:
-            if topic in ("state", "frame", "plan"):
+            if topic in ("state", "frame", "plan", "cloud"):
                 self._pending[topic] = message  # only the newest counts
             elif topic in ("record", "fault"):
                 self._notes.append((topic, message))
@@ -334,7 +342,7 @@ class Viewer:
                 next_refresh = time.monotonic() + PLAN_REFRESH_S
                 if "plan" not in pending and self.runtime.machine is not None:
                     pending["plan"] = self._guarded_plan()  # the machine does not publish every change
-            for topic in ("state", "plan", "frame"):  # the plan's target needs the base pose
+            for topic in ("state", "plan", "frame", "cloud"):  # the plan's target needs the base pose
                 if topic in pending:
                     self._guard(getattr(self, f"_show_{topic}"), pending[topic])
             for topic, message in notes:
@@ -441,6 +449,7 @@ class Viewer:
             self._target.visible = False
             self._object.visible = False
         self._show_preview(plan)
+        self._show_path(plan)
         text = phase_markdown(plan)
         for panel in self._panel_list():
             panel.show_plan(text)
@@ -448,6 +457,27 @@ class Viewer:
             self._broadcast(
                 "Reach preview", "The translucent arm shows the grasp posture: approve or reject.", "yellow"
             )
+
+    def _show_path(self, plan: PlanInfo) -> None:
+        """The base's planned path (base frame at the plan's time) as a line on the floor, in odometry."""
+        if self._path is not None:
+            self._path.remove()
+            self._path = None
+        if len(plan.base_path_base_m) < 2:
+            return
+        T = base_pose_matrix(self._state)
+        points = np.array([apply(T, np.array([x, y, PATH_HEIGHT_M])) for x, y in plan.base_path_base_m])
+        segments = np.stack([points[:-1], points[1:]], axis=1)
+        self._path = self.server.scene.add_line_segments(
+            "/plan/base_path", points=segments, colors=PATH_RGB, thickness=PATH_THICKNESS_M
+        )
+
+    def _show_cloud(self, cloud: DepthCloud) -> None:
+        if self._cloud is not None:
+            self._cloud.remove()
+        self._cloud = self.server.scene.add_point_cloud(
+            f"/depth/{cloud.camera}", points=cloud.points_odom_m, colors=cloud.colors_rgb, point_size=CLOUD_POINT_M
+        )
 
     def _show_preview(self, plan: PlanInfo) -> None:
         ghost = self.ghost

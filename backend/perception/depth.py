@@ -288,6 +288,24 @@ class CalibratedDepth:
         self.scale = scale
         self.offset_m = offset_m
 
+    @property
+    def has_dense(self) -> bool:
+        return callable(getattr(self.inner, "dense", None))
+
+    def dense(self, frame: CameraFrame) -> np.ndarray:
+        """The inner estimator's dense depth Z, with the calibration applied to each pixel's ray distance."""
+        if not self.has_dense:
+            raise DepthError(f"{self.name} measures the target only: it has no dense depth map")
+        depth = np.asarray(self.inner.dense(frame), dtype=np.float32)
+        if self.scale == 1.0 and self.offset_m == 0.0:
+            return depth
+        height, width = depth.shape
+        v, u = np.mgrid[0:height, 0:width]
+        xy = frame.intrinsics.pixel_to_normalized(np.stack([u.ravel(), v.ravel()], axis=-1).astype(float))
+        ray_length = np.sqrt(1.0 + (xy**2).sum(axis=-1)).reshape(height, width)  # distance per unit of Z
+        # scale * distance + offset along each ray, as `estimate` does, expressed back as Z.
+        return np.maximum(self.scale * depth + self.offset_m / ray_length, 0.0).astype(np.float32)
+
     def estimate(self, frame: CameraFrame, detection: Detection, history: Sequence[Observation] = ()) -> DepthEstimate:
         raw = self.inner.estimate(frame, detection, history)
         if self.scale == 1.0 and self.offset_m == 0.0:

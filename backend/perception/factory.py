@@ -6,8 +6,9 @@ tests and ablations, and refuse to be built without one.
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from backend.config import PerceptionSettings
 from backend.perception.depth import CalibratedDepth, DepthEstimator, FusedDepth, SupportPlaneDepth, TwoViewDepth
@@ -16,6 +17,10 @@ from backend.perception.look import TargetLook
 
 if TYPE_CHECKING:
     from robot_adapters.sim.session import GroundTruth
+
+# Depth Anything networks by (folder, max_depth, input size): large, so built once per process.
+_SHARED_DEPTH_ANYTHING: dict[tuple, Any] = {}
+_SHARED_LOCK = threading.Lock()
 
 ZOOM_SCORE_FLOOR = 0.05  # crops report scores down to this, so a weak confirmation still counts
 
@@ -115,11 +120,15 @@ def build_depth(
         max_depth = (
             settings.depth_anything_max_depth_top_m if camera == "top" else settings.depth_anything_max_depth_bottom_m
         )
-        estimator = DepthAnythingDepth(
-            settings.depth_anything_model_dir,
-            max_depth_m=max_depth,
-            input_size_px=settings.depth_anything_input_size_px,
-        )
+        key = (str(settings.depth_anything_model_dir), max_depth, settings.depth_anything_input_size_px)
+        with _SHARED_LOCK:  # one network per configuration: the app's depth view and the planner share it
+            if key not in _SHARED_DEPTH_ANYTHING:
+                _SHARED_DEPTH_ANYTHING[key] = DepthAnythingDepth(
+                    settings.depth_anything_model_dir,
+                    max_depth_m=max_depth,
+                    input_size_px=settings.depth_anything_input_size_px,
+                )
+            estimator = _SHARED_DEPTH_ANYTHING[key]
     else:
         from robot_adapters.sim.oracles import GroundTruthDepth
 

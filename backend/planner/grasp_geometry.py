@@ -14,12 +14,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from backend.config import GraspSettings
 from backend.geometry.transforms import apply, invert
 from backend.kinematics.cameras import T_base_camera
 from backend.kinematics.urdf_model import RobotModel
 
 HEAD_YAW_LIMITS_RAD = (-2.0857, 2.0857)
 HEAD_PITCH_LIMITS_RAD = (-0.7069, 0.6371)
+STANDOFF_REACHED_M = 0.05  # the approach ends this close to its stand-off
 
 
 @dataclass(frozen=True)
@@ -66,6 +68,40 @@ def move_towards(target_base: ArrayLike, standoff_m: float, max_step_m: float) -
     theta = math.atan2(t[1], t[0])
     travel = min(max(distance - standoff_m, 0.0), max_step_m)
     return BaseMove(travel * math.cos(theta), travel * math.sin(theta), theta)
+
+
+def stance_for(
+    hand: str, grasp: GraspSettings, edge_normal_base: ArrayLike | None, edge_inside_m: float = 0.0
+) -> tuple[NDArray[np.float64], float | None, NDArray[np.float64] | None]:
+    """Where the target should sit in the base frame for the grasp, the heading change to square up, and
+    the edge's outward normal (x, y) in the base frame.
+
+    With a measured edge (its outward normal in the base frame, the target `edge_inside_m` beyond it) the
+    base faces square across it, standing `edge_clearance_m` back from it; without one, it keeps facing
+    the target.
+    """
+    if edge_normal_base is None:
+        return ideal_grasp_point(hand, grasp.ideal_grasp_x_m, grasp.ideal_grasp_lateral_m), None, None
+    normal = np.asarray(edge_normal_base, dtype=float)
+    x = min(max(edge_inside_m + grasp.edge_clearance_m, grasp.ideal_grasp_x_m), grasp.max_grasp_x_m)
+    facing = math.atan2(-normal[1], -normal[0])
+    return ideal_grasp_point(hand, x, grasp.ideal_grasp_lateral_m), facing, normal[:2]
+
+
+def planned_base_path(
+    target_base: ArrayLike, wanted_xy: ArrayLike, theta_rad: float | None, standoff_m: float | None
+) -> list[tuple[float, float]]:
+    """The base's planned way in, as (x, y) waypoints in the base frame: here, the approach's stand-off
+    (`standoff_m` short of the target, when it is farther than that; None once the approach is over),
+    and the grasp stance that puts the target at `wanted_xy` (heading change `theta_rad`)."""
+    t = np.asarray(target_base, dtype=float)[:2]
+    points = [(0.0, 0.0)]
+    distance = float(np.linalg.norm(t))
+    if standoff_m is not None and distance > standoff_m + STANDOFF_REACHED_M:
+        points.append(tuple(float(v) for v in t * (1.0 - standoff_m / distance)))
+    stance = move_placing_target(target_base, wanted_xy, theta_rad)
+    points.append((stance.x_m, stance.y_m))
+    return points
 
 
 def target_after_move(target_base: ArrayLike, move: BaseMove) -> NDArray[np.float64]:

@@ -28,11 +28,12 @@ from backend.perception.detection import Detection
 from backend.perception.support_edge import EdgeNotFound, find_support_edge
 from backend.planner.context import GraspPlan, PhaseContext, PhaseFailure, ReachPlan
 from backend.planner.grasp_geometry import (
+    STANDOFF_REACHED_M,
     aim_head,
     choose_hand,
-    ideal_grasp_point,
     move_placing_target,
     move_towards,
+    stance_for,
 )
 from backend.planner.perceiver import Sighting, T_odom_base
 from backend.planner.records import FailureCause, Phase
@@ -305,7 +306,7 @@ def approach_legs(ctx: PhaseContext) -> None:
         ctx.check_time()
         target = ctx.target()
         distance = math.hypot(target[0], target[1])
-        if distance <= g.approach_standoff_m + 0.05:
+        if distance <= g.approach_standoff_m + STANDOFF_REACHED_M:
             break
         move = move_towards(target, g.approach_standoff_m, g.approach_step_m)
         sent = ctx.adapter.move_to(move.x_m, move.y_m, move.theta_rad, timeout_s=30.0)
@@ -421,20 +422,12 @@ def update_edge(ctx: PhaseContext, seen: Sighting) -> None:
 
 def grasp_stance(ctx: PhaseContext, target: np.ndarray) -> tuple[np.ndarray, float | None, np.ndarray | None]:
     """Where the target should sit in the base frame for the grasp, the heading change to square up, and
-    the edge's outward normal (x, y) in the base frame.
-
-    With a measured edge the base faces square across it, standing `edge_clearance_m` back from it;
-    without one, it keeps facing the target.
-    """
-    g = ctx.settings.grasp
-    hand = ctx.plan.hand or "right"
-    if ctx.plan.edge_normal_odom is None:
-        return ideal_grasp_point(hand, g.ideal_grasp_x_m, g.ideal_grasp_lateral_m), None, None
-    x = min(max(ctx.plan.edge_inside_m + g.edge_clearance_m, g.ideal_grasp_x_m), g.max_grasp_x_m)
-    pose = ctx.adapter.state().base_odometry
-    normal = invert(T_odom_base(pose))[:3, :3] @ ctx.plan.edge_normal_odom
-    facing = math.atan2(-normal[1], -normal[0])
-    return ideal_grasp_point(hand, x, g.ideal_grasp_lateral_m), facing, normal[:2]
+    the edge's outward normal (x, y) in the base frame (`stance_for`, with the edge measured so far)."""
+    normal = None
+    if ctx.plan.edge_normal_odom is not None:
+        pose = ctx.adapter.state().base_odometry
+        normal = invert(T_odom_base(pose))[:3, :3] @ ctx.plan.edge_normal_odom
+    return stance_for(ctx.plan.hand or "right", ctx.settings.grasp, normal, ctx.plan.edge_inside_m)
 
 
 # -- reach, grasp, verify, lift ----------------------------------------------------------

@@ -16,9 +16,10 @@ from PIL import Image
 from backend.app.bus import StateBus, start_bus, zenoh_config
 from backend.app.control import ControlDesk
 from backend.app.runtime import AppRuntime
-from backend.app.schemas import CameraFrameInfo, RobotStateMessage
+from backend.app.schemas import CameraFrameInfo, DepthEstimateInfo, RobotStateMessage
 from backend.app.server import create_app
 from backend.config import Settings
+from backend.planner.records import SessionEvent
 from tests.conftest import free_loopback_port
 
 
@@ -175,6 +176,29 @@ def test_camera_jpegs_decode_and_match_their_info(rig: Rig):
     finally:
         jpegs.close()
         infos.close()
+
+
+def test_each_look_that_measured_the_target_puts_its_depth_estimate_on_the_bus(rig: Rig):
+    depths = Collector(rig.peer, f"{rig.bus.prefix}/depth")
+    estimate = {"point_base_m": [0.9, -0.1, 0.8], "distance_m": 1.02, "uncertainty_m": 0.02, "method": "fused"}
+    look = {"camera": "top", "capture_time_s": 12.5, "detections": [], "target": None, "estimate": estimate}
+    unmeasured = {**look, "estimate": None}
+    time.sleep(0.5)  # the new subscriber's interest reaches the bus's peer first
+    try:
+        for data in (unmeasured, look):
+            event = SessionEvent(session_id="s1", wall_time_s=time.time(), kind="observation", data={"look": data})
+            rig.runtime._on_machine(event)  # as the machine reports a look
+        assert wait_for(lambda: depths.since(0.0), 5.0), "no depth estimate on the bus"
+        time.sleep(0.2)
+        samples = depths.since(0.0)
+        assert len(samples) == 1  # the look without an estimate puts nothing
+        _, key, encoding, payload = samples[0]
+        assert key.endswith("/depth") and encoding.startswith("application/json")
+        info = DepthEstimateInfo.model_validate_json(payload)
+        assert (info.camera, info.method, info.distance_m) == ("top", "fused", 1.02)
+        assert info.point_base_m == (0.9, -0.1, 0.8) and info.support_height_m is None
+    finally:
+        depths.close()
 
 
 def test_a_jog_from_the_bus_moves_the_base_until_the_deadman(rig: Rig, operators):

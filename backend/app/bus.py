@@ -8,6 +8,7 @@ multicast only when `bus_multicast` is set. Everything lives under `{bus_key_pre
     camera/{top|bottom}/jpeg  the frame's JPEG bytes (encoding image/jpeg), at `camera_rate_hz`
     camera/{top|bottom}/info  CameraFrameInfo (JSON): intrinsics, pose, the planner's boxes
     detections              the frame's detections (JSON list of DetectionInfo), when it has any
+    depth                   DepthEstimateInfo (JSON): the target's position from each look that measured it
     plan                    PlanInfo (JSON), whenever the planner moves on
     phase / session         PhaseRecord / SessionRecord (JSON), as the session store writes them
     event                   SessionEvent (JSON)
@@ -235,6 +236,7 @@ class StateBus:
         topics: dict[str, tuple[zenoh.Encoding, zenoh.Priority]] = {
             "state": (json_, zenoh.Priority.DATA),
             "detections": (json_, zenoh.Priority.DATA),
+            "depth": (json_, zenoh.Priority.DATA),
             "plan": (json_, zenoh.Priority.DATA_HIGH),
             "phase": (json_, zenoh.Priority.DATA_HIGH),
             "session": (json_, zenoh.Priority.DATA_HIGH),
@@ -260,8 +262,8 @@ class StateBus:
             self._put("state", state.model_dump_json())
         elif topic == "frame":
             self._put_frame(message)
-        elif topic == "plan":
-            self._put("plan", message.model_dump_json())
+        elif topic in ("plan", "depth"):
+            self._put(topic, message.model_dump_json())
         elif topic == "record":
             if isinstance(message, SessionRecord):
                 self._put("session", message.model_dump_json())

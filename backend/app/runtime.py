@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.app.schemas import CameraFrameInfo, DetectionInfo, PlanInfo, RobotStateMessage
+from backend.app.schemas import CameraFrameInfo, DepthEstimateInfo, DetectionInfo, PlanInfo, RobotStateMessage
 from backend.config import Settings
 from backend.errors import PepperGraspError, RobotError
 from backend.geometry.transforms import invert, planar_transform
@@ -34,7 +34,7 @@ from robot_adapters.interface import CameraFrame, RobotAdapter
 log = logging.getLogger(__name__)
 SIGHTING_FRESH_S = 2.0  # the planner's boxes are drawn on frames this close to their look
 DENSE_DEPTH = {"depth-anything-v2"}  # depth backends that give a whole map, shown as a cloud in the 3D view
-# (topic, message): "state", "frame", "cloud", "plan", "record", "event", "fault"
+# (topic, message): "state", "frame", "cloud", "depth", "plan", "record", "event", "fault"
 Listener = Callable[[str, Any], None]
 
 
@@ -192,7 +192,13 @@ class AppRuntime:
     def _on_machine(self, item: SessionRecord | PhaseRecord | SessionEvent) -> None:
         if isinstance(item, SessionEvent):
             if item.kind == "observation" and "look" in item.data:
-                self._last_sighting = item.data["look"]
+                look = item.data["look"]
+                self._last_sighting = look
+                if look.get("estimate"):
+                    estimate = DepthEstimateInfo(
+                        camera=look["camera"], capture_time_s=look["capture_time_s"], **look["estimate"]
+                    )
+                    self._publish("depth", estimate)
             self._publish("event", item)
         else:
             self._publish("record", item)

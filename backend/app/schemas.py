@@ -66,6 +66,18 @@ class DetectionInfo(_Message):
     box_xyxy_px: tuple[float, float, float, float]
 
 
+class DepthEstimateInfo(_Message):
+    """The target's measured position from one look: what the bus's `depth` key carries."""
+
+    camera: str
+    capture_time_s: float
+    method: str  # the depth estimator, e.g. "fused", "two-view", "depth-anything-v2"
+    distance_m: float  # from the camera, along the ray
+    uncertainty_m: float  # one standard deviation, along the ray
+    point_base_m: tuple[float, float, float]  # the object's axis point, base frame at capture time
+    support_height_m: float | None = None  # the plane it stands on, when the estimator measured one
+
+
 class CameraFrameInfo(_Message):
     camera: str
     capture_time_s: float

@@ -172,6 +172,8 @@ class GraspSettings(_Section):
     # With no bottle in sight but a table, drive towards it and look again, ending this far from it.
     table_look_distance_m: float = Field(1.1, gt=0.3)
     max_table_approaches: int = Field(3, ge=0)
+    # A bottle seen but not confirmed: drive until it (or, unmeasured, the table it stands on) is this far.
+    bottle_look_distance_m: float = Field(0.7, gt=0.3)
     lead_max_travel_m: float = Field(1.5, gt=0)  # at most this far towards a table or an unconfirmed bottle
     # approach: the top camera steers the base to a stand-off; a new look every approach_step_m.
     approach_step_m: float = Field(0.8, gt=0.1)
@@ -196,6 +198,9 @@ class GraspSettings(_Section):
     refine_accept_m: float = Field(0.08, gt=0)
     # reach: a pre-grasp point this far back along the approach, then the grasp, then a lift.
     pregrasp_backoff_m: float = Field(0.10, gt=0)
+    # The arm first goes to the reference's preliminary posture with the elbow bent this far instead of
+    # 1.0 rad: unbent, the fingers reach 0.3 m ahead at chest height, into a bottle at the grasp stance.
+    tuck_elbow_roll_rad: float = Field(1.45, ge=1.0, le=1.56)
     lift_m: float = Field(0.10, gt=0)
     arm_move_s: float = Field(1.2, gt=0.2)  # each arm motion
     arm_blocked_m: float = Field(0.02, gt=0)  # a hand further than this from its goal was stopped by something

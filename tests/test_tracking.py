@@ -66,3 +66,15 @@ def test_driving_makes_the_track_less_certain():
     far = BasePose(3.0, 0.0, 0.0)
     track.update(_look(far, sigma=1.0), far)  # a poor look after driving 3 m
     assert track.uncertainty_m > 0.01
+
+
+def test_a_restart_from_a_better_look_drops_the_biased_earlier_looks():
+    track = TargetTrack()
+    far = BasePose(0.0, 0.5, 0.0)
+    for _ in range(5):  # from afar, each look 6 cm short along its ray and sure of itself
+        track.update(_look(far, error=(-0.06, 0.0, 0.0), sigma=0.01), far)
+    assert track.point_odom_m[0] == pytest.approx(TARGET_ODOM[0] - 0.06, abs=1e-6)
+    near = BasePose(1.5, 0.6, -0.2)
+    track.restart(_look(near, sigma=0.02), near)
+    assert track.point_odom_m == pytest.approx(TARGET_ODOM)
+    assert track.looks == 1 and track.uncertainty_m == pytest.approx(0.02)

@@ -75,6 +75,13 @@ class TargetTrack:
         self.refusals = 0
         return True
 
+    def restart(self, estimate: DepthEstimate, base_odometry: BasePose) -> None:
+        """Start again from this look alone: it supersedes the earlier ones (e.g. a closer, better camera)."""
+        self._drive(base_odometry)
+        T_odom_base = planar_transform(base_odometry.x_m, base_odometry.y_m, base_odometry.theta_rad)
+        sigma = max(estimate.uncertainty_m, self.settings.min_uncertainty_m)
+        self._restart(apply(T_odom_base, estimate.point_base_m), sigma * sigma)
+
     def _restart(self, point: NDArray[np.float64], variance: float) -> None:
         self.point_odom_m = point
         self.variance_m2 = variance

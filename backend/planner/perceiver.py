@@ -91,6 +91,7 @@ class Perceiver:
     operator_point_odom: NDArray[np.float64] | None = None
     _support_weights: list[tuple[float, float]] = field(default_factory=list)  # (weight, support height)
     _history: dict[str, deque[Observation]] = field(default_factory=dict)
+    _track_has_bottom: bool = False  # whether the track holds a bottom-camera look yet
 
     # -- frames and looks --------------------------------------------------------
 
@@ -113,7 +114,13 @@ class Perceiver:
             error = str(exc)
         self._history.setdefault(camera, deque(maxlen=HISTORY_LOOKS)).append(Observation(frame, target))
         if estimate is not None:
-            self.track.update(estimate, frame.base_odometry)
+            if camera == "bottom" and not self._track_has_bottom:
+                # Up close the bottom camera measures to about 2 cm; the top camera's looks from afar carry
+                # biases of several cm along their rays, which turning towards the table makes lateral.
+                self.track.restart(estimate, frame.base_odometry)
+                self._track_has_bottom = True
+            else:
+                self.track.update(estimate, frame.base_odometry)
             if estimate.support_height_m is not None and estimate.support_height_m >= 0:
                 weight = 1.0 / max(estimate.uncertainty_m, SUPPORT_FLOOR_M) ** 2
                 self._support_weights.append((weight, estimate.support_height_m))
@@ -168,6 +175,7 @@ class Perceiver:
 
     def reset_track(self) -> None:
         self.track = TargetTrack(self.track.settings)
+        self._track_has_bottom = False
         self.operator_point_odom = None
         self._support_weights.clear()
         self.forget_views()

@@ -40,6 +40,8 @@ from backend.planner.records import FailureCause, Phase
 from robot_adapters.interface import CameraFrame
 
 HEAD_MOVE_S = 0.35
+MEASURED_BOTTLE = "measured bottle"  # a search lead: a bottle seen once with its distance, not confirmed again
+LEAD_TRUST_M = 0.2  # a lead's measured distance counts when this certain (one look on an assumed plane is not)
 UNREACHABLE_RESIDUAL_M = 0.05  # an IK this far off is a target out of reach, not a solver failure
 GRASP_BELOW_MID_HEIGHT_M = 0.02  # grasp the body a little below the middle the estimators report
 SETTLE_AFTER_LIFT_S = 0.5  # a slipping object shows itself in this time
@@ -157,20 +159,28 @@ def run_search(ctx: PhaseContext) -> None:
     while True:
         found, lead = scan_around(ctx, near=drives > 0)
         if found is not None:
-            if face_and_measure(ctx, found):
+            measured, latest = face_and_measure(ctx, found)
+            if measured:
                 break
             lost += 1
             if lost >= MAX_LOST_IN_SEARCH:
                 raise PhaseFailure(FailureCause.LOST_TARGET, f"the bottle vanished {lost} times when turned to")
-            # Seen but not confirmed again: far away, most likely. It is ahead now: go closer.
-            lead = (0.0, lead_distance_m(found, found.target), "bottle")
+            # Seen but not confirmed again: far away, most likely. It is ahead now: go closer, to where the
+            # detector is sure, when the look measured how far it is.
+            if latest.estimate is not None and latest.estimate.uncertainty_m <= LEAD_TRUST_M:
+                odom = apply(T_odom_base(latest.frame.base_odometry), latest.estimate.point_base_m)
+                p = apply(invert(T_odom_base(ctx.adapter.state().base_odometry)), odom)  # the base may have stepped
+                lead = (math.atan2(p[1], p[0]), math.hypot(p[0], p[1]), MEASURED_BOTTLE)
+            else:
+                lead = (0.0, lead_distance_m(latest, latest.target), "bottle")
         if lead is None or drives >= g.max_table_approaches:
             what = "no bottle confirmed in a full turn" + ("" if lead is not None else ", and no table or lead seen")
             raise PhaseFailure(FailureCause.NOT_FOUND, what)
         drives += 1
         plan.table_approaches += 1
         bearing, distance, kind = lead
-        travel = min(max(distance - g.table_look_distance_m, 0.0), g.lead_max_travel_m)
+        end_distance = g.table_look_distance_m if kind == "table" else g.bottle_look_distance_m
+        travel = min(max(distance - end_distance, 0.0), g.lead_max_travel_m)
         ctx.observe({"lead": {"kind": kind, "bearing_rad": round(bearing, 3), "distance_m": round(distance, 3)}})
         ctx.adapter.move_to(travel * math.cos(bearing), travel * math.sin(bearing), bearing, timeout_s=30.0)
     point = ctx.target()
@@ -178,8 +188,9 @@ def run_search(ctx: PhaseContext) -> None:
     ctx.observe({"target_base_m": [round(float(v), 4) for v in ctx.target()]})
 
 
-def face_and_measure(ctx: PhaseContext, found: Sighting) -> bool:
-    """Turn the base to the bottle just seen, find it again, and measure it from two looks."""
+def face_and_measure(ctx: PhaseContext, found: Sighting) -> tuple[bool, Sighting]:
+    """Turn the base to the bottle just seen, find it again, and measure it from two looks: whether that
+    worked, and the latest look that saw the bottle (`found` itself when the turn lost it)."""
     assert found.target is not None
     point = ray_point_base(found.frame, found.target, 2.0)  # along the box centre's ray; the distance matters little
     bearing = math.atan2(point[1], point[0])
@@ -190,9 +201,11 @@ def face_and_measure(ctx: PhaseContext, found: Sighting) -> bool:
     first = sweep(ctx, "top", yaw, pitch)
     if first is None:
         ctx.observe({"note": "the bottle was not there after turning to it"})
-        return False
+        return False, found
     second = triangulate(ctx, "top", first, come_back=False, keep_as="search")
-    return second.target is not None and ctx.perceiver.target_in_base() is not None
+    if second.target is None:
+        return False, first
+    return ctx.perceiver.target_in_base() is not None, second
 
 
 def sweep(ctx: PhaseContext, camera: str, yaw: float, pitch: float) -> Sighting | None:
@@ -481,8 +494,8 @@ def run_reach(ctx: PhaseContext) -> None:
         raise PhaseFailure(FailureCause.STOPPED_BY_OPERATOR, "the operator turned the reach preview down")
     g = ctx.settings.grasp
     ctx.adapter.open_hand(plan.hand)
-    prelim = preliminary_posture(plan.hand)
-    ctx.adapter.interpolate_angles(list(prelim), list(prelim.values()), g.arm_move_s)
+    tucked = tucked_posture(plan.hand, g.tuck_elbow_roll_rad)
+    ctx.adapter.interpolate_angles(list(tucked), list(tucked.values()), g.arm_move_s)
     joints = arm_and_legs(plan.hand)
     for name, solution in (("pre-grasp", plan.pregrasp), ("grasp", plan.grasp)):
         ctx.adapter.interpolate_angles(joints, [solution.joints[n] for n in joints], g.arm_move_s)
@@ -492,6 +505,15 @@ def run_reach(ctx: PhaseContext) -> None:
                 FailureCause.COLLISION_BLOCKED,
                 f"the hand stopped {missed * 100:.1f} cm short of the {name} point: something is in the arm's way",
             )
+
+
+def tucked_posture(hand: str, elbow_roll_rad: float) -> dict[str, float]:
+    """The preliminary posture with the elbow bent to `elbow_roll_rad` (mirrored for the left arm): the hand
+    up and close to the chest, clear of an object at the grasp stance, on its way to the pre-grasp point."""
+    posture = preliminary_posture(hand)
+    elbow = next(name for name in posture if name.endswith("ElbowRoll"))
+    posture[elbow] = math.copysign(elbow_roll_rad, posture[elbow])
+    return posture
 
 
 def hand_error_m(ctx: PhaseContext, hand: str, goal: dict[str, float]) -> float:

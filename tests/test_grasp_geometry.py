@@ -59,3 +59,32 @@ def test_a_target_already_within_the_stand_off_or_a_finished_approach_plans_the_
     target = np.array([0.62, 0.1, 0.8])
     assert len(planned_base_path(target, (0.33, -0.14), None, standoff_m=0.6)) == 2
     assert len(planned_base_path(np.array([2.0, 0.0, 0.8]), (0.33, -0.14), 0.2, standoff_m=None)) == 2
+
+
+def _furthest_reach_m(posture: dict[str, float], side: str) -> float:
+    """How far ahead of the base any hand frame gets on the joint-space way from Stand to `posture`."""
+    from backend.kinematics.urdf_model import load_urdf
+    from backend.pepper import URDF_PATH
+    from robot_adapters.postures import POSTURES
+
+    model = load_urdf(URDF_PATH)
+    stand = dict(POSTURES["Stand"])
+    furthest = -math.inf
+    for fraction in np.linspace(0.0, 1.0, 21):
+        q = dict(stand)
+        q.update({name: stand[name] + fraction * (angle - stand[name]) for name, angle in posture.items()})
+        furthest = max(furthest, *(model.fk(f"{side}_{frame}", q)[0, 3] for frame in ("grasp", "finger", "thumb")))
+    return furthest
+
+
+@pytest.mark.parametrize("hand", ["right", "left"])
+def test_the_arm_on_its_way_to_the_pre_grasp_stays_clear_of_a_bottle_at_the_grasp_stance(hand):
+    from backend.kinematics.ik_problem import preliminary_posture
+    from backend.planner.phases import tucked_posture
+
+    g = GraspSettings()
+    bottle_front_m = g.ideal_grasp_x_m - 0.04  # a bottle of up to 8 cm across, at the ideal grasp point
+    side = hand[0]
+    assert _furthest_reach_m(tucked_posture(hand, g.tuck_elbow_roll_rad), side) < bottle_front_m - 0.03
+    # The reference's preliminary posture, unbent, reaches into it: why the arm tucks.
+    assert _furthest_reach_m(preliminary_posture(hand), side) > bottle_front_m - 0.01

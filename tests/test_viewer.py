@@ -35,6 +35,8 @@ from backend.app.viewer import (  # noqa: E402
     phase_markdown,
     pixel_on_frustum,
     ray_meets_height,
+    start_viser_server,
+    stop_viser_server,
     vertical_fov,
 )
 from backend.config import Settings  # noqa: E402
@@ -99,6 +101,15 @@ def frame_info(**changes) -> CameraFrameInfo:
     )
     values.update(changes)
     return CameraFrameInfo(**values)
+
+
+def test_the_viewer_server_starts_and_stops_printing_nothing_on_stdout(capsys):
+    server = start_viser_server(0)  # its banner names viser's own port, not the app's /view/
+    try:
+        assert server.get_host() == "127.0.0.1"
+    finally:
+        stop_viser_server(server)
+    assert capsys.readouterr().out == ""
 
 
 def test_a_click_on_a_frustum_image_names_the_pixel_under_it():

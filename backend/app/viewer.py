@@ -30,6 +30,7 @@ the GUI panel was clicked, so the panel's camera image has a u/v form beside it 
 
 from __future__ import annotations
 
+import contextlib
 import io
 import logging
 import math
@@ -211,9 +212,28 @@ def phase_markdown(plan: PlanInfo | None) -> str:
 # -- the viewer -----------------------------------------------------------------------------------
 
 
+def start_viser_server(port: int) -> Any:
+    """viser's server on loopback, its start-up banner sent to the log: it names viser's own port, which
+    browsers reach through the app's /view/ instead, and stdout may carry a command's JSON."""
+    import viser
+
+    banner = io.StringIO()
+    with contextlib.redirect_stdout(banner):
+        server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    log.debug("viser: %s", banner.getvalue().strip())
+    return server
+
+
+def stop_viser_server(server: Any) -> None:
+    """Stop it, its "Server stopped" line sent to the log too."""
+    said = io.StringIO()
+    with contextlib.redirect_stdout(said):
+        server.stop()
+    log.debug("viser: %s", said.getvalue().strip())
+
+
 class Viewer:
     def __init__(self, app: Any, runtime: AppRuntime, settings: Settings) -> None:
-        import viser
         from viser.extras import ViserUrdf
 
         from backend.kinematics.urdf_model import load_urdf
@@ -223,7 +243,7 @@ class Viewer:
         self.settings = settings
         self._closed = False
         self._close_lock = threading.Lock()
-        self.server = viser.ViserServer(host="127.0.0.1", port=settings.app.viewer_port, verbose=False)
+        self.server = start_viser_server(settings.app.viewer_port)
         try:
             self.server.gui.set_panel_label("pepper-grasp")
             scene = self.server.scene
@@ -275,7 +295,7 @@ class Viewer:
             self.proxy = ViewerProxy(self.server.get_port(), VIEW_PATH, link=self.link)
             self.proxy.install(app)
         except BaseException:
-            self.server.stop()
+            stop_viser_server(self.server)
             raise
 
     # -- the extra's interface ---------------------------------------------------------------
@@ -299,7 +319,7 @@ class Viewer:
         try:
             self.proxy.uninstall(self.app)
         finally:
-            self.server.stop()
+            stop_viser_server(self.server)
 
     def joint_configuration(self) -> dict[str, float]:
         """The joint angles the robot model is drawn with now."""

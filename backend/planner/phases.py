@@ -1,13 +1,15 @@
 """The grasp phases, each a function of the phase context: it returns when the phase succeeded, or raises
 `PhaseFailure` with the cause.
 
-search   turn in steps, scanning with the head; no bottle but a table in sight: drive to it, look again;
-         found: face it and triangulate it from two looks a sideways step apart.
+search   turn in steps, scanning with the head; no bottle confirmed but a table or an unconfirmed bottle in
+         sight: drive closer, look again; found: face it and triangulate it from two looks a sideways
+         step apart.
 approach the top camera steers the base to a stand-off in front of the target, a look after each leg.
-refine   the bottom camera, two looks a sideways step apart (then back), measures the target; small base
-         moves until it sits within max_error of the ideal grasp point for the chosen hand.
-reach    preliminary arm posture, whole-body IK (arm, hip, knee; the base stays still) to a pre-grasp
-         point, the grasp point and a lift point: the preview; approved, the arm goes to the grasp.
+refine   the bottom camera, two looks a sideways step apart (then back), measures the target (its looks
+         replace the top camera's); small base moves until it sits within max_error of the ideal grasp
+         point for the chosen hand.
+reach    preliminary arm posture (tucked), whole-body IK (arm, hip, knee; the base stays still) to a
+         pre-grasp point, the grasp point and a lift point: the preview; approved, the arm goes to the grasp.
 grasp    close the hand.
 verify   a hand that closed on nothing is nearly shut: the grasp missed.
 lift     raise the object, wait, check the hand again: it dropped, or it is held.

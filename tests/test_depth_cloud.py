@@ -129,3 +129,25 @@ def test_the_app_publishes_the_simulated_cameras_dense_depth_as_a_cloud_for_the_
     T_odom_camera = np.asarray(runtime.latest_frame().info.T_base_camera)
     in_camera = apply(np.linalg.inv(T_odom_camera), cloud.points_odom_m.astype(float))
     assert np.all(in_camera[:, 2] > 0) and np.all(in_camera[:, 2] <= 3.0 + 1e-3)  # ahead, within max depth
+
+
+@pytest.mark.slow
+def test_a_missing_depth_model_folder_leaves_the_app_serving_frames_without_a_cloud(tmp_path, caplog):
+    from backend.app.runtime import AppRuntime
+    from backend.config import Settings
+
+    settings = Settings()
+    perception = settings.perception.model_copy(
+        update={"detector": "sim-oracle", "depth_top": "depth-anything-v2", "depth_anything_model_dir": str(tmp_path)}
+    )
+    app = settings.app.model_copy(update={"depth_cloud_rate_hz": 5.0, "bus_enabled": False})
+    runtime = AppRuntime(settings.model_copy(update={"perception": perception, "app": app}), robot="sim")
+    topics: list[str] = []
+    runtime.subscribe(lambda topic, _message: topics.append(topic))
+    runtime.open()
+    try:
+        time.sleep(2.0)
+    finally:
+        runtime.close()
+    assert "frame" in topics and "cloud" not in topics
+    assert any("no depth cloud" in r.getMessage() and "config.json" in r.getMessage() for r in caplog.records)

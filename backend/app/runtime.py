@@ -254,14 +254,18 @@ class AppRuntime:
             if frame is None or frame.capture_time_s == last_time or frame.camera not in self._dense_cameras():
                 continue
             last_time = frame.capture_time_s
-            try:
-                if frame.camera not in estimators:
+            if frame.camera not in estimators:
+                try:
                     estimators[frame.camera] = build_depth(self.settings.perception, frame.camera)
+                except (PepperGraspError, ValueError, OSError, ImportError) as error:
+                    log.warning("no depth cloud: %s; the 3D view goes without one", error)
+                    return
+            try:
                 depth = estimators[frame.camera].dense(frame)
                 cloud = depth_cloud(frame, depth, app.depth_cloud_stride_px, app.depth_cloud_max_range_m)
-            except (PepperGraspError, ValueError, OSError, ImportError) as error:
-                log.warning("no depth cloud: %s; the 3D view goes without one", error)
-                return
+            except (PepperGraspError, ValueError) as error:  # this frame only (e.g. a corrupt image)
+                log.warning("no depth cloud for the %s frame at %.2f s: %s", frame.camera, frame.capture_time_s, error)
+                continue
             self._publish("cloud", cloud)
 
     def _packet(self, frame: CameraFrame) -> FramePacket:

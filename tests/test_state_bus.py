@@ -201,6 +201,18 @@ def test_each_look_that_measured_the_target_puts_its_depth_estimate_on_the_bus(r
         depths.close()
 
 
+def test_a_look_estimate_that_does_not_fit_the_schema_is_logged_and_its_event_still_goes_out(rig: Rig, caplog):
+    topics: list[str] = []
+    unsubscribe = rig.runtime.subscribe(lambda topic, _message: topics.append(topic))
+    look = {"camera": "top", "capture_time_s": 1.0, "estimate": {"distance_m": "far"}}
+    try:
+        rig.runtime._on_machine(SessionEvent(session_id="s1", wall_time_s=0.0, kind="observation", data={"look": look}))
+    finally:
+        unsubscribe()
+    assert "event" in topics and "depth" not in topics
+    assert any("does not fit DepthEstimateInfo" in r.getMessage() for r in caplog.records)
+
+
 def test_a_jog_from_the_bus_moves_the_base_until_the_deadman(rig: Rig, operators):
     controller, _ = operators
     x0 = rig.odometry_x()

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
 from backend.app.schemas import CameraFrameInfo, DepthEstimateInfo, DetectionInfo, PlanInfo, RobotStateMessage
 from backend.config import Settings
@@ -195,10 +196,14 @@ class AppRuntime:
                 look = item.data["look"]
                 self._last_sighting = look
                 if look.get("estimate"):
-                    estimate = DepthEstimateInfo(
-                        camera=look["camera"], capture_time_s=look["capture_time_s"], **look["estimate"]
-                    )
-                    self._publish("depth", estimate)
+                    try:
+                        estimate = DepthEstimateInfo.model_validate(
+                            {"camera": look["camera"], "capture_time_s": look["capture_time_s"], **look["estimate"]}
+                        )
+                    except ValidationError:  # a session must not fail for its feed: the event still goes out
+                        log.exception("a look's estimate does not fit DepthEstimateInfo")
+                    else:
+                        self._publish("depth", estimate)
             self._publish("event", item)
         else:
             self._publish("record", item)

@@ -10,8 +10,8 @@ pose), both camera frustums placed by the camera's pose in the base frame with t
 planner's detection boxes and scores drawn on it, the target's box highlighted), the target and the
 estimated object, the planned base path on the floor, the dense depth as a point cloud when the
 camera's depth estimator makes one, and, while a reach preview waits for approval, a translucent second
-Pepper in the preview's grasp posture. The panel lists the session's phases and their outcomes; notifications tell
-of phase outcomes and robot faults.
+Pepper in the preview's grasp posture. The panel lists the session's phases and their outcomes;
+notifications tell of phase outcomes and robot faults.
 
 Watching needs nothing (the viewer's own server listens on loopback only). Commanding obeys the app's
 control rule: the viewer page holds no bearer token, so each browser's panel finds its operator through

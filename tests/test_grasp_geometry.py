@@ -40,6 +40,10 @@ def test_with_an_edge_the_stance_squares_up_to_it_and_stands_back_by_the_clearan
     wanted, facing, normal = stance_for("right", g, outward, edge_inside_m=0.05)
     assert facing == pytest.approx(0.3)
     assert normal.tolist() == pytest.approx(outward[:2].tolist())
+    # The normal is kept in odometry: a base already turned 0.2 rad there has 0.1 rad left to turn.
+    _, facing, normal = stance_for("right", g, outward, edge_inside_m=0.05, base_heading_rad=0.2)
+    assert facing == pytest.approx(0.1)
+    assert normal.tolist() == pytest.approx([-math.cos(0.1), -math.sin(0.1)])
     assert wanted[0] == pytest.approx(min(max(0.05 + g.edge_clearance_m, g.ideal_grasp_x_m), g.max_grasp_x_m))
     deep, _, _ = stance_for("right", g, outward, edge_inside_m=0.5)  # far in: no nearer than the arm allows
     assert deep[0] == pytest.approx(g.max_grasp_x_m)

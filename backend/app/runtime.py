@@ -24,7 +24,6 @@ from pydantic import ValidationError
 from backend.app.schemas import CameraFrameInfo, DepthEstimateInfo, DetectionInfo, PlanInfo, RobotStateMessage
 from backend.config import Settings
 from backend.errors import PepperGraspError, RobotError
-from backend.geometry.transforms import invert, planar_transform
 from backend.perception.depth_cloud import depth_cloud
 from backend.perception.factory import build_depth
 from backend.planner.grasp_geometry import choose_hand, planned_base_path, stance_for
@@ -344,15 +343,14 @@ class AppRuntime:
         if target is None or phase not in (Phase.SEARCH, Phase.APPROACH, Phase.REFINE):
             return []
         g = self.settings.grasp
-        normal = None
+        heading = 0.0
         if m.plan.edge_normal_odom is not None:
             try:
-                pose = self.adapter.state().base_odometry
+                heading = self.adapter.state().base_odometry.theta_rad
             except RobotError:
                 return []
-            normal = invert(planar_transform(pose.x_m, pose.y_m, pose.theta_rad))[:3, :3] @ m.plan.edge_normal_odom
         hand = m.plan.hand or choose_hand(target, g.hand)
-        wanted, facing, _ = stance_for(hand, g, normal, m.plan.edge_inside_m)
+        wanted, facing, _ = stance_for(hand, g, m.plan.edge_normal_odom, m.plan.edge_inside_m, heading)
         standoff = g.approach_standoff_m if phase in (Phase.SEARCH, Phase.APPROACH) else None
         return [[round(x, 4), round(y, 4)] for x, y in planned_base_path(target, wanted, facing, standoff)]
 

@@ -50,7 +50,7 @@ def depth_cloud(frame: CameraFrame, depth_map_m: np.ndarray, stride_px: int, max
     keep = np.isfinite(z) & (z > 0) & (z <= max_range_m)
     u, v, z = u[keep], v[keep], z[keep]
     # Pixel indices are pixel centres in the intrinsics' convention.
-    normalized = frame.intrinsics.pixel_to_normalized(np.stack([u, v], axis=-1).astype(float).reshape(-1, 2))
+    normalized = frame.intrinsics.pixel_to_normalized(np.stack([u, v], axis=-1).astype(float))
     camera_points = np.concatenate([normalized * z[:, None], z[:, None]], axis=-1)
     pose = frame.base_odometry
     T = planar_transform(pose.x_m, pose.y_m, pose.theta_rad) @ np.asarray(frame.T_base_camera, dtype=float)
@@ -59,5 +59,5 @@ def depth_cloud(frame: CameraFrame, depth_map_m: np.ndarray, stride_px: int, max
         camera=frame.camera,
         capture_time_s=frame.capture_time_s,
         points_odom_m=odom.astype(np.float32),
-        colors_rgb=np.asarray(frame.image_rgb)[v, u].astype(np.uint8).reshape(-1, 3),
+        colors_rgb=np.asarray(frame.image_rgb, dtype=np.uint8)[v, u],
     )

@@ -50,10 +50,7 @@ class TargetTrack:
     def update(self, estimate: DepthEstimate, base_odometry: BasePose) -> bool:
         """Add a look taken with the base at `base_odometry`; False when it was refused as an outlier."""
         self._drive(base_odometry)
-        T_odom_base = planar_transform(base_odometry.x_m, base_odometry.y_m, base_odometry.theta_rad)
-        point = apply(T_odom_base, estimate.point_base_m)
-        sigma = max(estimate.uncertainty_m, self.settings.min_uncertainty_m)
-        variance = sigma * sigma
+        point, variance = self._in_odom(estimate, base_odometry)
         if self.point_odom_m is None:
             self._restart(point, variance)
             return True
@@ -78,9 +75,13 @@ class TargetTrack:
     def restart(self, estimate: DepthEstimate, base_odometry: BasePose) -> None:
         """Start again from this look alone: it supersedes the earlier ones (e.g. a closer, better camera)."""
         self._drive(base_odometry)
+        self._restart(*self._in_odom(estimate, base_odometry))
+
+    def _in_odom(self, estimate: DepthEstimate, base_odometry: BasePose) -> tuple[NDArray[np.float64], float]:
+        """The look's point in the odometry frame and its variance (never below the floor)."""
         T_odom_base = planar_transform(base_odometry.x_m, base_odometry.y_m, base_odometry.theta_rad)
         sigma = max(estimate.uncertainty_m, self.settings.min_uncertainty_m)
-        self._restart(apply(T_odom_base, estimate.point_base_m), sigma * sigma)
+        return apply(T_odom_base, estimate.point_base_m), sigma * sigma
 
     def _restart(self, point: NDArray[np.float64], variance: float) -> None:
         self.point_odom_m = point

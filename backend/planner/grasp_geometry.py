@@ -71,21 +71,27 @@ def move_towards(target_base: ArrayLike, standoff_m: float, max_step_m: float) -
 
 
 def stance_for(
-    hand: str, grasp: GraspSettings, edge_normal_base: ArrayLike | None, edge_inside_m: float = 0.0
+    hand: str,
+    grasp: GraspSettings,
+    edge_normal_odom: ArrayLike | None,
+    edge_inside_m: float = 0.0,
+    base_heading_rad: float = 0.0,
 ) -> tuple[NDArray[np.float64], float | None, NDArray[np.float64] | None]:
     """Where the target should sit in the base frame for the grasp, the heading change to square up, and
     the edge's outward normal (x, y) in the base frame.
 
-    With a measured edge (its outward normal in the base frame, the target `edge_inside_m` beyond it) the
-    base faces square across it, standing `edge_clearance_m` back from it; without one, it keeps facing
-    the target.
+    With a measured edge (its outward normal in the odometry frame, the base heading `base_heading_rad`
+    there, the target `edge_inside_m` beyond the edge) the base faces square across it, standing
+    `edge_clearance_m` back from it; without one, it keeps facing the target.
     """
-    if edge_normal_base is None:
+    if edge_normal_odom is None:
         return ideal_grasp_point(hand, grasp.ideal_grasp_x_m, grasp.ideal_grasp_lateral_m), None, None
-    normal = np.asarray(edge_normal_base, dtype=float)
+    n = np.asarray(edge_normal_odom, dtype=float)
+    c, s = math.cos(base_heading_rad), math.sin(base_heading_rad)
+    normal = np.array([c * n[0] + s * n[1], -s * n[0] + c * n[1]])  # rotated into the base frame
     x = min(max(edge_inside_m + grasp.edge_clearance_m, grasp.ideal_grasp_x_m), grasp.max_grasp_x_m)
     facing = math.atan2(-normal[1], -normal[0])
-    return ideal_grasp_point(hand, x, grasp.ideal_grasp_lateral_m), facing, normal[:2]
+    return ideal_grasp_point(hand, x, grasp.ideal_grasp_lateral_m), facing, normal
 
 
 def planned_base_path(

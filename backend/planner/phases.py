@@ -438,11 +438,9 @@ def update_edge(ctx: PhaseContext, seen: Sighting) -> None:
 def grasp_stance(ctx: PhaseContext, target: np.ndarray) -> tuple[np.ndarray, float | None, np.ndarray | None]:
     """Where the target should sit in the base frame for the grasp, the heading change to square up, and
     the edge's outward normal (x, y) in the base frame (`stance_for`, with the edge measured so far)."""
-    normal = None
-    if ctx.plan.edge_normal_odom is not None:
-        pose = ctx.adapter.state().base_odometry
-        normal = invert(T_odom_base(pose))[:3, :3] @ ctx.plan.edge_normal_odom
-    return stance_for(ctx.plan.hand or "right", ctx.settings.grasp, normal, ctx.plan.edge_inside_m)
+    heading = ctx.adapter.state().base_odometry.theta_rad if ctx.plan.edge_normal_odom is not None else 0.0
+    plan = ctx.plan
+    return stance_for(plan.hand or "right", ctx.settings.grasp, plan.edge_normal_odom, plan.edge_inside_m, heading)
 
 
 # -- reach, grasp, verify, lift ----------------------------------------------------------

@@ -11,53 +11,63 @@ import math
 import os
 import tomllib
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from backend.pepper import CAMERA_HFOV_DEG, CAMERA_VFOV_DEG
+from backend.pepper import CAMERA_HFOV_DEG, CAMERA_VFOV_DEG, HEAD_YAW_LIMIT_RAD
 
 CONFIG_ENV = "PEPPER_GRASP_CONFIG"
 DEFAULT_CONFIG_NAME = "pepper-grasp.toml"
 
 
+# A zenoh key chunk (the robot's id) and a prefix of chunks: no wildcards, no empty chunk.
+KEY_CHUNK = r"^[A-Za-z0-9_.\-]+$"
+KEY_CHUNKS = r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$"
+# A zenoh endpoint such as tcp/127.0.0.1:7447 or tls/robot.lan:7447.
+Endpoint = Annotated[str, Field(min_length=3, max_length=200, pattern=r"^[a-z]+/\S+$")]
+
+
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    """Every number is finite and bounded, every string and list has a length limit: a settings value that
+    is NaN, infinite or absurd (a 1e308 s timeout) is refused, from the TOML file, the API and the bus alike."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class CameraSettings(_Section):
-    hfov_deg: float = Field(CAMERA_HFOV_DEG, gt=0, lt=180)
-    vfov_deg: float = Field(CAMERA_VFOV_DEG, gt=0, lt=180)
-    width_px: int = Field(320, gt=0)
-    height_px: int = Field(240, gt=0)
+    hfov_deg: float = Field(CAMERA_HFOV_DEG, ge=10, le=170)
+    vfov_deg: float = Field(CAMERA_VFOV_DEG, ge=10, le=170)
+    width_px: int = Field(320, ge=16, le=4096)
+    height_px: int = Field(240, ge=16, le=4096)
 
 
 class IkSettings(_Section):
-    max_iterations: int = Field(60, ge=1)
+    max_iterations: int = Field(60, ge=1, le=10_000)
     # A target counts as reached within these; the solver keeps going to the tighter pair.
-    position_tolerance_m: float = Field(1e-3, gt=0)
-    orientation_tolerance_rad: float = Field(math.radians(1.0), gt=0)
-    converged_position_m: float = Field(1e-4, gt=0)
-    converged_orientation_rad: float = Field(1e-3, gt=0)
-    position_weight: float = Field(1.0, gt=0)
-    orientation_weight: float = Field(1.0, gt=0)
+    position_tolerance_m: float = Field(1e-3, gt=0, le=0.1)
+    orientation_tolerance_rad: float = Field(math.radians(1.0), gt=0, le=math.pi)
+    converged_position_m: float = Field(1e-4, gt=0, le=0.1)
+    converged_orientation_rad: float = Field(1e-3, gt=0, le=math.pi)
+    position_weight: float = Field(1.0, gt=0, le=1e6)
+    orientation_weight: float = Field(1.0, gt=0, le=1e6)
     # 1e-3 avoids the stuck solves that 1e-5 gives on Pepper.
-    regularization_weight: float = Field(1e-3, gt=0)
+    regularization_weight: float = Field(1e-3, gt=0, le=1.0)
     # Stop when the error has not dropped by stall_improvement_m in stall_iterations steps.
-    stall_iterations: int = Field(6, ge=1)
-    stall_improvement_m: float = Field(1e-6, ge=0)
+    stall_iterations: int = Field(6, ge=1, le=1000)
+    stall_improvement_m: float = Field(1e-6, ge=0, le=0.01)
     # Range of the virtual omnidirectional base joints in one whole-body solve.
-    base_translation_limit_m: float = Field(1.0, gt=0)
-    base_yaw_limit_rad: float = Field(math.pi, gt=0)
+    base_translation_limit_m: float = Field(1.0, gt=0, le=10.0)
+    base_yaw_limit_rad: float = Field(math.pi, gt=0, le=math.pi)
 
 
 class CcdSettings(_Section):
     """Cyclic coordinate descent, the reference's IK method, kept as a baseline."""
 
-    max_sweeps: int = Field(200, ge=1)
+    max_sweeps: int = Field(200, ge=1, le=100_000)
     # Orientation error is weighed as a displacement of this lever arm (1 rad ~ 10 cm).
-    orientation_lever_m: float = Field(0.1, gt=0)
-    stall_sweeps: int = Field(10, ge=1)
+    orientation_lever_m: float = Field(0.1, gt=0, le=10.0)
+    stall_sweeps: int = Field(10, ge=1, le=10_000)
 
 
 class RobotSettings(_Section):
@@ -70,12 +80,12 @@ class RobotSettings(_Section):
 class NaoqiSettings(_Section):
     """A real Pepper (or the virtual one) through libqi."""
 
-    user: str = "nao"
-    connect_timeout_s: float = Field(5.0, gt=0)
-    call_timeout_s: float = Field(2.0, gt=0)  # a small call; motions wait as long as they need plus this
+    user: str = Field("nao", min_length=1, max_length=64)
+    connect_timeout_s: float = Field(5.0, gt=0, le=120)
+    call_timeout_s: float = Field(2.0, gt=0, le=60)  # a small call; motions wait as long as they need plus this
     # Long base moves go out as segments no longer than these, so a lost client leaves at most one running.
-    move_segment_m: float = Field(0.5, gt=0)
-    move_segment_rad: float = Field(0.8, gt=0)
+    move_segment_m: float = Field(0.5, gt=0, le=5.0)
+    move_segment_rad: float = Field(0.8, gt=0, le=math.pi)
     # A velocity command is sent as a move that ends by itself after this long unless renewed.
     jog_horizon_s: float = Field(0.5, gt=0, le=2.0)
     camera_fps: int = Field(15, ge=1, le=30)
@@ -84,31 +94,31 @@ class NaoqiSettings(_Section):
 class SimSettings(_Section):
     """The simulated Pepper (pybullet)."""
 
-    physics_dt_s: float = Field(1 / 250, gt=0)
-    control_dt_s: float = Field(0.02, gt=0)  # ALMotion's 50 Hz
+    physics_dt_s: float = Field(1 / 250, ge=1e-4, le=0.02)
+    control_dt_s: float = Field(0.02, ge=1e-3, le=0.2)  # ALMotion's 50 Hz
     # 1.0 runs in step with the wall clock (the app); 0 steps only while a call waits (tests, benchmarks).
-    realtime_factor: float = Field(1.0, ge=0)
+    realtime_factor: float = Field(1.0, ge=0, le=100)
     renderer: Literal["auto", "tiny", "egl"] = "auto"
-    camera_fps: float = Field(15.0, gt=0)
-    camera_switch_s: float = Field(0.2, ge=0)  # top and bottom cannot stream together; switching takes time
+    camera_fps: float = Field(15.0, gt=0, le=60)
+    camera_switch_s: float = Field(0.2, ge=0, le=5.0)  # top and bottom cannot stream together; switching takes time
     # Joint motors: documented effort times this, to hold the arm like Pepper's geared motors do.
-    joint_torque_scale: float = Field(4.0, gt=0)
+    joint_torque_scale: float = Field(4.0, gt=0, le=100)
     # Per paddle, squeezing. With the friction below, a friction grasp holds the scenario bottles
     # (<= 0.2 kg) and lets a 0.45 kg one slip, as Pepper's hand does.
-    hand_grip_force_n: float = Field(5.0, gt=0)
-    hand_payload_kg: float = Field(0.2, gt=0)  # Pepper's hand lifts about 200 g at most
+    hand_grip_force_n: float = Field(5.0, gt=0, le=100)
+    hand_payload_kg: float = Field(0.2, gt=0, le=5.0)  # Pepper's hand lifts about 200 g at most
     grasp_mode: Literal["attach", "friction"] = "attach"
-    finger_friction: float = Field(1.5, gt=0)
+    finger_friction: float = Field(1.5, gt=0, le=10)
     base_speed_mps: float = Field(0.35, gt=0, le=0.55)  # moveTo's cruise speed
     base_yaw_rate_rad_s: float = Field(1.0, gt=0, le=2.0)
-    base_accel_mps2: float = Field(0.8, gt=0)
-    base_yaw_accel_rad_s2: float = Field(3.0, gt=0)
+    base_accel_mps2: float = Field(0.8, gt=0, le=10)
+    base_yaw_accel_rad_s2: float = Field(3.0, gt=0, le=30)
     # Collision protection: the base refuses to come closer than this to an obstacle.
-    obstacle_stop_distance_m: float = Field(0.05, ge=0)
-    move_position_tolerance_m: float = Field(0.005, gt=0)
-    move_yaw_tolerance_rad: float = Field(0.01, gt=0)
-    joint_settled_rad: float = Field(0.01, gt=0)  # a blocking joint command is done within this
-    hand_stall_s: float = Field(0.15, gt=0)  # a closing hand that has not moved for this long is done
+    obstacle_stop_distance_m: float = Field(0.05, ge=0, le=1.0)
+    move_position_tolerance_m: float = Field(0.005, gt=0, le=0.5)
+    move_yaw_tolerance_rad: float = Field(0.01, gt=0, le=1.0)
+    joint_settled_rad: float = Field(0.01, gt=0, le=0.5)  # a blocking joint command is done within this
+    hand_stall_s: float = Field(0.15, gt=0, le=5.0)  # a closing hand that has not moved for this long is done
 
 
 DepthBackend = Literal["fused", "support-plane", "two-view", "depth-anything-v2", "sim-oracle"]
@@ -118,7 +128,7 @@ DetectorBackend = Literal["ssd-oidv4", "yolo", "yolo-onnx", "sim-oracle"]
 class DepthCalibration(_Section):
     """Per camera: calibrated distance = scale * estimated distance + offset_m (`pepper-grasp calibrate depth`)."""
 
-    scale: float = Field(1.0, gt=0)
+    scale: float = Field(1.0, ge=0.1, le=10.0)
     offset_m: float = Field(0.0, ge=-1.0, le=1.0)
 
 
@@ -127,16 +137,16 @@ class PerceptionSettings(_Section):
 
     detector: DetectorBackend = "ssd-oidv4"
     # yolo: a .pt file (ultralytics) ; yolo-onnx: an .onnx export; ssd-oidv4: empty = the cached default.
-    detector_model_path: str = ""
+    detector_model_path: str = Field("", max_length=4096)
     # Matched case-insensitively against the model's label map ("Bottle" in OpenImages, "bottle" in COCO).
-    target_label: str = "bottle"
+    target_label: str = Field("bottle", min_length=1, max_length=100)
     tiles: bool = True  # the SSD also runs on 2x2 overlapping tiles: small, far objects
     # A candidate needs search_score_min in the frame; it is confirmed when the look score (the mean of
     # its frame score and its scores in crops zoomed to zoom_factors times its size) reaches
     # confirm_score_min. Measured: vases reach 0.38 as a look, bottles within 1 m 0.40+.
     search_score_min: float = Field(0.3, gt=0, lt=1)
     confirm_score_min: float = Field(0.4, gt=0, lt=1)
-    zoom_factors: tuple[float, ...] = (2.0, 3.0)
+    zoom_factors: tuple[Annotated[float, Field(ge=1.0, le=8.0)], ...] = Field((2.0, 3.0), max_length=6)
     # Depth per camera. fused = support plane and two views, weighed by their uncertainties. The bottom
     # camera sees the bottle from 0.3-0.5 m, where a detector's box stops short of the foot and biases the
     # support plane (4.7 cm RMSE measured, against 1.6 cm for two views alone).
@@ -145,18 +155,18 @@ class PerceptionSettings(_Section):
     # Support plane assumed until one is measured (two views measure it): 0 = the floor.
     support_height_m: float = Field(0.0, ge=0, le=2.0)
     # Error models the estimators report uncertainties with.
-    tilt_error_rad: float = Field(math.radians(1.0), ge=0)
-    odometry_error_m: float = Field(0.01, ge=0)
-    pixel_error_px: float = Field(1.5, ge=0)
+    tilt_error_rad: float = Field(math.radians(1.0), ge=0, le=0.5)
+    odometry_error_m: float = Field(0.01, ge=0, le=1.0)
+    pixel_error_px: float = Field(1.5, ge=0, le=100)
     # A second look is taken this far sideways per metre of range (bounded), so two views stay useful far out.
-    baseline_per_range: float = Field(0.15, gt=0)
-    baseline_min_m: float = Field(0.10, gt=0)
-    baseline_max_m: float = Field(0.30, gt=0)
+    baseline_per_range: float = Field(0.15, gt=0, le=1.0)
+    baseline_min_m: float = Field(0.10, gt=0, le=1.0)
+    baseline_max_m: float = Field(0.30, gt=0, le=2.0)
     # Depth Anything V2 (metric indoor, transformers folder); the reference's max_depth: top 20, bottom 13.
-    depth_anything_model_dir: str = ""
-    depth_anything_max_depth_top_m: float = Field(20.0, gt=0)
-    depth_anything_max_depth_bottom_m: float = Field(13.0, gt=0)
-    depth_anything_input_size_px: int = Field(252, ge=14)
+    depth_anything_model_dir: str = Field("", max_length=4096)
+    depth_anything_max_depth_top_m: float = Field(20.0, gt=0, le=100)
+    depth_anything_max_depth_bottom_m: float = Field(13.0, gt=0, le=100)
+    depth_anything_input_size_px: int = Field(252, ge=14, le=2048)
     depth_calibration_top: DepthCalibration = DepthCalibration()
     depth_calibration_bottom: DepthCalibration = DepthCalibration()
 
@@ -166,66 +176,79 @@ class GraspSettings(_Section):
 
     # search: turn the base in steps, scanning with the head at each stop (reference: pi/3 turns, no head scan).
     rotation_step_rad: float = Field(math.pi / 3, gt=0, le=math.pi)
-    head_scan_yaws_rad: tuple[float, ...] = (0.0, -0.5, 0.5)
+    head_scan_yaws_rad: tuple[Annotated[float, Field(ge=-HEAD_YAW_LIMIT_RAD, le=HEAD_YAW_LIMIT_RAD)], ...] = Field(
+        (0.0, -0.5, 0.5), min_length=1, max_length=9
+    )
     head_scan_pitch_rad: float = Field(0.15, ge=-0.7, le=0.63)  # tables 0.5-3 m away fill the top camera's view
     head_scan_near_pitch_rad: float = Field(0.45, ge=-0.7, le=0.63)  # and, after driving to a lead, the near ones
     # With no bottle in sight but a table, drive towards it and look again, ending this far from it.
-    table_look_distance_m: float = Field(1.1, gt=0.3)
-    max_table_approaches: int = Field(3, ge=0)
+    table_look_distance_m: float = Field(1.1, gt=0.3, le=5.0)
+    max_table_approaches: int = Field(3, ge=0, le=20)
     # A bottle seen but not confirmed: drive until it (or, unmeasured, the table it stands on) is this far.
-    bottle_look_distance_m: float = Field(0.7, gt=0.3)
-    lead_max_travel_m: float = Field(1.5, gt=0)  # at most this far towards a table or an unconfirmed bottle
+    bottle_look_distance_m: float = Field(0.7, gt=0.3, le=3.0)
+    lead_max_travel_m: float = Field(1.5, gt=0, le=10.0)  # at most this far towards a table or an unconfirmed bottle
     # approach: the top camera steers the base to a stand-off; a new look every approach_step_m.
-    approach_step_m: float = Field(0.8, gt=0.1)
+    approach_step_m: float = Field(0.8, gt=0.1, le=5.0)
     # Stand-off: the grasp point this far ahead of the base centre before refining (reference: proximity 0.5 m).
-    approach_standoff_m: float = Field(0.6, gt=0.3)
+    approach_standoff_m: float = Field(0.6, gt=0.3, le=2.0)
     # refine: the bottom camera; small moves until the grasp point is within max_error_m of the ideal one.
     hand: Literal["right", "left", "auto"] = "right"  # auto: the hand on the target's side
     switch_hand_when_blocked: bool = True  # an arm stopped by clutter: retry with the other hand
     ideal_grasp_x_m: float = Field(0.33, gt=0.2, lt=0.6)  # ahead of the base centre
     ideal_grasp_lateral_m: float = Field(0.14, ge=0.0, lt=0.4)  # to the grasping hand's side
-    max_error_m: float = Field(0.03, gt=0)  # reference: max_error (a few cm)
-    max_heading_error_rad: float = Field(0.08, gt=0)  # square to the table's edge within this
+    max_error_m: float = Field(0.03, gt=0, le=0.2)  # reference: max_error (a few cm)
+    max_heading_error_rad: float = Field(0.08, gt=0, le=1.0)  # square to the table's edge within this
     # With the table's edge measured: the base centre this far back from it (skirt 0.225 m + collision
     # margin), the grasp point between ideal_grasp_x_m and max_grasp_x_m ahead.
-    edge_clearance_m: float = Field(0.34, gt=0.2)
+    edge_clearance_m: float = Field(0.34, gt=0.2, le=1.0)
     max_grasp_x_m: float = Field(0.46, gt=0.2, lt=0.6)
-    via_point_m: float = Field(0.2, gt=0)  # long refine moves back out this far square to the stance first
+    via_point_m: float = Field(0.2, gt=0, le=1.0)  # long refine moves back out this far square to the stance first
     orbit_step_rad: float = Field(0.5, gt=0, lt=1.6)  # blocked with no table edge seen: circle the target this much
-    max_refine_iterations: int = Field(5, ge=1)
-    refine_range_m: float = Field(0.8, gt=0.3)  # a target further than this is approached again first
+    max_refine_iterations: int = Field(5, ge=1, le=50)
+    refine_range_m: float = Field(0.8, gt=0.3, le=3.0)  # a target further than this is approached again first
     # Out of refine moves but this close to the stance: grasp if the IK reaches the target from here.
-    refine_accept_m: float = Field(0.08, gt=0)
+    refine_accept_m: float = Field(0.08, gt=0, le=0.5)
     # reach: a pre-grasp point this far back along the approach, then the grasp, then a lift.
-    pregrasp_backoff_m: float = Field(0.10, gt=0)
+    pregrasp_backoff_m: float = Field(0.10, gt=0, le=0.3)
     # The arm first goes to the reference's preliminary posture with the elbow bent this far instead of
     # 1.0 rad: unbent, the fingers reach 0.3 m ahead at chest height, into a bottle at the grasp stance.
     tuck_elbow_roll_rad: float = Field(1.45, ge=1.0, le=1.56)
-    lift_m: float = Field(0.10, gt=0)
-    arm_move_s: float = Field(1.2, gt=0.2)  # each arm motion
-    arm_blocked_m: float = Field(0.02, gt=0)  # a hand further than this from its goal was stopped by something
+    lift_m: float = Field(0.10, gt=0, le=0.3)
+    arm_move_s: float = Field(1.2, gt=0.2, le=10.0)  # each arm motion
+    arm_blocked_m: float = Field(0.02, gt=0, le=0.2)  # a hand further than this from its goal was stopped by something
     # Step-through: the reach waits for the operator to approve the IK preview; autonomous runs approve it.
     auto_approve_preview: bool = True
     # verify: a hand that closes below this on nothing is empty (Pepper's hand closes to 0.02).
     empty_hand_opening: float = Field(0.12, gt=0, lt=1)
     # recovery
-    max_grasp_attempts: int = Field(2, ge=1)
-    max_searches: int = Field(2, ge=1)
-    backoff_after_miss_m: float = Field(0.15, ge=0)
+    max_grasp_attempts: int = Field(2, ge=1, le=10)
+    max_searches: int = Field(2, ge=1, le=10)
+    backoff_after_miss_m: float = Field(0.15, ge=0, le=1.0)
     # Every phase ends with "timeout" after this much robot time.
-    phase_timeout_s: float = Field(90.0, gt=0)
-    session_timeout_s: float = Field(240.0, gt=0)
+    phase_timeout_s: float = Field(90.0, ge=1.0, le=3600.0)
+    session_timeout_s: float = Field(240.0, ge=1.0, le=86_400.0)
     keep_frames: bool = True  # store the frames each phase decided on
 
 
 class AppSettings(_Section):
     """The operator's app: HTTP API and pages, the 3D view, the state bus. Loopback unless told otherwise."""
 
-    host: str = "127.0.0.1"
+    host: str = Field("127.0.0.1", min_length=1, max_length=253)
     port: int = Field(8000, ge=0, le=65535)  # 0 picks a free port
     viewer_port: int = Field(0, ge=0, le=65535)  # the 3D view's own server, on loopback; 0 picks one
     # The control token; empty: one is generated at start and printed ($PEPPER_GRASP_TOKEN overrides).
-    token: str = ""
+    token: str = Field("", max_length=256)
+    # Host names the app answers besides the loopback ones (localhost, 127.0.0.1, ::1); any other Host
+    # header is refused (DNS rebinding). Add the robot PC's name when the app listens beyond loopback.
+    allowed_hosts: tuple[Annotated[str, Field(min_length=1, max_length=253, pattern=r"^[A-Za-z0-9.\-:\[\]]+$")], ...] = (
+        Field((), max_length=32)
+    )
+    # A request body larger than this is refused (413) before it is read whole.
+    max_body_bytes: int = Field(1024 * 1024, ge=1024, le=64 * 1024 * 1024)
+    # A websocket message from a browser (the 3D view's) larger than this closes the socket.
+    max_websocket_message_bytes: int = Field(1024 * 1024, ge=1024, le=64 * 1024 * 1024)
+    # A login not used for this long ends (the browser must log in again).
+    login_idle_timeout_s: float = Field(1800.0, ge=10.0, le=7 * 86_400.0)
     state_rate_hz: float = Field(10.0, gt=0, le=50)
     camera_rate_hz: float = Field(5.0, gt=0, le=30)
     jpeg_quality: int = Field(80, ge=10, le=95)
@@ -239,10 +262,10 @@ class AppSettings(_Section):
     max_jog_yaw_rate_rad_s: float = Field(0.8, gt=0, le=2.0)
     # zenoh: peer mode on loopback, multicast scouting off; list routers in bus_connect to reach other machines.
     bus_enabled: bool = True
-    bus_key_prefix: str = "pepper-grasp"
-    robot_id: str = "pepper"
-    bus_listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
-    bus_connect: tuple[str, ...] = ()
+    bus_key_prefix: str = Field("pepper-grasp", min_length=1, max_length=100, pattern=KEY_CHUNKS)
+    robot_id: str = Field("pepper", min_length=1, max_length=64, pattern=KEY_CHUNK)
+    bus_listen: tuple[Endpoint, ...] = Field(("tcp/127.0.0.1:0",), max_length=8)
+    bus_connect: tuple[Endpoint, ...] = Field((), max_length=8)
     bus_multicast: bool = False
 
 

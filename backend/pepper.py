@@ -25,6 +25,7 @@ CAMERA_OPTICAL_FRAMES: dict[str, str] = {
 }
 
 HEAD_JOINTS = ("HeadYaw", "HeadPitch")
+HEAD_YAW_LIMIT_RAD = 2.0857  # HeadYaw: +-2.0857 (NAOqi joint table)
 LEG_JOINTS = ("HipRoll", "HipPitch", "KneePitch")
 # Virtual joints of the omnidirectional base used by whole-body IK (not in the URDF).
 BASE_JOINTS = ("base_x", "base_y", "base_yaw")

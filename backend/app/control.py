@@ -3,7 +3,9 @@
 Logging in with the token gives a session token (a bearer token for the API). Anyone logged in may
 watch; commanding needs control. Control is taken when nobody holds it, released by its holder, or
 taken over explicitly, which is logged. A controller that has not been heard from for
-`idle_release_s` loses control, so a closed browser does not lock the robot away.
+`idle_release_s` loses control, so a closed browser does not lock the robot away; a login not used for
+`login_idle_timeout_s` ends, and `logout` ends one at once. Names are unique among the logged-in
+operators (compared without case), so the takeover log always says who took the robot from whom.
 """
 
 from __future__ import annotations
@@ -28,6 +30,10 @@ class ControlError(PepperGraspError):
     """Logged in, but another operator controls the robot (the message says who)."""
 
 
+class NameTakenError(PepperGraspError):
+    """Another logged-in operator already goes by this name."""
+
+
 @dataclass
 class Operator:
     name: str
@@ -36,11 +42,12 @@ class Operator:
 
 
 class ControlDesk:
-    def __init__(self, token: str, idle_release_s: float = 60.0) -> None:
+    def __init__(self, token: str, idle_release_s: float = 60.0, login_idle_timeout_s: float = 1800.0) -> None:
         if not token:
             raise ValueError("the control token must not be empty")
         self._token = token
         self.idle_release_s = idle_release_s
+        self.login_idle_timeout_s = login_idle_timeout_s
         self._operators: dict[str, Operator] = {}
         self._controller: str | None = None  # a session token
         self._lock = threading.Lock()
@@ -50,24 +57,65 @@ class ControlDesk:
     def generate_token() -> str:
         return secrets.token_urlsafe(18)
 
-    def login(self, token: str, name: str) -> Operator:
+    def login(self, token: str, name: str, replacing: str | None = None) -> Operator:
+        """A new session for `name`. The name must not be in use by another live login; `replacing` (the
+        caller's current session token, from its cookie) lets a browser log in again under its own name."""
         if not hmac.compare_digest(token.encode(), self._token.encode()):
             raise AuthError("wrong token")
-        operator = Operator(name, secrets.token_urlsafe(24), time.monotonic())
+        name = " ".join(name.split())
+        if not name:
+            raise AuthError("a name is needed: who is operating?")
         with self._lock:
+            self._expire_logins()
+            for other in list(self._operators.values()):
+                if other.name.casefold() == name.casefold():
+                    if replacing is None or not hmac.compare_digest(other.session_token, replacing):
+                        raise NameTakenError(f"{other.name} is already logged in: choose another name")
+                    self._drop(other, "logged in again")
+            operator = Operator(name, secrets.token_urlsafe(24), time.monotonic())
             self._operators[operator.session_token] = operator
+        return operator
+
+    def logout(self, session_token: str | None) -> Operator:
+        """End a login now; its control, if it held it, is released."""
+        with self._lock:
+            operator = self._operators.get(session_token or "")
+            if operator is None:
+                raise AuthError("not logged in")
+            self._drop(operator, "logged out")
         return operator
 
     def who(self, session_token: str | None) -> Operator:
         with self._lock:
+            self._expire_logins()
             operator = self._operators.get(session_token or "")
             if operator is None:
                 raise AuthError("log in first (POST /api/login with the app's token)")
             operator.last_seen_s = time.monotonic()
             return operator
 
+    def peek(self, session_token: str | None) -> Operator | None:
+        """The login behind a session token, if it is still live, without counting this as its use."""
+        with self._lock:
+            self._expire_logins()
+            return self._operators.get(session_token or "")
+
+    def _expire_logins(self) -> None:
+        now = time.monotonic()
+        for operator in list(self._operators.values()):
+            if now - operator.last_seen_s > self.login_idle_timeout_s:
+                self._drop(operator, "login expired")
+
+    def _drop(self, operator: Operator, why: str) -> None:
+        self._operators.pop(operator.session_token, None)
+        if self._controller == operator.session_token:
+            self._controller = None
+            self._record(f"released ({why})", operator.name)
+        log.info("%s: %s", operator.name, why)
+
     def controller(self) -> Operator | None:
         with self._lock:
+            self._expire_logins()
             self._expire()
             return self._operators.get(self._controller or "")
 

@@ -112,7 +112,16 @@ class PlanInfo(_Message):
 
 class LoginRequest(_Message):
     token: str = Field(min_length=1, max_length=256)
+    # Letters, digits, spaces and . @ - _; runs of spaces count as one, and a name of spaces only is none.
     name: str = Field("operator", min_length=1, max_length=64, pattern=r"^[\w .@-]+$")
+
+    @field_validator("name")
+    @classmethod
+    def _named(cls, name: str) -> str:
+        name = " ".join(name.split())
+        if not name:
+            raise ValueError("a name is needed: who is operating?")
+        return name
 
 
 class LoginReply(_Message):

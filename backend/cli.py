@@ -13,6 +13,12 @@ import pydantic
 from backend.config import load_settings
 from backend.errors import PepperGraspError
 
+# The robot's password is never an argument: every user of the machine can read a process's arguments.
+PASSWORD_HELP = (
+    "for tcps:// robots (NAOqi 2.9): a file (mode 600) whose first line is the password; "
+    "else $PEPPER_GRASP_ROBOT_PASSWORD, else a prompt"
+)
+
 
 def _bench_ik(args: argparse.Namespace) -> int:
     from backend.benchmarks.ik_bench import format_report, run_ik_bench
@@ -196,14 +202,13 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    import os
-
     from backend.app.server import serve
+    from backend.robot_password import robot_password
 
     settings = load_settings(args.config)
     host = args.host or settings.app.host
     port = settings.app.port if args.port is None else args.port
-    password = args.password or os.environ.get("PEPPER_PASSWORD")
+    password = robot_password(args.robot, args.password_file)
     return serve(settings, args.robot, host, port, args.scenario, args.trial, _store(args), password)
 
 
@@ -266,7 +271,8 @@ def build_parser() -> argparse.ArgumentParser:
     serve_bench.add_argument("--json", action="store_true", help="print one JSON object")
     serve_bench.set_defaults(run=_bench_serve)
 
-    run = commands.add_parser("run", help="one grasp session, with a progress line per phase")
+    # No abbreviations: `--password SECRET` must fail, not be taken for --password-file.
+    run = commands.add_parser("run", help="one grasp session, with a progress line per phase", allow_abbrev=False)
     run.add_argument("--robot", default="sim", help="sim (default) or a NAOqi URL: tcp://IP:9559, tcps://IP:9503")
     run.add_argument("--scenario", help="scenario spec (JSON) for --robot sim; default: the built-in one")
     run.add_argument("--seed", type=int, help="override the scenario's seed")
@@ -274,10 +280,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--step", action="store_true", help="step through: press Enter before each phase")
     run.add_argument("--perception", choices=("embedded", "oracle", "oracle-boxes", "oracle-depth"), default="embedded")
     run.add_argument("--store", metavar="DIR", help="session store folder (default: the user cache)")
-    run.add_argument("--password", help="for tcps:// robots (NAOqi 2.9); default $PEPPER_PASSWORD")
+    run.add_argument("--password-file", metavar="FILE", help=PASSWORD_HELP)
     run.set_defaults(run=_run)
 
-    serve = commands.add_parser("serve", help="the operator's app: API, pages, 3D view and state bus")
+    serve = commands.add_parser(
+        "serve", help="the operator's app: API, pages, 3D view and state bus", allow_abbrev=False
+    )
     serve.add_argument(
         "--robot", default="sim", help="sim (default), virtual (a NAOqi endpoint on loopback), or tcp(s)://IP:PORT"
     )
@@ -286,7 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--scenario", help="scenario spec (JSON) for the simulated robot")
     serve.add_argument("--trial", type=int, default=0, help="which world of the scenario (default 0)")
     serve.add_argument("--store", metavar="DIR", help="session store folder (default: the user cache)")
-    serve.add_argument("--password", help="for tcps:// robots (NAOqi 2.9); default $PEPPER_PASSWORD")
+    serve.add_argument("--password-file", metavar="FILE", help=PASSWORD_HELP)
     serve.set_defaults(run=_serve)
 
     from backend.sessions.cli import add_sessions_parser

@@ -235,14 +235,15 @@ class AppSettings(_Section):
 
     host: str = Field("127.0.0.1", min_length=1, max_length=253)
     port: int = Field(8000, ge=0, le=65535)  # 0 picks a free port
+    viewer_enabled: bool = True  # the 3D view (viser), served through the app's port at /view/
     viewer_port: int = Field(0, ge=0, le=65535)  # the 3D view's own server, on loopback; 0 picks one
     # The control token; empty: one is generated at start and printed ($PEPPER_GRASP_TOKEN overrides).
     token: str = Field("", max_length=256)
     # Host names the app answers besides the loopback ones (localhost, 127.0.0.1, ::1); any other Host
     # header is refused (DNS rebinding). Add the robot PC's name when the app listens beyond loopback.
-    allowed_hosts: tuple[Annotated[str, Field(min_length=1, max_length=253, pattern=r"^[A-Za-z0-9.\-:\[\]]+$")], ...] = (
-        Field((), max_length=32)
-    )
+    allowed_hosts: tuple[
+        Annotated[str, Field(min_length=1, max_length=253, pattern=r"^[A-Za-z0-9.\-:\[\]]+$")], ...
+    ] = Field((), max_length=32)
     # A request body larger than this is refused (413) before it is read whole.
     max_body_bytes: int = Field(1024 * 1024, ge=1024, le=64 * 1024 * 1024)
     # A websocket message from a browser (the 3D view's) larger than this closes the socket.
@@ -267,6 +268,17 @@ class AppSettings(_Section):
     bus_listen: tuple[Endpoint, ...] = Field(("tcp/127.0.0.1:0",), max_length=8)
     bus_connect: tuple[Endpoint, ...] = Field((), max_length=8)
     bus_multicast: bool = False
+    # Every peer joining the bus's listener authenticates as this user (a watcher: it may subscribe and send
+    # commands, never publish) with this password; GET /api/bus hands both to logged-in operators. Prefer
+    # $PEPPER_GRASP_BUS_PASSWORD to a password in this file; neither: a random one for each run.
+    bus_user: str = Field("operator", min_length=1, max_length=64, pattern=KEY_CHUNK)
+    bus_password: str = Field("", max_length=128, pattern=r"^$|^[!-~]{16,128}$")  # printable ASCII, no spaces
+    # TLS (PEM files), needed for any bus endpoint off loopback: the listener's certificate and private key,
+    # and the CA that signed it (for a self-signed certificate, the certificate itself), which GET /api/bus
+    # hands to clients and which checks the routers of bus_connect.
+    bus_tls_certificate_path: str = Field("", max_length=4096)
+    bus_tls_private_key_path: str = Field("", max_length=4096)
+    bus_tls_root_ca_path: str = Field("", max_length=4096)
 
 
 class Settings(_Section):

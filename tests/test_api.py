@@ -13,6 +13,7 @@ from fastapi.testclient import TestClient  # noqa: E402
 from backend.app.server import create_app  # noqa: E402
 from backend.config import Settings  # noqa: E402
 from backend.sessions.store import SessionStore  # noqa: E402
+from tests.support.served import LOOPBACK_URL  # noqa: E402
 
 TOKEN = "test-token"
 
@@ -29,7 +30,7 @@ def app(tmp_path_factory):
     )
     store = SessionStore(tmp_path_factory.mktemp("sessions"))
     application = create_app(settings, token=TOKEN, store=store)
-    with TestClient(application) as client:
+    with TestClient(application, base_url=LOOPBACK_URL) as client:
         application.state.test_client = client
         yield application
 
@@ -39,14 +40,19 @@ def login(app, name: str) -> dict[str, str]:
     reply = client.post("/api/login", json={"token": TOKEN, "name": name})
     assert reply.status_code == 200, reply.text
     client.cookies.clear()  # each test operator speaks with its bearer token only
-    return {"Authorization": f"Bearer {reply.json()['session_token']}"}
+    headers = {"Authorization": f"Bearer {reply.json()['session_token']}"}
+    app.state.logins.append(headers)
+    return headers
 
 
 @pytest.fixture
 def client(app) -> TestClient:
     client = app.state.test_client
     client.cookies.clear()
-    return client
+    app.state.logins = []
+    yield client
+    for headers in app.state.logins:  # names are unique among live logins: each test's operators leave
+        client.post("/api/logout", headers=headers)
 
 
 @pytest.fixture

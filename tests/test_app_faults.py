@@ -14,6 +14,7 @@ from fastapi.testclient import TestClient  # noqa: E402
 
 from backend.app.server import create_app  # noqa: E402
 from backend.config import Settings  # noqa: E402
+from tests.support.served import LOOPBACK_URL  # noqa: E402
 
 TOKEN = "fault-token"
 
@@ -23,7 +24,7 @@ def test_a_dropped_robot_link_is_a_fault_on_the_state_and_the_app_keeps_serving(
     settings = Settings()
     settings = settings.model_copy(update={"app": settings.app.model_copy(update={"bus_enabled": False})})
     app = create_app(settings, robot="virtual", token=TOKEN)
-    with TestClient(app) as client:
+    with TestClient(app, base_url=LOOPBACK_URL) as client:
         session_token = client.post("/api/login", json={"token": TOKEN}).json()["session_token"]
         headers = {"Authorization": f"Bearer {session_token}"}
         client.cookies.clear()

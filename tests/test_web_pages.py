@@ -21,6 +21,7 @@ from backend.app.server import WEB_DIR, create_app
 from backend.config import Settings
 from backend.planner.records import Phase, PhaseOutcome, PhaseRecord, RunMode, SessionRecord, SessionStatus
 from backend.sessions.store import SessionStore
+from tests.support.served import LOOPBACK_URL  # noqa: E402
 
 TOKEN = "secret"
 
@@ -120,7 +121,7 @@ def store(tmp_path_factory: pytest.TempPathFactory):
 def client(store: SessionStore, reports_folder: Path):
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(api_module, "reports_dir", lambda: reports_folder)
-        with TestClient(create_app(Settings(), token=TOKEN, store=store)) as client:
+        with TestClient(create_app(Settings(), token=TOKEN, store=store), base_url=LOOPBACK_URL) as client:
             reply = client.post("/api/login", json={"token": TOKEN, "name": "page-test"})
             assert reply.status_code == 200, reply.text
             yield client
@@ -163,7 +164,9 @@ def test_assets_are_served(client: TestClient, name: str, kind: str) -> None:
 
 
 def test_pages_work_without_a_login_but_the_api_does_not(client: TestClient) -> None:
-    stranger = TestClient(client.app)  # the same running app (no second lifespan), a browser without the cookie
+    stranger = TestClient(
+        client.app, base_url=LOOPBACK_URL
+    )  # the same running app (no second lifespan), a browser without the cookie
     assert stranger.get("/index.html").status_code == 200
     reply = stranger.get("/api/control")
     assert reply.status_code == 401

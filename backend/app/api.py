@@ -43,12 +43,30 @@ from backend.app.schemas import (
     TargetPointCommand,
 )
 from backend.errors import PepperGraspError, RobotError
-from backend.paths import cache_dir
+from backend.paths import cache_dir, file_inside
 from backend.planner.machine import SessionStateError
 from backend.planner.perceiver import TargetRejected
 
-FRAME_NAME = re.compile(r"[A-Za-z0-9_.-]{1,200}")
+SESSION_COOKIE = "pepper_grasp_session"
+# Names a URL may give for a stored file: no separators, no leading dot, at most one dot (the suffix).
+SESSION_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,99}")
+FILE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,150}\.[a-z0-9]{1,8}")
 REPORT_TYPES = {".html": "text/html", ".png": "image/png", ".json": "application/json"}
+# `[app]` settings that take effect only at start: the API refuses to change them on a running app.
+START_ONLY_APP_KEYS = frozenset(
+    {
+        "host",
+        "port",
+        "viewer_port",
+        "viewer_enabled",
+        "token",
+        "allowed_hosts",
+        "max_body_bytes",
+        "max_websocket_message_bytes",
+        "login_idle_timeout_s",
+        "robot_id",
+    }
+)
 
 
 def reports_dir() -> Path:
@@ -81,10 +99,10 @@ def build_router(runtime_of, desk_of) -> APIRouter:
     router = APIRouter(prefix="/api")
 
     def watcher(request: Request, token: Annotated[str | None, Depends(_bearer)]) -> Operator:
-        return desk_of(request).who(token or request.cookies.get("pepper_grasp_session"))
+        return desk_of(request).who(token or request.cookies.get(SESSION_COOKIE))
 
     def controller(request: Request, token: Annotated[str | None, Depends(_bearer)]) -> Operator:
-        return desk_of(request).require_control(token or request.cookies.get("pepper_grasp_session"))
+        return desk_of(request).require_control(token or request.cookies.get(SESSION_COOKIE))
 
     Watcher = Annotated[Operator, Depends(watcher)]
     Controller = Annotated[Operator, Depends(controller)]
@@ -95,10 +113,27 @@ def build_router(runtime_of, desk_of) -> APIRouter:
         return {"ok": True, "robot": runtime.robot if "://" not in runtime.robot else "naoqi", "fault": runtime.fault}
 
     @router.post("/login")
-    def login(body: LoginRequest, request: Request, response: Response) -> LoginReply:
-        operator = desk_of(request).login(body.token, body.name)
-        response.set_cookie("pepper_grasp_session", operator.session_token, httponly=True, samesite="strict")
+    def login(
+        body: LoginRequest, request: Request, response: Response, token: Annotated[str | None, Depends(_bearer)]
+    ) -> LoginReply:
+        """A session for a named operator; 409 while another live login has the name. A browser that
+        logs in again under its own name (its cookie or bearer token) replaces its old login."""
+        operator = desk_of(request).login(body.token, body.name, replacing=token or request.cookies.get(SESSION_COOKIE))
+        response.set_cookie(
+            SESSION_COOKIE,
+            operator.session_token,
+            httponly=True,
+            samesite="strict",
+            secure=request.url.scheme == "https",
+        )
         return LoginReply(session_token=operator.session_token, name=operator.name)
+
+    @router.post("/logout")
+    def logout(request: Request, response: Response, token: Annotated[str | None, Depends(_bearer)]) -> dict:
+        """End this login now (its control too); the session token stops working at once."""
+        operator = desk_of(request).logout(token or request.cookies.get(SESSION_COOKIE))
+        response.delete_cookie(SESSION_COOKIE, httponly=True, samesite="strict")
+        return {"logged_out": operator.name}
 
     @router.get("/control")
     def control_status(request: Request, you: Watcher) -> ControlStatus:
@@ -190,10 +225,10 @@ def build_router(runtime_of, desk_of) -> APIRouter:
     )
     def session_frame(session_id: str, name: str, request: Request, _: Watcher) -> Response:
         store = runtime_of(request).store
-        if store is None or not FRAME_NAME.fullmatch(name) or not FRAME_NAME.fullmatch(session_id):
+        if store is None or not SESSION_ID.fullmatch(session_id) or not FILE_NAME.fullmatch(name):
             raise HTTPException(404, "no such frame")
-        path = store.folder / "frames" / session_id / name
-        if not path.is_file():
+        path = file_inside(store.folder / "frames", session_id, name)
+        if path is None or path.suffix != ".jpg":
             raise HTTPException(404, "no such frame")
         return Response(path.read_bytes(), media_type="image/jpeg")
 
@@ -201,16 +236,17 @@ def build_router(runtime_of, desk_of) -> APIRouter:
     def reports(request: Request, _: Watcher) -> list[dict]:
         """Benchmark and perception reports (HTML and PNG) kept in the reports folder."""
         folder = reports_dir()
+        found = (file_inside(folder, p.name) for p in sorted(folder.glob("*")) if FILE_NAME.fullmatch(p.name))
         return [
             {"name": p.name, "size_bytes": p.stat().st_size, "modified_s": p.stat().st_mtime}
-            for p in sorted(folder.glob("*"))
-            if p.suffix in (".html", ".png", ".json")
+            for p in found
+            if p is not None and p.suffix in REPORT_TYPES
         ]
 
     @router.get("/reports/{name}", response_class=Response)
     def report(name: str, request: Request, _: Watcher) -> Response:
-        path = reports_dir() / name
-        if not FRAME_NAME.fullmatch(name) or not path.is_file() or path.suffix not in REPORT_TYPES:
+        path = file_inside(reports_dir(), name) if FILE_NAME.fullmatch(name) else None
+        if path is None or path.suffix not in REPORT_TYPES:
             raise HTTPException(404, "no such report")
         return Response(path.read_bytes(), media_type=REPORT_TYPES[path.suffix])
 
@@ -291,8 +327,9 @@ def build_router(runtime_of, desk_of) -> APIRouter:
     @router.patch("/config")
     def update_config(body: ConfigUpdate, request: Request, _: Controller) -> dict[str, Any]:
         runtime: AppRuntime = runtime_of(request)
-        if body.section == "app" and "token" in body.values:
-            raise HTTPException(422, "the control token is set at start, not through the API")
+        fixed = sorted(START_ONLY_APP_KEYS & set(body.values)) if body.section == "app" else []
+        if fixed:
+            raise HTTPException(422, f"{', '.join(fixed)}: set at start (the settings file), not through the API")
         current = getattr(runtime.settings, body.section)
         try:
             updated = type(current).model_validate({**current.model_dump(), **body.values})

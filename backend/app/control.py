@@ -15,6 +15,7 @@ import logging
 import secrets
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from backend.errors import PepperGraspError
@@ -42,9 +43,16 @@ class Operator:
 
 
 class ControlDesk:
-    def __init__(self, token: str, idle_release_s: float = 60.0, login_idle_timeout_s: float = 1800.0) -> None:
+    def __init__(
+        self,
+        token: str,
+        idle_release_s: float = 60.0,
+        login_idle_timeout_s: float = 1800.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         if not token:
             raise ValueError("the control token must not be empty")
+        self._clock = clock
         self._token = token
         self.idle_release_s = idle_release_s
         self.login_idle_timeout_s = login_idle_timeout_s
@@ -72,7 +80,7 @@ class ControlDesk:
                     if replacing is None or not hmac.compare_digest(other.session_token, replacing):
                         raise NameTakenError(f"{other.name} is already logged in: choose another name")
                     self._drop(other, "logged in again")
-            operator = Operator(name, secrets.token_urlsafe(24), time.monotonic())
+            operator = Operator(name, secrets.token_urlsafe(24), self._clock())
             self._operators[operator.session_token] = operator
         return operator
 
@@ -91,7 +99,7 @@ class ControlDesk:
             operator = self._operators.get(session_token or "")
             if operator is None:
                 raise AuthError("log in first (POST /api/login with the app's token)")
-            operator.last_seen_s = time.monotonic()
+            operator.last_seen_s = self._clock()
             return operator
 
     def peek(self, session_token: str | None) -> Operator | None:
@@ -101,7 +109,7 @@ class ControlDesk:
             return self._operators.get(session_token or "")
 
     def _expire_logins(self) -> None:
-        now = time.monotonic()
+        now = self._clock()
         for operator in list(self._operators.values()):
             if now - operator.last_seen_s > self.login_idle_timeout_s:
                 self._drop(operator, "login expired")
@@ -121,7 +129,7 @@ class ControlDesk:
 
     def _expire(self) -> None:
         holder = self._operators.get(self._controller or "")
-        if holder is not None and time.monotonic() - holder.last_seen_s > self.idle_release_s:
+        if holder is not None and self._clock() - holder.last_seen_s > self.idle_release_s:
             self._record("released (idle)", holder.name)
             self._controller = None
 

@@ -98,6 +98,9 @@ class AppRuntime:
         self._stop_feeds = threading.Event()
         self._threads: list[threading.Thread] = []
         self._worker: threading.Thread | None = None
+        # The jog deadman: its own thread waits for the deadline, so nothing else (a slow state read, a
+        # robot that raises) can delay the stop of a jog whose client went away.
+        self._jog = threading.Condition()
         self._jog_until = 0.0
         self._jogging = False
         self._latest_frame: FramePacket | None = None
@@ -117,7 +120,11 @@ class AppRuntime:
         self.adapter = self._open_robot()
         self.adapter.connect()
         self.adapter.wake_up()
-        feeds = [("state-feed", self._state_loop), ("camera-feed", self._camera_loop)]
+        feeds = [
+            ("state-feed", self._state_loop),
+            ("camera-feed", self._camera_loop),
+            ("jog-deadman", self._jog_deadman),
+        ]
         if self.settings.app.depth_cloud_rate_hz > 0 and self._dense_cameras():
             feeds.append(("depth-cloud", self._cloud_loop))
         for name, loop in feeds:
@@ -151,6 +158,8 @@ class AppRuntime:
 
     def close(self) -> None:
         self._stop_feeds.set()
+        with self._jog:
+            self._jog.notify_all()
         if self.machine is not None and not self.machine.finished:
             try:
                 self.machine.stop()
@@ -225,12 +234,20 @@ class AppRuntime:
                 continue
             self._latest_state = state
             self._publish("state", state)
-            with self._lock:
-                lapsed = self._jogging and time.monotonic() > self._jog_until
-                if lapsed:
-                    self._jogging = False
-            if lapsed:  # the deadman: nobody renewed the jog
-                self._safe(lambda: self.adapter.move_toward(0.0, 0.0, 0.0))
+
+    def _jog_deadman(self) -> None:
+        """Stop the base when a jog has not been renewed by its deadline."""
+        while not self._stop_feeds.is_set():
+            with self._jog:
+                if not self._jogging:
+                    self._jog.wait()
+                    continue
+                remaining_s = self._jog_until - time.monotonic()
+                if remaining_s > 0:
+                    self._jog.wait(remaining_s)
+                    continue
+                self._jogging = False
+            self._safe(lambda: self.adapter.move_toward(0.0, 0.0, 0.0))
 
     def _camera_loop(self) -> None:
         period = 1.0 / self.settings.app.camera_rate_hz
@@ -418,10 +435,10 @@ class AppRuntime:
         machine = self._require_machine()
         if machine.finished:
             raise AppCommandError("the session has ended")
-        machine.session.mode = RunMode.AUTONOMOUS
         with self._lock:
             if self._worker is not None and self._worker.is_alive():
                 raise AppCommandError("a phase is running: wait for it")
+            machine.go_autonomous()
             self._spawn(machine.run)
 
     def approve(self, approved: bool) -> None:
@@ -448,9 +465,10 @@ class AppRuntime:
         vx, vy = (max(-a.max_jog_speed_mps, min(a.max_jog_speed_mps, v)) for v in (vx, vy))
         wz = max(-a.max_jog_yaw_rate_rad_s, min(a.max_jog_yaw_rate_rad_s, wz))
         sent = self.adapter.move_toward(vx, vy, wz)
-        with self._lock:
+        with self._jog:
             self._jogging = bool(vx or vy or wz)
             self._jog_until = time.monotonic() + a.jog_deadman_s
+            self._jog.notify_all()
         return {
             "vx_mps": sent.vx_mps,
             "vy_mps": sent.vy_mps,
@@ -485,8 +503,9 @@ class AppRuntime:
     def estop(self) -> float:
         """Stop everything now; the seconds from here to the adapter's stop returning."""
         t0 = time.perf_counter()
-        with self._lock:
+        with self._jog:
             self._jogging = False
+            self._jog.notify_all()
         if self.machine is not None and not self.machine.finished:
             self.machine.stop()
         else:

@@ -9,7 +9,7 @@ malformed request changes nothing.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -19,6 +19,7 @@ __all__ = [
     "ApproveCommand",
     "ArmCommand",
     "BaseJogCommand",
+    "BusAccess",
     "CameraFrameInfo",
     "ConfigUpdate",
     "ControlStatus",
@@ -202,3 +203,17 @@ class ConfigUpdate(_Message):
 class StopReply(_Message):
     stopped: bool
     latency_s: float  # from the request's arrival to the adapter's stop returning
+
+
+class BusAccess(_Message):
+    """GET /api/bus: how a logged-in operator joins the state bus, as a watcher (subscribe, send commands with
+    a session token; nothing it publishes reaches anyone). The credentials last as long as this run."""
+
+    key_prefix: str  # every key is under `{key_prefix}/`
+    robot_id: str
+    endpoints: list[str]  # the app's listeners, to connect to
+    user: str
+    password: str
+    commands: list[str]  # the queryables under `{key_prefix}/cmd/`
+    # zenoh's configuration for such a client: `zenoh.Config.from_json5(json.dumps(zenoh_config))`.
+    zenoh_config: dict[str, Any]

@@ -11,15 +11,18 @@ import os
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import FastAPI, Request
+from fastapi import Depends, FastAPI, HTTPException, Request
+from fastapi.security import HTTPAuthorizationCredentials
 from fastapi.staticfiles import StaticFiles
 
-from backend.app.api import build_router, install_error_handlers
+from backend.app.api import BEARER, SESSION_COOKIE, build_router, install_error_handlers
 from backend.app.control import ControlDesk
+from backend.app.guard import RequestGuard
 from backend.app.runtime import AppRuntime
-from backend.config import Settings
+from backend.app.schemas import BusAccess
+from backend.config import AppSettings, Settings
 
 log = logging.getLogger(__name__)
 WEB_DIR = Path(__file__).resolve().parents[2] / "web"
@@ -32,6 +35,14 @@ def resolve_token(settings: Settings) -> tuple[str, bool]:
     if token:
         return token, False
     return ControlDesk.generate_token(), True
+
+
+def trusted_hosts(app_settings: AppSettings) -> tuple[str, ...]:
+    """The Host names answered besides loopback: `[app] allowed_hosts`, and the address listened on
+    when it is a particular one (not 0.0.0.0 or ::, which name no host)."""
+    listened = app_settings.host.strip().strip("[]").lower()
+    extra = () if listened in ("", "0.0.0.0", "::") else (listened,)
+    return tuple(app_settings.allowed_hosts) + extra
 
 
 def create_app(
@@ -50,11 +61,11 @@ def create_app(
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         runtime = AppRuntime(settings, robot, scenario, trial, store, password)
         app.state.runtime = runtime
-        app.state.desk = ControlDesk(token)
+        app.state.desk = ControlDesk(token, login_idle_timeout_s=settings.app.login_idle_timeout_s)
         app.state.extras = []
         runtime.open()
         try:
-            for start in _extras():
+            for start in _extras(settings):
                 extra = start(app, runtime, settings)
                 if extra is not None:
                     app.state.extras.append(extra)
@@ -75,18 +86,37 @@ def create_app(
         lifespan=lifespan,
     )
     install_error_handlers(app)
+    app.add_middleware(
+        RequestGuard, allowed_hosts=trusted_hosts(settings.app), max_body_bytes=settings.app.max_body_bytes
+    )
     app.include_router(build_router(lambda request: request.app.state.runtime, lambda request: request.app.state.desk))
 
+    def require_login(request: Request, bearer: HTTPAuthorizationCredentials | None) -> None:
+        """An AuthError (401) unless the bearer token or the session cookie is a live login."""
+        request.app.state.desk.who(bearer.credentials if bearer else request.cookies.get(SESSION_COOKIE))
+
     @app.get("/api/extras", include_in_schema=False)
-    def extras(request: Request) -> dict:
+    def extras(request: Request, bearer: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]) -> dict:
+        require_login(request, bearer)  # it names the bus's locators and the 3D view's port
         return {type(e).__name__: getattr(e, "describe", lambda: {})() for e in request.app.state.extras}
+
+    @app.get("/api/bus")
+    def bus_access(
+        request: Request, bearer: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]
+    ) -> BusAccess:
+        """Where the state bus listens, and the watchers' zenoh credentials with a client configuration."""
+        require_login(request, bearer)
+        bus = next((e for e in request.app.state.extras if type(e).__name__ == "StateBus"), None)
+        if bus is None:
+            raise HTTPException(404, "the state bus is off ([app] bus_enabled = false)")
+        return bus.access()
 
     if WEB_DIR.is_dir():
         app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="web")
     return app
 
 
-def _extras() -> list[Callable[[FastAPI, AppRuntime, Settings], Any]]:
+def _extras(settings: Settings) -> list[Callable[[FastAPI, AppRuntime, Settings], Any]]:
     """The parts beside the API: the state bus and the 3D view, each optional by configuration."""
     starters: list[Callable[[FastAPI, AppRuntime, Settings], Any]] = []
     try:
@@ -95,6 +125,8 @@ def _extras() -> list[Callable[[FastAPI, AppRuntime, Settings], Any]]:
         starters.append(start_bus)
     except ImportError:
         pass
+    if not settings.app.viewer_enabled:
+        return starters
     try:
         from backend.app.viewer import start_viewer
 
@@ -117,6 +149,7 @@ def serve(
     import uvicorn
 
     token, generated = resolve_token(settings)
+    settings = settings.model_copy(update={"app": settings.app.model_copy(update={"host": host})})
 
     def ready(app: FastAPI) -> None:
         print(f"pepper-grasp: serving the {robot} robot at http://{host}:{port}/ (3D view: /view/)", flush=True)
@@ -125,5 +158,14 @@ def serve(
 
     app = create_app(settings, robot, scenario, trial, store, password, token, on_ready=ready)
     # One worker: the robot and its session live in this process.
-    uvicorn.run(app, host=host, port=port, workers=1, log_level="warning")
+    uvicorn.run(
+        app,
+        host=host,
+        port=port,
+        workers=1,
+        log_level="warning",
+        ws_max_size=settings.app.max_websocket_message_bytes,  # a bigger message from a browser ends its socket
+        # The Host check is the app's own (RequestGuard); proxy headers are not trusted for client addresses.
+        proxy_headers=False,
+    )
     return 0

@@ -303,6 +303,14 @@ class GraspMachine:
         if self.store is not None:
             self.store.update_session(self.session)
 
+    def go_autonomous(self) -> None:
+        """Switch to autonomous: recorded like a takeover, so the store says how the session was run."""
+        self.session.mode = RunMode.AUTONOMOUS
+        self._event("operator", data={"action": "autonomous"})
+        if self.store is not None:
+            self.store.update_session(self.session)
+        self._emit(self.session)
+
     def approve_preview(self, approved: bool = True) -> None:
         with self._lock:
             if self.pending_preview is None:

@@ -8,7 +8,6 @@ approved (`y`) before the arm moves.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import threading
 from typing import Any, TextIO
@@ -18,7 +17,6 @@ from backend.planner.machine import GraspMachine, SessionStateError
 from backend.planner.records import PhaseRecord, RunMode, SessionEvent, SessionRecord
 from backend.planner.sim_runs import run_sim_session, with_perception
 
-PASSWORD_ENV = "PEPPER_PASSWORD"
 PREVIEW_POLL_S = 0.05
 
 
@@ -111,10 +109,11 @@ def run_from_console(args: argparse.Namespace, settings: Settings, store: Any) -
     if args.perception != "embedded":
         print("pepper-grasp: oracle perception exists only in simulation", file=sys.stderr)
         return 2
+    from backend.robot_password import robot_password
     from robot_adapters.naoqi.adapter import NaoqiRobotAdapter
 
     adapter = NaoqiRobotAdapter(
-        args.robot, args.password or os.environ.get(PASSWORD_ENV), settings.naoqi, settings.robot
+        args.robot, robot_password(args.robot, args.password_file), settings.naoqi, settings.robot
     )
     adapter.connect()
     try:

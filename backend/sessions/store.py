@@ -31,7 +31,7 @@ import pydantic
 from PIL import Image
 
 from backend.errors import PepperGraspError
-from backend.paths import cache_dir
+from backend.paths import PRIVATE_FILE_MODE, cache_dir, private_dir, write_private
 from backend.planner.records import Phase, PhaseRecord, SessionEvent, SessionRecord, SessionStatus, jsonable
 
 DB_NAME = "sessions.sqlite3"
@@ -196,9 +196,14 @@ class SessionStore:
         self._hostname = socket.gethostname()
         self._token = _process_token(self._pid)
         try:
-            self.folder.mkdir(parents=True, exist_ok=True)
+            private_dir(self.folder)
+            # Created 0600 before SQLite opens it: its -wal and -shm files take the database's mode.
+            os.close(os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, PRIVATE_FILE_MODE))
+            for existing in (self.path, *(self.path.with_name(self.path.name + s) for s in ("-wal", "-shm"))):
+                if existing.exists() and existing.stat().st_uid == os.getuid():
+                    os.chmod(existing, PRIVATE_FILE_MODE)
         except OSError as error:
-            raise SessionStoreError(f"cannot make the session store folder {self.folder}: {error}") from error
+            raise SessionStoreError(f"cannot make the session store {self.path}: {error}") from error
         self._db: sqlite3.Connection | None = None
         try:
             self._db = sqlite3.connect(self.path, timeout=10.0, isolation_level=None, check_same_thread=False)
@@ -418,8 +423,8 @@ class SessionStore:
             filename = f"{count:04d}_{_sanitise_name(name)}.jpg"
             path = folder / filename
             try:
-                folder.mkdir(parents=True, exist_ok=True)
-                path.write_bytes(jpeg)
+                private_dir(folder)
+                write_private(path, jpeg)
             except OSError as error:
                 raise SessionStoreError(f"cannot write the frame {path}: {error}") from error
             event_data = {**jsonable(data or {}), "path": f"{relative_dir}/{filename}", "name": name}

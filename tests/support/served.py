@@ -1,0 +1,39 @@
+"""The app for real: uvicorn on a free loopback port in a thread of the test process, and stopped after.
+
+    with serve_app(create_app(settings, token=TOKEN)) as base_url:   # "http://127.0.0.1:PORT"
+        httpx.get(base_url + "/api/health")
+
+`LOOPBACK_URL` is the base URL for FastAPI's TestClient: the app answers loopback Host names only.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+LOOPBACK_URL = "http://127.0.0.1"
+
+
+@contextmanager
+def serve_app(app: Any, start_timeout_s: float = 60.0, **config: Any) -> Iterator[str]:
+    import uvicorn
+
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning", lifespan="on", **config))
+    thread = threading.Thread(target=server.run, name="app-under-test", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + start_timeout_s
+    while not server.started and thread.is_alive() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if not server.started:
+        server.should_exit = True
+        thread.join(timeout=20.0)
+        raise RuntimeError("the app did not start")
+    port = server.servers[0].sockets[0].getsockname()[1]
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=20.0)

@@ -25,7 +25,7 @@ def app(tmp_path_factory):
     settings = settings.model_copy(
         update={
             "sim": settings.sim.model_copy(update={"realtime_factor": 3.0}),
-            "app": settings.app.model_copy(update={"bus_enabled": False}),
+            "app": settings.app.model_copy(update={"bus_enabled": False, "viewer_enabled": False}),
         }
     )
     store = SessionStore(tmp_path_factory.mktemp("sessions"))
@@ -183,6 +183,23 @@ def test_the_openapi_schema_is_served(client):
     assert {"/api/login", "/api/state", "/api/estop", "/api/teleop/jog", "/api/sessions"} <= set(schema["paths"])
 
 
+def test_every_number_of_every_section_the_api_edits_refuses_non_finite_and_absurd_values(app, alice, client):
+    """What the fuzz below cannot send (JSON has no NaN), sent by hand: every numeric field, four ways."""
+    before = app.state.runtime.settings
+    tried = 0
+    for section in ("grasp", "perception", "app"):
+        for name, info in type(getattr(before, section)).model_fields.items():
+            if info.annotation not in (int, float):
+                continue
+            for raw in ("NaN", "Infinity", "-Infinity", "1e308"):
+                body = f'{{"section": "{section}", "values": {{"{name}": {raw}}}}}'
+                reply = client.patch("/api/config", content=body, headers={**alice, "Content-Type": "application/json"})
+                assert reply.status_code == 422, (section, name, raw, reply.text)
+                tried += 1
+    assert tried > 100
+    assert app.state.runtime.settings == before
+
+
 @pytest.mark.slow
 def test_a_schema_driven_fuzz_finds_no_server_error(app, alice):
     schemathesis = pytest.importorskip("schemathesis")
@@ -199,7 +216,8 @@ def test_a_schema_driven_fuzz_finds_no_server_error(app, alice):
         @settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck), database=None)
         @given(case=op.as_strategy())
         def check(case):
-            if case.path in ("/api/estop", "/api/session/stop"):  # a stop is fine, but it would stall the rest
+            # A stop is fine, but it would stall the rest; a logout would end the fuzzing operator's login.
+            if case.path in ("/api/estop", "/api/session/stop", "/api/logout"):
                 return
 
             def given_or_none(value):

@@ -22,7 +22,9 @@ TOKEN = "fault-token"
 @pytest.mark.slow
 def test_a_dropped_robot_link_is_a_fault_on_the_state_and_the_app_keeps_serving():
     settings = Settings()
-    settings = settings.model_copy(update={"app": settings.app.model_copy(update={"bus_enabled": False})})
+    settings = settings.model_copy(
+        update={"app": settings.app.model_copy(update={"bus_enabled": False, "viewer_enabled": False})}
+    )
     app = create_app(settings, robot="virtual", token=TOKEN)
     with TestClient(app, base_url=LOOPBACK_URL) as client:
         session_token = client.post("/api/login", json={"token": TOKEN}).json()["session_token"]

@@ -8,14 +8,18 @@ start a grasp session with the default perception run the embedded SSD detector 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
+from collections.abc import Iterator
 
 import pytest
 
+from backend.app.viewer_proxy import SESSION_COOKIE
 from tests.support.browser import (
     OperatorPage,
     Served,
+    ViewPage,
     browser_settings,
     chromium,
     chromium_available,
@@ -86,7 +90,7 @@ def theta(server: Served) -> float:
 
 
 def test_a_wrong_token_shows_an_error_and_the_right_one_shows_the_panel(server: Served, page: OperatorPage):
-    page.driver.delete_all_cookies()
+    page.log_out()
     page.open()
     page.wait_shown("login")
     assert not page.el("panel").is_displayed() and not page.el("estop").is_displayed()
@@ -101,6 +105,17 @@ def test_a_wrong_token_shows_an_error_and_the_right_one_shows_the_panel(server: 
     assert page.el("estop").is_displayed()  # the e-stop is there for anyone logged in
     page.wait_text("whoami", f"{OPERATOR} · watching")
     assert page.el("login-error").text == ""
+
+
+def test_log_out_ends_the_login_at_once_and_shows_the_form(server: Served, page: OperatorPage):
+    page.logged_in_as(OPERATOR)
+    page.click("logout")
+    page.wait_shown("login")
+    page.wait_text("login-error", "Logged out")
+    assert not page.el("logout").is_displayed() and not page.el("panel").is_displayed()
+    assert page.fetch("GET", "/api/control")["status"] == 401
+    page.log_in(OPERATOR)  # the name is free again at once
+    page.wait_shown("panel", 20.0)
 
 
 def test_a_logged_in_operator_sees_a_live_camera_image_and_the_robot_state_advancing(server, page):
@@ -122,24 +137,85 @@ def test_a_logged_in_operator_sees_a_live_camera_image_and_the_robot_state_advan
     assert page.el("status").get_attribute("data-stopped") == "false"
 
 
-def test_the_3d_view_loads_through_the_apps_port_and_connects(server: Served, page: OperatorPage):
+# -- the 3D view -----------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def view_window(page: OperatorPage, server: Served) -> Iterator[ViewPage]:
+    """The 3D view in a second window of the page's browser (its login cookie); closed after."""
     viewer = server.extra("Viewer")
     assert viewer is not None, "the app runs no 3D view"
-    page.logged_in_as(OPERATOR)
-    assert page.el("view-link").get_attribute("href") == server.base + "/view/"
-    before = set(viewer.server.get_clients())
     control = page.driver.current_window_handle
     page.driver.switch_to.new_window("window")
+    window = page.driver.current_window_handle
+    view = ViewPage(page.driver, server.base, viewer)
     try:
-        page.driver.get(server.base + "/view/")
-        assert page.driver.current_url.startswith(server.base + "/view/")  # the app's own port
-        page.wait(lambda d: d.find_elements(By.TAG_NAME, "canvas"), 30.0, "no 3D canvas")
-        new = wait_until(lambda: set(viewer.server.get_clients()) - before, 30.0, message="the view did not connect")
-        assert len(new) == 1
+        view.open()
+        yield view
     finally:
+        page.driver.switch_to.window(window)
         page.driver.close()
         page.driver.switch_to.window(control)
-    wait_until(lambda: not (set(viewer.server.get_clients()) & new), 15.0, message="the closed view stayed connected")
+    wait_until(lambda: not view.connected(), 15.0, message="the closed view stayed connected")
+
+
+def session_cookie(page: OperatorPage) -> str:
+    """The browser's login (the httpOnly cookie, which WebDriver can read and the page cannot)."""
+    return page.driver.get_cookie(SESSION_COOKIE)["value"]
+
+
+def test_the_3d_view_needs_the_app_login_and_loads_through_the_apps_port(server: Served, page: OperatorPage):
+    page.driver.delete_all_cookies()
+    page.driver.get(server.base + "/view/")
+    page.wait(lambda d: d.current_url == server.base + "/", 10.0, "the view did not send the browser to log in")
+    page.wait_shown("login")
+
+    page.logged_in_as(OPERATOR)
+    assert page.el("view-link").get_attribute("href") == server.base + "/view/"
+    with view_window(page, server) as view:
+        assert page.driver.current_url.startswith(server.base + "/view/")  # the app's own port
+        # The panel acts as the login its socket was opened with: this browser's.
+        assert view.panel.session_token() == session_cookie(page)
+        assert f"Logged in as **{OPERATOR}**" in view.panel.who.content
+        assert not view.panel.estop.disabled
+
+
+def test_the_3d_views_buttons_act_for_its_own_operator_only(server: Served, operator: OperatorPage):
+    with view_window(operator, server) as alice_view, chromium() as driver:
+        bob = OperatorPage(driver, server.base)
+        bob.logged_in_as("bob")
+        bob_view = ViewPage(driver, server.base, alice_view.viewer)
+        bob_view.open()
+        assert bob_view.panel.session_token() == session_cookie(bob) != alice_view.panel.session_token()
+
+        alice_view.press("E-STOP")
+        wait_until(lambda: server.runtime.latest_state().stopped, 3.0, message="alice's E-STOP did not stop")
+        # Bob's buttons speak for bob, who watches: the stop stays, and control stays with alice.
+        bob_view.press("release stop")
+        bob_view.wait_notification(f"{OPERATOR} controls the robot; you are watching")
+        bob_view.press("take control")
+        bob_view.wait_notification("take over explicitly")
+        assert server.runtime.latest_state().stopped
+        assert server.watcher.get("/api/control")["controller"] == OPERATOR
+
+        alice_view.press("release stop")
+        wait_until(lambda: not server.runtime.latest_state().stopped, 3.0, message="alice could not release")
+
+
+def test_logging_out_on_the_control_page_closes_the_3d_view_within_2_s(server: Served, page: OperatorPage):
+    page.logged_in_as(OPERATOR)
+    control = page.driver.current_window_handle
+    with view_window(page, server) as view:
+        connected = set(view.viewer.server.get_clients())
+        page.driver.switch_to.window(control)
+        t0 = time.monotonic()
+        page.click("logout")
+        wait_until(lambda: not view.connected(), 3.0, message="the view stayed connected after the logout")
+        assert time.monotonic() - t0 < 2.0
+        page.wait_shown("login")
+        time.sleep(2.0)  # viser's page keeps reconnecting: without a login, every try is refused
+        assert not set(view.viewer.server.get_clients()) - connected
+    page.logged_in_as(OPERATOR)
 
 
 # -- picking the target by a click --------------------------------------------------------------------------

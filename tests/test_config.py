@@ -31,7 +31,21 @@ def test_the_environment_variable_names_the_file(tmp_path, monkeypatch):
     assert load_settings().ik.position_tolerance_m == 0.002
 
 
-@pytest.mark.parametrize("text", ["[ik]\nmax_iteration = 7\n", "[ik]\nmax_iterations = 0\n", "[nope]\nx = 1\n"])
+@pytest.mark.parametrize(
+    "text",
+    [
+        "[ik]\nmax_iteration = 7\n",
+        "[ik]\nmax_iterations = 0\n",
+        "[nope]\nx = 1\n",
+        # TOML has nan and inf literals: they are refused as the API refuses them.
+        "[grasp]\nphase_timeout_s = nan\n",
+        "[grasp]\nsession_timeout_s = inf\n",
+        "[grasp]\nphase_timeout_s = 1e308\n",
+        "[grasp]\nhead_scan_yaws_rad = [0.0, -inf]\n",
+        "[app]\njog_deadman_s = -inf\n",
+        "[app]\nallowed_hosts = ['evil.example/path']\n",
+    ],
+)
 def test_typos_and_impossible_values_are_refused(tmp_path, text):
     path = tmp_path / "bad.toml"
     path.write_text(text)

@@ -509,6 +509,18 @@ def test_a_login_unused_for_the_idle_timeout_ends():
         desk.login("t", "Kept")
 
 
+def test_a_name_whose_login_went_quiet_can_be_taken_by_a_new_login():
+    now = [0.0]
+    desk = ControlDesk("t", idle_release_s=60.0, clock=lambda: now[0])
+    closed = desk.login("t", "ana")  # a browser closed without logging out
+    now[0] = 59.0
+    with pytest.raises(NameTakenError):
+        desk.login("t", "ana")
+    now[0] = 61.0
+    reopened = desk.login("t", "ana")
+    assert desk.peek(closed.session_token) is None and desk.peek(reopened.session_token).name == "ana"
+
+
 # -- what is kept on disk --------------------------------------------------------------------
 
 

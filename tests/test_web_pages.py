@@ -26,7 +26,9 @@ from tests.support.served import LOOPBACK_URL  # noqa: E402
 TOKEN = "secret"
 
 # Each page and the element ids that browser tests (and app.js) rely on.
-LOGIN_IDS = "login login-form login-token login-name login-button login-error panel whoami estop toasts view-link"
+LOGIN_IDS = (
+    "login login-form login-token login-name login-button login-error panel whoami logout estop toasts view-link"
+)
 PAGE_IDS: dict[str, set[str]] = {
     "index.html": set(
         f"""{LOGIN_IDS} release status fault stopped-banner control-status take-control release-control take-over

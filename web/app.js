@@ -185,6 +185,7 @@
         event.preventDefault();
         this.login();
       });
+      $("logout").addEventListener("click", () => this.logout());
       const remembered = localStorage.getItem("pepper-grasp.name");
       if (remembered) $("login-name").value = remembered;
       try {
@@ -219,6 +220,7 @@
       show("login", false);
       show("panel", true);
       show("estop", true);
+      show("logout", true);
       document.body.classList.add("logged-in");
       this.onReady(this.generation);
     },
@@ -229,9 +231,23 @@
       if (who) who.textContent = status ? `${status.you || "?"}${status.you_control ? " · in control" : " · watching"}` : "";
     },
 
+    async logout() {
+      try {
+        await api.post("/api/logout", {}, { quiet: true });
+      } catch (_) {
+        // already gone (expired, or the app restarted): the login form is what remains either way
+      }
+      this.generation += 1;
+      const wasIn = this.me !== null;
+      this.me = null;
+      if (wasIn) this.onLost();
+      this.showLogin("Logged out.");
+    },
+
     showLogin(message) {
       show("panel", false);
       show("estop", false);
+      show("logout", false);
       show("login", true);
       document.body.classList.remove("logged-in");
       $("login-error").textContent = message || "";
@@ -244,7 +260,7 @@
       this.generation += 1;
       this.me = null;
       if (wasIn) this.onLost();
-      this.showLogin(wasIn ? `Logged out: ${detail}. (Has the app restarted?) Log in again.` : "");
+      this.showLogin(wasIn ? `Your login ended: ${detail}. (Idle too long, logged out elsewhere, or the app restarted.) Log in again.` : "");
     },
   };
 

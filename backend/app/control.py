@@ -66,8 +66,10 @@ class ControlDesk:
         return secrets.token_urlsafe(18)
 
     def login(self, token: str, name: str, replacing: str | None = None) -> Operator:
-        """A new session for `name`. The name must not be in use by another live login; `replacing` (the
-        caller's current session token, from its cookie) lets a browser log in again under its own name."""
+        """A new session for `name`. The name must not be in use by another login heard from within
+        `idle_release_s` (a page that is open polls far more often); `replacing` (the caller's current
+        session token, from its cookie) lets a browser log in again under its own name at once. A login
+        quiet for longer (a browser closed without logging out) gives its name up to the new one."""
         if not hmac.compare_digest(token.encode(), self._token.encode()):
             raise AuthError("wrong token")
         name = " ".join(name.split())
@@ -77,7 +79,8 @@ class ControlDesk:
             self._expire_logins()
             for other in list(self._operators.values()):
                 if other.name.casefold() == name.casefold():
-                    if replacing is None or not hmac.compare_digest(other.session_token, replacing):
+                    mine = replacing is not None and hmac.compare_digest(other.session_token, replacing)
+                    if not mine and self._clock() - other.last_seen_s <= self.idle_release_s:
                         raise NameTakenError(f"{other.name} is already logged in: choose another name")
                     self._drop(other, "logged in again")
             operator = Operator(name, secrets.token_urlsafe(24), self._clock())

@@ -5,6 +5,7 @@
 - `chromium()`: Debian's headless Chromium through its chromedriver (never a downloaded browser),
   with SwiftShader for the 3D view's WebGL;
 - `OperatorPage`: one browser on the control page, with explicit waits on its elements;
+- `ViewPage`: one browser window on the 3D view, its buttons and notifications, and its panel in the viewer;
 - `quiet_robot(runtime)`: between tests, no session running, no phase on the worker, no latched stop.
 """
 
@@ -251,12 +252,18 @@ class OperatorPage:
         self.el("login-name").send_keys(name)
         self.el("login-button").click()
 
+    def log_out(self) -> None:
+        """End this browser's login, if it has one (names are unique among live logins), and forget it."""
+        if self.driver.current_url.startswith(self.base):
+            self.fetch("POST", "/api/logout")
+        self.driver.delete_all_cookies()
+
     def logged_in_as(self, name: str) -> None:
         """On the control page, logged in as `name` (logging in again if the page shows the form)."""
         if not self.driver.current_url.startswith(self.base):
             self.open()
         if not self.el("panel").is_displayed() or f"{name} ·" not in self.el("whoami").text:
-            self.driver.delete_all_cookies()
+            self.log_out()
             self.open()
             self.log_in(name)
         self.wait_shown("panel", 20.0)
@@ -326,4 +333,60 @@ class OperatorPage:
             method,
             path,
             body,
+        )
+
+
+class ViewPage:
+    """One browser window on the 3D view (`/view/`, viser's page), and the viewer's panel for it."""
+
+    def __init__(self, driver: Any, base: str, viewer: Any) -> None:
+        self.driver = driver
+        self.base = base
+        self.viewer = viewer
+        self.client_id: int | None = None
+        self.panel: Any = None
+
+    def open(self, timeout_s: float = 30.0) -> None:
+        """Load the view and wait until viser knows this browser and its panel is built."""
+        from selenium.webdriver.common.by import By
+
+        before = set(self.viewer.server.get_clients())
+        self.driver.get(self.base + "/view/")
+        wait_until(lambda: self.driver.find_elements(By.TAG_NAME, "canvas"), timeout_s, message="no 3D canvas")
+        new = wait_until(
+            lambda: set(self.viewer.server.get_clients()) - before, timeout_s, message="the view did not connect"
+        )
+        assert len(new) == 1, f"more than one new viewer client: {new}"
+        (self.client_id,) = new
+        self.panel = wait_until(lambda: self.viewer.panel(self.client_id), 10.0, message="no panel for the view")
+
+    def connected(self) -> bool:
+        return self.client_id in self.viewer.server.get_clients()
+
+    def button(self, label: str) -> Any:
+        from selenium.webdriver.common.by import By
+
+        def find() -> Any:
+            found = [b for b in self.driver.find_elements(By.TAG_NAME, "button") if b.text.strip() == label]
+            return found[0] if found and found[0].is_enabled() else None
+
+        return wait_until(find, 10.0, 0.05, f"no enabled {label!r} button in the 3D view's panel")
+
+    def press(self, label: str) -> None:
+        """Click a button of the panel, as the operator does."""
+        element = self.button(label)
+        self.driver.execute_script("arguments[0].scrollIntoView({block: 'center'})", element)
+        element.click()
+
+    def notifications(self) -> list[str]:
+        return self.driver.execute_script(
+            "return Array.from(document.querySelectorAll('.mantine-Notification-root')).map((n) => n.textContent)"
+        )
+
+    def wait_notification(self, text: str, timeout_s: float = 10.0) -> str:
+        return wait_until(
+            lambda: next((n for n in self.notifications() if text in n), None),
+            timeout_s,
+            0.05,
+            f"the 3D view never notified {text!r}",
         )

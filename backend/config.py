@@ -15,7 +15,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from backend.pepper import CAMERA_HFOV_DEG, CAMERA_VFOV_DEG, HEAD_YAW_LIMIT_RAD
+from backend.pepper import CAMERA_HFOV_DEG, CAMERA_VFOV_DEG, HEAD_YAW_LIMITS_RAD
 
 CONFIG_ENV = "PEPPER_GRASP_CONFIG"
 DEFAULT_CONFIG_NAME = "pepper-grasp.toml"
@@ -24,6 +24,7 @@ DEFAULT_CONFIG_NAME = "pepper-grasp.toml"
 # A zenoh key chunk (the robot's id) and a prefix of chunks: no wildcards, no empty chunk.
 KEY_CHUNK = r"^[A-Za-z0-9_.\-]+$"
 KEY_CHUNKS = r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$"
+HeadYaw = Annotated[float, Field(ge=HEAD_YAW_LIMITS_RAD[0], le=HEAD_YAW_LIMITS_RAD[1])]
 # A zenoh endpoint such as tcp/127.0.0.1:7447 or tls/robot.lan:7447.
 Endpoint = Annotated[str, Field(min_length=3, max_length=200, pattern=r"^[a-z]+/\S+$")]
 
@@ -176,9 +177,7 @@ class GraspSettings(_Section):
 
     # search: turn the base in steps, scanning with the head at each stop (reference: pi/3 turns, no head scan).
     rotation_step_rad: float = Field(math.pi / 3, gt=0, le=math.pi)
-    head_scan_yaws_rad: tuple[Annotated[float, Field(ge=-HEAD_YAW_LIMIT_RAD, le=HEAD_YAW_LIMIT_RAD)], ...] = Field(
-        (0.0, -0.5, 0.5), min_length=1, max_length=9
-    )
+    head_scan_yaws_rad: tuple[HeadYaw, ...] = Field((0.0, -0.5, 0.5), min_length=1, max_length=9)
     head_scan_pitch_rad: float = Field(0.15, ge=-0.7, le=0.63)  # tables 0.5-3 m away fill the top camera's view
     head_scan_near_pitch_rad: float = Field(0.45, ge=-0.7, le=0.63)  # and, after driving to a lead, the near ones
     # With no bottle in sight but a table, drive towards it and look again, ending this far from it.

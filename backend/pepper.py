@@ -25,7 +25,9 @@ CAMERA_OPTICAL_FRAMES: dict[str, str] = {
 }
 
 HEAD_JOINTS = ("HeadYaw", "HeadPitch")
-HEAD_YAW_LIMIT_RAD = 2.0857  # HeadYaw: +-2.0857 (NAOqi joint table)
+# The head's joint limits (NAOqi's joint table, as in urdf/pepper.urdf).
+HEAD_YAW_LIMITS_RAD = (-2.0857, 2.0857)
+HEAD_PITCH_LIMITS_RAD = (-0.7069, 0.6370)
 LEG_JOINTS = ("HipRoll", "HipPitch", "KneePitch")
 # Virtual joints of the omnidirectional base used by whole-body IK (not in the URDF).
 BASE_JOINTS = ("base_x", "base_y", "base_yaw")

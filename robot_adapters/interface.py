@@ -19,9 +19,11 @@ import numpy as np
 
 from backend.errors import RobotCommandError
 from backend.geometry.camera import PinholeCamera
-from backend.pepper import CAMERA_OPTICAL_FRAMES, CAMERA_RESOLUTIONS
+from backend.geometry.mapping import base_to_image_px, image_point_at_range, image_ray
+from backend.geometry.rays import Ray
+from backend.geometry.transforms import planar_transform
+from backend.pepper import CAMERA_OPTICAL_FRAMES, CAMERA_RESOLUTIONS, CameraName
 
-CameraName = Literal["top", "bottom"]
 Resolution = Literal["qvga", "vga"]
 PostureName = Literal["Stand", "StandInit"]
 
@@ -37,6 +39,10 @@ class BasePose:
     x_m: float = 0.0
     y_m: float = 0.0
     theta_rad: float = 0.0
+
+    def T_odom_base(self) -> np.ndarray:
+        """This pose as a transform: base-frame points to the odometry frame."""
+        return planar_transform(self.x_m, self.y_m, self.theta_rad)
 
 
 @dataclass(frozen=True)
@@ -60,6 +66,25 @@ class CameraFrame:
     joints_rad: dict[str, float]  # measured when the frame was taken
     base_odometry: BasePose  # when the frame was taken
     T_base_camera: np.ndarray  # optical frame in base_footprint when the frame was taken
+
+    # Image points (boxes, clicks) are corner-based; `backend.geometry.mapping` says how they meet the camera.
+
+    def ray_base(self, point_px: Sequence[float]) -> Ray:
+        """The viewing ray through an image point, in this frame's base frame."""
+        return image_ray(self.intrinsics, self.T_base_camera, point_px)
+
+    def point_base(self, point_px: Sequence[float], range_m: float) -> np.ndarray:
+        """The point `range_m` along the ray through an image point, in this frame's base frame."""
+        return image_point_at_range(self.intrinsics, self.T_base_camera, point_px, range_m)
+
+    def image_px(self, point_base: Sequence[float]) -> tuple[float, float]:
+        """Where a base-frame point appears in this frame (PointBehindCameraError if behind the camera)."""
+        x, y = base_to_image_px(self.intrinsics, self.T_base_camera, point_base)
+        return float(x), float(y)
+
+    def T_odom_camera(self) -> np.ndarray:
+        """The camera's optical frame in the odometry frame, when the frame was taken."""
+        return self.base_odometry.T_odom_base() @ self.T_base_camera
 
 
 @dataclass(frozen=True)

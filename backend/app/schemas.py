@@ -13,6 +13,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from backend.pepper import HEAD_PITCH_LIMITS_RAD, HEAD_YAW_LIMITS_RAD
 from backend.planner.records import Phase, PhaseRecord, RunMode, SessionEvent, SessionRecord
 
 __all__ = [
@@ -167,8 +168,8 @@ class BaseJogCommand(_Message):
 
 
 class HeadCommand(_Message):
-    yaw_rad: Finite = Field(ge=-2.0857, le=2.0857)
-    pitch_rad: Finite = Field(ge=-0.7069, le=0.6371)
+    yaw_rad: Finite = Field(ge=HEAD_YAW_LIMITS_RAD[0], le=HEAD_YAW_LIMITS_RAD[1])
+    pitch_rad: Finite = Field(ge=HEAD_PITCH_LIMITS_RAD[0], le=HEAD_PITCH_LIMITS_RAD[1])
     duration_s: Finite = Field(0.5, gt=0.05, le=5.0)
 
 

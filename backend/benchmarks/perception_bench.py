@@ -28,7 +28,8 @@ import numpy as np
 from tqdm import tqdm
 
 from backend.config import Settings
-from backend.geometry.transforms import apply, axis_angle_to_matrix, invert, make_transform
+from backend.geometry.transforms import axis_angle_to_matrix, make_transform
+from backend.pepper import HEAD_PITCH_LIMITS_RAD
 from backend.perception.depth import DepthError, FusedDepth, Observation, SupportPlaneDepth, TwoViewDepth
 from backend.perception.detection import Detection
 from robot_adapters.interface import BasePose, CameraFrame
@@ -41,7 +42,6 @@ BANDS_M: dict[str, tuple[tuple[float, float], ...]] = {
     "top": ((0.40, 0.60), (0.60, 1.00), (1.00, 1.50), (1.50, 2.00)),
 }
 CAMERA_PITCH_RAD = {"top": 0.0, "bottom": 0.698132}  # optical axis below the head's
-HEAD_PITCH_LIMITS_RAD = (-0.7069, 0.6370)
 TILT_ERROR_RAD = math.radians(1.0)
 ODOMETRY_ERROR_M = 0.01
 TABLE_HEIGHT_ERROR_M = 0.01
@@ -183,11 +183,6 @@ def detection_figures(looks: list[DetectionLook], threshold: float) -> dict:
     }
 
 
-def _projected_px(frame: CameraFrame, point_base: np.ndarray) -> tuple[float, float]:
-    u, v = frame.intrinsics.project(apply(invert(frame.T_base_camera), point_base))
-    return float(u) + 0.5, float(v) + 0.5  # corner-based, like boxes
-
-
 def _with_tilt(frame: CameraFrame, rng) -> CameraFrame:
     """The frame as a robot with a miscalibrated head would report it: the pose tilted about its x axis."""
     tilt = make_transform(axis_angle_to_matrix((1.0, 0.0, 0.0), float(rng.normal(0.0, TILT_ERROR_RAD))))
@@ -239,7 +234,7 @@ def run_perception_bench(
         errors[name][key].append(estimate.distance_m - truth_distance)
 
     def target_box(result, frame, point) -> Detection | None:
-        px = _projected_px(frame, point)
+        px = frame.image_px(point)
         return next((d for d in result.confirmed if d.contains(px)), None)
 
     for scene in scenes:
@@ -248,7 +243,7 @@ def run_perception_bench(
         result = looker.look(scene.frame.image_rgb)
         look_ms.append((time.perf_counter() - t0) * 1e3)
         negative = looker.look(scene.negative.image_rgb) if scene.negative is not None else None
-        bottle_px = _projected_px(scene.frame, scene.truth_point_base)
+        bottle_px = scene.frame.image_px(scene.truth_point_base)
         frame_boxes = [d for d in result.detections if looker.is_target(d)]
         single_pass.append(
             DetectionLook(

@@ -6,6 +6,8 @@ Naming: `T_a_b` maps points expressed in frame b into frame a, so
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -125,3 +127,8 @@ def angle_between_vectors(a: ArrayLike, b: ArrayLike) -> float:
     b = np.asarray(b, dtype=float)
     cos = np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b))
     return float(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def wrap_angle(angle_rad: float) -> float:
+    """The same angle in (-pi, pi]."""
+    return math.atan2(math.sin(angle_rad), math.cos(angle_rad))

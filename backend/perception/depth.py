@@ -12,8 +12,8 @@ one every estimator here reports, so that their errors compare.
 - `FusedDepth`: both of the above where each applies, weighed by their uncertainties; the support
   plane it assumes is replaced by the one its two-view looks measure.
 
-Box coordinates are corner-based (a full-image box is (0, 0, W, H)); the camera model's pixels are
-centre-based, hence the half-pixel shift in `_camera_pixel`.
+Box coordinates are corner-based image points (a full-image box is (0, 0, W, H)); a frame's `ray_base`
+turns them into rays (the convention lives in `backend.geometry.mapping`).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from backend.errors import GeometryError, PepperGraspError
 from backend.geometry.rays import Ray, height_on_vertical, intersect_plane, triangulate
-from backend.geometry.transforms import apply, invert, planar_transform
+from backend.geometry.transforms import apply, invert
 from backend.perception.detection import Detection
 from robot_adapters.interface import CameraFrame
 
@@ -68,21 +68,6 @@ class DepthEstimator(Protocol):
         ...
 
 
-def _camera_pixel(x_px: float, y_px: float) -> tuple[float, float]:
-    return x_px - 0.5, y_px - 0.5
-
-
-def _ray_in_base(frame: CameraFrame, x_px: float, y_px: float) -> Ray:
-    direction_camera = frame.intrinsics.pixel_to_ray(_camera_pixel(x_px, y_px))
-    T = frame.T_base_camera
-    return Ray.make(T[:3, 3], T[:3, :3] @ direction_camera)
-
-
-def _T_odom_base(frame: CameraFrame) -> np.ndarray:
-    pose = frame.base_odometry
-    return planar_transform(pose.x_m, pose.y_m, pose.theta_rad)
-
-
 class SupportPlaneDepth:
     """Bottom-centre ray meets a horizontal support plane at `support_height_m` above the floor."""
 
@@ -107,10 +92,10 @@ class SupportPlaneDepth:
     def estimate(self, frame: CameraFrame, detection: Detection, history: Sequence[Observation] = ()) -> DepthEstimate:
         x0, y0, x1, y1 = detection.box_xyxy_px
         xc = (x0 + x1) / 2
-        bottom_ray = _ray_in_base(frame, xc, y1)
+        bottom_ray = frame.ray_base((xc, y1))
         try:
             foot, range_to_foot = intersect_plane(bottom_ray, (0.0, 0.0, self.support_height_m), UP)
-            height = height_on_vertical(_ray_in_base(frame, xc, y0), foot)
+            height = height_on_vertical(frame.ray_base((xc, y0)), foot)
         except GeometryError as error:
             raise DepthError(f"support-plane depth: {error}") from None
         if height <= 0:
@@ -121,7 +106,7 @@ class SupportPlaneDepth:
         along = bottom_ray.direction - UP * float(bottom_ray.direction @ UP)
         along /= max(float(np.linalg.norm(along)), 1e-9)
         axis_foot = foot + along * width_m / 2
-        height = height_on_vertical(_ray_in_base(frame, xc, y0), axis_foot)
+        height = height_on_vertical(frame.ray_base((xc, y0)), axis_foot)
         point = axis_foot + UP * height / 2
         camera = frame.T_base_camera[:3, 3]
         distance = float(np.linalg.norm(point - camera))
@@ -149,11 +134,11 @@ class TwoViewDepth:
         self.odometry_noise_m = odometry_noise_m
 
     def estimate(self, frame: CameraFrame, detection: Detection, history: Sequence[Observation] = ()) -> DepthEstimate:
-        T_odom_now = _T_odom_base(frame)
-        camera_now = (T_odom_now @ frame.T_base_camera)[:3, 3]
+        T_odom_now = frame.base_odometry.T_odom_base()
+        camera_now = frame.T_odom_camera()[:3, 3]
         best: tuple[float, Observation] | None = None
         for earlier in history:
-            T = _T_odom_base(earlier.frame) @ earlier.frame.T_base_camera
+            T = earlier.frame.T_odom_camera()
             baseline = float(np.linalg.norm(T[:3, 3] - camera_now))
             if baseline >= self.min_baseline_m and (best is None or baseline > best[0]):
                 best = (baseline, earlier)
@@ -166,8 +151,8 @@ class TwoViewDepth:
         rays = []
         for obs in (earlier, Observation(frame, detection)):
             x0, y0, x1, y1 = obs.detection.box_xyxy_px
-            ray = _ray_in_base(obs.frame, (x0 + x1) / 2, (y0 + y1) / 2)
-            T = _T_odom_base(obs.frame)
+            ray = obs.frame.ray_base(((x0 + x1) / 2, (y0 + y1) / 2))
+            T = obs.frame.base_odometry.T_odom_base()
             rays.append(Ray.make(apply(T, ray.origin), T[:3, :3] @ ray.direction))
         try:
             result = triangulate(*rays)
@@ -182,7 +167,7 @@ class TwoViewDepth:
             angle_error / max(math.sin(result.angle_rad), 1e-6), self.odometry_noise_m / baseline
         )
         x0, y0, x1, y1 = detection.box_xyxy_px
-        bottom = _ray_in_base(frame, (x0 + x1) / 2, y1)
+        bottom = frame.ray_base(((x0 + x1) / 2, y1))
         support = None
         try:  # the bottom ray meets the object's axis at its foot: the support plane's height
             axis_foot = point_base - UP * 10.0

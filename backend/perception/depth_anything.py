@@ -27,8 +27,9 @@ from numpy.typing import NDArray
 from PIL import Image
 
 from backend.errors import GeometryError
+from backend.geometry.mapping import image_to_camera_px
 from backend.geometry.rays import height_on_vertical
-from backend.perception.depth import UP, DepthError, DepthEstimate, Observation, _camera_pixel, _ray_in_base
+from backend.perception.depth import UP, DepthError, DepthEstimate, Observation
 from backend.perception.detection import Detection, check_image
 from robot_adapters.interface import CameraFrame
 
@@ -318,7 +319,7 @@ def estimate_from_depth_map(
     camera = frame.intrinsics
     xc, yc = detection.centre_px
     try:
-        surface_camera = camera.deproject(_camera_pixel(xc, yc), read.depth_m)
+        surface_camera = camera.deproject(image_to_camera_px((xc, yc)), read.depth_m)
     except GeometryError as error:
         raise DepthError(f"depth-anything: {error}") from None
     range_surface = float(np.linalg.norm(surface_camera))
@@ -334,8 +335,8 @@ def estimate_from_depth_map(
     try:  # the box's top and bottom rays on the object's axis
         foot = point_base - UP * float(point_base @ UP)
         _, y0, _, y1 = detection.box_xyxy_px
-        top = height_on_vertical(_ray_in_base(frame, xc, y0), foot)
-        bottom = height_on_vertical(_ray_in_base(frame, xc, y1), foot)
+        top = height_on_vertical(frame.ray_base((xc, y0)), foot)
+        bottom = height_on_vertical(frame.ray_base((xc, y1)), foot)
         if top > bottom:
             object_height, support_height = top - bottom, bottom
     except GeometryError:

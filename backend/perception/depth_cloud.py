@@ -17,7 +17,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from backend.geometry.transforms import planar_transform
 from robot_adapters.interface import CameraFrame
 
 
@@ -52,8 +51,7 @@ def depth_cloud(frame: CameraFrame, depth_map_m: np.ndarray, stride_px: int, max
     # Pixel indices are pixel centres in the intrinsics' convention.
     normalized = frame.intrinsics.pixel_to_normalized(np.stack([u, v], axis=-1).astype(float))
     camera_points = np.concatenate([normalized * z[:, None], z[:, None]], axis=-1)
-    pose = frame.base_odometry
-    T = planar_transform(pose.x_m, pose.y_m, pose.theta_rad) @ np.asarray(frame.T_base_camera, dtype=float)
+    T = frame.T_odom_camera()
     odom = camera_points @ T[:3, :3].T + T[:3, 3]
     return DepthCloud(
         camera=frame.camera,

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from backend.errors import GeometryError, PepperGraspError
-from backend.geometry.rays import Ray, intersect_plane
+from backend.geometry.rays import intersect_plane
 from backend.perception.detection import Detection, check_image
 from robot_adapters.interface import CameraFrame
 
@@ -135,9 +135,7 @@ def fit_lines(points: NDArray[np.float64], rng: np.random.Generator, width_px: i
 
 
 def _on_plane(frame: CameraFrame, pixel: NDArray[np.float64], height_m: float) -> NDArray[np.float64]:
-    T = frame.T_base_camera
-    ray = Ray.make(T[:3, 3], T[:3, :3] @ frame.intrinsics.pixel_to_ray((pixel[0] - 0.5, pixel[1] - 0.5)))
-    point, _ = intersect_plane(ray, (0.0, 0.0, height_m), (0.0, 0.0, 1.0))
+    point, _ = intersect_plane(frame.ray_base(pixel), (0.0, 0.0, height_m), (0.0, 0.0, 1.0))
     return point
 
 

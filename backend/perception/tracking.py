@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from backend.geometry.transforms import apply, invert, planar_transform
+from backend.geometry.transforms import apply, invert
 from backend.perception.depth import DepthEstimate
 from robot_adapters.interface import BasePose
 
@@ -79,9 +79,8 @@ class TargetTrack:
 
     def _in_odom(self, estimate: DepthEstimate, base_odometry: BasePose) -> tuple[NDArray[np.float64], float]:
         """The look's point in the odometry frame and its variance (never below the floor)."""
-        T_odom_base = planar_transform(base_odometry.x_m, base_odometry.y_m, base_odometry.theta_rad)
         sigma = max(estimate.uncertainty_m, self.settings.min_uncertainty_m)
-        return apply(T_odom_base, estimate.point_base_m), sigma * sigma
+        return apply(base_odometry.T_odom_base(), estimate.point_base_m), sigma * sigma
 
     def _restart(self, point: NDArray[np.float64], variance: float) -> None:
         self.point_odom_m = point
@@ -94,5 +93,4 @@ class TargetTrack:
         """The fused target in the base frame of a robot now at `base_odometry`."""
         if self.point_odom_m is None:
             raise ValueError("the track has no look yet")
-        T_odom_base = planar_transform(base_odometry.x_m, base_odometry.y_m, base_odometry.theta_rad)
-        return apply(invert(T_odom_base), self.point_odom_m)
+        return apply(invert(base_odometry.T_odom_base()), self.point_odom_m)

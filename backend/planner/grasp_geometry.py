@@ -15,12 +15,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from backend.config import GraspSettings
-from backend.geometry.transforms import apply, invert
+from backend.geometry.transforms import apply, invert, wrap_angle
 from backend.kinematics.cameras import T_base_camera
 from backend.kinematics.urdf_model import RobotModel
+from backend.pepper import HEAD_PITCH_LIMITS_RAD, HEAD_YAW_LIMITS_RAD
 
-HEAD_YAW_LIMITS_RAD = (-2.0857, 2.0857)
-HEAD_PITCH_LIMITS_RAD = (-0.7069, 0.6371)
 STANDOFF_REACHED_M = 0.05  # the approach ends this close to its stand-off
 
 
@@ -33,10 +32,6 @@ class BaseMove:
     @property
     def distance_m(self) -> float:
         return math.hypot(self.x_m, self.y_m)
-
-
-def wrap_angle(angle_rad: float) -> float:
-    return math.atan2(math.sin(angle_rad), math.cos(angle_rad))
 
 
 def ideal_grasp_point(hand: str, x_m: float, lateral_m: float) -> NDArray[np.float64]:
@@ -144,26 +139,3 @@ def aim_head(
         yaw = float(np.clip(yaw - math.atan2(p[0], p[2]), *HEAD_YAW_LIMITS_RAD))
         pitch = float(np.clip(pitch + math.atan2(p[1], p[2]), *HEAD_PITCH_LIMITS_RAD))
     return yaw, pitch
-
-
-def in_view(
-    point_base: ArrayLike, T_base_cam: np.ndarray, hfov_rad: float, vfov_rad: float, margin: float = 0.9
-) -> bool:
-    """Whether a point lies inside the camera's field of view (shrunk by `margin`)."""
-    p = apply(invert(T_base_cam), np.asarray(point_base, dtype=float))
-    if p[2] <= 0:
-        return False
-    return abs(math.atan2(p[0], p[2])) <= margin * hfov_rad / 2 and abs(math.atan2(p[1], p[2])) <= margin * vfov_rad / 2
-
-
-def ray_point_base(frame, pixel_px: tuple[float, float], distance_m: float) -> NDArray[np.float64]:
-    """The point `distance_m` along the ray through a (corner-based) pixel of a camera frame, in its base frame."""
-    T = frame.T_base_camera
-    direction = T[:3, :3] @ frame.intrinsics.pixel_to_ray((pixel_px[0] - 0.5, pixel_px[1] - 0.5))
-    return T[:3, 3] + direction * distance_m
-
-
-def project_to_pixel(frame, point_base: ArrayLike) -> tuple[float, float]:
-    """The (corner-based) pixel where a base-frame point appears in a camera frame."""
-    u, v = frame.intrinsics.project(apply(invert(frame.T_base_camera), np.asarray(point_base, dtype=float)))
-    return float(u) + 0.5, float(v) + 0.5

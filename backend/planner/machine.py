@@ -28,7 +28,7 @@ from backend.kinematics.ik import Kinematics
 from backend.kinematics.urdf_model import RobotModel, load_urdf
 from backend.pepper import URDF_PATH
 from backend.planner.context import GraspPlan, PhaseContext, PhaseFailure, ReachPlan, RecordingAdapter, run_guarded
-from backend.planner.grasp_geometry import aim_head, project_to_pixel, ray_point_base
+from backend.planner.grasp_geometry import aim_head
 from backend.planner.perceiver import ObjectCutOff, Perceiver, TargetRejected
 from backend.planner.phases import PHASE_BODIES, recover_arm
 from backend.planner.records import (
@@ -352,11 +352,11 @@ class GraspMachine:
                 break
             except ObjectCutOff:
                 # Centre the head on what was clicked, so that the object's foot comes into view.
-                along = ray_point_base(frame, pixel, CLICK_LOOK_DISTANCE_M)
+                along = frame.point_base(pixel, CLICK_LOOK_DISTANCE_M)
                 yaw, pitch = aim_head(self.model, self.adapter.state().joints_rad, camera, along)
                 self.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [yaw, pitch], HEAD_MOVE_S)
                 frame = self.perceiver.capture(camera)
-                pixel = project_to_pixel(frame, along)
+                pixel = frame.image_px(along)
         else:
             raise TargetRejected("the object under that pixel stays cut off by the image's edge: pick its foot")
         return self.set_target_point(point)

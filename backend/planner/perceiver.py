@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from backend.config import Settings
 from backend.errors import GeometryError, PepperGraspError
-from backend.geometry.rays import Ray, intersect_plane
+from backend.geometry.rays import intersect_plane
 from backend.geometry.transforms import apply, invert
 from backend.perception.depth import DepthError, DepthEstimate, DepthEstimator, Observation, SupportPlaneDepth
 from backend.perception.detection import Detection
@@ -74,11 +74,6 @@ class Sighting:
             },
             "depth_error": self.depth_error,
         }
-
-
-def T_odom_base(pose: BasePose) -> np.ndarray:
-    c, s = math.cos(pose.theta_rad), math.sin(pose.theta_rad)
-    return np.array([[c, -s, 0, pose.x_m], [s, c, 0, pose.y_m], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=float)
 
 
 @dataclass
@@ -161,11 +156,9 @@ class Perceiver:
         point = self.target_in_base(frame.base_odometry)
         if point is None:
             return None
-        p = apply(invert(frame.T_base_camera), point)
-        if p[2] <= 0:
+        if apply(invert(frame.T_base_camera), point)[2] <= 0:
             return None
-        u, v = frame.intrinsics.project(p)
-        return float(u) + 0.5, float(v) + 0.5
+        return frame.image_px(point)
 
     # -- the target ----------------------------------------------------------------
 
@@ -184,7 +177,7 @@ class Perceiver:
         """The target in the current base frame: the operator's point if set, else the track's."""
         pose = odometry or self.adapter.state().base_odometry
         if self.operator_point_odom is not None:
-            return apply(invert(T_odom_base(pose)), self.operator_point_odom)
+            return apply(invert(pose.T_odom_base()), self.operator_point_odom)
         if self.track.point_odom_m is None:
             return None
         return self.track.in_base(pose)
@@ -197,7 +190,7 @@ class Perceiver:
     def set_operator_point(self, point_base: NDArray[np.float64]) -> None:
         """An operator's 3D target, in the current base frame; it stands until the track is reset."""
         pose = self.adapter.state().base_odometry
-        self.operator_point_odom = apply(T_odom_base(pose), np.asarray(point_base, dtype=float))
+        self.operator_point_odom = apply(pose.T_odom_base(), np.asarray(point_base, dtype=float))
 
     def support_height_m(self) -> float:
         """The plane the target stands on: the looks' measurements weighed by certainty, else the configured one."""
@@ -217,11 +210,7 @@ class Perceiver:
                     # The box ends at the image's edge, not where the object stands: no distance from it.
                     raise ObjectCutOff("the object under that pixel runs off the bottom of the image")
                 return plane.estimate(frame, box).point_base_m
-            ray = Ray.make(
-                frame.T_base_camera[:3, 3],
-                frame.T_base_camera[:3, :3] @ frame.intrinsics.pixel_to_ray((pixel[0] - 0.5, pixel[1] - 0.5)),
-            )
-            point, _ = intersect_plane(ray, (0.0, 0.0, self.support_height_m()), (0.0, 0.0, 1.0))
+            point, _ = intersect_plane(frame.ray_base(pixel), (0.0, 0.0, self.support_height_m()), (0.0, 0.0, 1.0))
         except (DepthError, GeometryError) as exc:
             raise TargetRejected(f"no target under that pixel: {exc}") from None
         return np.asarray(point, dtype=float)

@@ -22,8 +22,8 @@ import math
 import numpy as np
 
 from backend.errors import GeometryError
-from backend.geometry.rays import Ray, intersect_plane
-from backend.geometry.transforms import apply, invert
+from backend.geometry.rays import intersect_plane
+from backend.geometry.transforms import apply, invert, wrap_angle
 from backend.kinematics.ik_problem import SIDE_GRASP, FullOrientation, IkRequest, preliminary_posture
 from backend.pepper import ARMS, LEG_JOINTS
 from backend.perception.detection import Detection
@@ -37,9 +37,8 @@ from backend.planner.grasp_geometry import (
     move_towards,
     stance_for,
 )
-from backend.planner.perceiver import Sighting, T_odom_base
+from backend.planner.perceiver import Sighting
 from backend.planner.records import FailureCause, Phase
-from robot_adapters.interface import CameraFrame
 
 HEAD_MOVE_S = 0.35
 MEASURED_BOTTLE = "measured bottle"  # a search lead: a bottle seen once with its distance, not confirmed again
@@ -62,7 +61,7 @@ def turn(ctx: PhaseContext, angle_rad: float) -> None:
     sent = ctx.adapter.move_to(0.0, 0.0, angle_rad)
     if not sent.blocked_by_obstacle:
         return
-    left = wrap(angle_rad - sent.achieved.theta_rad)
+    left = wrap_angle(angle_rad - sent.achieved.theta_rad)
     for dx, dy in ((-TURN_BACK_OFF_M, 0.0), (0.0, TURN_BACK_OFF_M), (0.0, -TURN_BACK_OFF_M)):
         step = ctx.adapter.move_to(dx, dy, 0.0)
         if step.blocked_by_obstacle:
@@ -70,7 +69,7 @@ def turn(ctx: PhaseContext, angle_rad: float) -> None:
         again = ctx.adapter.move_to(0.0, 0.0, left)
         if not again.blocked_by_obstacle:
             return
-        left = wrap(left - again.achieved.theta_rad)
+        left = wrap_angle(left - again.achieved.theta_rad)
     ctx.observe({"note": f"the base could not turn the last {math.degrees(left):.0f} deg: something is in the way"})
 
 
@@ -109,7 +108,7 @@ def triangulate(ctx: PhaseContext, camera: str, first: Sighting, come_back: bool
     second = sight(ctx, camera, keep_as)
     if second.target is None and first.target is not None:
         # Look where the first look's ray was, from here (at its distance guess).
-        seen_at = ray_point_base(first.frame, first.target, guess)
+        seen_at = first.frame.point_base(first.target.centre_px, guess)
         here = np.array([seen_at[0] - move.achieved.x_m, seen_at[1] - move.achieved.y_m, seen_at[2]])
         yaw, pitch = aim_head(ctx.model, ctx.adapter.state().joints_rad, camera, here)
         second = sweep(ctx, camera, yaw, pitch) or second
@@ -170,8 +169,8 @@ def run_search(ctx: PhaseContext) -> None:
             # Seen but not confirmed again: far away, most likely. It is ahead now: go closer, to where the
             # detector is sure, when the look measured how far it is.
             if latest.estimate is not None and latest.estimate.uncertainty_m <= LEAD_TRUST_M:
-                odom = apply(T_odom_base(latest.frame.base_odometry), latest.estimate.point_base_m)
-                p = apply(invert(T_odom_base(ctx.adapter.state().base_odometry)), odom)  # the base may have stepped
+                odom = apply(latest.frame.base_odometry.T_odom_base(), latest.estimate.point_base_m)
+                p = apply(invert(ctx.adapter.state().base_odometry.T_odom_base()), odom)  # the base may have stepped
                 lead = (math.atan2(p[1], p[0]), math.hypot(p[0], p[1]), MEASURED_BOTTLE)
             else:
                 lead = (0.0, lead_distance_m(latest, latest.target), "bottle")
@@ -194,7 +193,8 @@ def face_and_measure(ctx: PhaseContext, found: Sighting) -> tuple[bool, Sighting
     """Turn the base to the bottle just seen, find it again, and measure it from two looks: whether that
     worked, and the latest look that saw the bottle (`found` itself when the turn lost it)."""
     assert found.target is not None
-    point = ray_point_base(found.frame, found.target, 2.0)  # along the box centre's ray; the distance matters little
+    # Along the box centre's ray; the distance matters little.
+    point = found.frame.point_base(found.target.centre_px, 2.0)
     bearing = math.atan2(point[1], point[0])
     turn(ctx, bearing)
     c, s_ = math.cos(-bearing), math.sin(-bearing)
@@ -250,7 +250,7 @@ def scan_around(ctx: PhaseContext, near: bool = False) -> tuple[Sighting | None,
                     tables.append((table.score, point))
             for candidate in ctx.perceiver.candidates(seen):
                 bottles.append((candidate.score, ray_point_odom(seen, candidate, 2.0)))
-    T_base_odom = invert(T_odom_base(ctx.adapter.state().base_odometry))
+    T_base_odom = invert(ctx.adapter.state().base_odometry.T_odom_base())
 
     def polar(point_odom: np.ndarray) -> tuple[float, float]:
         p = apply(T_base_odom, point_odom)
@@ -258,7 +258,7 @@ def scan_around(ctx: PhaseContext, near: bool = False) -> tuple[Sighting | None,
 
     if bottles:
         bearing, distance = polar(max(bottles, key=lambda b: b[0])[1])
-        behind = [polar(point) for _, point in tables if abs(wrap(polar(point)[0] - bearing)) < 0.3]
+        behind = [polar(point) for _, point in tables if abs(wrap_angle(polar(point)[0] - bearing)) < 0.3]
         return None, (bearing, min((d for _, d in behind), default=distance), "bottle")
     if tables:
         bearing, distance = polar(max(tables, key=lambda t: t[0])[1])
@@ -273,37 +273,24 @@ def lead_distance_m(seen: Sighting, box: Detection) -> float:
         if table.label.casefold() in ("table", "desk") and table.contains(foot):
             point = floor_point_odom(seen, table)
             if point is not None:
-                p = apply(invert(T_odom_base(seen.frame.base_odometry)), point)
+                p = apply(invert(seen.frame.base_odometry.T_odom_base()), point)
                 return float(math.hypot(p[0], p[1]))
     return UNKNOWN_LEAD_DISTANCE_M
 
 
-def wrap(angle: float) -> float:
-    return math.atan2(math.sin(angle), math.cos(angle))
-
-
-def ray_point_base(frame: CameraFrame, box: Detection, distance_m: float) -> np.ndarray:
-    """The point `distance_m` along the ray through the box's centre, in the frame's base frame."""
-    T = frame.T_base_camera
-    direction = T[:3, :3] @ frame.intrinsics.pixel_to_ray((box.centre_px[0] - 0.5, box.centre_px[1] - 0.5))
-    return T[:3, 3] + direction * distance_m
-
-
 def ray_point_odom(seen: Sighting, box: Detection, distance_m: float) -> np.ndarray:
-    return apply(T_odom_base(seen.frame.base_odometry), ray_point_base(seen.frame, box, distance_m))
+    """The point `distance_m` along the ray through the box's centre, in the odometry frame."""
+    return apply(seen.frame.base_odometry.T_odom_base(), seen.frame.point_base(box.centre_px, distance_m))
 
 
 def floor_point_odom(seen: Sighting, box: Detection) -> np.ndarray | None:
     """Where the box's bottom centre meets the floor, in the odometry frame (a table's legs stand there)."""
     frame = seen.frame
-    x, y = box.bottom_centre_px
-    T = frame.T_base_camera
-    ray = Ray.make(T[:3, 3], T[:3, :3] @ frame.intrinsics.pixel_to_ray((x - 0.5, y - 0.5)))
     try:
-        point, _ = intersect_plane(ray, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+        point, _ = intersect_plane(frame.ray_base(box.bottom_centre_px), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
     except GeometryError:
         return None
-    return apply(T_odom_base(frame.base_odometry), point)
+    return apply(frame.base_odometry.T_odom_base(), point)
 
 
 # -- approach and refine ---------------------------------------------------------------
@@ -428,7 +415,7 @@ def update_edge(ctx: PhaseContext, seen: Sighting) -> None:
     except EdgeNotFound as why:
         ctx.observe({"edge": None, "edge_error": str(why)})
         return
-    T = T_odom_base(seen.frame.base_odometry)
+    T = seen.frame.base_odometry.T_odom_base()
     ctx.plan.edge_point_odom = apply(T, edge.point_base_m)
     ctx.plan.edge_normal_odom = T[:3, :3] @ edge.normal_base
     ctx.plan.edge_inside_m = edge.inside_m

@@ -20,6 +20,7 @@ import numpy as np
 from backend.config import SimSettings
 from backend.errors import RobotAsleepError, RobotConnectionError, RobotStoppedError, RobotTimeoutError
 from backend.geometry.camera import PinholeCamera
+from backend.geometry.transforms import wrap_angle
 from backend.kinematics.cameras import optical_frame
 from backend.kinematics.urdf_model import RobotModel, load_urdf
 from backend.pepper import CAMERA_HFOV_DEG, CAMERA_VFOV_DEG, URDF_PATH
@@ -41,7 +42,7 @@ from robot_adapters.interface import (
     hand_joint,
 )
 from robot_adapters.postures import posture
-from robot_adapters.sim.motion import BaseController, BaseLimits, JointSetpoints, integrate_pose, wrap_angle
+from robot_adapters.sim.motion import BaseController, BaseLimits, JointSetpoints, integrate_pose
 from robot_adapters.sim.world import SimWorld
 from robot_adapters.watchdog import CommandWatchdog
 

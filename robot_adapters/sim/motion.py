@@ -12,9 +12,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-
-def wrap_angle(angle_rad: float) -> float:
-    return math.atan2(math.sin(angle_rad), math.cos(angle_rad))
+from backend.geometry.transforms import wrap_angle
 
 
 @dataclass

@@ -1,4 +1,12 @@
-"""Typed errors, one family per concern, each message telling the user what is wrong."""
+"""Typed errors, one family per concern, each message telling the user what is wrong. Every error the
+product raises on purpose is a PepperGraspError and lives here; the modules that raise them import them."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # errors sit below every layer: the planner's records are named for type checkers only
+    from backend.planner.records import FailureCause
 
 
 class PepperGraspError(Exception):
@@ -73,3 +81,133 @@ class RobotReplyError(RobotError):
 
 class ScenarioError(PepperGraspError, ValueError):
     """A scenario spec that cannot produce a world; the message names the field."""
+
+
+# -- perception ------------------------------------------------------------------------------------------
+
+
+class InvalidImageError(PepperGraspError, ValueError):
+    """An image a detector cannot take: not an (H, W, 3) uint8 array of a usable size."""
+
+
+class DetectorConfigError(PepperGraspError, ValueError):
+    """A detector set up with a model, label map or label filter that do not fit together."""
+
+
+class DepthError(PepperGraspError):
+    """No depth for this detection: the geometry cannot support one (the message says why)."""
+
+
+class DepthCloudError(PepperGraspError, ValueError):
+    """A depth map that does not fit its frame, or an unusable sampling."""
+
+
+class EdgeNotFound(PepperGraspError):
+    """No surface edge in the frame (the message says why)."""
+
+
+class CalibrationError(PepperGraspError):
+    """A calibration dataset or fit that cannot give a calibration (the message says what to fix)."""
+
+
+# -- the grasp planner -----------------------------------------------------------------------------------
+
+
+class SessionStateError(PepperGraspError, RuntimeError):
+    """An operator action that does not fit the session's state (the message says why)."""
+
+
+class PhaseFailure(PepperGraspError):
+    """A phase ended without its outcome; `cause` is the session's failure cause."""
+
+    def __init__(self, cause: FailureCause, message: str) -> None:
+        super().__init__(message)
+        self.cause = cause
+        self.message = message
+
+
+class TargetRejected(PepperGraspError, ValueError):
+    """An operator's target the planner cannot use (the message says why)."""
+
+
+class ObjectCutOff(TargetRejected):
+    """The clicked object's box ends at the image border: look lower and try again."""
+
+
+# -- the session store -----------------------------------------------------------------------------------
+
+
+class SessionStoreError(PepperGraspError):
+    """The session store cannot be opened or used as asked; the message names its file."""
+
+
+class SessionNotFoundError(PepperGraspError, KeyError):
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+class PhaseNotFoundError(SessionStoreError, KeyError):
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+
+# -- the operator's app ----------------------------------------------------------------------------------
+
+
+class AppCommandError(PepperGraspError, RuntimeError):
+    """An operator command the runtime cannot carry out now (the message says why)."""
+
+
+class AuthError(PepperGraspError):
+    """Not logged in, or a wrong token."""
+
+
+class ControlError(PepperGraspError):
+    """Logged in, but another operator controls the robot (the message says who)."""
+
+
+class NameTakenError(PepperGraspError):
+    """Another logged-in operator already goes by this name."""
+
+
+class PasswordSourceError(PepperGraspError):
+    """The password file is missing, unreadable, too open or empty."""
+
+
+class BusCommandError(PepperGraspError):
+    """A command rejected before it reaches the runtime; carries its status."""
+
+    def __init__(self, status: int, detail: str) -> None:
+        super().__init__(detail)
+        self.status = status
+
+
+class BusConfigError(PepperGraspError, ValueError):
+    """Settings that would leave the bus open: refused at start, the message naming the setting to change."""
+
+
+# -- model weights ---------------------------------------------------------------------------------------
+
+
+class ModelError(PepperGraspError):
+    """A model that cannot be found, fetched or trusted."""
+
+
+class UnknownModelError(ModelError, KeyError):
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+class ModelFetchError(ModelError):
+    """The weights could not be downloaded or unpacked."""
+
+
+class ModelHashError(ModelError):
+    """The downloaded bytes are not the ones the manifest names."""
+
+
+# -- the virtual Pepper ----------------------------------------------------------------------------------
+
+
+class NaoqiCallError(PepperGraspError, RuntimeError):
+    """Raised inside a service method; the client receives its message."""

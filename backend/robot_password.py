@@ -15,14 +15,10 @@ import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
-from backend.errors import PepperGraspError
+from backend.errors import PasswordSourceError
 
 PASSWORD_ENV = "PEPPER_GRASP_ROBOT_PASSWORD"
 MAX_PASSWORD_CHARS = 256
-
-
-class PasswordSourceError(PepperGraspError):
-    """The password file is missing, unreadable, too open or empty."""
 
 
 def robot_password(

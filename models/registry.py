@@ -21,29 +21,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from backend.errors import PepperGraspError
+from backend.errors import ModelError, ModelFetchError, ModelHashError, UnknownModelError
 from backend.paths import cache_dir
 
 DOWNLOAD_TIMEOUT_S = 60.0
 DOWNLOAD_CHUNK_BYTES = 1 << 16
 CACHE_FILE_MODE = 0o644  # mkstemp makes files private; cached weights are readable like any download
-
-
-class ModelError(PepperGraspError):
-    """A model that cannot be found, fetched or trusted."""
-
-
-class UnknownModelError(ModelError, KeyError):
-    def __str__(self) -> str:  # KeyError would quote the message
-        return str(self.args[0]) if self.args else ""
-
-
-class ModelFetchError(ModelError):
-    """The weights could not be downloaded or unpacked."""
-
-
-class ModelHashError(ModelError):
-    """The downloaded bytes are not the ones the manifest names."""
 
 
 @dataclass(frozen=True)

@@ -9,14 +9,8 @@ import numpy as np
 import pytest
 
 from backend.config import SimSettings
-from backend.perception.depth import (
-    CalibratedDepth,
-    DepthError,
-    FusedDepth,
-    Observation,
-    SupportPlaneDepth,
-    TwoViewDepth,
-)
+from backend.errors import DepthError
+from backend.perception.depth import CalibratedDepth, FusedDepth, Observation, SupportPlaneDepth, TwoViewDepth
 from backend.perception.detection import Detection
 from robot_adapters.sim.oracles import SegmentationDetector
 from robot_adapters.sim.scenario import generate_world, load_scenario

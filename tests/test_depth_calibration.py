@@ -14,14 +14,8 @@ from PIL import Image
 
 from backend.cli import main
 from backend.config import PerceptionSettings, Settings, SimSettings, load_settings
-from backend.perception.calibration import (
-    CalibrationError,
-    CalibrationFit,
-    calibrate,
-    fit_scale_offset,
-    load_samples,
-    write_calibration,
-)
+from backend.errors import CalibrationError
+from backend.perception.calibration import CalibrationFit, calibrate, fit_scale_offset, load_samples, write_calibration
 from robot_adapters.sim.oracles import SegmentationDetector
 from robot_adapters.sim.scenario import generate_world, load_scenario
 from robot_adapters.sim.session import DEPTH_HEIGHT_FRACTION, SimSession

@@ -9,10 +9,11 @@ import time
 import numpy as np
 import pytest
 
+from backend.errors import DepthCloudError, DepthError
 from backend.geometry.camera import PinholeCamera
 from backend.geometry.transforms import apply, planar_transform
-from backend.perception.depth import CalibratedDepth, DepthError, SupportPlaneDepth
-from backend.perception.depth_cloud import DepthCloudError, depth_cloud
+from backend.perception.depth import CalibratedDepth, SupportPlaneDepth
+from backend.perception.depth_cloud import depth_cloud
 from robot_adapters.interface import BasePose, CameraFrame
 
 # Optical frame (x right, y down, z ahead) in a base frame (x ahead, z up), 1.1 m up.

@@ -13,9 +13,7 @@ import threading
 import numpy as np
 import pytest
 
-from backend.errors import RobotReplyError, RobotStoppedError, RobotTimeoutError
-from backend.planner.machine import SessionStateError
-from backend.planner.perceiver import TargetRejected
+from backend.errors import RobotReplyError, RobotStoppedError, RobotTimeoutError, SessionStateError, TargetRejected
 from backend.planner.records import FailureCause, Phase, PhaseOutcome, SessionEvent, SessionStatus
 from backend.sessions.store import SessionStore
 from tests.support.grasp_sim import ORACLE, grasp_sim, last_with, remove_bottle, world_before_bottle

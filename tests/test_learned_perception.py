@@ -19,11 +19,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from backend.errors import DepthError, DetectorConfigError, InvalidImageError
 from backend.geometry.camera import PinholeCamera
 from backend.perception import depth_anything as dav2
 from backend.perception import yolo
-from backend.perception.depth import DepthError, DepthEstimate
-from backend.perception.detection import Detection, DetectorConfigError, InvalidImageError
+from backend.perception.depth import DepthEstimate
+from backend.perception.detection import Detection
 from robot_adapters.interface import BasePose, CameraFrame
 from tests.support.tiny_models import TINY_MAX_DEPTH_M, tiny_depth_anything
 

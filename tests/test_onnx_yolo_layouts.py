@@ -24,8 +24,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from backend.errors import DetectorConfigError
 from backend.perception import yolo
-from backend.perception.detection import Detection, DetectorConfigError
+from backend.perception.detection import Detection
 
 torch = pytest.importorskip("torch")
 pytest.importorskip("onnxruntime")

@@ -26,14 +26,19 @@ pytest.importorskip("fastapi")
 from fastapi import FastAPI  # noqa: E402
 from fastapi.testclient import TestClient  # noqa: E402
 
-from backend.app.control import AuthError, ControlDesk, NameTakenError  # noqa: E402
+from backend.app.control import ControlDesk  # noqa: E402
 from backend.app.guard import RequestGuard, host_name  # noqa: E402
 from backend.app.server import create_app  # noqa: E402
 from backend.benchmarks.serve_bench import TOKEN  # noqa: E402  (the browser helpers log in with it)
 from backend.config import Settings  # noqa: E402
-from backend.errors import RobotError  # noqa: E402
+from backend.errors import (  # noqa: E402
+    AuthError,
+    NameTakenError,
+    PasswordSourceError,  # noqa: E402
+    RobotError,  # noqa: E402
+)
 from backend.paths import file_inside  # noqa: E402
-from backend.robot_password import PASSWORD_ENV, PasswordSourceError, robot_password  # noqa: E402
+from backend.robot_password import PASSWORD_ENV, robot_password  # noqa: E402
 from backend.sessions.store import SessionStore  # noqa: E402
 from tests.support.served import serve_app  # noqa: E402
 

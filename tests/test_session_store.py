@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from backend.errors import PepperGraspError
+from backend.errors import PepperGraspError, SessionNotFoundError, SessionStoreError
 from backend.pepper import REPO_ROOT
 from backend.planner.records import (
     FailureCause,
@@ -29,13 +29,7 @@ from backend.planner.records import (
     SessionStatus,
 )
 from backend.sessions.cli import add_sessions_parser, run_sessions
-from backend.sessions.store import (
-    DB_NAME,
-    INTERRUPTED_MESSAGE,
-    SessionNotFoundError,
-    SessionStore,
-    SessionStoreError,
-)
+from backend.sessions.store import DB_NAME, INTERRUPTED_MESSAGE, SessionStore
 
 
 def _session(session_id="s1", started=1000.0, **fields) -> SessionRecord:

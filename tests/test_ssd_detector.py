@@ -17,21 +17,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from backend.errors import PepperGraspError
+from backend.errors import InvalidImageError, ModelFetchError, ModelHashError, PepperGraspError, UnknownModelError
 from backend.perception import ssd_mobilenet as ssd
-from backend.perception.detection import Detection, InvalidImageError, box_iou, check_image, nms
+from backend.perception.detection import Detection, box_iou, check_image, nms
 from models import registry
-from models.registry import (
-    MODELS,
-    ModelFetchError,
-    ModelHashError,
-    ModelSpec,
-    UnknownModelError,
-    cache_path,
-    fetch,
-    labels_path,
-    load_label_map,
-)
+from models.registry import MODELS, ModelSpec, cache_path, fetch, labels_path, load_label_map
 
 needs_model = pytest.mark.needs_model
 

@@ -1,40 +1,87 @@
-"""The state bus on real zenoh sessions over loopback, over the app's runtime on the simulated Pepper."""
+"""The state bus on real zenoh sessions over loopback, over the app's runtime on the simulated Pepper.
+
+The app runs for real (uvicorn on a free loopback port); the bus's clients join it as an operator would,
+with the credentials and zenoh configuration of GET /api/bus. Peers without them, or with a wrong password,
+hear nothing and get no answer; a watcher cannot put anything that reaches anyone else.
+"""
 
 from __future__ import annotations
 
+import datetime
 import io
+import ipaddress
 import json
+import stat
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 
+import httpx
 import pytest
 import zenoh
 from fastapi.testclient import TestClient
 from PIL import Image
 
-from backend.app.bus import StateBus, start_bus, zenoh_config
+from backend.app.bus import (
+    BUS_PASSWORD_ENV,
+    BusConfigError,
+    StateBus,
+    bus_credentials,
+    check_endpoints,
+    on_loopback,
+    start_bus,
+    zenoh_config,
+)
 from backend.app.control import ControlDesk
 from backend.app.runtime import AppRuntime
-from backend.app.schemas import CameraFrameInfo, DepthEstimateInfo, RobotStateMessage
+from backend.app.schemas import BusAccess, CameraFrameInfo, DepthEstimateInfo, RobotStateMessage
 from backend.app.server import create_app
-from backend.config import Settings
+from backend.config import AppSettings, Settings
 from backend.planner.records import SessionEvent
 from tests.conftest import free_loopback_port
+from tests.support.served import LOOPBACK_URL, serve_app
+
+TOKEN = "secret"
 
 
 def with_app(settings: Settings, **values) -> Settings:
     return settings.model_copy(update={"app": settings.app.model_copy(update=values)})
 
 
-def listener_session(locators: list[str]) -> zenoh.Session:
-    """A peer that listens nowhere and joins the bus at its locators: what an operator's tool would be."""
+def app_settings() -> Settings:
+    """The app with its bus and without the 3D view (not under test here, and the host has 2 cores)."""
+    return with_app(Settings(), viewer_enabled=False)
+
+
+def login(base: str, name: str) -> str:
+    reply = httpx.post(f"{base}/api/login", json={"token": TOKEN, "name": name}, timeout=10.0)
+    reply.raise_for_status()
+    return reply.json()["session_token"]
+
+
+def bus_access(base: str, session_token: str) -> BusAccess:
+    reply = httpx.get(f"{base}/api/bus", headers={"Authorization": f"Bearer {session_token}"}, timeout=10.0)
+    reply.raise_for_status()
+    return BusAccess.model_validate(reply.json())
+
+
+def client_session(access: BusAccess) -> zenoh.Session:
+    """An operator's tool: zenoh opened with the configuration GET /api/bus handed out, as it is."""
+    return zenoh.open(zenoh.Config.from_json5(json.dumps(access.zenoh_config)))
+
+
+def stranger_session(locators: list[str], user: str | None = None, password: str | None = None) -> zenoh.Session:
+    """A peer that joins the bus's locators with the given credentials, or none. A peer opens even when no
+    link comes up (a client would fail to open), so it can show what it hears: nothing."""
     config = zenoh.Config()
     config.insert_json5("mode", '"peer"')
     config.insert_json5("listen/endpoints", "[]")
     config.insert_json5("connect/endpoints", json.dumps(locators))
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("scouting/gossip/enabled", "false")
+    if user is not None:
+        config.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
     return zenoh.open(config)
 
 
@@ -45,6 +92,37 @@ def wait_for(condition: Callable[[], bool], timeout_s: float) -> bool:
             return True
         time.sleep(0.05)
     return condition()
+
+
+def self_signed_certificate(folder: Path) -> tuple[Path, Path]:
+    """(certificate, private key) PEM files for localhost and 127.0.0.1, valid for a day."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    key = ec.generate_private_key(ec.SECP256R1())
+    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "localhost")])
+    now = datetime.datetime.now(datetime.UTC)
+    names = [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]
+    certificate = (
+        x509.CertificateBuilder()
+        .subject_name(name)
+        .issuer_name(name)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(minutes=5))
+        .not_valid_after(now + datetime.timedelta(days=1))
+        .add_extension(x509.SubjectAlternativeName(names), critical=False)
+        .sign(key, hashes.SHA256())
+    )
+    cert_path, key_path = folder / "bus.crt", folder / "bus.key"
+    cert_path.write_bytes(certificate.public_bytes(serialization.Encoding.PEM))
+    key_path.write_bytes(
+        key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
+    )
+    key_path.chmod(0o600)
+    return cert_path, key_path
 
 
 class Collector:
@@ -69,9 +147,18 @@ class Collector:
         self.subscriber.undeclare()
 
 
+def command(session: zenoh.Session, key: str, token: str | None, body: dict | None = None, timeout_s: float = 10.0):
+    """The replies to one command query, decoded."""
+    payload = json.dumps({"session_token": token, "command": body or {}})
+    replies = list(session.get(key, payload=payload, timeout=timeout_s))
+    return [json.loads((r.ok if r.ok is not None else r.err).payload.to_bytes()) for r in replies]
+
+
 class Rig:
-    def __init__(self, runtime: AppRuntime, desk: ControlDesk, bus: StateBus, peer: zenoh.Session) -> None:
-        self.runtime, self.desk, self.bus, self.peer = runtime, desk, bus, peer
+    def __init__(
+        self, base: str, runtime: AppRuntime, desk: ControlDesk, bus: StateBus, access: BusAccess, peer: zenoh.Session
+    ) -> None:
+        self.base, self.runtime, self.desk, self.bus, self.access, self.peer = base, runtime, desk, bus, access, peer
         self.states = Collector(peer, f"{bus.prefix}/state")
 
     def command(self, name: str, token: str | None, body: dict | None = None, raw: bytes | None = None) -> dict:
@@ -92,39 +179,74 @@ class Rig:
 
 
 @pytest.fixture(scope="module")
-def rig():
-    settings = Settings()
-    runtime = AppRuntime(settings, robot="sim")
-    runtime.open()
-    desk = ControlDesk("secret")
-    bus = StateBus(runtime, desk, settings)
-    peer = listener_session(bus.locators)
-    rig = Rig(runtime, desk, bus, peer)
+def served():
+    """(base URL, app): the app with its bus, on a free loopback port."""
+    app = create_app(app_settings(), token=TOKEN)
+    with serve_app(app) as base:
+        yield base, app
+
+
+@pytest.fixture(scope="module")
+def rig(served):
+    base, app = served
+    bus = next(e for e in app.state.extras if isinstance(e, StateBus))
+    access = bus_access(base, login(base, "bus-client"))
+    peer = client_session(access)
+    rig = Rig(base, app.state.runtime, app.state.desk, bus, access, peer)
     try:
-        assert wait_for(lambda: len(rig.states.since(0.0)) > 0, 5.0), "the listener never heard the bus"
+        assert wait_for(lambda: len(rig.states.since(0.0)) > 0, 5.0), "the client never heard the bus"
         yield rig
     finally:
         peer.close()
-        bus.close()
-        runtime.close()
 
 
 @pytest.fixture
 def operators(rig: Rig):
     """A controlling operator and a watcher, as the API's login and take-control would make them."""
-    controller = rig.desk.login("secret", "alice").session_token
+    controller = rig.desk.login(TOKEN, "alice").session_token
     rig.desk.take(controller, takeover=True)
-    watcher = rig.desk.login("secret", "bob").session_token
+    watcher = rig.desk.login(TOKEN, "bob").session_token
     yield controller, watcher
-    rig.desk.release(controller)
+    rig.desk.logout(controller)
+    rig.desk.logout(watcher)
 
 
-def test_config_is_a_loopback_peer_without_multicast():
-    config = json.loads(zenoh_config(Settings()).get_json("scouting"))
-    assert config["multicast"]["enabled"] is False
-    assert config["gossip"]["enabled"] is False
-    assert json.loads(zenoh_config(Settings()).get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]
-    joined = zenoh_config(with_app(Settings(), bus_connect=("tcp/127.0.0.1:7447",)))
+# Before any test that starts the module's app: one simulated Pepper at a time.
+def test_the_app_starts_its_bus_hands_out_its_credentials_and_closes_it():
+    app = create_app(app_settings(), token=TOKEN)
+    with serve_app(app) as base:
+        buses = [e for e in app.state.extras if isinstance(e, StateBus)]
+        assert len(buses) == 1
+        bus = buses[0]
+        token = login(base, "carol")
+        headers = {"Authorization": f"Bearer {token}"}
+        described = httpx.get(f"{base}/api/extras", headers=headers, timeout=10.0).json()["StateBus"]
+        assert described["key_prefix"] == "pepper-grasp/pepper" and described["locators"] == bus.locators
+        httpx.post(f"{base}/api/control", json={}, headers=headers, timeout=10.0).raise_for_status()
+        access = bus_access(base, token)
+        with client_session(access) as client:
+            states = Collector(client, f"{access.key_prefix}/state")
+            assert wait_for(lambda: len(states.since(0.0)) >= 2, 5.0), "the operator's client heard no state"
+            replies = command(client, f"{access.key_prefix}/cmd/jog", token, {"wz_rad_s": 0.3})
+            assert len(replies) == 1
+            assert replies[0]["ok"] is True and replies[0]["result"]["wz_rad_s"] == pytest.approx(0.3)
+        dictionary = bus.dictionary_path
+        assert dictionary.is_file()
+    assert bus.session.is_closed()
+    assert not dictionary.exists() and not dictionary.parent.exists()
+
+
+def test_the_zenoh_config_is_a_loopback_peer_without_multicast_that_authenticates_every_peer(tmp_path):
+    config = zenoh_config(Settings(), tmp_path / "users")
+    scouting = json.loads(config.get_json("scouting"))
+    assert scouting["multicast"]["enabled"] is False and scouting["gossip"]["enabled"] is False
+    assert scouting["multicast"]["autoconnect"] == [] and scouting["gossip"]["autoconnect"] == []
+    assert json.loads(config.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]
+    assert json.loads(config.get_json("transport/auth/usrpwd/dictionary_file")) == str(tmp_path / "users")
+    acl = json.loads(config.get_json("access_control"))
+    assert acl["enabled"] is True and acl["default_permission"] == "allow"
+    assert [(s["id"], s["usernames"]) for s in acl["subjects"]] == [("watchers", ["operator"])]
+    joined = zenoh_config(with_app(Settings(), bus_connect=("tcp/127.0.0.1:7447",)), tmp_path / "users")
     assert json.loads(joined.get_json("scouting/gossip/enabled")) is True
     assert start_bus(None, None, with_app(Settings(), bus_enabled=False)) is None
 
@@ -308,6 +430,224 @@ def test_session_commands_answer_like_the_api(rig: Rig, operators):
     assert reply == {"ok": False, "status": 409, "detail": "no session: start one first"}
 
 
+# -- who may join, and what a watcher may do -----------------------------------------------------------
+
+
+def test_extras_and_bus_access_need_a_login(served):
+    base, _ = served
+    for path in ("/api/extras", "/api/bus"):
+        assert httpx.get(base + path, timeout=10.0).status_code == 401
+        wrong = httpx.get(base + path, headers={"Authorization": "Bearer not-a-session"}, timeout=10.0)
+        assert wrong.status_code == 401
+        with httpx.Client(cookies={"pepper_grasp_session": login(base, f"cookie-{path.rsplit('/', 1)[1]}")}) as browser:
+            assert browser.get(base + path, timeout=10.0).status_code == 200
+    with httpx.Client(headers={"Authorization": f"Bearer {login(base, 'no-store')}"}) as client:
+        assert client.get(base + "/api/bus", timeout=10.0).headers["cache-control"] == "no-store"  # a password
+
+
+def test_bus_access_hands_out_a_client_config_for_the_watchers_user(rig: Rig):
+    access = rig.access
+    assert (access.key_prefix, access.robot_id, access.user) == ("pepper-grasp/pepper", "pepper", "operator")
+    assert access.endpoints == rig.bus.locators and all(e.startswith("tcp/127.0.0.1:") for e in access.endpoints)
+    assert len(access.password) >= 16 and access.password not in json.dumps(rig.bus.describe())
+    assert "jog" in access.commands and "estop" in access.commands
+    config = access.zenoh_config
+    assert config["mode"] == "client" and config["connect"]["endpoints"] == access.endpoints
+    assert config["scouting"]["multicast"]["enabled"] is False
+    assert config["transport"]["auth"]["usrpwd"] == {"user": "operator", "password": access.password}
+
+
+def test_bus_access_is_404_when_the_bus_is_off():
+    app = create_app(with_app(app_settings(), bus_enabled=False), token=TOKEN)
+    with TestClient(app, base_url=LOOPBACK_URL) as client:
+        token = client.post("/api/login", json={"token": TOKEN, "name": "dave"}).json()["session_token"]
+        reply = client.get("/api/bus", headers={"Authorization": f"Bearer {token}"})
+        assert reply.status_code == 404 and "bus_enabled" in reply.json()["detail"]
+
+
+def test_a_peer_without_credentials_hears_nothing_and_its_command_gets_no_answer(rig: Rig):
+    with pytest.raises(zenoh.ZError):  # a client, which must connect to open, cannot
+        zenoh.open(zenoh.Config.from_json5(json.dumps({**rig.access.zenoh_config, "transport": {}})))
+    with stranger_session(rig.bus.locators) as stranger:
+        heard = Collector(stranger, f"{rig.bus.prefix}/**")
+        time.sleep(2.0)  # 20 states and 10 camera frames go out meanwhile
+        assert heard.since(0.0) == []
+        assert command(stranger, f"{rig.bus.prefix}/cmd/jog", None, {"vx_mps": 0.1}, timeout_s=2.0) == []
+    assert rig.states.since(time.monotonic() - 1.0), "the operator's client stopped hearing state"
+
+
+@pytest.mark.parametrize(("user", "password"), [("operator", "a-wrong-password-0123"), ("admin", None)])
+def test_a_wrong_password_or_user_hears_nothing_and_gets_no_answer(rig: Rig, user, password):
+    password = password or rig.access.password  # the right password under another name is no better
+    with stranger_session(rig.bus.locators, user, password) as stranger:
+        heard = Collector(stranger, f"{rig.bus.prefix}/**")
+        jpegs = Collector(stranger, f"{rig.bus.prefix}/camera/*/jpeg")
+        time.sleep(2.0)
+        assert heard.since(0.0) == [] and jpegs.since(0.0) == []
+        assert command(stranger, f"{rig.bus.prefix}/cmd/jog", None, {"vx_mps": 0.1}, timeout_s=2.0) == []
+
+
+def test_a_watchers_put_under_the_prefix_reaches_no_other_subscriber(rig: Rig):
+    deleted: list[str] = []
+
+    def on_delete(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            deleted.append(str(sample.key_expr))
+
+    # Another operator's client and the app's own session, each listening to everything under the prefix.
+    listeners = [Collector(session, f"{rig.bus.prefix}/**") for session in (rig.peer, rig.bus.session)]
+    delete_watchers = [s.declare_subscriber(f"{rig.bus.prefix}/**", on_delete) for s in (rig.peer, rig.bus.session)]
+    try:
+        with client_session(rig.access) as forger:
+            heard_by_forger = Collector(forger, f"{rig.bus.prefix}/state")
+            assert wait_for(lambda: heard_by_forger.since(0.0), 5.0), "the second watcher heard no state"
+            forged = RobotStateMessage.model_validate_json(heard_by_forger.since(0.0)[-1][3]).model_copy(
+                update={"stopped": True, "fault": "forged"}
+            )
+            t0 = time.monotonic()
+            for _ in range(5):
+                forger.put(f"{rig.bus.prefix}/state", forged.model_dump_json())
+                forger.put(f"{rig.bus.prefix}/fault", json.dumps({"fault": "forged"}))
+                forger.put(f"{rig.bus.prefix}/camera/top/jpeg", b"\xff\xd8 not a frame")
+                forger.delete(f"{rig.bus.prefix}/plan")
+                time.sleep(0.1)
+            time.sleep(0.5)
+        for listener in listeners:
+            samples = listener.since(t0)
+            assert any(key.endswith("/state") for _, key, _, _ in samples), "the real state stopped meanwhile"
+            assert not any(b"forged" in payload or b"not a frame" in payload for *_, payload in samples)
+        assert deleted == []
+    finally:
+        for listener in listeners:
+            listener.close()
+        for watcher in delete_watchers:
+            watcher.undeclare()
+
+
+def test_a_watchers_queryable_never_sees_another_operators_command(rig: Rig, operators):
+    controller, _ = operators
+    caught: list[bytes] = []
+
+    def hijack(query: zenoh.Query) -> None:
+        caught.append(query.payload.to_bytes() if query.payload is not None else b"")
+        query.reply(str(query.key_expr), json.dumps({"ok": True, "result": "forged"}))
+
+    with client_session(rig.access) as spy:
+        spy.declare_queryable(f"{rig.bus.prefix}/cmd/*", hijack)
+        time.sleep(0.5)  # the declaration would have reached the app by now
+        replies = command(rig.peer, f"{rig.bus.prefix}/cmd/pause", controller)
+    assert replies == [{"ok": False, "status": 409, "detail": "no session: start one first"}]  # the app's own
+    assert caught == []
+
+
+def test_a_watcher_cannot_read_the_apps_admin_space(rig: Rig):
+    zid = str(rig.bus.session.zid())
+    assert list(rig.peer.get(f"@/{zid}/**", timeout=2.0)) == []
+
+
+@pytest.mark.parametrize(
+    ("endpoint", "loopback"),
+    [
+        ("tcp/127.0.0.1:7447", True),
+        ("tcp/127.3.2.1:0", True),
+        ("tcp/[::1]:7447", True),
+        ("udp/localhost:7447", True),
+        ("tcp/127.0.0.1:7447#iface=lo", True),
+        ("tcp/0.0.0.0:7447", False),
+        ("tcp/[::]:7447", False),
+        ("tcp/192.168.1.20:7447", False),
+        ("tcp/robot.lan:7447", False),
+        ("tcp/localhost.evil.example:7447", False),
+        ("unixsock-stream//tmp/bus.sock", False),
+    ],
+)
+def test_only_loopback_hosts_count_as_loopback(endpoint, loopback):
+    assert on_loopback(endpoint) is loopback
+
+
+def test_a_plain_listener_or_router_off_loopback_is_refused_before_anything_opens(rig: Rig):
+    for endpoints in (("tcp/0.0.0.0:7447",), ("tcp/127.0.0.1:0", "tcp/192.168.1.20:7447")):
+        with pytest.raises(BusConfigError, match="bus_listen .*bus_tls_certificate_path and bus_tls_private_key_path"):
+            check_endpoints(with_app(Settings(), bus_listen=endpoints))
+    with pytest.raises(BusConfigError, match="bus_connect 'tcp/192.168.1.30:7447'.*tls/"):
+        check_endpoints(with_app(Settings(), bus_connect=("tcp/192.168.1.30:7447",)))
+    check_endpoints(with_app(Settings(), bus_connect=("tcp/127.0.0.1:7447", "tls/192.168.1.30:7447")))
+    # The bus itself: refused before a socket or a dictionary exists (`.invalid` never resolves either).
+    listeners = len(rig.runtime._listeners)
+    with pytest.raises(BusConfigError, match="bus_listen 'tcp/robot.invalid:7447' is not on loopback"):
+        StateBus(rig.runtime, rig.desk, with_app(Settings(), bus_listen=("tcp/robot.invalid:7447",)))
+    assert len(rig.runtime._listeners) == listeners
+
+
+def test_a_tls_listener_needs_its_certificate_and_key(tmp_path):
+    for values in ({}, {"bus_tls_certificate_path": str(tmp_path)}):
+        with pytest.raises(BusConfigError, match="bus_tls_certificate_path"):
+            check_endpoints(with_app(Settings(), bus_listen=("tls/127.0.0.1:0",), **values))
+
+
+def test_a_tls_listener_on_loopback_serves_an_authenticated_client(rig: Rig, tmp_path):
+    cert, key = self_signed_certificate(tmp_path)
+    settings = with_app(
+        rig.runtime.settings,
+        bus_listen=("tls/127.0.0.1:0",),
+        robot_id="tls",
+        bus_tls_certificate_path=str(cert),
+        bus_tls_private_key_path=str(key),
+        bus_tls_root_ca_path=str(cert),  # self-signed: the certificate is its own CA
+    )
+    bus = StateBus(rig.runtime, rig.desk, settings)
+    try:
+        access = bus.access()
+        assert access.endpoints and all(e.startswith("tls/127.0.0.1:") for e in access.endpoints)
+        assert access.zenoh_config["transport"]["link"]["tls"]["root_ca_certificate_base64"]
+        with client_session(access) as client:
+            states = Collector(client, "pepper-grasp/tls/state")
+            assert wait_for(lambda: len(states.since(0.0)) >= 2, 5.0), "no state over TLS"
+            assert command(client, "pepper-grasp/tls/cmd/jog", None, {"vx_mps": 0.1})[0]["status"] == 401
+        untrusting = {**access.zenoh_config, "transport": {"auth": access.zenoh_config["transport"]["auth"]}}
+        with pytest.raises(zenoh.ZError):  # without the CA the certificate is not trusted
+            zenoh.open(zenoh.Config.from_json5(json.dumps(untrusting)))
+        plain = [e.replace("tls/", "tcp/", 1) for e in access.endpoints]
+        with stranger_session(plain, access.user, access.password) as stranger:
+            heard = Collector(stranger, "pepper-grasp/tls/**")
+            time.sleep(1.0)
+            assert heard.since(0.0) == []
+    finally:
+        bus.close()
+
+
+def test_the_dictionary_is_private_and_removed_on_close(rig: Rig):
+    bus = StateBus(rig.runtime, rig.desk, with_app(rig.runtime.settings, robot_id="dictionary"))
+    path = bus.dictionary_path
+    try:
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600
+        assert stat.S_IMODE(path.parent.stat().st_mode) == 0o700
+        assert path.read_text() == f"operator:{bus.credentials.password}\n"
+        assert bus.credentials.password not in repr(bus) + repr(bus.credentials)
+    finally:
+        bus.close()
+    assert not path.exists() and not path.parent.exists()
+
+
+def test_the_password_comes_from_the_environment_then_the_settings_else_one_per_run(monkeypatch):
+    monkeypatch.delenv(BUS_PASSWORD_ENV, raising=False)
+    first, second = bus_credentials(Settings()), bus_credentials(Settings())
+    assert first.generated and len(first.password) >= 16 and first.password != second.password
+    configured = with_app(Settings(), bus_user="viewer", bus_password="from-the-file-0123")
+    assert bus_credentials(configured) == bus_credentials(configured)
+    assert (bus_credentials(configured).user, bus_credentials(configured).password) == ("viewer", "from-the-file-0123")
+    monkeypatch.setenv(BUS_PASSWORD_ENV, "from-the-environment-42")
+    assert bus_credentials(configured).password == "from-the-environment-42"
+    monkeypatch.setenv(BUS_PASSWORD_ENV, "short")
+    with pytest.raises(BusConfigError, match=BUS_PASSWORD_ENV):
+        bus_credentials(configured)
+    for bad in ("short", "sixteen chars with spaces", "x" * 129):
+        with pytest.raises(ValueError):
+            AppSettings(bus_password=bad)
+    with pytest.raises(ValueError):
+        AppSettings(bus_user="name:with-colon")
+
+
 def test_close_frees_the_port_and_the_runtime_listener(rig: Rig):
     port = free_loopback_port()
     settings = with_app(rig.runtime.settings, bus_listen=(f"tcp/127.0.0.1:{port}",), robot_id="second")
@@ -320,37 +660,9 @@ def test_close_frees_the_port_and_the_runtime_listener(rig: Rig):
     assert first.session.is_closed() and first.describe()["closed"] is True
     assert len(rig.runtime._listeners) == listeners
     second = StateBus(rig.runtime, rig.desk, settings)  # the same port, free again
-    peer = listener_session(second.locators)
     try:
-        states = Collector(peer, "pepper-grasp/second/state")
-        assert wait_for(lambda: len(states.since(0.0)) >= 2, 5.0)
+        with client_session(second.access()) as client:
+            states = Collector(client, "pepper-grasp/second/state")
+            assert wait_for(lambda: len(states.since(0.0)) >= 2, 5.0)
     finally:
-        peer.close()
         second.close()
-
-
-def test_the_app_starts_and_closes_its_bus():
-    settings = Settings()
-    app = create_app(settings, token="secret")
-    with TestClient(app) as client:
-        buses = [e for e in app.state.extras if isinstance(e, StateBus)]
-        assert len(buses) == 1
-        bus = buses[0]
-        described = client.get("/api/extras").json()["StateBus"]
-        assert described["key_prefix"] == "pepper-grasp/pepper" and described["locators"] == bus.locators
-        token = client.post("/api/login", json={"token": "secret", "name": "carol"}).json()["session_token"]
-        client.post("/api/control", json={}, headers={"Authorization": f"Bearer {token}"}).raise_for_status()
-        peer = listener_session(bus.locators)
-        try:
-            replies = list(
-                peer.get(
-                    "pepper-grasp/pepper/cmd/jog",
-                    payload=json.dumps({"session_token": token, "command": {"wz_rad_s": 0.3}}),
-                    timeout=10.0,
-                )
-            )
-            reply = json.loads(replies[0].ok.payload.to_bytes())
-            assert reply["ok"] is True and reply["result"]["wz_rad_s"] == pytest.approx(0.3)
-        finally:
-            peer.close()
-    assert bus.session.is_closed()

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from backend.config import PerceptionSettings
-from backend.perception.detection import Detection, DetectorConfigError
+from backend.errors import DetectorConfigError
+from backend.perception.detection import Detection
 from backend.perception.factory import build_depth, build_look
 from backend.perception.look import TargetLook, iou, zoom_window
 
@@ -73,7 +74,7 @@ def test_oracle_backends_refuse_to_run_outside_the_simulator():
 
 
 def test_learned_backends_without_a_local_model_say_what_to_configure():
-    from backend.perception.depth import DepthError
+    from backend.errors import DepthError
 
     with pytest.raises(DetectorConfigError, match="detector_model_path"):
         build_look(PerceptionSettings(detector="yolo-onnx"))

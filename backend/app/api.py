@@ -18,8 +18,8 @@ from fastapi.responses import JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ValidationError
 
-from backend.app.control import AuthError, ControlDesk, ControlError, Operator
-from backend.app.runtime import AppCommandError, AppRuntime
+from backend.app.control import ControlDesk, Operator
+from backend.app.runtime import AppRuntime
 from backend.app.schemas import (
     ApproveCommand,
     ArmCommand,
@@ -42,10 +42,17 @@ from backend.app.schemas import (
     TargetPixelCommand,
     TargetPointCommand,
 )
-from backend.errors import PepperGraspError, RobotError
+from backend.config import AppSettings
+from backend.errors import (
+    AppCommandError,
+    AuthError,
+    ControlError,
+    PepperGraspError,
+    RobotError,
+    SessionStateError,
+    TargetRejected,
+)
 from backend.paths import cache_dir, file_inside
-from backend.planner.machine import SessionStateError
-from backend.planner.perceiver import TargetRejected
 
 SESSION_COOKIE = "pepper_grasp_session"
 # Names a URL may give for a stored file: no separators, no leading dot, at most one dot (the suffix).
@@ -66,7 +73,9 @@ START_ONLY_APP_KEYS = frozenset(
         "login_idle_timeout_s",
         "robot_id",
     }
+    | {name for name in AppSettings.model_fields if name.startswith("bus_")}  # the bus is opened at start
 )
+SECRET_APP_KEYS = ("token", "bus_password")  # never shown by GET /api/config
 
 
 def reports_dir() -> Path:
@@ -321,7 +330,8 @@ def build_router(runtime_of, desk_of) -> APIRouter:
     @router.get("/config")
     def read_config(request: Request, _: Watcher) -> dict[str, Any]:
         settings = runtime_of(request).settings.model_dump(mode="json")
-        settings["app"]["token"] = "********"  # never shown
+        for key in SECRET_APP_KEYS:
+            settings["app"][key] = "********"
         return settings
 
     @router.patch("/config")

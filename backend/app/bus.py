@@ -22,28 +22,45 @@ needs control; the e-stop needs only a login). The reply is JSON `{"ok": true, "
 `{"ok": false, "status": 401|403|409|422|503, "detail": message}`, statuses as in the API. A rejected
 command changes nothing. Publishing never blocks the runtime's feeds: samples are dropped under
 congestion, and a failed put is logged, not raised.
+
+Who may join: every peer that connects to the bus's listener must authenticate (zenoh's usrpwd) as
+`bus_user` with `bus_password` ($PEPPER_GRASP_BUS_PASSWORD, or one generated per run); GET /api/bus hands
+both to logged-in operators. That user is a watcher (zenoh's access control): it may subscribe and query,
+but nothing it puts, deletes or answers goes any further than the app, and the app's admin space stays
+closed to it, so it can neither forge state nor catch another operator's command (and its session token).
+An endpoint off loopback must be `tls/`: the bus refuses to start otherwise.
 """
 
 from __future__ import annotations
 
+import base64
+import ipaddress
 import json
 import logging
+import os
+import re
+import secrets
+import shutil
+import tempfile
 import threading
-from collections.abc import Callable
+import weakref
+from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from pydantic_core import to_jsonable_python
 
-from backend.app.control import AuthError, ControlDesk, ControlError
-from backend.app.runtime import AppCommandError, AppRuntime, FramePacket
+from backend.app.control import ControlDesk
+from backend.app.runtime import AppRuntime, FramePacket
 from backend.app.schemas import (
     ApproveCommand,
     ArmCommand,
     BaseJogCommand,
+    BusAccess,
     HandAction,
     HeadCommand,
     PhaseRecord,
@@ -58,13 +75,23 @@ from backend.app.schemas import (
     TargetPointCommand,
 )
 from backend.config import Settings
-from backend.errors import PepperGraspError, RobotError
-from backend.planner.machine import SessionStateError
-from backend.planner.perceiver import TargetRejected
+from backend.errors import (
+    AppCommandError,
+    AuthError,
+    BusCommandError,
+    BusConfigError,
+    ControlError,
+    PepperGraspError,
+    RobotError,
+    SessionStateError,
+    TargetRejected,
+)
 
 log = logging.getLogger(__name__)
 CAMERAS = ("top", "bottom")
 MAX_COMMAND_BYTES = 64 * 1024
+BUS_PASSWORD_ENV = "PEPPER_GRASP_BUS_PASSWORD"
+LOOPBACK_NAMES = frozenset({"localhost", "localhost."})
 # The API's error statuses (backend.app.api.install_error_handlers): the most specific class wins.
 ERROR_STATUS: dict[type[Exception], int] = {
     AuthError: 401,
@@ -75,14 +102,6 @@ ERROR_STATUS: dict[type[Exception], int] = {
     RobotError: 503,
     PepperGraspError: 409,
 }
-
-
-class BusCommandError(Exception):
-    """A command rejected before it reaches the runtime; carries its status."""
-
-    def __init__(self, status: int, detail: str) -> None:
-        super().__init__(detail)
-        self.status = status
 
 
 class _Envelope(BaseModel):
@@ -184,9 +203,142 @@ def parse_envelope(payload: bytes) -> _Envelope:
         raise BusCommandError(422, _validation_detail(error)) from None
 
 
-def zenoh_config(settings: Settings) -> zenoh.Config:
-    """The bus's zenoh configuration: a peer on `bus_listen`, joining `bus_connect`, multicast by choice."""
+@dataclass(frozen=True)
+class BusCredentials:
+    """The watchers' zenoh user and password: the only credentials the bus's listener accepts."""
+
+    user: str
+    password: str = field(repr=False)
+    generated: bool  # made for this run: no setting or environment variable gave one
+
+
+def bus_credentials(settings: Settings) -> BusCredentials:
+    """$PEPPER_GRASP_BUS_PASSWORD, else `[app] bus_password`, else a random one for this run."""
     app = settings.app
+    given = os.environ.get(BUS_PASSWORD_ENV) or app.bus_password
+    if not given:
+        return BusCredentials(app.bus_user, secrets.token_urlsafe(24), True)
+    if given != app.bus_password:  # from the environment: held to the settings file's rule
+        try:
+            type(app).model_validate({**app.model_dump(), "bus_password": given})
+        except ValidationError:
+            raise BusConfigError(f"${BUS_PASSWORD_ENV}: 16 to 128 printable ASCII characters without spaces") from None
+    return BusCredentials(app.bus_user, given, False)
+
+
+def endpoint_host(endpoint: str) -> str | None:
+    """The host of a zenoh endpoint `proto/host:port[?metadata][#config]`; None when it names no host
+    (a unix socket, a serial line)."""
+    address = re.split(r"[?#]", endpoint.partition("/")[2], maxsplit=1)[0]
+    if address.startswith("["):
+        end = address.find("]")
+        return address[1:end] if end > 1 else None
+    host, colon, _port = address.rpartition(":")
+    return host if colon and host else None
+
+
+def on_loopback(endpoint: str) -> bool:
+    """Whether the endpoint's host is 127.0.0.0/8, ::1 or localhost (a name that resolves there is not enough:
+    DNS can say otherwise tomorrow)."""
+    host = endpoint_host(endpoint)
+    if host is None:
+        return False
+    if host.lower() in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_endpoints(settings: Settings) -> None:
+    """Refuse (BusConfigError) an endpoint off loopback that is not TLS, and TLS without its files."""
+    app = settings.app
+    for name in ("bus_tls_certificate_path", "bus_tls_private_key_path", "bus_tls_root_ca_path"):
+        path = getattr(app, name)
+        if path and not Path(path).is_file():
+            raise BusConfigError(f"[app] {name} = {path!r}: no such file")
+    has_identity = bool(app.bus_tls_certificate_path and app.bus_tls_private_key_path)
+    for endpoint in app.bus_listen:
+        if endpoint.startswith("tls/"):
+            if not has_identity:
+                raise BusConfigError(
+                    f"[app] bus_listen {endpoint!r}: a tls/ listener needs [app] bus_tls_certificate_path and "
+                    "bus_tls_private_key_path (PEM files)"
+                )
+        elif not on_loopback(endpoint):
+            raise BusConfigError(
+                f"[app] bus_listen {endpoint!r} is not on loopback, where only tls/ is allowed: listen on "
+                "tls/HOST:PORT with [app] bus_tls_certificate_path and bus_tls_private_key_path, or on tcp/127.0.0.1"
+            )
+    for endpoint in app.bus_connect:
+        if not endpoint.startswith("tls/") and not on_loopback(endpoint):
+            raise BusConfigError(
+                f"[app] bus_connect {endpoint!r} is not on loopback, where only tls/ is allowed: connect to "
+                "tls/HOST:PORT ([app] bus_tls_root_ca_path: the CA that signed the router's certificate)"
+            )
+
+
+def write_dictionary(credentials: BusCredentials) -> Path:
+    """zenoh's usrpwd dictionary (`user:password` lines), alone in a new folder only this user can enter."""
+    folder = Path(tempfile.mkdtemp(prefix="pepper-grasp-bus-"))  # mode 0700
+    path = folder / "users"
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(f"{credentials.user}:{credentials.password}\n")
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+    return path
+
+
+def access_control(user: str) -> dict[str, Any]:
+    """zenoh's ACL: the watchers' user publishes, deletes, answers and declares nothing that leaves the app
+    (no forged state; no queryable that would catch another operator's command and its session token), and
+    stays out of the admin space (who is connected, from where). Everything else is allowed: the only other
+    faces are the routers of `bus_connect`, which present no user name here (a deny default would cut them
+    off), and nobody else gets past the listener's usrpwd."""
+    anywhere = ["**", "@/**"]  # `**` does not reach `@` chunks: the admin space is named on its own
+    return {
+        "enabled": True,
+        "default_permission": "allow",
+        "rules": [
+            {
+                "id": "watchers-send-nothing-on",
+                "messages": ["put", "delete", "reply", "declare_queryable", "liveliness_token"],
+                "flows": ["ingress"],
+                "permission": "deny",
+                "key_exprs": anywhere,
+            },
+            {
+                "id": "watchers-stay-out-of-the-admin-space",
+                "messages": ["query", "declare_subscriber", "liveliness_query", "declare_liveliness_subscriber"],
+                "flows": ["ingress"],
+                "permission": "deny",
+                "key_exprs": ["@/**"],
+            },
+        ],
+        "subjects": [{"id": "watchers", "usernames": [user]}],
+        "policies": [
+            {
+                "id": "watchers",
+                "rules": ["watchers-send-nothing-on", "watchers-stay-out-of-the-admin-space"],
+                "subjects": ["watchers"],
+            }
+        ],
+    }
+
+
+def zenoh_config(settings: Settings, dictionary_path: Path | str) -> zenoh.Config:
+    """The bus's zenoh configuration: a peer on `bus_listen` that authenticates every peer against the
+    dictionary and holds its watchers to `access_control`, joining `bus_connect`, multicast by choice."""
+    app = settings.app
+    tls: dict[str, str] = {}
+    if app.bus_tls_certificate_path and app.bus_tls_private_key_path:
+        tls.update(listen_certificate=app.bus_tls_certificate_path, listen_private_key=app.bus_tls_private_key_path)
+    if app.bus_tls_root_ca_path:
+        tls["root_ca_certificate"] = app.bus_tls_root_ca_path  # checks the routers of bus_connect
     config = zenoh.Config()
     for key, value in (
         ("mode", "peer"),
@@ -194,11 +346,41 @@ def zenoh_config(settings: Settings) -> zenoh.Config:
         ("connect/endpoints", list(app.bus_connect)),
         ("scouting/multicast/enabled", bool(app.bus_multicast)),
         ("scouting/gossip/enabled", bool(app.bus_connect)),
+        # Others may find the bus and connect to it (and authenticate); it never dials a peer it only heard of,
+        # since a link it opens is not checked against the dictionary.
+        ("scouting/multicast/autoconnect", []),
+        ("scouting/gossip/autoconnect", []),
+        ("transport/auth/usrpwd/dictionary_file", str(dictionary_path)),
+        ("access_control", access_control(app.bus_user)),
         # Read-only, for the session's own listening locators (a free port is only known once bound).
         ("adminspace", {"enabled": True, "permissions": {"read": True, "write": False}}),
     ):
         config.insert_json5(key, json.dumps(value))
+    if tls:
+        config.insert_json5("transport/link/tls", json.dumps(tls))
     return config
+
+
+def client_config(endpoints: Iterable[str], credentials: BusCredentials, root_ca_pem: bytes | None) -> dict:
+    """A watcher's zenoh configuration (JSON, for zenoh.Config.from_json5): a client of the app's listeners
+    only. A client neither listens nor gossips, so its samples all pass the app and its access control."""
+    config: dict[str, Any] = {
+        "mode": "client",
+        "connect": {"endpoints": list(endpoints)},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"auth": {"usrpwd": {"user": credentials.user, "password": credentials.password}}},
+    }
+    if root_ca_pem:
+        config["transport"]["link"] = {"tls": {"root_ca_certificate_base64": base64.b64encode(root_ca_pem).decode()}}
+    return config
+
+
+def _is_address(host: str) -> bool:
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        return False
+    return True
 
 
 class StateBus:
@@ -209,14 +391,26 @@ class StateBus:
         self.desk = desk
         self.settings = settings
         app = settings.app
-        self.prefix = f"{app.bus_key_prefix.strip('/')}/{app.robot_id.strip('/')}"
+        self.robot_id = app.robot_id.strip("/")
+        self.prefix = f"{app.bus_key_prefix.strip('/')}/{self.robot_id}"
         zenoh.KeyExpr(self.prefix)  # a ZError now, not at the first put, when the prefix is no key
+        check_endpoints(settings)
+        self.credentials = bus_credentials(settings)
+        self._root_ca_pem = Path(app.bus_tls_root_ca_path).read_bytes() if app.bus_tls_root_ca_path else None
         self._closed = False
         self._close_lock = threading.Lock()
         self._failing: set[str] = set()  # topics whose last put failed: logged once, not per sample
         self._unsubscribe: Callable[[], None] | None = None
+        self.dictionary_path = write_dictionary(self.credentials)
+        # Also at the interpreter's exit, should close never come.
+        self._remove_dictionary = weakref.finalize(self, shutil.rmtree, self.dictionary_path.parent, True)
         self._executor = ThreadPoolExecutor(max_workers=2, thread_name_prefix="bus-command")
-        self.session = zenoh.open(zenoh_config(settings))
+        try:
+            self.session = zenoh.open(zenoh_config(settings, self.dictionary_path))
+        except Exception:
+            self._executor.shutdown(wait=False)
+            self._remove_dictionary()
+            raise
         try:
             self._publishers = self._declare_publishers()
             self._queryable = self.session.declare_queryable(f"{self.prefix}/cmd/*", self._on_query)
@@ -224,6 +418,7 @@ class StateBus:
         except Exception:
             self.session.close()
             self._executor.shutdown(wait=False)
+            self._remove_dictionary()
             raise
         self._unsubscribe = runtime.subscribe(self._on_runtime)
         log.info("state bus on %s under %s/", ", ".join(self.locators) or "no locator", self.prefix)
@@ -374,6 +569,29 @@ class StateBus:
             "closed": self._closed,
         }
 
+    def client_endpoints(self) -> list[str]:
+        """Where a watcher connects: the listeners given by a host name first (a TLS certificate names the host
+        more often than its address), then every locator the session listens on."""
+        named = [
+            e
+            for e in self.settings.app.bus_listen
+            if not e.endswith(":0") and (host := endpoint_host(e)) is not None and not _is_address(host)
+        ]
+        return list(dict.fromkeys([*named, *self.locators]))
+
+    def access(self) -> BusAccess:
+        """What GET /api/bus hands a logged-in operator: where the bus is, and the watchers' credentials."""
+        endpoints = self.client_endpoints()
+        return BusAccess(
+            key_prefix=self.prefix,
+            robot_id=self.robot_id,
+            endpoints=endpoints,
+            user=self.credentials.user,
+            password=self.credentials.password,
+            commands=sorted(COMMANDS),
+            zenoh_config=client_config(endpoints, self.credentials, self._root_ca_pem),
+        )
+
     def close(self) -> None:
         with self._close_lock:
             if self._closed:
@@ -392,6 +610,7 @@ class StateBus:
             except Exception:
                 log.debug("state bus: undeclaring a publisher failed", exc_info=True)
         self.session.close()
+        self._remove_dictionary()
         log.info("state bus closed")
 
     def __repr__(self) -> str:
@@ -405,4 +624,18 @@ def start_bus(app: Any, runtime: AppRuntime, settings: Settings) -> StateBus | N
     return StateBus(runtime, app.state.desk, settings)
 
 
-__all__ = ["COMMANDS", "StateBus", "parse_envelope", "start_bus", "zenoh_config"]
+__all__ = [
+    "BUS_PASSWORD_ENV",
+    "COMMANDS",
+    "BusConfigError",
+    "BusCredentials",
+    "StateBus",
+    "access_control",
+    "bus_credentials",
+    "check_endpoints",
+    "client_config",
+    "on_loopback",
+    "parse_envelope",
+    "start_bus",
+    "zenoh_config",
+]

@@ -18,21 +18,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from backend.errors import PepperGraspError
+from backend.errors import AuthError, ControlError, NameTakenError
 
 log = logging.getLogger(__name__)
-
-
-class AuthError(PepperGraspError):
-    """Not logged in, or a wrong token."""
-
-
-class ControlError(PepperGraspError):
-    """Logged in, but another operator controls the robot (the message says who)."""
-
-
-class NameTakenError(PepperGraspError):
-    """Another logged-in operator already goes by this name."""
 
 
 @dataclass

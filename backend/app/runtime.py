@@ -23,11 +23,11 @@ from pydantic import ValidationError
 
 from backend.app.schemas import CameraFrameInfo, DepthEstimateInfo, DetectionInfo, PlanInfo, RobotStateMessage
 from backend.config import Settings
-from backend.errors import PepperGraspError, RobotError
+from backend.errors import AppCommandError, PepperGraspError, RobotError, SessionStateError
 from backend.perception.depth_cloud import depth_cloud
 from backend.perception.factory import build_depth
 from backend.planner.grasp_geometry import choose_hand, planned_base_path, stance_for
-from backend.planner.machine import GraspMachine, SessionStateError
+from backend.planner.machine import GraspMachine
 from backend.planner.records import Phase, PhaseRecord, RunMode, SessionEvent, SessionRecord
 from robot_adapters.interface import CameraFrame, RobotAdapter
 
@@ -36,10 +36,6 @@ SIGHTING_FRESH_S = 2.0  # the planner's boxes are drawn on frames this close to 
 DENSE_DEPTH = {"depth-anything-v2"}  # depth backends that give a whole map, shown as a cloud in the 3D view
 # (topic, message): "state", "frame", "cloud", "depth", "plan", "record", "event", "fault"
 Listener = Callable[[str, Any], None]
-
-
-class AppCommandError(PepperGraspError, RuntimeError):
-    """An operator command the runtime cannot carry out now (the message says why)."""
 
 
 @dataclass

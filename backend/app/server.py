@@ -13,7 +13,7 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Annotated, Any
 
-from fastapi import Depends, FastAPI, HTTPException, Request
+from fastapi import Depends, FastAPI, HTTPException, Request, Response
 from fastapi.security import HTTPAuthorizationCredentials
 from fastapi.staticfiles import StaticFiles
 
@@ -102,10 +102,11 @@ def create_app(
 
     @app.get("/api/bus")
     def bus_access(
-        request: Request, bearer: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]
+        request: Request, response: Response, bearer: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]
     ) -> BusAccess:
         """Where the state bus listens, and the watchers' zenoh credentials with a client configuration."""
         require_login(request, bearer)
+        response.headers["Cache-Control"] = "no-store"  # a password: no copy in any cache
         bus = next((e for e in request.app.state.extras if type(e).__name__ == "StateBus"), None)
         if bus is None:
             raise HTTPException(404, "the state bus is off ([app] bus_enabled = false)")

@@ -28,9 +28,10 @@ import numpy as np
 from tqdm import tqdm
 
 from backend.config import Settings
+from backend.errors import DepthError
 from backend.geometry.transforms import axis_angle_to_matrix, make_transform
 from backend.pepper import HEAD_PITCH_LIMITS_RAD
-from backend.perception.depth import DepthError, FusedDepth, Observation, SupportPlaneDepth, TwoViewDepth
+from backend.perception.depth import FusedDepth, Observation, SupportPlaneDepth, TwoViewDepth
 from backend.perception.detection import Detection
 from robot_adapters.interface import BasePose, CameraFrame
 from robot_adapters.sim.oracles import SegmentationDetector

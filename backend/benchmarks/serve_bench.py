@@ -3,13 +3,15 @@
 - camera to browser: headless Chromium (Debian's, never a downloaded one) logs in on the app's page and
   counts the camera images it shows per second, and how many of them were new frames;
 - API latency: 20 watchers, each logged in, reading /api/state as fast as they can: p50 and p99;
-- bus throughput: a zenoh subscriber on the app's keys counts messages and bytes per second;
+- bus throughput: a zenoh client, joined with the credentials of GET /api/bus, counts messages and bytes
+  per second on the app's keys;
 - e-stop latency: from sending POST /api/estop to the robot adapter's stop() returning.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import platform
 import socket
 import threading
@@ -148,19 +150,17 @@ def estop_latency(base: str, app, repeats: int = 10) -> dict:
     }
 
 
-def bus_throughput(app, duration_s: float = 5.0) -> dict | None:
+def bus_throughput(base: str, duration_s: float = 5.0) -> dict | None:
+    """A zenoh client joined as operators join: with the credentials and configuration of GET /api/bus."""
+    import httpx
     import zenoh
 
-    bus = next((e for e in app.state.extras if type(e).__name__ == "StateBus"), None)
-    if bus is None:
+    headers = {"Authorization": f"Bearer {_login(base, 'bus')}"}
+    reply = httpx.get(f"{base}/api/bus", headers=headers, timeout=10)
+    if reply.status_code == 404:  # the bus is off
         return None
-    info = bus.describe()
-    locators = [loc for loc in info.get("locators", []) if loc.startswith("tcp/127.0.0.1")]
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("connect/endpoints", str(locators).replace("'", '"'))
-    config.insert_json5("listen/endpoints", "[]")
-    config.insert_json5("scouting/multicast/enabled", "false")
+    reply.raise_for_status()
+    access = reply.json()
     counts = {"messages": 0, "bytes": 0, "jpeg": 0}
     lock = threading.Lock()
 
@@ -171,8 +171,8 @@ def bus_throughput(app, duration_s: float = 5.0) -> dict | None:
             counts["bytes"] += size
             counts["jpeg"] += str(sample.key_expr).endswith("/jpeg")
 
-    with zenoh.open(config) as session:
-        session.declare_subscriber(f"{info['key_prefix']}/**", heard)
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(access["zenoh_config"]))) as session:
+        session.declare_subscriber(f"{access['key_prefix']}/**", heard)
         time.sleep(0.5)
         with lock:
             counts.update(messages=0, bytes=0, jpeg=0)
@@ -223,7 +223,7 @@ def run_serve_bench(settings: Settings | None = None) -> dict:
             "camera_rate_hz": settings.app.camera_rate_hz,
             "browser": browser_frame_rate(base),
             "api": api_latency(base),
-            "bus": bus_throughput(app),
+            "bus": bus_throughput(base),
             "estop": estop_latency(base, app),
         }
     report["machine"] = f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}"

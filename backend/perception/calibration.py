@@ -45,7 +45,7 @@ from numpy.typing import ArrayLike
 from PIL import Image
 
 from backend.config import DepthCalibration, PerceptionSettings, Settings, load_settings
-from backend.errors import PepperGraspError
+from backend.errors import CalibrationError, PepperGraspError
 from backend.kinematics.cameras import T_base_camera, default_camera_model
 from backend.kinematics.urdf_model import RobotModel, load_urdf
 from backend.pepper import URDF_PATH
@@ -64,10 +64,6 @@ STANDING_POSTURE = "StandInit"
 PLANE_BACKENDS = ("fused", "support-plane")
 MULTI_VIEW_BACKENDS = ("two-view",)  # no estimate from one image
 DISTINCT_ESTIMATES_M = 1e-6  # estimates closer than this cannot tell a scale from an offset
-
-
-class CalibrationError(PepperGraspError):
-    """A calibration dataset or fit that cannot give a calibration (the message says what to fix)."""
 
 
 @dataclass(frozen=True)

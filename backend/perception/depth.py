@@ -26,7 +26,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from backend.errors import GeometryError, PepperGraspError
+from backend.errors import DepthError, GeometryError
 from backend.geometry.rays import Ray, height_on_vertical, intersect_plane, triangulate
 from backend.geometry.transforms import apply, invert
 from backend.perception.detection import Detection
@@ -36,10 +36,6 @@ UP = np.array([0.0, 0.0, 1.0])
 MIN_BASELINE_M = 0.03  # two looks closer than this add nothing over one
 ASSUMED_PLANE_UNCERTAINTY_M = 0.5  # a plane assumed, not measured: the floor, or a table up to a metre high
 BOX_EDGE_ERROR_FRACTION = 0.05  # one-sigma error of a detected box's bottom edge, of the box height
-
-
-class DepthError(PepperGraspError):
-    """No depth for this detection: the geometry cannot support one (the message says why)."""
 
 
 @dataclass(frozen=True)

@@ -26,10 +26,10 @@ import numpy as np
 from numpy.typing import NDArray
 from PIL import Image
 
-from backend.errors import GeometryError
+from backend.errors import DepthError, GeometryError
 from backend.geometry.mapping import image_to_camera_px
 from backend.geometry.rays import height_on_vertical
-from backend.perception.depth import UP, DepthError, DepthEstimate, Observation
+from backend.perception.depth import UP, DepthEstimate, Observation
 from backend.perception.detection import Detection, check_image
 from robot_adapters.interface import CameraFrame
 

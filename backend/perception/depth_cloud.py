@@ -17,11 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from backend.errors import DepthCloudError
 from robot_adapters.interface import CameraFrame
-
-
-class DepthCloudError(ValueError):
-    """A depth map that does not fit its frame, or an unusable sampling."""
 
 
 @dataclass(frozen=True)

@@ -12,17 +12,9 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from backend.errors import PepperGraspError
+from backend.errors import InvalidImageError
 
 MIN_IMAGE_SIDE_PX = 16
-
-
-class InvalidImageError(PepperGraspError, ValueError):
-    """An image a detector cannot take: not an (H, W, 3) uint8 array of a usable size."""
-
-
-class DetectorConfigError(PepperGraspError, ValueError):
-    """A detector set up with a model, label map or label filter that do not fit together."""
 
 
 @dataclass(frozen=True)

@@ -11,8 +11,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from backend.config import PerceptionSettings
+from backend.errors import DetectorConfigError
 from backend.perception.depth import CalibratedDepth, DepthEstimator, FusedDepth, SupportPlaneDepth, TwoViewDepth
-from backend.perception.detection import Detector, DetectorConfigError
+from backend.perception.detection import Detector
 from backend.perception.look import TargetLook
 
 if TYPE_CHECKING:
@@ -109,7 +110,7 @@ def build_depth(
     elif backend == "two-view":
         estimator = TwoViewDepth(settings.pixel_error_px, odometry_noise_m=settings.odometry_error_m)
     elif backend == "depth-anything-v2":
-        from backend.perception.depth import DepthError
+        from backend.errors import DepthError
         from backend.perception.depth_anything import DepthAnythingDepth
 
         if not settings.depth_anything_model_dir:

@@ -23,7 +23,8 @@ import numpy as np
 from numpy.typing import NDArray
 from PIL import Image
 
-from backend.perception.detection import Detection, DetectorConfigError, check_image, nms
+from backend.errors import DetectorConfigError
+from backend.perception.detection import Detection, check_image, nms
 
 MODEL_NAME = "ssd-oidv4"
 INPUT_SIZE_PX = 300

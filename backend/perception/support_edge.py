@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from backend.errors import GeometryError, PepperGraspError
+from backend.errors import EdgeNotFound, GeometryError
 from backend.geometry.rays import intersect_plane
 from backend.perception.detection import Detection, check_image
 from robot_adapters.interface import CameraFrame
@@ -36,10 +36,6 @@ MIN_INLIERS = 12
 MIN_SPAN_FRACTION = 0.2  # of the image width: a shorter line is a corner of something, not an edge
 MAX_LINES = 2
 MIN_INSIDE_M = 0.01  # a line the object does not stand clearly inside of is not its surface's edge
-
-
-class EdgeNotFound(PepperGraspError):
-    """No surface edge in the frame (the message says why)."""
 
 
 @dataclass(frozen=True)

@@ -37,7 +37,8 @@ import numpy as np
 from numpy.typing import NDArray
 from PIL import Image
 
-from backend.perception.detection import Detection, DetectorConfigError, check_image, nms
+from backend.errors import DetectorConfigError
+from backend.perception.detection import Detection, check_image, nms
 
 DEFAULT_INPUT_SIZE_PX = 320  # network input side; a multiple of YOLO's 32 px stride
 LETTERBOX_FILL = 114  # grey of the letterbox borders, as in training

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from backend.config import Settings
-from backend.errors import KinematicsError, RobotError, RobotStoppedError, RobotTimeoutError
+from backend.errors import KinematicsError, PhaseFailure, RobotError, RobotStoppedError, RobotTimeoutError
 from backend.kinematics.ik import Kinematics
 from backend.kinematics.ik_problem import IkResult
 from backend.kinematics.urdf_model import RobotModel
@@ -41,13 +41,6 @@ RECORDED_COMMANDS = (
     "wake_up",
     "rest",
 )
-
-
-class PhaseFailure(Exception):
-    def __init__(self, cause: FailureCause, message: str) -> None:
-        super().__init__(message)
-        self.cause = cause
-        self.message = message
 
 
 def cause_of(error: BaseException) -> FailureCause:

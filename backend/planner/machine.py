@@ -23,13 +23,13 @@ from typing import Any
 import numpy as np
 
 from backend.config import Settings
-from backend.errors import PepperGraspError
+from backend.errors import ObjectCutOff, PepperGraspError, PhaseFailure, SessionStateError, TargetRejected
 from backend.kinematics.ik import Kinematics
 from backend.kinematics.urdf_model import RobotModel, load_urdf
 from backend.pepper import URDF_PATH
-from backend.planner.context import GraspPlan, PhaseContext, PhaseFailure, ReachPlan, RecordingAdapter, run_guarded
+from backend.planner.context import GraspPlan, PhaseContext, ReachPlan, RecordingAdapter, run_guarded
 from backend.planner.grasp_geometry import aim_head
-from backend.planner.perceiver import ObjectCutOff, Perceiver, TargetRejected
+from backend.planner.perceiver import Perceiver
 from backend.planner.phases import PHASE_BODIES, recover_arm
 from backend.planner.records import (
     PHASE_ORDER,
@@ -52,10 +52,6 @@ LOOK_LOWER_TRIES = 3  # a clicked object cut off by the image's edge: centre the
 CLICK_LOOK_DISTANCE_M = 1.5  # how far along the click's ray the head is aimed
 HEAD_MOVE_S = 0.4
 ENDING_CAUSES = (FailureCause.STOPPED_BY_OPERATOR, FailureCause.ROBOT_FAULT, FailureCause.TIMEOUT)
-
-
-class SessionStateError(PepperGraspError, RuntimeError):
-    """An operator action that does not fit the session's state (the message says why)."""
 
 
 class GraspMachine:

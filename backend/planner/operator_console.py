@@ -13,7 +13,8 @@ import threading
 from typing import Any, TextIO
 
 from backend.config import Settings
-from backend.planner.machine import GraspMachine, SessionStateError
+from backend.errors import SessionStateError
+from backend.planner.machine import GraspMachine
 from backend.planner.records import PhaseRecord, RunMode, SessionEvent, SessionRecord
 from backend.planner.sim_runs import run_sim_session, with_perception
 

@@ -16,10 +16,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from backend.config import Settings
-from backend.errors import GeometryError, PepperGraspError
+from backend.errors import DepthError, GeometryError, ObjectCutOff, TargetRejected
 from backend.geometry.rays import intersect_plane
 from backend.geometry.transforms import apply, invert
-from backend.perception.depth import DepthError, DepthEstimate, DepthEstimator, Observation, SupportPlaneDepth
+from backend.perception.depth import DepthEstimate, DepthEstimator, Observation, SupportPlaneDepth
 from backend.perception.detection import Detection
 from backend.perception.look import LookResult, TargetLook
 from backend.perception.tracking import TargetTrack
@@ -31,14 +31,6 @@ OTHER_LABELS_FOR_TABLES = ("table", "desk")
 CUT_OFF_MARGIN_PX = 2  # a box this close to the image's bottom edge is cut off by it
 SUPPORT_FLOOR_M = 0.005  # no single look measures the support plane better than this
 SUPPORT_TRUST_M = 0.03  # a support plane known this well is used by the plane-based estimators
-
-
-class TargetRejected(PepperGraspError, ValueError):
-    """An operator's target the planner cannot use (the message says why)."""
-
-
-class ObjectCutOff(TargetRejected):
-    """The clicked object's box ends at the image border: look lower and try again."""
 
 
 @dataclass(frozen=True)

@@ -21,14 +21,14 @@ import math
 
 import numpy as np
 
-from backend.errors import GeometryError
+from backend.errors import EdgeNotFound, GeometryError, PhaseFailure
 from backend.geometry.rays import intersect_plane
 from backend.geometry.transforms import apply, invert, wrap_angle
 from backend.kinematics.ik_problem import SIDE_GRASP, FullOrientation, IkRequest, preliminary_posture
 from backend.pepper import ARMS, LEG_JOINTS
 from backend.perception.detection import Detection
-from backend.perception.support_edge import EdgeNotFound, find_support_edge
-from backend.planner.context import GraspPlan, PhaseContext, PhaseFailure, ReachPlan
+from backend.perception.support_edge import find_support_edge
+from backend.planner.context import GraspPlan, PhaseContext, ReachPlan
 from backend.planner.grasp_geometry import (
     STANDOFF_REACHED_M,
     aim_head,

@@ -30,7 +30,7 @@ import numpy as np
 import pydantic
 from PIL import Image
 
-from backend.errors import PepperGraspError
+from backend.errors import PhaseNotFoundError, SessionNotFoundError, SessionStoreError
 from backend.paths import PRIVATE_FILE_MODE, cache_dir, private_dir, write_private
 from backend.planner.records import Phase, PhaseRecord, SessionEvent, SessionRecord, SessionStatus, jsonable
 
@@ -42,20 +42,6 @@ INTERRUPTED_MESSAGE = "the process ended while the session ran"
 EXPORT_FORMAT = "pepper-grasp-session"
 
 _SAFE_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
-
-
-class SessionStoreError(PepperGraspError):
-    """The session store cannot be opened or used as asked; the message names its file."""
-
-
-class SessionNotFoundError(PepperGraspError, KeyError):
-    def __str__(self) -> str:  # KeyError would quote the message
-        return str(self.args[0]) if self.args else ""
-
-
-class PhaseNotFoundError(SessionStoreError, KeyError):
-    def __str__(self) -> str:
-        return str(self.args[0]) if self.args else ""
 
 
 _SCHEMA = """

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.errors import PepperGraspError
+from backend.errors import NaoqiCallError, PepperGraspError
 from backend.geometry.transforms import invert, matrix_to_rpy
 from backend.kinematics.urdf_model import load_urdf
 from backend.pepper import URDF_PATH
@@ -49,10 +49,6 @@ RESOLUTIONS = {1: "qvga", 2: "vga"}
 COLOR_SPACES = {11: "RGB", 13: "BGR"}
 IMAGE_SIGNATURE = "(iiiiiiriffff)"  # ALImage: w, h, layers, colorspace, s, us, data, camera, 4 angles
 HAND_NAMES = {"RHand": "right", "LHand": "left"}
-
-
-class NaoqiCallError(RuntimeError):
-    """Raised inside a service method; the client receives its message."""
 
 
 def _string(method: str, what: str, value: Any) -> str:

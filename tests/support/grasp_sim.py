@@ -15,7 +15,8 @@ from contextlib import contextmanager
 from typing import Any
 
 from backend.config import Settings
-from backend.planner.machine import GraspMachine, SessionStateError
+from backend.errors import SessionStateError
+from backend.planner.machine import GraspMachine
 from backend.planner.records import PhaseRecord, SessionEvent
 from backend.planner.sim_runs import with_perception
 from robot_adapters.sim.scenario import WorldSpec, generate_world, load_scenario

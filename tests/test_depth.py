@@ -10,11 +10,18 @@ import pytest
 
 from backend.config import SimSettings
 from backend.errors import DepthError
-from backend.perception.depth import CalibratedDepth, FusedDepth, Observation, SupportPlaneDepth, TwoViewDepth
+from backend.perception.depth import (
+    TARGET_HEIGHT_FRACTION,
+    CalibratedDepth,
+    FusedDepth,
+    Observation,
+    SupportPlaneDepth,
+    TwoViewDepth,
+)
 from backend.perception.detection import Detection
-from robot_adapters.sim.oracles import SegmentationDetector
+from backend.perception.oracles import SegmentationDetector
 from robot_adapters.sim.scenario import generate_world, load_scenario
-from robot_adapters.sim.session import DEPTH_HEIGHT_FRACTION, SimSession
+from robot_adapters.sim.session import SimSession
 
 
 @pytest.fixture(scope="module", params=[0.6, 1.2, 1.8], ids=lambda d: f"{d}m")
@@ -34,7 +41,7 @@ def look(request, tmp_path_factory):
         for step in range(2):
             frame = adapter.camera_frame()
             detections = SegmentationDetector(truth).detect(frame.image_rgb)
-            frames.append((frame, detections[0], truth.bottle_point_in_base(DEPTH_HEIGHT_FRACTION)))
+            frames.append((frame, detections[0], truth.bottle_point_in_base(TARGET_HEIGHT_FRACTION)))
             if step == 0:
                 adapter.move_to(0.0, 0.12, 0.0)  # a sideways step for the second view
         yield frames, world
@@ -81,7 +88,7 @@ def test_a_plane_the_ray_cannot_meet_is_a_clear_error(look):
 
 
 def test_the_ground_truth_oracle_is_exact_and_can_be_noisy(tmp_path):
-    from robot_adapters.sim.oracles import GroundTruthDepth
+    from backend.perception.oracles import GroundTruthDepth
 
     world = generate_world(load_scenario(), 2)
     bx, by, _ = world.bottle.position_m

@@ -16,9 +16,10 @@ from backend.cli import main
 from backend.config import PerceptionSettings, Settings, SimSettings, load_settings
 from backend.errors import CalibrationError
 from backend.perception.calibration import CalibrationFit, calibrate, fit_scale_offset, load_samples, write_calibration
-from robot_adapters.sim.oracles import SegmentationDetector
+from backend.perception.depth import TARGET_HEIGHT_FRACTION
+from backend.perception.oracles import SegmentationDetector
 from robot_adapters.sim.scenario import generate_world, load_scenario
-from robot_adapters.sim.session import DEPTH_HEIGHT_FRACTION, SimSession
+from robot_adapters.sim.session import SimSession
 
 TRUE_FACTOR = 1.25  # the tape reads this much more than the truth: a miscalibration to recover
 
@@ -291,7 +292,7 @@ def _sim_look(trial: int, camera: str, distance_m: float, lateral_m: float, asse
         adapter.connect()
         bottle = truth.bottle_in_base()
         adapter.move_to(0.0, 0.0, math.atan2(bottle[1], bottle[0]))
-        target = truth.bottle_point_in_base(DEPTH_HEIGHT_FRACTION)
+        target = truth.bottle_point_in_base(TARGET_HEIGHT_FRACTION)
         neck_m = 0.820 + 0.1699 + 0.11
         pitch = math.atan2(neck_m - target[2], math.hypot(target[0], target[1])) - CAMERA_PITCH_RAD[camera]
         adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [math.atan2(target[1], target[0]), pitch], 0.4)
@@ -299,7 +300,7 @@ def _sim_look(trial: int, camera: str, distance_m: float, lateral_m: float, asse
         frame = adapter.camera_frame()
         boxes = SegmentationDetector(truth).detect(frame.image_rgb)
         assert boxes, f"the bottle is not in view of the {camera} camera"
-        point = truth.bottle_point_in_base(DEPTH_HEIGHT_FRACTION)
+        point = truth.bottle_point_in_base(TARGET_HEIGHT_FRACTION)
         return frame, boxes[0], float(np.linalg.norm(point - frame.T_base_camera[:3, 3])), world.table.height_m
 
 

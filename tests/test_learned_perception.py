@@ -55,7 +55,7 @@ def _require(*modules: str) -> None:
 def rendered(tmp_path_factory):
     """A simulated top-camera frame of the bottle on its table from 0.7 m, and the bottle's oracle box."""
     from backend.config import SimSettings
-    from robot_adapters.sim.oracles import SegmentationDetector
+    from backend.perception.oracles import SegmentationDetector
     from robot_adapters.sim.scenario import generate_world, load_scenario
     from robot_adapters.sim.session import SimSession
 

@@ -1,12 +1,15 @@
-"""The 3D view: served through the app's own port at /view/, live from the robot's state, gated by the
-session token for commands, and gone (its port free) once closed.
+"""The 3D view: served through the app's own port at /view/ to logged-in operators only, live from the
+robot's state, each panel acting as the login its own socket was opened with, viser's own port closed to
+everything but the app's proxy, and gone (its port free) once closed.
 
-The app runs for real here (uvicorn on a free loopback port, the simulated Pepper behind it); the
-browser tests drive a headless Chromium against it.
+The app runs for real here (uvicorn on a free loopback port, the simulated Pepper behind it), reached
+with httpx and real websockets (the `websockets` package); the browser test drives a headless Chromium
+against it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import socket
 import threading
@@ -21,24 +24,35 @@ pytest.importorskip("viser")
 pytest.importorskip("uvicorn")
 
 import uvicorn  # noqa: E402
+import viser  # noqa: E402
+from fastapi import FastAPI  # noqa: E402
 from starlette.routing import Mount  # noqa: E402
+from websockets.exceptions import ConnectionClosed, InvalidStatus  # noqa: E402
+from websockets.sync.client import ClientConnection  # noqa: E402
+from websockets.sync.client import connect as ws_connect  # noqa: E402
 
+from backend.app import viewer as viewer_module  # noqa: E402
+from backend.app import viewer_proxy  # noqa: E402
 from backend.app.runtime import FramePacket, encode_jpeg  # noqa: E402
 from backend.app.schemas import CameraFrameInfo, DetectionInfo, PlanInfo  # noqa: E402
 from backend.app.server import create_app  # noqa: E402
 from backend.app.viewer import (  # noqa: E402
     FRUSTUM_SCALE,
     Viewer,
+    ViewerGateError,
     annotate,
     base_pose_matrix,
     frustum_extent,
+    install_ticket_gate,
     phase_markdown,
     pixel_on_frustum,
     ray_meets_height,
+    start_viewer,
     start_viser_server,
     stop_viser_server,
     vertical_fov,
 )
+from backend.app.viewer_proxy import SESSION_COOKIE, TICKET_HEADER, ViewerProxy  # noqa: E402
 from backend.config import Settings  # noqa: E402
 from backend.perception.depth_cloud import DepthCloud  # noqa: E402
 from backend.planner.records import FailureCause, Phase, PhaseOutcome, PhaseRecord, RunMode  # noqa: E402
@@ -46,6 +60,7 @@ from backend.planner.records import FailureCause, Phase, PhaseOutcome, PhaseReco
 TOKEN = "secret"
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
+PROTOCOL = f"viser-v{viser.__version__}"  # what viser's page asks for; viser refuses any other version
 
 
 def wait_for(condition, timeout_s: float, period_s: float = 0.02):
@@ -58,22 +73,29 @@ def wait_for(condition, timeout_s: float, period_s: float = 0.02):
     return condition()
 
 
+@contextlib.contextmanager
+def serving(app, lifespan: str = "on"):
+    """An ASGI app under uvicorn on a free loopback port: its base URL."""
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning", lifespan=lifespan))
+    thread = threading.Thread(target=server.run, name="app-under-test", daemon=True)
+    thread.start()
+    assert wait_for(lambda: server.started, 60.0, 0.05), "the app did not start"
+    port = server.servers[0].sockets[0].getsockname()[1]
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=20.0)
+
+
 @pytest.fixture(scope="module")
 def served():
     """The app on a free loopback port: (base URL, the FastAPI app)."""
     settings = Settings()
     settings = settings.model_copy(update={"app": settings.app.model_copy(update={"bus_enabled": False})})
     app = create_app(settings, token=TOKEN)
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning", lifespan="on"))
-    thread = threading.Thread(target=server.run, name="app-under-test", daemon=True)
-    thread.start()
-    assert wait_for(lambda: server.started, 60.0, 0.05), "the app did not start"
-    port = server.servers[0].sockets[0].getsockname()[1]
-    try:
-        yield f"http://127.0.0.1:{port}", app
-    finally:
-        server.should_exit = True
-        thread.join(timeout=20.0)
+    with serving(app) as base:
+        yield base, app
 
 
 @pytest.fixture(scope="module")
@@ -82,6 +104,24 @@ def viewer(served) -> Viewer:
     viewers = [e for e in app.state.extras if isinstance(e, Viewer)]
     assert len(viewers) == 1
     return viewers[0]
+
+
+@pytest.fixture(scope="module")
+def proxy_alone(served, viewer) -> str:
+    """The viewer's proxy on a bare app, with nothing in front of it (no Host or Origin checks of the
+    app's own): its refusals are its own. Same control desk and viewer as the app's."""
+    _, app = served
+    bare = FastAPI()
+    bare.state.desk = app.state.desk
+    ViewerProxy(viewer.port, viewer.tickets, max_message_bytes=viewer.proxy.max_message_bytes).install(bare)
+    with serving(bare, lifespan="off") as base:
+        yield base
+
+
+@pytest.fixture(params=["app", "proxy alone"])
+def front(request, served) -> str:
+    """The base URL the view is reached through: the whole app, or its proxy alone."""
+    return served[0] if request.param == "app" else request.getfixturevalue("proxy_alone")
 
 
 # -- pure parts -------------------------------------------------------------------------------------
@@ -151,7 +191,7 @@ def test_detections_are_drawn_and_the_target_box_is_red():
     assert np.abs(drawn[130, 130].astype(int) - 128).max() < 12  # inside the box: the image as it was
 
 
-def test_the_phase_list_marks_outcomes_the_running_and_the_next_phase():
+def test_the_phase_list_marks_outcomes_the_running_and_the_next_phase(log_in):
     assert "No session" in phase_markdown(None)
     done = PhaseRecord(
         session_id="s1",
@@ -181,37 +221,298 @@ def test_the_phase_list_marks_outcomes_the_running_and_the_next_phase():
     assert "Reach preview waiting" in text
 
 
-# -- through the app's port -----------------------------------------------------------------------------
+# -- through the app's port: who may see and command the view ----------------------------------------------
 
 
-def test_the_viewer_is_served_through_the_apps_own_port(served, viewer):
+def login(base: str, name: str) -> str:
+    """A session token, as POST /api/login gives it."""
+    reply = httpx.post(base + "/api/login", json={"token": TOKEN, "name": name}, timeout=10.0)
+    reply.raise_for_status()
+    return reply.json()["session_token"]
+
+
+@pytest.fixture
+def log_in(served):
+    """Log operators in by name (their session tokens); whoever is still logged in is logged out after."""
     base, app = served
-    page = httpx.get(base + "/view/", timeout=10.0)
+    tokens: list[str] = []
+
+    def log_in(name: str) -> str:
+        tokens.append(login(base, name))
+        return tokens[-1]
+
+    yield log_in
+    for token in tokens:
+        with contextlib.suppress(Exception):
+            app.state.desk.logout(token)
+
+
+def logout(base: str, session_token: str) -> None:
+    cookie = {"Cookie": f"{SESSION_COOKIE}={session_token}"}
+    httpx.post(base + "/api/logout", headers=cookie, timeout=10.0).raise_for_status()
+
+
+def view_socket(
+    base: str,
+    session_token: str | None = None,
+    origin: str | None = "own",
+    bearer: str | None = None,
+) -> ClientConnection:
+    """A websocket to the view through the app's port, as a browser opens it: its own origin unless said."""
+    headers = {}
+    if session_token is not None:
+        headers["Cookie"] = f"{SESSION_COOKIE}={session_token}"
+    if bearer is not None:
+        headers["Authorization"] = f"Bearer {bearer}"
+    return ws_connect(
+        base.replace("http://", "ws://") + "/view",
+        subprotocols=[PROTOCOL],
+        origin=base if origin == "own" else origin,
+        additional_headers=headers,
+        open_timeout=10.0,
+        max_size=None,
+    )
+
+
+def viser_socket(port: int, ticket: str | None = None) -> ClientConnection:
+    """A websocket straight to viser's own loopback port, speaking its protocol."""
+    return ws_connect(
+        f"ws://127.0.0.1:{port}/",
+        subprotocols=[PROTOCOL],
+        additional_headers={TICKET_HEADER: ticket} if ticket is not None else {},
+        open_timeout=10.0,
+        max_size=None,
+    )
+
+
+def received_until_closed(ws: ClientConnection, timeout_s: float = 10.0) -> list:
+    """Every message the socket gets until the server closes it; an AssertionError if it stays open."""
+    got = []
+    deadline = time.monotonic() + timeout_s
+    with contextlib.suppress(ConnectionClosed):
+        while (left := deadline - time.monotonic()) > 0:
+            with contextlib.suppress(TimeoutError):
+                got.append(ws.recv(timeout=left))
+        raise AssertionError(f"still open after {timeout_s} s ({len(got)} messages)")
+    return got
+
+
+def refused_handshake(open_socket) -> int:
+    """The HTTP status that answered a websocket handshake that was not let through."""
+    with pytest.raises(InvalidStatus) as refused:
+        open_socket().close()
+    return refused.value.response.status_code
+
+
+@pytest.fixture
+def upstream_connects(monkeypatch) -> list[dict]:
+    """The proxy's upstream connections to viser, recorded (each one's keyword arguments)."""
+    opened: list[dict] = []
+    real = viewer_proxy.connect
+
+    def recording(*args, **kwargs):
+        opened.append(kwargs)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(viewer_proxy, "connect", recording)
+    return opened
+
+
+def test_the_viewer_is_served_through_the_apps_own_port_to_a_login(served, viewer, log_in):
+    base, app = served
+    alice = log_in("page-alice")
+    page = httpx.get(base + "/view/", headers={"Cookie": f"{SESSION_COOKIE}={alice}"}, timeout=10.0)
     assert page.status_code == 200
     assert page.headers["content-type"].startswith("text/html")
     assert "<title>Viser</title>" in page.text
+    with_bearer = httpx.get(base + "/view/", headers={"Authorization": f"Bearer {alice}"}, timeout=10.0)
+    assert with_bearer.status_code == 200
     moved = httpx.get(base + "/view", timeout=10.0)
     assert moved.status_code == 307 and moved.headers["location"] == "/view/"
-    extras = httpx.get(base + "/api/extras", timeout=10.0).json()
+    extras = httpx.get(base + "/api/extras", headers={"Authorization": f"Bearer {alice}"}, timeout=10.0).json()
     assert extras["Viewer"] == {"viewer_port": viewer.port, "path": "/view/"}
     assert viewer.port != int(base.rsplit(":", 1)[1])
     # The proxy's routes come before the pages' static files at "/", which would otherwise answer.
     routes = app.router.routes
     mounts = [i for i, r in enumerate(routes) if isinstance(r, Mount)]
     mine = [i for i, r in enumerate(routes) if getattr(r, "path", "").startswith("/view")]
-    assert len(mine) == 5 and (not mounts or max(mine) < min(mounts))
+    assert len(mine) == 4 and (not mounts or max(mine) < min(mounts))
 
 
-def test_a_websocket_through_the_proxy_carries_the_scene(served):
-    import viser
-    from websockets.sync.client import connect
+def test_without_a_login_the_view_sends_a_browser_to_the_login_page_and_proxies_nothing(front):
+    base = front
+    for cookie in ({}, {"Cookie": f"{SESSION_COOKIE}=not-a-session"}):
+        page = httpx.get(base + "/view/", headers={"Accept": "text/html", **cookie}, timeout=10.0)
+        assert page.status_code == 303 and page.headers["location"] == "/"
+        asset = httpx.get(base + "/view/index.html", headers={"Accept": "*/*", **cookie}, timeout=10.0)
+        assert asset.status_code == 401 and "Viser" not in asset.text
 
+
+def test_the_link_route_that_handed_a_login_to_another_socket_is_gone(served, log_in):
     base, _ = served
-    protocol = f"viser-v{viser.__version__}"
-    with connect(base.replace("http://", "ws://") + "/view", subprotocols=[protocol], open_timeout=10.0) as ws:
-        assert ws.subprotocol == protocol
+    alice = log_in("link-alice")
+    reply = httpx.get(base + "/view/_link/some-nonce", headers={"Cookie": f"{SESSION_COOKIE}={alice}"}, timeout=10.0)
+    assert reply.status_code == 404  # viser's own answer: nothing here knows the path
+
+
+def test_a_websocket_without_a_live_login_is_refused_and_nothing_goes_upstream(
+    served, front, upstream_connects, log_in
+):
+    base = front
+    assert refused_handshake(lambda: view_socket(base)) == 403
+    assert refused_handshake(lambda: view_socket(base, "not-a-session")) == 403
+    assert refused_handshake(lambda: view_socket(base, bearer="not-a-session", origin=None)) == 403
+    ended = log_in("ended")
+    logout(served[0], ended)
+    assert refused_handshake(lambda: view_socket(base, ended)) == 403
+    assert upstream_connects == []
+
+
+def test_a_live_login_from_another_origin_is_refused(front, upstream_connects, log_in):
+    base = front
+    alice = log_in("origin-alice")
+    assert refused_handshake(lambda: view_socket(base, alice, origin="http://evil.example")) == 403
+    assert refused_handshake(lambda: view_socket(base, alice, origin="http://127.0.0.1:1")) == 403  # another port
+    assert refused_handshake(lambda: view_socket(base, alice, origin="null")) == 403
+    assert refused_handshake(lambda: view_socket(base, alice, origin=None)) == 403  # a cookie alone is not enough
+    assert refused_handshake(lambda: view_socket(base, bearer=alice, origin="http://evil.example")) == 403
+    assert upstream_connects == []
+
+
+def test_a_logged_in_socket_from_the_apps_origin_receives_the_scene_as_its_own_login(front, viewer, log_in):
+    base = front
+    alice = log_in("scene-alice")
+    with view_socket(base, alice) as ws:
+        assert ws.subprotocol == PROTOCOL
         first = ws.recv(timeout=10.0)
         assert isinstance(first, bytes) and len(first) > 0
+        # viser knows the socket by its client id: that id maps to the login the socket was opened with.
+        assert wait_for(lambda: alice in viewer._sessions.values(), 5.0)
+    script = log_in("scene-script")
+    with view_socket(base, bearer=script, origin=None) as ws:  # a script: the bearer header, no Origin
+        assert isinstance(ws.recv(timeout=10.0), bytes)
+
+
+def test_viser_port_sends_nothing_to_a_socket_without_a_ticket(viewer):
+    for ticket in (None, "", "made-up-ticket"):
+        with viser_socket(viewer.port, ticket) as ws:
+            assert received_until_closed(ws) == []  # no scene, no camera image, no panel: only the close
+            assert ws.close_code == 1008
+
+
+def test_a_ticket_lets_in_one_socket_once_and_not_after_it_expires(served, viewer, monkeypatch, log_in):
+    base, _ = served
+    alice = log_in("ticket-alice")
+    minted: list[str] = []
+    mint = viewer.tickets.mint
+    monkeypatch.setattr(viewer.tickets, "mint", lambda session: minted.append(mint(session)) or minted[-1])
+    with view_socket(base, alice) as ws:
+        assert isinstance(ws.recv(timeout=10.0), bytes)
+        (used,) = minted
+        with viser_socket(viewer.port, used) as replay:  # the proxy's ticket, used again
+            assert received_until_closed(replay) == []
+    # A fresh ticket for a live login is what opens viser's port; the same ticket a second time does not.
+    fresh = mint(alice)
+    with viser_socket(viewer.port, fresh) as ws:
+        assert isinstance(ws.recv(timeout=10.0), bytes)
+    with viser_socket(viewer.port, fresh) as ws:
+        assert received_until_closed(ws) == []
+    monkeypatch.setattr(viewer.tickets, "ttl_s", 0.05)
+    stale = mint(alice)
+    time.sleep(0.2)
+    with viser_socket(viewer.port, stale) as ws:
+        assert received_until_closed(ws) == []
+    for_ended_login = mint(alice)
+    logout(base, alice)
+    with viser_socket(viewer.port, for_ended_login) as ws:
+        assert received_until_closed(ws) == []
+
+
+def test_the_gate_closes_a_socket_that_connected_before_it_was_there():
+    server = start_viser_server(0)
+    try:
+        with viser_socket(server.get_port()) as early:
+            assert wait_for(lambda: server._websock_server._live_connections, 5.0)
+            install_ticket_gate(server, admit=lambda client_id, ticket: True, forget=lambda client_id: None)
+            received_until_closed(early)  # what an ungated server sent before: the gate ends it
+            assert early.close_code == 1008
+    finally:
+        stop_viser_server(server)
+
+
+def test_the_viewer_does_not_start_when_viser_cannot_be_gated(monkeypatch):
+    class ChangedViser:  # a viser whose websocket server has none of the internals the gate uses
+        _websock_server = object()
+
+    with pytest.raises(ViewerGateError, match="changed"):
+        install_ticket_gate(ChangedViser(), admit=lambda client_id, ticket: True, forget=lambda client_id: None)
+    monkeypatch.setattr(viser, "__version__", "1.2.0")
+    with pytest.raises(ViewerGateError, match="1.2.0"):
+        install_ticket_gate(ChangedViser(), admit=lambda client_id, ticket: True, forget=lambda client_id: None)
+    monkeypatch.undo()
+
+    def no_gate(*args, **kwargs):
+        raise ViewerGateError("no gate here")
+
+    stopped = []
+    monkeypatch.setattr(viewer_module, "install_ticket_gate", no_gate)
+    monkeypatch.setattr(viewer_module, "stop_viser_server", lambda server: (stopped.append(server), server.stop()))
+    settings = Settings()
+    settings = settings.model_copy(update={"app": settings.app.model_copy(update={"viewer_port": 0})})
+    assert start_viewer(object(), None, settings) is None  # type: ignore[arg-type]
+    (server,) = stopped  # viser was stopped again: its port serves nothing
+    with pytest.raises(ConnectionRefusedError), socket.create_connection(("127.0.0.1", server.get_port()), 2.0):
+        pass
+
+
+def test_logging_out_closes_the_view_within_2_s(served, log_in):
+    base, _ = served
+    alice = log_in("logout-alice")
+    with view_socket(base, alice) as ws:
+        assert isinstance(ws.recv(timeout=10.0), bytes)
+        t0 = time.monotonic()
+        logout(base, alice)
+        received_until_closed(ws, timeout_s=3.0)
+        assert time.monotonic() - t0 < 2.0
+        assert ws.close_code == 1008
+
+
+def test_an_expired_login_closes_the_view(served, monkeypatch, log_in):
+    base, app = served
+    alice = log_in("expiring-alice")
+    with view_socket(base, alice) as ws:
+        assert isinstance(ws.recv(timeout=10.0), bytes)
+        monkeypatch.setattr(app.state.desk, "login_idle_timeout_s", 0.5)  # unused for half a second: over
+        received_until_closed(ws, timeout_s=3.0)
+        assert ws.close_code == 1008
+    assert app.state.desk.peek(alice) is None
+
+
+def test_an_oversized_message_closes_the_socket_with_1009_and_is_not_forwarded(served, viewer, monkeypatch, log_in):
+    base, _ = served
+    limit = viewer.settings.app.max_websocket_message_bytes
+    forwarded: list[int] = []
+    real = viewer_proxy.connect
+
+    async def recording(*args, **kwargs):
+        upstream = await real(*args, **kwargs)
+        send = upstream.send
+
+        async def counted(message, *more, **options):
+            forwarded.append(len(message))
+            return await send(message, *more, **options)
+
+        upstream.send = counted
+        return upstream
+
+    monkeypatch.setattr(viewer_proxy, "connect", recording)
+    alice = log_in("big-alice")
+    with view_socket(base, alice) as ws:
+        assert isinstance(ws.recv(timeout=10.0), bytes)
+        ws.send(b"\0" * (limit + 1))
+        received_until_closed(ws, timeout_s=5.0)
+        assert ws.close_code == 1009
+    assert all(size <= limit for size in forwarded)
 
 
 def test_the_model_follows_the_robot_state(served, viewer):
@@ -288,7 +589,7 @@ def test_a_depth_cloud_replaces_the_previous_one(served, viewer):
 
 
 @pytest.mark.slow
-def test_a_browser_connects_and_commands_need_the_app_login(served, viewer):
+def test_a_browser_sees_the_view_after_logging_in_and_its_panel_commands_as_that_login(served, viewer):
     if not (CHROMIUM.exists() and CHROMEDRIVER.exists()):
         pytest.skip("no Chromium here")
     webdriver = pytest.importorskip("selenium.webdriver")
@@ -307,54 +608,49 @@ def test_a_browser_connects_and_commands_need_the_app_login(served, viewer):
     try:
         driver.set_page_load_timeout(20)
         driver.set_script_timeout(20)
+        driver.get(base + "/view/")
+        assert driver.current_url == base + "/"  # not logged in: sent to the login page, no view
+        assert not set(viewer.server.get_clients()) - before
         # Log in as the app page does (its login call, from this browser): the server sets the httpOnly cookie.
-        driver.get(base + "/api/health")
-        status = driver.execute_script(
+        login_reply = driver.execute_script(
             "return fetch('/api/login', {method: 'POST', headers: {'content-type': 'application/json'},"
-            " body: JSON.stringify({token: arguments[0], name: 'alice'})}).then((r) => r.status)",
+            " body: JSON.stringify({token: arguments[0], name: 'alice'})}).then((r) => r.json())",
             TOKEN,
         )
-        assert status == 200
+        alice = login_reply["session_token"]
         driver.get(base + "/view/")
         assert wait_for(lambda: set(viewer.server.get_clients()) - before, 15.0), "the page did not connect"
         (client_id,) = set(viewer.server.get_clients()) - before
         assert wait_for(lambda: driver.find_elements(By.TAG_NAME, "canvas"), 10.0), "no 3D canvas"
         panel = wait_for(lambda: viewer.panel(client_id), 5.0)
         assert panel is not None
-        # The panel's link image came with the login cookie: the panel knows its operator, the page no token.
-        assert wait_for(lambda: not panel.estop.disabled, 15.0), "the app login did not reach the panel"
-        assert not panel.pick_by_click.disabled and "alice" in panel.who.content
-        assert panel.token.value == ""
-        assert panel.relink(wait_s=10.0)  # what "use my app login" does: the browser answers again
+        # The socket was let in with the browser's cookie: that login is the panel's, from the start.
+        assert panel.session_token() == alice == viewer.session_of(client_id)
+        assert not panel.estop.disabled and not panel.pick_by_click.disabled and "alice" in panel.who.content
 
         refusals = []
         shown = panel.error
         panel.error = lambda label, error: (refusals.append(f"{label}: {error}"), shown(label, error))
         runtime = app.state.runtime
         desk = app.state.desk
-        # A token typed in the field speaks instead; a wrong one disables the controls and is refused.
-        panel.token.value = "not-a-session"
-        assert panel.estop.disabled and panel.pick_by_click.disabled and "Watching" in panel.who.content
+        # Logged in but not in control: commanding is refused; stopping is not.
         panel.run("start step-through session", "control", panel._start_step)
         assert runtime.machine is None
-        assert len(refusals) == 1 and "log in" in refusals[-1]
-        bob = desk.login(TOKEN, "bob")
-        panel.token.value = bob.session_token
-        assert not panel.estop.disabled and "bob" in panel.who.content
-        panel.token.value = ""
-        assert "alice" in panel.who.content
-        # Logged in but not in control: commanding is refused; stopping is not.
-        panel.run("release stop", "control", runtime.release_stop)
-        assert len(refusals) == 2 and "take control" in refusals[-1]
+        assert len(refusals) == 1 and "take control" in refusals[-1]
         assert panel.run("E-STOP", "login", panel._estop).startswith("stopped")
         assert wait_for(lambda: runtime.latest_state().stopped, 3.0)
         panel.run("take control", "login", panel._take_control)
         holder = desk.controller()
         assert holder is not None and holder.name == "alice"
         panel.run("release stop", "control", runtime.release_stop)
-        assert len(refusals) == 2
+        assert len(refusals) == 1
         assert wait_for(lambda: not runtime.latest_state().stopped, 3.0)
-        desk.release(holder.session_token)
+        # Every command asks the desk again: after the logout, even the e-stop button is refused.
+        desk.logout(alice)
+        assert panel.run("E-STOP", "login", panel._estop) is None
+        assert len(refusals) == 2 and "log in" in refusals[-1]
+        assert not runtime.latest_state().stopped
+        assert wait_for(lambda: client_id not in viewer.server.get_clients(), 3.0), "the view outlived its login"
     finally:
         driver.quit()
     assert wait_for(lambda: client_id not in viewer.server.get_clients(), 10.0)

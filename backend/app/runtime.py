@@ -129,28 +129,14 @@ class AppRuntime:
             self._threads.append(thread)
 
     def _open_robot(self) -> RobotAdapter:
-        if self.robot == "sim":
-            from robot_adapters.sim.scenario import generate_world, load_scenario
-            from robot_adapters.sim.session import SimSession
+        from robot_adapters.factory import RobotSpec, open_robot
 
-            world = generate_world(load_scenario(self.scenario), self.trial)
-            # The app runs the simulator against the clock (1.0 unless configured faster); never stepped.
-            factor = self.settings.sim.realtime_factor or 1.0
-            sim_settings = self.settings.sim.model_copy(update={"realtime_factor": factor})
-            sim = self._stack.enter_context(SimSession(world, sim_settings, robot=self.settings.robot))
-            self.truth = sim.truth
-            return sim.adapter
-        from robot_adapters.naoqi.adapter import NaoqiRobotAdapter
-
-        url = self.robot
-        if self.robot == "virtual":
-            from robot_adapters.virtual_naoqi.process import running_virtual_pepper
-
-            extra = [] if self.scenario is None else ["--scenario", self.scenario]
-            self.virtual_process, url = self._stack.enter_context(
-                running_virtual_pepper(robot_start=None, extra=[*extra, "--trial", str(self.trial)])
-            )
-        return NaoqiRobotAdapter(url, self._password, self.settings.naoqi, self.settings.robot)
+        # The app runs the simulator against the clock (1.0 unless configured faster); never stepped.
+        factor = self.settings.sim.realtime_factor or 1.0
+        spec = RobotSpec(self.robot, self.scenario, self.trial, self._password, realtime_factor=factor)
+        opened = self._stack.enter_context(open_robot(spec, self.settings))
+        self.truth, self.virtual_process = opened.truth, opened.virtual_process
+        return opened.adapter
 
     def close(self) -> None:
         self._stop_feeds.set()

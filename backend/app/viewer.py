@@ -13,14 +13,21 @@ camera's depth estimator makes one, and, while a reach preview waits for approva
 Pepper in the preview's grasp posture. The panel lists the session's phases and their outcomes;
 notifications tell of phase outcomes and robot faults.
 
-Watching needs nothing (the viewer's own server listens on loopback only). Commanding obeys the app's
-control rule: the viewer page holds no bearer token, so each browser's panel finds its operator through
-the app page's login. The panel carries an invisible image at /view/_link/<nonce> (a nonce per panel);
-the browser fetches it with the app's login cookie (same origin, httpOnly) and the proxy hands the
-cookie's session to that panel, so the session token never reaches the page. A "session token" field
-takes one by hand instead (for a browser that logged in elsewhere). The controls stay disabled until a
-login is known, and every command is checked with the control desk (the e-stop, as in the API, needs a
-login only; everything else needs control).
+Who may see and command it: the 3D view shows the robot's cameras and drives the robot, so both need
+the app's login. Browsers reach it only through the app's proxy (backend.app.viewer_proxy), which serves
+its page to a live login only and upgrades its websocket only for a live login from the app's own origin.
+viser's own server listens on loopback, where any local process could reach it; a gate on it closes
+every websocket that does not carry a one-time ticket minted by the proxy for that upgrade, before viser
+sends it anything (no scene, no camera image, no panel). The ticket names the session the browser's socket
+was authenticated with, and that session is the panel's only authority: nothing hands an operator's login
+to another socket. Every command from a panel is checked with the control desk (the e-stop, as in the API,
+needs a login only; everything else needs control), so a logout or an expired login stops them at once,
+and the proxy closes the socket within a second of it.
+
+The gate uses viser's websocket server's internals (its connect callbacks, which run before any message
+is sent, and its live connections): `install_ticket_gate` checks they are there and fails closed with
+ViewerGateError otherwise, and then the 3D view does not start (the app serves without it). The viser
+versions it was tested with are bounded in pyproject.toml and checked at start (`TESTED_VISER`).
 
 Picking a target: with "pick by clicking the 3D view" ticked, a click on a camera frustum's image
 picks that pixel of that camera; a click elsewhere picks the point where the click's ray meets the
@@ -30,11 +37,11 @@ the GUI panel was clicked, so the panel's camera image has a u/v form beside it 
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import io
 import logging
 import math
-import secrets
 import threading
 import time
 from collections import deque
@@ -54,7 +61,7 @@ from backend.app.schemas import (
     RobotStateMessage,
     TargetPixelCommand,
 )
-from backend.app.viewer_proxy import ViewerProxy
+from backend.app.viewer_proxy import TICKET_HEADER, TicketBook, ViewerProxy
 from backend.config import Settings
 from backend.errors import PepperGraspError
 from backend.geometry.transforms import apply, invert, planar_transform
@@ -79,7 +86,9 @@ JOG_HOLD_HZ = 5.0  # a held jog button renews the jog this often; the runtime's 
 HEAD_MOVE_S = 0.4
 PLAN_REFRESH_S = 1.0  # while a session exists, the plan is re-read this often
 ERROR_REPEAT_S = 2.0  # the same error is not notified again this soon (held buttons repeat)
-NOT_LOGGED_IN = "_Watching. To command, log in on the app page in this browser, then press **use my app login**._"
+LOGIN_ENDED = "_This view's login has ended: log in again on the app page, then reload this view._"
+TESTED_VISER = "1.1."  # the versions whose websocket internals the ticket gate was tested against
+GATE_REFUSAL = "a ticket from the app's proxy is needed"
 
 
 # -- geometry ----------------------------------------------------------------------------------
@@ -232,6 +241,68 @@ def stop_viser_server(server: Any) -> None:
     log.debug("viser: %s", said.getvalue().strip())
 
 
+class ViewerGateError(PepperGraspError):
+    """viser's websocket server cannot be gated (another viser version): the 3D view does not start."""
+
+
+Admit = Callable[[int, str | None], bool]  # (viser's client id, the ticket header) -> let it in
+Forget = Callable[[int], None]  # viser's client id, when its connection has ended
+
+
+def install_ticket_gate(server: Any, admit: Admit, forget: Forget, timeout_s: float = 5.0) -> None:
+    """Make viser's websocket server close every connection that `admit` refuses, before it sends it
+    anything, and close those that connected before the gate was there.
+
+    viser offers no hook for this. Its infra-level connect callbacks run in the connection's handler after
+    the handshake and before the handler starts the tasks that send the scene and the panel, and
+    `_live_connections[client_id]` is the websockets connection with the request's headers: a callback
+    that closes the connection there leaves the senders nothing to send to. These are internals, so
+    anything unexpected raises ViewerGateError (the caller must not serve the view then).
+    """
+    import viser
+
+    version = getattr(viser, "__version__", "?")
+    if not version.startswith(TESTED_VISER):
+        raise ViewerGateError(f"viser {version} is not a version the 3D view's gate was tested with ({TESTED_VISER}x)")
+    infra = getattr(server, "_websock_server", None)
+    loop = getattr(infra, "_background_event_loop", None)
+    live = getattr(infra, "_live_connections", None)
+    callbacks = getattr(infra, "_client_connect_cb", None)
+    if not (
+        isinstance(loop, asyncio.AbstractEventLoop)
+        and isinstance(live, dict)
+        and isinstance(callbacks, list)
+        and callable(getattr(infra, "on_client_connect", None))
+        and callable(getattr(infra, "on_client_disconnect", None))
+    ):
+        raise ViewerGateError(f"viser {version}'s websocket server has changed: the 3D view cannot be gated")
+
+    async def gate(connection: Any) -> None:
+        raw = live.get(connection.client_id)
+        if raw is None:  # not where viser 1.1 keeps it: fail closed (the handler ends before sending)
+            raise ViewerGateError("viser's connection is not in its live connections")
+        ticket = raw.request.headers.get(TICKET_HEADER) if raw.request is not None else None
+        if not admit(connection.client_id, ticket):
+            log.warning("3D view: refused a connection to viser's port without a valid ticket")
+            await raw.close(1008, GATE_REFUSAL)
+
+    async def forgetting(connection: Any) -> None:
+        forget(connection.client_id)
+
+    async def install() -> None:  # in viser's loop: no connection's handler runs in between
+        infra.on_client_connect(gate)
+        infra.on_client_disconnect(forgetting)
+        for raw in list(live.values()):  # connected before the gate existed: none can hold a ticket
+            loop.create_task(raw.close(1008, GATE_REFUSAL))
+
+    try:
+        asyncio.run_coroutine_threadsafe(install(), loop).result(timeout=timeout_s)
+    except Exception as error:
+        raise ViewerGateError(f"the 3D view's gate could not be installed: {error!r}") from error
+    if gate not in callbacks:
+        raise ViewerGateError("the 3D view's gate did not register with viser")
+
+
 class Viewer:
     def __init__(self, app: Any, runtime: AppRuntime, settings: Settings) -> None:
         from viser.extras import ViserUrdf
@@ -243,8 +314,13 @@ class Viewer:
         self.settings = settings
         self._closed = False
         self._close_lock = threading.Lock()
+        self.tickets = TicketBook()
+        self._sessions: dict[int, str] = {}  # viser's client id -> the session its socket was let in with
+        self._panels: dict[int, _Panel] = {}
+        self._panels_lock = threading.Lock()  # also guards _sessions, which the gate fills from viser's loop
         self.server = start_viser_server(settings.app.viewer_port)
         try:
+            install_ticket_gate(self.server, self._admit, self._forget)
             self.server.gui.set_panel_label("pepper-grasp")
             scene = self.server.scene
             scene.set_up_direction("+z")
@@ -278,8 +354,6 @@ class Viewer:
             self._plan: PlanInfo | None = None
             self._frame: FramePacket | None = None
             self._frame_seen: dict[str, float] = {}  # monotonic time each camera's image was last drawn
-            self._panels: dict[int, _Panel] = {}
-            self._panels_lock = threading.Lock()
             self._notified: set[tuple] = set()
             self._cond = threading.Condition()
             self._pending: dict[str, Any] = {}
@@ -292,7 +366,12 @@ class Viewer:
             self._pending["plan"] = runtime.plan()
             self._worker = threading.Thread(target=self._work, name="viewer", daemon=True)
             self._worker.start()
-            self.proxy = ViewerProxy(self.server.get_port(), VIEW_PATH, link=self.link)
+            self.proxy = ViewerProxy(
+                self.server.get_port(),
+                self.tickets,
+                VIEW_PATH,
+                max_message_bytes=settings.app.max_websocket_message_bytes,
+            )
             self.proxy.install(app)
         except BaseException:
             stop_viser_server(self.server)
@@ -560,8 +639,29 @@ class Viewer:
             panel = self._panels.get(client_id)
         return panel if panel is not None and panel.ready else None
 
+    def _admit(self, client_id: int, ticket: str | None) -> bool:
+        """The gate's question, in viser's loop: a ticket minted by the proxy, unused, for a live login."""
+        session_token = self.tickets.redeem(ticket)
+        if session_token is None or self.desk.peek(session_token) is None:
+            return False
+        with self._panels_lock:
+            self._sessions[client_id] = session_token
+        return True
+
+    def _forget(self, client_id: int) -> None:
+        with self._panels_lock:
+            self._sessions.pop(client_id, None)
+
+    def session_of(self, client_id: int) -> str | None:
+        """The session a connected browser's socket was let in with (its panel's authority)."""
+        with self._panels_lock:
+            return self._sessions.get(client_id)
+
     def _on_connect(self, client: Any) -> None:
-        panel = _Panel(self, client)  # it registers itself before its link image can be fetched
+        session_token = self.session_of(client.client_id)
+        if session_token is None:  # closed at the gate: a message it sent first must not build a panel
+            return
+        panel = _Panel(self, client, session_token)
         panel.show_plan(phase_markdown(self._plan))
         if self._frame is not None and "frame" not in self._pending:
             self._listen("frame", self._frame)  # the latest picture, even if nobody was watching when it came
@@ -569,15 +669,6 @@ class Viewer:
     async def _on_disconnect(self, client: Any) -> None:  # in viser's loop: it runs even while viser stops
         with self._panels_lock:
             self._panels.pop(client.client_id, None)
-
-    def link(self, nonce: str, session_token: str | None) -> bool:
-        """A browser fetched its panel's link image: give that panel the browser's app login, if it has one."""
-        with self._panels_lock:
-            panels = list(self._panels.values())
-        for panel in panels:
-            if secrets.compare_digest(panel.nonce, nonce):
-                return panel.linked(session_token)
-        return False
 
     @property
     def desk(self) -> ControlDesk:
@@ -646,9 +737,9 @@ def _fmt(values: Any) -> str:
 
 
 class _Panel:
-    """One browser's controls: its own session token, its own notifications."""
+    """One browser's controls, acting with the session its socket was let in with, and its notifications."""
 
-    def __init__(self, viewer: Viewer, client: Any) -> None:
+    def __init__(self, viewer: Viewer, client: Any, session_token: str) -> None:
         import viser
 
         self.viewer = viewer
@@ -656,18 +747,13 @@ class _Panel:
         self.runtime = viewer.runtime
         self._last_error: tuple[str, float] = ("", 0.0)
         self._controls: list[Any] = []
-        self._session: str | None = None  # the app page's login in this browser, once linked
-        self._linked = threading.Event()
-        self.nonce = secrets.token_urlsafe(18)
+        self._session = session_token  # fixed for the socket's life: nothing can change whose panel this is
         self.ready = False  # the worker draws on it once it is built
         with viewer._panels_lock:
             viewer._panels[client.client_id] = self
         Icon = viser.Icon
         gui = client.gui
-        self.who = gui.add_markdown(NOT_LOGGED_IN)
-        self.use_login = gui.add_button("use my app login", icon=Icon.LOGIN, hint="After logging in on the app page")
-        self.use_login.on_click(lambda _event: self.relink())
-        self.token = gui.add_text("session token", "", hint="Optional: a session token from POST /api/login")
+        self.who = gui.add_markdown("")
 
         def button(label: str, need: str, action: Callable[[], Any], **kwargs: Any) -> Any:
             handle = gui.add_button(label, disabled=True, **kwargs)
@@ -733,47 +819,19 @@ class _Panel:
                 for action in ("open", "close"):
                     button(f"{side} hand {action}", "control", self._hand(side, action), icon=Icon.HAND_GRAB)
 
-        self.token.on_update(lambda _event: self._token_changed())
-        # Last, so that everything exists when the browser fetches it and the login arrives.
-        self._link_image = gui.add_html(self._link_html())
+        self._show_login()
         self.ready = True
 
-    # -- the gate ------------------------------------------------------------------------------
+    # -- authority -----------------------------------------------------------------------------
 
-    def _link_html(self) -> str:
-        src = f"{VIEW_PATH}_link/{self.nonce}"
-        return f'<img src="{src}" alt="" width="1" height="1" style="position:absolute;opacity:0">'
-
-    def relink(self, wait_s: float = 3.0) -> bool:
-        """Ask the browser again for its app login (a fresh nonce makes it fetch the link image anew)."""
-        self._linked.clear()
-        self.nonce = secrets.token_urlsafe(18)
-        self._link_image.content = self._link_html()
-        if self._linked.wait(wait_s):
-            return True
-        self.notify("No app login here", "Log in on the app page in this browser first (or paste a token).", "red")
-        return False
-
-    def linked(self, session_token: str | None) -> bool:
-        """The browser's app login, from the link image's cookie; kept if the control desk knows it."""
-        try:
-            operator = self.viewer.desk.who(session_token)
-        except PepperGraspError:
-            return False
-        self._session = session_token
-        self._token_changed()
-        self._linked.set()
-        self.notify("Logged in", f"as {operator.name}, from the app page", "green", auto_close_s=4.0)
-        return True
-
-    def session_token(self) -> str | None:
-        """The one typed in the field, else the app page's login linked to this browser."""
-        return self.token.value.strip() or self._session
+    def session_token(self) -> str:
+        """The session this browser's socket was authenticated with at its upgrade."""
+        return self._session
 
     def authorize(self, need: str) -> Any:
-        token = self.session_token()
+        """Asked again for every command: a logout or an expired login refuses it."""
         desk = self.viewer.desk
-        return desk.who(token) if need == "login" else desk.require_control(token)
+        return desk.who(self._session) if need == "login" else desk.require_control(self._session)
 
     def run(self, label: str, need: str, action: Callable[[], Any]) -> Any:
         """One command from this browser: checked with the control desk, then carried out; failures notified."""
@@ -791,12 +849,11 @@ class _Panel:
             self.notify(label, result, "blue", auto_close_s=4.0)
         return result
 
-    def _token_changed(self) -> None:
-        try:
-            operator = self.authorize("login")
-        except PepperGraspError:  # typing goes through wrong tokens: the status line says it, quietly
+    def _show_login(self) -> None:
+        operator = self.viewer.desk.peek(self._session)
+        if operator is None:  # ended in the instant since the upgrade: the proxy closes this socket
             self._enable(False)
-            self.who.content = NOT_LOGGED_IN
+            self.who.content = LOGIN_ENDED
             return
         self._show_who(operator)
         self._enable(True)
@@ -844,7 +901,7 @@ class _Panel:
         return f"stopped in {latency * 1000:.0f} ms"
 
     def _take_control(self) -> str:
-        operator = self.viewer.desk.take(self.session_token() or "")
+        operator = self.viewer.desk.take(self._session)
         self._show_who(operator)
         return f"{operator.name} controls the robot"
 
@@ -907,5 +964,11 @@ class _Panel:
         return move
 
 
-def start_viewer(app: Any, runtime: AppRuntime, settings: Settings) -> Viewer:
-    return Viewer(app, runtime, settings)
+def start_viewer(app: Any, runtime: AppRuntime, settings: Settings) -> Viewer | None:
+    """The 3D view, or None (logged as an error) when viser's server cannot be gated: an ungated viewer
+    would show the robot to, and take commands from, anything on this machine."""
+    try:
+        return Viewer(app, runtime, settings)
+    except ViewerGateError as error:
+        log.error("the 3D view is not served: %s", error)
+        return None

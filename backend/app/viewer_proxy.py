@@ -1,4 +1,5 @@
-"""The 3D view through the app's own port: `/view/` forwards to the viewer's server on loopback.
+"""The 3D view through the app's own port: `/view/` forwards to the viewer's server on loopback, for
+logged-in operators only.
 
 The viewer's page takes its websocket address from the page's own address (`/view/` connects to
 `ws://<app>/view`), so one prefix carries both: HTTP GETs go to the viewer with httpx, and a websocket
@@ -6,55 +7,142 @@ opened under the prefix is piped both ways to the viewer's websocket, its subpro
 version) passed through. The routes are put ahead of the page's static files at "/", which would
 otherwise answer every path.
 
-One more route, `/view/_link/<nonce>`, tells the viewer who a browser is: the viewer's panel for each
-browser carries an invisible image at that address with a nonce of its own, and the browser fetches it
-with the app's login cookie (same origin), so the panel learns its operator's session without the
-session token ever reaching the page.
+Who gets through:
+
+- a GET needs a live login (the `pepper_grasp_session` cookie or a bearer token); without one a page
+  request is sent to the app's login page `/`, anything else gets 401;
+- a websocket is upgraded only for a live login whose request comes from the app's own origin (the
+  `Origin` header equals scheme://Host of the request). A missing `Origin` is accepted only with a bearer
+  header: browsers always send one, scripts set the bearer token themselves. Anything else is closed
+  before it is accepted (the client sees HTTP 403) and nothing is sent upstream;
+- the upstream connection carries a one-time ticket (`X-Pepper-Grasp-Ticket`) naming the session it was
+  opened for; the viewer's server closes every connection without a valid one, so its own loopback port
+  is no way around this proxy, and each panel acts with the session of its own socket;
+- the socket is closed (1008) within `SESSION_WATCH_S` once its login ends (logout or expiry), and a
+  message from the browser over `max_message_bytes` closes it (1009) without being forwarded.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import io
 import logging
-from collections.abc import Callable
+import secrets
+import threading
+import time
+from dataclasses import dataclass
 
 import httpx
 import websockets
 from fastapi import FastAPI
-from starlette.requests import Request
+from starlette.requests import HTTPConnection, Request
 from starlette.responses import RedirectResponse, Response
 from starlette.routing import BaseRoute, Mount, Route, WebSocketRoute
 from starlette.websockets import WebSocket, WebSocketDisconnect
 from websockets.asyncio.client import connect
 
+from backend.app.control import ControlDesk, Operator
+from backend.errors import PepperGraspError
+
 log = logging.getLogger(__name__)
 # What an upstream reply keeps; the rest (hop-by-hop headers, the length) is the app server's to set.
 KEPT_HEADERS = ("content-type", "content-encoding", "cache-control", "etag", "last-modified")
 SESSION_COOKIE = "pepper_grasp_session"  # set by POST /api/login (backend.app.api)
-Linker = Callable[[str, str | None], bool]  # (a panel's nonce, the browser's session token) -> linked
+TICKET_HEADER = "X-Pepper-Grasp-Ticket"
+TICKET_TTL_S = 10.0  # longer than the upstream connect's timeout; a ticket is redeemed within milliseconds
+SESSION_WATCH_S = 0.5  # how often a proxied socket's login is checked: it closes within this of a logout
+LOGIN_PAGE = "/"
+# Close codes a server may send (RFC 6455 7.4): an upstream close is passed on only if it is one of them.
+SENDABLE_CLOSE_CODES = frozenset({1000, 1001, 1002, 1003, 1007, 1008, 1009, 1010, 1011}) | frozenset(range(3000, 5000))
 
 
-def _blank_png() -> bytes:
-    from PIL import Image
+@dataclass(frozen=True)
+class _Ticket:
+    session_token: str
+    expires_s: float  # time.monotonic()
 
-    out = io.BytesIO()
-    Image.new("RGBA", (1, 1), (0, 0, 0, 0)).save(out, format="PNG")
-    return out.getvalue()
+
+class TicketBook:
+    """One-time tickets: the proxy mints one for each browser socket it upgrades, naming that socket's
+    session; the viewer's server redeems it once, within `ttl_s`, when the proxy's upstream connection
+    arrives. Minted in the app's event loop, redeemed in the viewer's: hence the lock."""
+
+    def __init__(self, ttl_s: float = TICKET_TTL_S) -> None:
+        self.ttl_s = ttl_s
+        self._tickets: dict[str, _Ticket] = {}
+        self._lock = threading.Lock()
+
+    def mint(self, session_token: str) -> str:
+        ticket = secrets.token_urlsafe(32)
+        now = time.monotonic()
+        with self._lock:
+            for key, old in list(self._tickets.items()):  # unredeemed ones: their upstream never arrived
+                if old.expires_s <= now:
+                    del self._tickets[key]
+            self._tickets[ticket] = _Ticket(session_token, now + self.ttl_s)
+        return ticket
+
+    def redeem(self, ticket: str | None) -> str | None:
+        """The session a ticket was minted for, once; None for a missing, unknown, used or stale one."""
+        if not ticket:
+            return None
+        with self._lock:
+            found = self._tickets.pop(ticket, None)
+        if found is None or found.expires_s <= time.monotonic():
+            return None
+        return found.session_token
+
+
+@dataclass(frozen=True)
+class Credentials:
+    session_token: str | None
+    bearer: bool  # from an Authorization header (a script), not the browser's cookie
+
+
+def credentials_of(connection: HTTPConnection) -> Credentials:
+    """The session a request names: a bearer token first (as the API reads it), else the login cookie."""
+    scheme, _, value = connection.headers.get("authorization", "").partition(" ")
+    if scheme.lower() == "bearer" and value.strip():
+        return Credentials(value.strip(), True)
+    return Credentials(connection.cookies.get(SESSION_COOKIE), False)
+
+
+def own_origin(connection: HTTPConnection) -> str | None:
+    """scheme://Host of the request, as a browser on the app's own pages would send it as `Origin`."""
+    host = connection.headers.get("host", "").strip()
+    if not host:
+        return None
+    scheme = "https" if connection.url.scheme in ("https", "wss") else "http"
+    return f"{scheme}://{host}".lower()
+
+
+def origin_allowed(connection: HTTPConnection, credentials: Credentials) -> bool:
+    origin = connection.headers.get("origin")
+    if origin is None:
+        return credentials.bearer  # browsers always send one; scripts name their login themselves
+    own = own_origin(connection)
+    return own is not None and origin.strip().lower() == own
+
+
+def message_size(message: dict) -> int:
+    if message.get("bytes") is not None:
+        return len(message["bytes"])
+    text = message.get("text") or ""
+    return len(text.encode("utf-8"))
 
 
 class ViewerProxy:
     def __init__(
         self,
         upstream_port: int,
+        tickets: TicketBook,
         prefix: str = "/view",
         upstream_host: str = "127.0.0.1",
-        link: Linker | None = None,
+        max_message_bytes: int = 1024 * 1024,
     ) -> None:
         self.prefix = prefix.rstrip("/")
-        self.link = link
-        self._blank = _blank_png()
+        self.tickets = tickets
+        self.max_message_bytes = max_message_bytes
         self.http_base = f"http://{upstream_host}:{upstream_port}"
         self.ws_base = f"ws://{upstream_host}:{upstream_port}"
         self._routes: list[BaseRoute] = []
@@ -66,7 +154,6 @@ class ViewerProxy:
         p = self.prefix
         self._routes = [
             Route(p, self._redirect, methods=["GET", "HEAD"], name="view-root"),
-            Route(p + "/_link/{nonce}", self._link, methods=["GET"], name="view-link"),
             Route(p + "/{path:path}", self._http, methods=["GET", "HEAD"], name="view-files"),
             WebSocketRoute(p, self._websocket, name="view-socket"),
             WebSocketRoute(p + "/{path:path}", self._websocket, name="view-socket-path"),
@@ -79,18 +166,29 @@ class ViewerProxy:
         app.router.routes[:] = [r for r in app.router.routes if all(r is not mine for mine in self._routes)]
         self._routes = []
 
+    # -- who -----------------------------------------------------------------------------
+
+    @staticmethod
+    def _desk(connection: HTTPConnection) -> ControlDesk:
+        return connection.app.state.desk
+
+    def _operator(self, connection: HTTPConnection, credentials: Credentials) -> Operator | None:
+        try:
+            return self._desk(connection).who(credentials.session_token)
+        except PepperGraspError:
+            return None
+
     # -- HTTP ----------------------------------------------------------------------------
 
     async def _redirect(self, request: Request) -> Response:
         query = request.url.query
         return RedirectResponse(self.prefix + "/" + (f"?{query}" if query else ""), status_code=307)
 
-    async def _link(self, request: Request) -> Response:
-        if self.link is not None:
-            self.link(request.path_params["nonce"], request.cookies.get(SESSION_COOKIE))
-        return Response(self._blank, media_type="image/png", headers={"Cache-Control": "no-store"})
-
     async def _http(self, request: Request) -> Response:
+        if self._operator(request, credentials_of(request)) is None:
+            if "text/html" in request.headers.get("accept", ""):
+                return RedirectResponse(LOGIN_PAGE, status_code=303)
+            return Response("log in first (the app's page, or POST /api/login)", status_code=401)
         path = request.path_params.get("path", "")
         url = f"{self.http_base}/{path}"
         headers = {"accept-encoding": request.headers.get("accept-encoding", "identity")}
@@ -114,11 +212,23 @@ class ViewerProxy:
     # -- websocket -----------------------------------------------------------------------
 
     async def _websocket(self, socket: WebSocket) -> None:
+        credentials = credentials_of(socket)
+        if not origin_allowed(socket, credentials):
+            log.warning("3D view websocket refused: from %s, not the app's own origin", socket.headers.get("origin"))
+            await socket.close(code=1008)  # before accept: the client is answered 403
+            return
+        operator = self._operator(socket, credentials)
+        if operator is None:  # a view left open after its logout retries here: not worth a warning each time
+            log.info("3D view websocket refused: no live login")
+            await socket.close(code=1008)
+            return
+        session_token = operator.session_token
         protocols = list(socket.scope.get("subprotocols") or [])
         try:
             upstream = await connect(
                 self.ws_base + "/",
                 subprotocols=protocols or None,  # type: ignore[arg-type]
+                additional_headers={TICKET_HEADER: self.tickets.mint(session_token)},
                 max_size=None,
                 compression=None,
                 open_timeout=5.0,
@@ -128,25 +238,39 @@ class ViewerProxy:
             await socket.close(code=1011)
             return
         await socket.accept(subprotocol=upstream.subprotocol)
+        desk = self._desk(socket)
 
-        async def downstream() -> None:  # viewer -> browser
-            async for message in upstream:
-                if isinstance(message, bytes):
-                    await socket.send_bytes(message)
-                else:
-                    await socket.send_text(message)
+        async def downstream() -> tuple[int, str]:  # viewer -> browser
+            with contextlib.suppress(websockets.exceptions.ConnectionClosed):
+                async for message in upstream:
+                    if isinstance(message, bytes):
+                        await socket.send_bytes(message)
+                    else:
+                        await socket.send_text(message)
+            code = upstream.close_code  # passed on: the viewer's refusal (1008) reads as one here too
+            return (code if code in SENDABLE_CLOSE_CODES else 1000), ""
 
-        async def upstream_pipe() -> None:  # browser -> viewer
+        async def upstream_pipe() -> tuple[int, str]:  # browser -> viewer
             while True:
                 message = await socket.receive()
                 if message["type"] == "websocket.disconnect":
-                    return
+                    return 1000, ""
+                if message_size(message) > self.max_message_bytes:
+                    log.warning("3D view websocket: a message over %d bytes closed it", self.max_message_bytes)
+                    return 1009, "message too big"
                 if message.get("bytes") is not None:
                     await upstream.send(message["bytes"])
                 elif message.get("text") is not None:
                     await upstream.send(message["text"])
 
-        pipes = [asyncio.ensure_future(downstream()), asyncio.ensure_future(upstream_pipe())]
+        async def login_watch() -> tuple[int, str]:  # a logout or an expired login ends the view too
+            while True:
+                await asyncio.sleep(SESSION_WATCH_S)
+                if desk.peek(session_token) is None:
+                    return 1008, "the login ended"
+
+        pipes = [asyncio.ensure_future(p()) for p in (downstream, upstream_pipe, login_watch)]
+        close: tuple[int, str] = (1000, "")
         try:
             done, pending = await asyncio.wait(pipes, return_when=asyncio.FIRST_COMPLETED)
             for pipe in pending:
@@ -156,12 +280,12 @@ class ViewerProxy:
                     await pipe
             for pipe in done:
                 error = pipe.exception()
-                if error is not None and not isinstance(
-                    error, WebSocketDisconnect | websockets.exceptions.ConnectionClosed | RuntimeError
-                ):
+                if error is None:
+                    close = pipe.result()
+                elif not isinstance(error, WebSocketDisconnect | websockets.exceptions.ConnectionClosed | RuntimeError):
                     log.warning("3D view websocket ended: %r", error)
         finally:
             with contextlib.suppress(Exception):
                 await upstream.close()
             with contextlib.suppress(Exception):
-                await socket.close()
+                await socket.close(code=close[0], reason=close[1])

@@ -31,12 +31,12 @@ from backend.config import Settings
 from backend.errors import DepthError
 from backend.geometry.transforms import axis_angle_to_matrix, make_transform
 from backend.pepper import HEAD_PITCH_LIMITS_RAD
-from backend.perception.depth import FusedDepth, Observation, SupportPlaneDepth, TwoViewDepth
+from backend.perception.depth import TARGET_HEIGHT_FRACTION, FusedDepth, Observation, SupportPlaneDepth, TwoViewDepth
 from backend.perception.detection import Detection
+from backend.perception.oracles import SegmentationDetector
 from robot_adapters.interface import BasePose, CameraFrame
-from robot_adapters.sim.oracles import SegmentationDetector
 from robot_adapters.sim.scenario import ScenarioSpec, generate_world
-from robot_adapters.sim.session import DEPTH_HEIGHT_FRACTION, SimSession
+from robot_adapters.sim.session import SimSession
 
 BANDS_M: dict[str, tuple[tuple[float, float], ...]] = {
     "bottom": ((0.30, 0.47),),
@@ -82,7 +82,7 @@ class Scene:
 
 
 def _aim_head(adapter, truth, camera: str) -> None:
-    target = truth.bottle_point_in_base(DEPTH_HEIGHT_FRACTION)
+    target = truth.bottle_point_in_base(TARGET_HEIGHT_FRACTION)
     neck_height = 0.820 + 0.1699
     pitch = math.atan2(neck_height + 0.11 - target[2], math.hypot(target[0], target[1])) - CAMERA_PITCH_RAD[camera]
     pitch = min(max(pitch, HEAD_PITCH_LIMITS_RAD[0]), HEAD_PITCH_LIMITS_RAD[1])
@@ -93,7 +93,7 @@ def _capture(adapter, truth, camera: str):
     adapter.select_camera(camera)
     frame = adapter.camera_frame()
     boxes = SegmentationDetector(truth, min_pixels=MIN_BOTTLE_PIXELS).detect(frame.image_rgb)
-    return frame, (boxes[0] if boxes else None), truth.bottle_point_in_base(DEPTH_HEIGHT_FRACTION)
+    return frame, (boxes[0] if boxes else None), truth.bottle_point_in_base(TARGET_HEIGHT_FRACTION)
 
 
 def side_step_m(distance_m: float, settings: Settings) -> float:

@@ -33,6 +33,7 @@ from backend.perception.detection import Detection
 from robot_adapters.interface import CameraFrame
 
 UP = np.array([0.0, 0.0, 1.0])
+TARGET_HEIGHT_FRACTION = 0.5  # the point every estimator reports: the object's axis at mid-height
 MIN_BASELINE_M = 0.03  # two looks closer than this add nothing over one
 ASSUMED_PLANE_UNCERTAINTY_M = 0.5  # a plane assumed, not measured: the floor, or a table up to a metre high
 BOX_EDGE_ERROR_FRACTION = 0.05  # one-sigma error of a detected box's bottom edge, of the box height

@@ -8,16 +8,14 @@ from __future__ import annotations
 
 import threading
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from backend.config import PerceptionSettings
 from backend.errors import DetectorConfigError
 from backend.perception.depth import CalibratedDepth, DepthEstimator, FusedDepth, SupportPlaneDepth, TwoViewDepth
 from backend.perception.detection import Detector
 from backend.perception.look import TargetLook
-
-if TYPE_CHECKING:
-    from robot_adapters.sim.session import GroundTruth
+from backend.perception.oracles import GroundTruthSource
 
 # Depth Anything networks by (folder, max_depth, input size): large, so built once per process.
 _SHARED_DEPTH_ANYTHING: dict[tuple, Any] = {}
@@ -26,7 +24,7 @@ _SHARED_LOCK = threading.Lock()
 ZOOM_SCORE_FLOOR = 0.05  # crops report scores down to this, so a weak confirmation still counts
 
 
-def _needs_truth(truth: GroundTruth | None, what: str) -> GroundTruth:
+def _needs_truth(truth: GroundTruthSource | None, what: str) -> GroundTruthSource:
     if truth is None:
         raise DetectorConfigError(
             f"the sim-oracle {what} reads the simulator's ground truth: it runs only in simulation"
@@ -43,7 +41,7 @@ def _resolve_label(labels: list[str], wanted: str) -> str:
 
 def build_detector(
     settings: PerceptionSettings,
-    truth: GroundTruth | None = None,
+    truth: GroundTruthSource | None = None,
     tiles: bool | None = None,
     score_min: float | None = None,
 ) -> Detector:
@@ -58,7 +56,7 @@ def build_detector(
             tiles=settings.tiles if tiles is None else tiles,
         )
     if settings.detector == "sim-oracle":
-        from robot_adapters.sim.oracles import SegmentationDetector
+        from backend.perception.oracles import SegmentationDetector
 
         return SegmentationDetector(_needs_truth(truth, "detector"), label=settings.target_label)
     if not path:
@@ -74,7 +72,7 @@ def build_detector(
     return OnnxYoloDetector(Path(path).expanduser(), score_threshold=score)
 
 
-def build_look(settings: PerceptionSettings, truth: GroundTruth | None = None) -> TargetLook:
+def build_look(settings: PerceptionSettings, truth: GroundTruthSource | None = None) -> TargetLook:
     """The detector for whole frames and, for crops, the same model without tiles and with a low score floor."""
     detector = build_detector(settings, truth)
     if settings.detector == "sim-oracle":  # the segmentation is exact: nothing to confirm
@@ -94,7 +92,7 @@ def build_look(settings: PerceptionSettings, truth: GroundTruth | None = None) -
 
 
 def build_depth(
-    settings: PerceptionSettings, camera: str, truth: GroundTruth | None = None, calibrated: bool = True
+    settings: PerceptionSettings, camera: str, truth: GroundTruthSource | None = None, calibrated: bool = True
 ) -> DepthEstimator:
     """The depth estimator configured for `camera` ("top" or "bottom"), with its calibration applied."""
     if camera not in ("top", "bottom"):
@@ -131,7 +129,7 @@ def build_depth(
                 )
             estimator = _SHARED_DEPTH_ANYTHING[key]
     else:
-        from robot_adapters.sim.oracles import GroundTruthDepth
+        from backend.perception.oracles import GroundTruthDepth
 
         return GroundTruthDepth(_needs_truth(truth, "depth"))
     if not calibrated:

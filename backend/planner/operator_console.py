@@ -111,13 +111,12 @@ def run_from_console(args: argparse.Namespace, settings: Settings, store: Any) -
         print("pepper-grasp: oracle perception exists only in simulation", file=sys.stderr)
         return 2
     from backend.robot_password import robot_password
-    from robot_adapters.naoqi.adapter import NaoqiRobotAdapter
+    from robot_adapters.factory import RobotSpec, open_robot
 
-    adapter = NaoqiRobotAdapter(
-        args.robot, robot_password(args.robot, args.password_file), settings.naoqi, settings.robot
-    )
-    adapter.connect()
-    try:
+    spec = RobotSpec(args.robot, password=robot_password(args.robot, args.password_file))
+    with open_robot(spec, settings) as robot:
+        adapter = robot.adapter
+        adapter.connect()
         adapter.wake_up()
         machine = GraspMachine.create(
             adapter, settings, store, mode=mode, robot_name=adapter.url, listeners=(progress,)
@@ -128,5 +127,3 @@ def run_from_console(args: argparse.Namespace, settings: Settings, store: Any) -
         else:
             machine.run()
         return 0 if machine.session.status.value == "succeeded" else 1
-    finally:
-        adapter.close()

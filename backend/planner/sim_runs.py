@@ -16,8 +16,8 @@ from typing import Any, Literal
 from backend.config import Settings
 from backend.planner.machine import GraspMachine, Listener
 from backend.planner.records import RunMode, SessionStatus
-from robot_adapters.sim.scenario import ScenarioSpec, generate_world
-from robot_adapters.sim.session import SimSession
+from robot_adapters.factory import RobotSpec, open_robot
+from robot_adapters.sim.scenario import ScenarioSpec
 
 LIFTED_SUCCESS_M = 0.05  # the object this far above the table, in a hand, is a grasp
 PerceptionPreset = Literal["embedded", "oracle", "oracle-boxes", "oracle-depth"]
@@ -67,9 +67,7 @@ def run_sim_session(
     sessions run by themselves.
     """
     wall0 = time.perf_counter()
-    world = generate_world(spec, trial)
-    sim_settings = settings.sim.model_copy(update={"realtime_factor": 0.0})
-    with SimSession(world, sim_settings, robot=settings.robot) as sim:
+    with open_robot(RobotSpec("sim", spec, trial, realtime_factor=0.0), settings) as sim:
         sim.adapter.connect()
         machine = GraspMachine.create(
             sim.adapter,

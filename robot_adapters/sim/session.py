@@ -28,7 +28,6 @@ from robot_adapters.sim.scenario import ScenarioSpec, WorldSpec, generate_world
 from robot_adapters.sim.world import SimWorld
 
 GRASP_HEIGHT_FRACTION = 0.4  # a grasp aims at the body, below the shoulder
-DEPTH_HEIGHT_FRACTION = 0.5  # depth estimators report the axis at mid-height
 
 
 class GroundTruth:
@@ -81,6 +80,13 @@ class GroundTruth:
             joints = self._world.joint_positions()
             T_world_camera = self._world.T_world_base() @ self._model.fk(optical_frame(camera), joints)
         return float(np.linalg.norm(self.bottle_centre_world() - T_world_camera[:3, 3]))
+
+    def bottle_height_m(self) -> float:
+        return float(self._world.spec.bottle.height_m)
+
+    def support_height_m(self) -> float:
+        """The table top the bottle stands on."""
+        return float(self._world.spec.table.height_m)
 
     def bottle_height_above_table_m(self) -> float:
         return float(self.bottle_pose_world()[2, 3] - self._world.spec.table.height_m)

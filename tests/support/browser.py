@@ -45,6 +45,9 @@ HEADLESS_ARGS = (
     "--disable-backgrounding-occluded-windows",
 )
 STATUS_TIME = re.compile(r"robot time (-?[\d.]+) s")
+# The 3D view's window: its scene is rendered in software, and every WebDriver call waits for the page, so
+# a smaller canvas keeps the view answering on a busy machine (the panel still shows beside the scene).
+VIEW_WINDOW_PX = (900, 700)
 
 
 def chromium_available() -> bool:
@@ -351,6 +354,7 @@ class ViewPage:
         from selenium.webdriver.common.by import By
 
         before = set(self.viewer.server.get_clients())
+        self.driver.set_window_size(*VIEW_WINDOW_PX)
         self.driver.get(self.base + "/view/")
         wait_until(lambda: self.driver.find_elements(By.TAG_NAME, "canvas"), timeout_s, message="no 3D canvas")
         new = wait_until(
@@ -363,20 +367,23 @@ class ViewPage:
     def connected(self) -> bool:
         return self.client_id in self.viewer.server.get_clients()
 
-    def button(self, label: str) -> Any:
-        from selenium.webdriver.common.by import By
-
-        def find() -> Any:
-            found = [b for b in self.driver.find_elements(By.TAG_NAME, "button") if b.text.strip() == label]
-            return found[0] if found and found[0].is_enabled() else None
-
-        return wait_until(find, 10.0, 0.05, f"no enabled {label!r} button in the 3D view's panel")
-
-    def press(self, label: str) -> None:
-        """Click a button of the panel, as the operator does."""
-        element = self.button(label)
-        self.driver.execute_script("arguments[0].scrollIntoView({block: 'center'})", element)
-        element.click()
+    def press(self, label: str, timeout_s: float = 10.0) -> None:
+        """Click an enabled button of the panel, as the operator does (found and clicked in one script: the
+        software-rendered 3D scene keeps the browser busy, and every WebDriver call waits for it)."""
+        script = """
+            const button = Array.from(document.querySelectorAll("button"))
+              .find((b) => b.textContent.trim() === arguments[0] && !b.disabled);
+            if (!button) return false;
+            button.scrollIntoView({block: "center"});
+            button.click();
+            return true;
+        """
+        wait_until(
+            lambda: self.driver.execute_script(script, label),
+            timeout_s,
+            0.1,
+            f"no enabled {label!r} button in the 3D view's panel",
+        )
 
     def notifications(self) -> list[str]:
         return self.driver.execute_script(

@@ -1,0 +1,72 @@
+"""The layers import downwards only: geometry and kinematics know nothing of robots, robot adapters nothing
+of perception, perception nothing of the planner, the planner nothing of the app. An upward import, even a
+lazy one inside a function, fails here with the file and line that made it."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+from backend.pepper import REPO_ROOT
+
+# Lowest first; a module may import its own layer and the layers below it.
+LAYERS: list[tuple[str, ...]] = [
+    ("backend.errors", "backend.pepper", "backend.paths", "backend.util", "backend.config", "backend.robot_password"),
+    ("backend.geometry", "backend.kinematics"),
+    ("robot_adapters", "models"),
+    ("backend.perception",),
+    ("backend.planner", "backend.sessions"),
+    ("backend.app", "backend.cli", "backend.benchmarks"),
+]
+
+
+def layer_of(module: str) -> int | None:
+    if module == "backend":  # the package itself
+        return 0
+    for index, prefixes in enumerate(LAYERS):
+        if any(module == p or module.startswith(p + ".") for p in prefixes):
+            return index
+    return None
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(REPO_ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def imports_of(tree: ast.Module) -> list[tuple[str, int]]:
+    """Every import, at any depth, except those only type checkers see."""
+    found: list[tuple[str, int]] = []
+
+    def visit(node: ast.AST) -> None:
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            return
+        if isinstance(node, ast.Import):
+            found.extend((alias.name, node.lineno) for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found.append((node.module, node.lineno))
+        for child in ast.iter_child_nodes(node):
+            visit(child)
+
+    visit(tree)
+    return found
+
+
+def test_no_module_imports_a_layer_above_its_own():
+    upward: list[str] = []
+    files = [p for folder in ("backend", "robot_adapters", "models") for p in (REPO_ROOT / folder).rglob("*.py")]
+    assert len(files) > 50
+    for path in files:
+        own = layer_of(module_name(path))
+        assert own is not None, f"{path} is in no layer: add its package to LAYERS"
+        for imported, line in imports_of(ast.parse(path.read_text())):
+            theirs = layer_of(imported)
+            if theirs is not None and theirs > own:
+                upward.append(f"{path.relative_to(REPO_ROOT)}:{line} imports {imported}")
+    assert not upward, "\n".join(upward)
+
+
+def test_the_layer_check_catches_an_upward_import():
+    tree = ast.parse("def f():\n    from backend.planner.machine import GraspMachine\n")
+    assert [layer_of(m) for m, _ in imports_of(tree)] == [4]
+    assert layer_of("robot_adapters.sim.session") == 2 < 4

@@ -165,7 +165,7 @@ def session_cookie(page: OperatorPage) -> str:
 
 
 def test_the_3d_view_needs_the_app_login_and_loads_through_the_apps_port(server: Served, page: OperatorPage):
-    page.driver.delete_all_cookies()
+    page.log_out()
     page.driver.get(server.base + "/view/")
     page.wait(lambda d: d.current_url == server.base + "/", 10.0, "the view did not send the browser to log in")
     page.wait_shown("login")

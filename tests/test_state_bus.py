@@ -22,6 +22,7 @@ import pytest
 import zenoh
 from fastapi.testclient import TestClient
 from PIL import Image
+from pydantic import ValidationError  # noqa: E402
 
 from backend.app.bus import (
     BUS_PASSWORD_ENV,
@@ -38,7 +39,7 @@ from backend.app.runtime import AppRuntime
 from backend.app.schemas import BusAccess, CameraFrameInfo, DepthEstimateInfo, RobotStateMessage
 from backend.app.server import create_app
 from backend.config import AppSettings, Settings
-from backend.planner.records import SessionEvent
+from backend.planner.records import EstimateRecord, LookRecord
 from tests.conftest import free_loopback_port
 from tests.support.served import LOOPBACK_URL, serve_app
 
@@ -302,14 +303,13 @@ def test_camera_jpegs_decode_and_match_their_info(rig: Rig):
 
 def test_each_look_that_measured_the_target_puts_its_depth_estimate_on_the_bus(rig: Rig):
     depths = Collector(rig.peer, f"{rig.bus.prefix}/depth")
-    estimate = {"point_base_m": [0.9, -0.1, 0.8], "distance_m": 1.02, "uncertainty_m": 0.02, "method": "fused"}
-    look = {"camera": "top", "capture_time_s": 12.5, "detections": [], "target": None, "estimate": estimate}
-    unmeasured = {**look, "estimate": None}
+    estimate = EstimateRecord(point_base_m=(0.9, -0.1, 0.8), distance_m=1.02, uncertainty_m=0.02, method="fused")
+    look = LookRecord(camera="top", capture_time_s=12.5, estimate=estimate)
+    unmeasured = look.model_copy(update={"estimate": None})
     time.sleep(0.5)  # the new subscriber's interest reaches the bus's peer first
     try:
-        for data in (unmeasured, look):
-            event = SessionEvent(session_id="s1", wall_time_s=time.time(), kind="observation", data={"look": data})
-            rig.runtime._on_machine(event)  # as the machine reports a look
+        for record in (unmeasured, look):
+            rig.runtime._on_machine(record)  # as the machine hands a look to its listeners
         assert wait_for(lambda: depths.since(0.0), 5.0), "no depth estimate on the bus"
         time.sleep(0.2)
         samples = depths.since(0.0)
@@ -323,16 +323,10 @@ def test_each_look_that_measured_the_target_puts_its_depth_estimate_on_the_bus(r
         depths.close()
 
 
-def test_a_look_estimate_that_does_not_fit_the_schema_is_logged_and_its_event_still_goes_out(rig: Rig, caplog):
-    topics: list[str] = []
-    unsubscribe = rig.runtime.subscribe(lambda topic, _message: topics.append(topic))
-    look = {"camera": "top", "capture_time_s": 1.0, "estimate": {"distance_m": "far"}}
-    try:
-        rig.runtime._on_machine(SessionEvent(session_id="s1", wall_time_s=0.0, kind="observation", data={"look": look}))
-    finally:
-        unsubscribe()
-    assert "event" in topics and "depth" not in topics
-    assert any("does not fit DepthEstimateInfo" in r.getMessage() for r in caplog.records)
+def test_a_look_whose_estimate_does_not_fit_is_refused_where_it_is_made_not_in_the_feed():
+    """A look is typed from the perceiver on: a malformed estimate cannot reach the app's feeds."""
+    with pytest.raises(ValidationError):
+        LookRecord(camera="top", capture_time_s=1.0, estimate={"distance_m": "far"})
 
 
 def test_a_jog_from_the_bus_moves_the_base_until_the_deadman(rig: Rig, operators):

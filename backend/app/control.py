@@ -69,7 +69,10 @@ class ControlDesk:
                 if other.name.casefold() == name.casefold():
                     mine = replacing is not None and hmac.compare_digest(other.session_token, replacing)
                     if not mine and self._clock() - other.last_seen_s <= self.idle_release_s:
-                        raise NameTakenError(f"{other.name} is already logged in: choose another name")
+                        raise NameTakenError(
+                            f"{other.name} is already logged in: choose another name (or log out there; a login "
+                            f"unused for {self.idle_release_s:.0f} s gives its name up)"
+                        )
                     self._drop(other, "logged in again")
             operator = Operator(name, secrets.token_urlsafe(24), self._clock())
             self._operators[operator.session_token] = operator

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from pydantic import ValidationError
 
 from backend.app.schemas import CameraFrameInfo, DepthEstimateInfo, DetectionInfo, PlanInfo, RobotStateMessage
 from backend.config import Settings
@@ -28,7 +27,7 @@ from backend.perception.depth_cloud import depth_cloud
 from backend.perception.factory import build_depth
 from backend.planner.grasp_geometry import choose_hand, planned_base_path, stance_for
 from backend.planner.machine import GraspMachine
-from backend.planner.records import Phase, PhaseRecord, RunMode, SessionEvent, SessionRecord
+from backend.planner.records import LookRecord, Phase, PhaseRecord, RunMode, SessionEvent, SessionRecord
 from robot_adapters.interface import CameraFrame, RobotAdapter
 
 log = logging.getLogger(__name__)
@@ -102,7 +101,7 @@ class AppRuntime:
         self._latest_frame: FramePacket | None = None
         self._latest_raw_frame: CameraFrame | None = None
         self._latest_state: RobotStateMessage | None = None
-        self._last_sighting: dict | None = None
+        self._last_sighting: LookRecord | None = None
         self.frames_published = 0
         self.virtual_process = None  # the virtual Pepper's process, for --robot virtual
 
@@ -180,20 +179,14 @@ class AppRuntime:
             except Exception:  # a listener's failure must not stop the feeds
                 log.exception("listener failed on %s", topic)
 
-    def _on_machine(self, item: SessionRecord | PhaseRecord | SessionEvent) -> None:
+    def _on_machine(self, item: SessionRecord | PhaseRecord | SessionEvent | LookRecord) -> None:
+        if isinstance(item, LookRecord):
+            self._last_sighting = item
+            estimate = DepthEstimateInfo.of_look(item)
+            if estimate is not None:
+                self._publish("depth", estimate)
+            return
         if isinstance(item, SessionEvent):
-            if item.kind == "observation" and "look" in item.data:
-                look = item.data["look"]
-                self._last_sighting = look
-                if look.get("estimate"):
-                    try:
-                        estimate = DepthEstimateInfo.model_validate(
-                            {"camera": look["camera"], "capture_time_s": look["capture_time_s"], **look["estimate"]}
-                        )
-                    except ValidationError:  # a session must not fail for its feed: the event still goes out
-                        log.exception("a look's estimate does not fit DepthEstimateInfo")
-                    else:
-                        self._publish("depth", estimate)
             self._publish("event", item)
         else:
             self._publish("record", item)
@@ -277,13 +270,13 @@ class AppRuntime:
         detections, target = [], None
         seen = self._last_sighting
         if (
-            seen
-            and seen.get("camera") == frame.camera
-            and abs(frame.capture_time_s - seen["capture_time_s"]) < SIGHTING_FRESH_S
+            seen is not None
+            and seen.camera == frame.camera
+            and abs(frame.capture_time_s - seen.capture_time_s) < SIGHTING_FRESH_S
         ):
-            detections = [DetectionInfo(**d) for d in seen.get("detections", [])]
-            if seen.get("target"):
-                target = DetectionInfo(label="target", **seen["target"])
+            detections = [DetectionInfo.of_box(box) for box in seen.detections]
+            if seen.target is not None:
+                target = DetectionInfo.of_box(seen.target, label="target")
         height, width = frame.image_rgb.shape[:2]
         info = CameraFrameInfo(
             camera=frame.camera,
@@ -331,7 +324,7 @@ class AppRuntime:
             target_uncertainty_m=m.perceiver.target_uncertainty_m() if target is not None else None,
             hand=m.plan.hand,
             preview_pending=m.pending_preview is not None,
-            preview=None if preview is None else preview.summary(),
+            preview=None if preview is None else preview.preview(),
             phases=list(m.phases),
             base_path_base_m=self._planned_path(m, target),
         )

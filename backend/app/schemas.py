@@ -14,7 +14,16 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from backend.pepper import HEAD_PITCH_LIMITS_RAD, HEAD_YAW_LIMITS_RAD
-from backend.planner.records import Phase, PhaseRecord, RunMode, SessionEvent, SessionRecord
+from backend.planner.records import (
+    BoxRecord,
+    LookRecord,
+    Phase,
+    PhaseRecord,
+    ReachPreview,
+    RunMode,
+    SessionEvent,
+    SessionRecord,
+)
 
 __all__ = [
     "ApproveCommand",
@@ -67,6 +76,10 @@ class DetectionInfo(_Message):
     score: float
     box_xyxy_px: tuple[float, float, float, float]
 
+    @classmethod
+    def of_box(cls, box: BoxRecord, label: str | None = None) -> DetectionInfo:
+        return cls(label=label or box.label or "", score=box.score, box_xyxy_px=tuple(box.box_xyxy_px))
+
 
 class DepthEstimateInfo(_Message):
     """The target's measured position from one look: what the bus's `depth` key carries."""
@@ -78,6 +91,13 @@ class DepthEstimateInfo(_Message):
     uncertainty_m: float  # one standard deviation, along the ray
     point_base_m: tuple[float, float, float]  # the object's axis point, base frame at capture time
     support_height_m: float | None = None  # the plane it stands on, when the estimator measured one
+
+    @classmethod
+    def of_look(cls, look: LookRecord) -> DepthEstimateInfo | None:
+        """The look's estimate, None when it measured nothing."""
+        if look.estimate is None:
+            return None
+        return cls(camera=look.camera, capture_time_s=look.capture_time_s, **look.estimate.model_dump())
 
 
 class CameraFrameInfo(_Message):
@@ -106,7 +126,7 @@ class PlanInfo(_Message):
     target_uncertainty_m: float | None = None
     hand: str | None = None
     preview_pending: bool = False
-    preview: dict | None = None  # the reach preview: hand, target, IK joint solutions
+    preview: ReachPreview | None = None  # the reach preview: hand, target, IK joint solutions
     phases: list[PhaseRecord] = Field(default_factory=list)
     # The base's planned way in, (x, y) waypoints in the base frame now: here, the stand-off, the stance.
     base_path_base_m: list[list[float]] = Field(default_factory=list)

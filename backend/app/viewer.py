@@ -582,8 +582,7 @@ class Viewer:
         ghost = self.ghost
         if ghost is None:
             return
-        grasp = (plan.preview or {}).get("grasp") or {}
-        joints = grasp.get("joints_rad") or {}
+        joints = plan.preview.grasp.joints_rad if plan.preview is not None else {}
         if plan.preview_pending and joints:
             current = self.joint_configuration()
             ghost.update_cfg(np.array([joints.get(n, current[n]) for n in self._names], dtype=float))

@@ -22,7 +22,7 @@ from backend.kinematics.ik import Kinematics
 from backend.kinematics.ik_problem import IkResult
 from backend.kinematics.urdf_model import RobotModel
 from backend.planner.perceiver import Perceiver, Sighting
-from backend.planner.records import FailureCause, jsonable
+from backend.planner.records import FailureCause, IkSolutionRecord, ReachPreview, jsonable
 from robot_adapters.interface import RobotAdapter
 
 log = logging.getLogger(__name__)
@@ -86,21 +86,21 @@ class ReachPlan:
     grasp: IkResult
     lift: IkResult
 
-    def summary(self) -> dict[str, Any]:
-        def one(result: IkResult) -> dict[str, Any]:
-            return {
-                "reached": result.reached,
-                "residual_m": round(result.residual_m, 5),
-                "joints_rad": {k: round(v, 4) for k, v in result.joints.items()},
-            }
+    def preview(self) -> ReachPreview:
+        def one(result: IkResult) -> IkSolutionRecord:
+            return IkSolutionRecord(
+                reached=result.reached,
+                residual_m=round(result.residual_m, 5),
+                joints_rad={k: round(v, 4) for k, v in result.joints.items()},
+            )
 
-        return {
-            "hand": self.hand,
-            "target_base_m": [round(v, 4) for v in self.target_base_m],
-            "pregrasp": one(self.pregrasp),
-            "grasp": one(self.grasp),
-            "lift": one(self.lift),
-        }
+        return ReachPreview(
+            hand=self.hand,
+            target_base_m=[round(v, 4) for v in self.target_base_m],
+            pregrasp=one(self.pregrasp),
+            grasp=one(self.grasp),
+            lift=one(self.lift),
+        )
 
 
 @dataclass

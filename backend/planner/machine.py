@@ -34,6 +34,7 @@ from backend.planner.phases import PHASE_BODIES, recover_arm
 from backend.planner.records import (
     PHASE_ORDER,
     FailureCause,
+    LookRecord,
     Phase,
     PhaseOutcome,
     PhaseRecord,
@@ -45,7 +46,7 @@ from backend.planner.records import (
 )
 from robot_adapters.interface import RobotAdapter
 
-Listener = Callable[[SessionRecord | PhaseRecord | SessionEvent], None]
+Listener = Callable[[SessionRecord | PhaseRecord | SessionEvent | LookRecord], None]
 APPROVAL_POLL_S = 0.05
 RETRY_BACK_OFF_M = 0.05  # after an IK failure: a small step back before refining again
 LOOK_LOWER_TRIES = 3  # a clicked object cut off by the image's edge: centre the head on it, this often
@@ -181,6 +182,9 @@ class GraspMachine:
         self._event("phase_started", phase)
 
         def observe(item: dict[str, Any]) -> None:
+            look = item.get("look")
+            if isinstance(look, LookRecord):
+                self._emit(look)  # typed, for the listeners that draw and publish it
             item = jsonable(item)
             record.observations.append(item)
             self._event("observation", phase, item)
@@ -364,7 +368,7 @@ class GraspMachine:
             return True
         self._approval = None
         self.pending_preview = preview
-        self._event("preview", Phase.REACH, preview.summary())
+        self._event("preview", Phase.REACH, preview.preview().model_dump(mode="json"))
         try:
             while self._approval is None:
                 if self._stop_requested.is_set():

@@ -76,10 +76,10 @@ def _run_phase(machine: GraspMachine, phase: str | None, errors: list[Exception]
 
 
 def _ask_about(machine: GraspMachine, preview, read, out: TextIO) -> None:
-    summary = preview.summary()
-    pre_mm, grasp_mm = (summary[k]["residual_m"] * 1000 for k in ("pregrasp", "grasp"))
+    summary = preview.preview()
+    pre_mm, grasp_mm = (summary.pregrasp.residual_m * 1000, summary.grasp.residual_m * 1000)
     print(
-        f"  reach preview, {summary['hand']} hand to {summary['target_base_m']}: "
+        f"  reach preview, {summary.hand} hand to {summary.target_base_m}: "
         f"IK residual {pre_mm:.1f} mm at the pre-grasp, {grasp_mm:.1f} mm at the grasp",
         file=out,
     )

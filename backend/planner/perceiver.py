@@ -23,6 +23,7 @@ from backend.perception.depth import DepthEstimate, DepthEstimator, Observation,
 from backend.perception.detection import Detection
 from backend.perception.look import LookResult, TargetLook
 from backend.perception.tracking import TargetTrack
+from backend.planner.records import BoxRecord, EstimateRecord, LookRecord
 from robot_adapters.interface import BasePose, CameraFrame, RobotAdapter
 
 HISTORY_LOOKS = 6  # per camera: enough for a baseline, few enough that the odometry between them is fresh
@@ -43,29 +44,29 @@ class Sighting:
     estimate: DepthEstimate | None = None
     depth_error: str | None = None
 
-    def summary(self) -> dict:
-        """What a phase records about the look (JSON-safe)."""
-        return {
-            "camera": self.frame.camera,
-            "capture_time_s": self.frame.capture_time_s,
-            "detections": [
-                {"label": d.label, "score": round(d.score, 3), "box_xyxy_px": [round(v, 1) for v in d.box_xyxy_px]}
-                for d in self.look.detections[:12]
-            ],
-            "target": None
-            if self.target is None
-            else {"score": round(self.target.score, 3), "box_xyxy_px": [round(v, 1) for v in self.target.box_xyxy_px]},
-            "estimate": None
-            if self.estimate is None
-            else {
-                "point_base_m": [round(float(v), 4) for v in self.estimate.point_base_m],
-                "distance_m": round(self.estimate.distance_m, 4),
-                "uncertainty_m": round(self.estimate.uncertainty_m, 4),
-                "method": self.estimate.method,
-                "support_height_m": self.estimate.support_height_m,
-            },
-            "depth_error": self.depth_error,
-        }
+    def record(self) -> LookRecord:
+        """What a phase records about the look."""
+
+        def box(d: Detection, label: str | None) -> BoxRecord:
+            return BoxRecord(label=label, score=round(d.score, 3), box_xyxy_px=[round(v, 1) for v in d.box_xyxy_px])
+
+        estimate = self.estimate
+        return LookRecord(
+            camera=self.frame.camera,
+            capture_time_s=self.frame.capture_time_s,
+            detections=[box(d, d.label) for d in self.look.detections[:12]],
+            target=None if self.target is None else box(self.target, None),
+            estimate=None
+            if estimate is None
+            else EstimateRecord(
+                point_base_m=tuple(round(float(v), 4) for v in estimate.point_base_m),
+                distance_m=round(estimate.distance_m, 4),
+                uncertainty_m=round(estimate.uncertainty_m, 4),
+                method=estimate.method,
+                support_height_m=estimate.support_height_m,
+            ),
+            depth_error=self.depth_error,
+        )
 
 
 @dataclass

@@ -80,7 +80,7 @@ def look_at(ctx: PhaseContext, camera: str, point_base: np.ndarray) -> None:
 
 def sight(ctx: PhaseContext, camera: str, keep_as: str | None = None) -> Sighting:
     seen = ctx.perceiver.sight(camera)
-    ctx.observe({"look": seen.summary()})
+    ctx.observe({"look": seen.record()})
     ctx.plan.last_sighting = seen
     if keep_as is not None:
         ctx.keep_frame(keep_as, seen.frame)
@@ -476,7 +476,7 @@ def arm_and_legs(hand: str) -> list[str]:
 def run_reach(ctx: PhaseContext) -> None:
     plan = plan_reach(ctx)
     ctx.plan.reach = plan
-    ctx.observe({"preview": plan.summary()})
+    ctx.observe({"preview": plan.preview()})
     if not ctx.approve(plan):
         raise PhaseFailure(FailureCause.STOPPED_BY_OPERATOR, "the operator turned the reach preview down")
     g = ctx.settings.grasp

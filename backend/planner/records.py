@@ -82,6 +82,53 @@ class PhaseRecord(_Record):
     commands: list[dict[str, Any]] = Field(default_factory=list)
 
 
+class BoxRecord(_Record):
+    """A detector's box as a look recorded it (corner-based image points)."""
+
+    label: str | None = None
+    score: float
+    box_xyxy_px: list[float]
+
+
+class EstimateRecord(_Record):
+    """A look's depth estimate of the target."""
+
+    point_base_m: tuple[float, float, float]  # the object's axis point, in the base frame at capture time
+    distance_m: float  # from the camera, along the ray
+    uncertainty_m: float  # one standard deviation, along the ray
+    method: str  # the estimator: "fused", "two-view", "depth-anything-v2"...
+    support_height_m: float | None = None  # the plane it stands on, when the estimator measured one
+
+
+class LookRecord(_Record):
+    """One look of the planner's: what it saw in a frame and what it measured. Phases record it in their
+    observations; the machine hands it to its listeners as it is (the app draws its boxes, the bus sends
+    its estimate)."""
+
+    camera: str
+    capture_time_s: float
+    detections: list[BoxRecord] = Field(default_factory=list)  # the best 12
+    target: BoxRecord | None = None  # the box taken for the target
+    estimate: EstimateRecord | None = None
+    depth_error: str | None = None  # why no estimate, when there is a target but none
+
+
+class IkSolutionRecord(_Record):
+    reached: bool
+    residual_m: float
+    joints_rad: dict[str, float]
+
+
+class ReachPreview(_Record):
+    """The reach's IK preview, shown to the operator before anything moves."""
+
+    hand: str
+    target_base_m: list[float]
+    pregrasp: IkSolutionRecord
+    grasp: IkSolutionRecord
+    lift: IkSolutionRecord
+
+
 class SessionEvent(_Record):
     session_id: str
     wall_time_s: float

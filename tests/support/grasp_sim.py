@@ -17,7 +17,7 @@ from typing import Any
 from backend.config import Settings
 from backend.errors import SessionStateError
 from backend.planner.machine import GraspMachine
-from backend.planner.records import PhaseRecord, SessionEvent
+from backend.planner.records import PhaseRecord, ReachPreview, SessionEvent
 from backend.planner.sim_runs import with_perception
 from robot_adapters.sim.scenario import WorldSpec, generate_world, load_scenario
 from robot_adapters.sim.session import SimSession
@@ -96,7 +96,7 @@ class PreviewAnswerer:
     def __init__(self, machine: GraspMachine, approve: bool = True) -> None:
         self.machine = machine
         self.approve = approve
-        self.answered: list[dict[str, Any]] = []  # the summaries of the previews answered
+        self.answered: list[ReachPreview] = []  # the previews answered
         self._done = threading.Event()
         self._thread = threading.Thread(target=self._run, name="preview-answerer", daemon=True)
 
@@ -118,7 +118,7 @@ class PreviewAnswerer:
                 except SessionStateError:  # it went away between the look and the answer
                     continue
                 answered = preview
-                self.answered.append(preview.summary())
+                self.answered.append(preview.preview())
             time.sleep(0.01)
 
 

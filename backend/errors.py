@@ -174,6 +174,14 @@ class PasswordSourceError(PepperGraspError):
     """The password file is missing, unreadable, too open or empty."""
 
 
+class ViewerGateError(PepperGraspError):
+    """viser's websocket server cannot be gated (another viser version): the 3D view does not start."""
+
+
+class ViewerCommandError(PepperGraspError):
+    """A command from the 3D view that cannot be carried out now (the message says why)."""
+
+
 class BusCommandError(PepperGraspError):
     """A command rejected before it reaches the runtime; carries its status."""
 

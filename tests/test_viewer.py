@@ -31,7 +31,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus  # noqa: E402
 from websockets.sync.client import ClientConnection  # noqa: E402
 from websockets.sync.client import connect as ws_connect  # noqa: E402
 
-from backend.app import viewer as viewer_module  # noqa: E402
+from backend.app.viewer import scene as viewer_module  # noqa: E402
 from backend.app import viewer_proxy  # noqa: E402
 from backend.app.runtime import FramePacket, encode_jpeg  # noqa: E402
 from backend.app.schemas import CameraFrameInfo, DetectionInfo, PlanInfo  # noqa: E402

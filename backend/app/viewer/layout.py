@@ -1,0 +1,23 @@
+"""What the 3D view draws and how: paths, sizes, colours and rates."""
+
+from __future__ import annotations
+
+VIEW_PATH = "/view/"
+CAMERAS = ("top", "bottom")
+FRUSTUM_SCALE = 0.08
+DEFAULT_SUPPORT_HEIGHT_M = 0.75
+OBJECT_RADIUS_M = 0.035  # the estimated object: a bottle-sized cylinder about the target
+OBJECT_HEIGHT_M = 0.20
+GHOST_RGBA = (0.35, 0.65, 1.0, 0.35)
+PATH_RGB = (40, 200, 120)
+PATH_HEIGHT_M = 0.01  # just above the floor grid
+PATH_THICKNESS_M = 0.02
+CLOUD_POINT_M = 0.012
+JOG_HOLD_HZ = 5.0  # a held jog button renews the jog this often; the runtime's deadman ends it after release
+HEAD_MOVE_S = 0.4
+SLIDER_STEP_RAD = 0.01  # the head sliders' step
+PLAN_REFRESH_S = 1.0  # while a session exists, the plan is re-read this often
+ERROR_REPEAT_S = 2.0  # the same error is not notified again this soon (held buttons repeat)
+LOGIN_ENDED = "_This view's login has ended: log in again on the app page, then reload this view._"
+TESTED_VISER = "1.1."  # the versions whose websocket internals the ticket gate was tested against
+GATE_REFUSAL = "a ticket from the app's proxy is needed"

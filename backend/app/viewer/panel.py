@@ -1,0 +1,276 @@
+"""One browser's panel in the 3D view: its controls, its notifications, and the login its socket came with."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from backend.app.schemas import (
+    BaseJogCommand,
+    CameraFrameInfo,
+    HandAction,
+    HeadCommand,
+    TargetPixelCommand,
+)
+from backend.app.viewer.layout import CAMERAS, ERROR_REPEAT_S, HEAD_MOVE_S, JOG_HOLD_HZ, LOGIN_ENDED, SLIDER_STEP_RAD
+from backend.app.viewer.pictures import fmt_point, phase_markdown
+from backend.errors import PepperGraspError, ViewerCommandError
+from backend.pepper import HEAD_PITCH_LIMITS_RAD, HEAD_YAW_LIMITS_RAD
+from backend.planner.records import RunMode
+
+if TYPE_CHECKING:
+    from backend.app.viewer.scene import Viewer
+
+log = logging.getLogger(__name__)
+
+
+def _said(action: Callable[[], Any], message: str) -> Callable[[], str]:
+    """The action, then a line for the operator's notification."""
+
+    def run() -> str:
+        action()
+        return message
+
+    return run
+
+
+class _Panel:
+    """One browser's controls, acting with the session its socket was let in with, and its notifications."""
+
+    def __init__(self, viewer: Viewer, client: Any, session_token: str) -> None:
+        import viser
+
+        self.viewer = viewer
+        self.client = client
+        self.runtime = viewer.runtime
+        self._last_error: tuple[str, float] = ("", 0.0)
+        self._controls: list[Any] = []
+        self._session = session_token  # fixed for the socket's life: nothing can change whose panel this is
+        self.ready = False  # the worker draws on it once it is built
+        with viewer._panels_lock:
+            viewer._panels[client.client_id] = self
+        Icon = viser.Icon
+        gui = client.gui
+        self.who = gui.add_markdown("")
+
+        def button(label: str, need: str, action: Callable[[], Any], **kwargs: Any) -> Any:
+            handle = gui.add_button(label, disabled=True, **kwargs)
+            handle.on_click(lambda _event: self.run(label, need, action))
+            self._controls.append(handle)
+            return handle
+
+        self.estop = button("E-STOP", "login", self._estop, color="red", icon=Icon.HAND_STOP)
+        release = _said(self.runtime.release_stop, "the robot may move again")
+        button("release stop", "control", release, icon=Icon.LOCK_OPEN)
+        button("take control", "login", self._take_control, icon=Icon.KEY)
+
+        with gui.add_folder("Session"):
+            self.phases = gui.add_markdown(phase_markdown(None))
+            button("start step-through session", "control", self._start_step, icon=Icon.PLAYER_PLAY)
+            button("run next phase", "control", lambda: self._ran(self.runtime.run_phase(None)))
+            button("retry last phase", "control", self._retry, icon=Icon.REFRESH)
+            approve = _said(lambda: self.runtime.approve(True), "the reach goes ahead")
+            button("approve preview", "control", approve, color="green", icon=Icon.CHECK)
+            button("reject preview", "control", _said(lambda: self.runtime.approve(False), "rejected"), icon=Icon.X)
+            button("run autonomously", "control", self._autonomous, icon=Icon.PLAYER_TRACK_NEXT)
+            button("pause", "control", _said(self.runtime.pause, "paused"), icon=Icon.PLAYER_PAUSE)
+            button("resume", "control", _said(self.runtime.resume_session, "resumed"), icon=Icon.PLAYER_PLAY)
+
+        with gui.add_folder("Target"):
+            self.image = gui.add_image(np.zeros((24, 32, 3), dtype=np.uint8), label="camera (no frame yet)")
+            self.pick_by_click = gui.add_checkbox(
+                "pick by clicking the 3D view",
+                False,
+                disabled=True,
+                hint="A click on a camera image or the table picks the target",
+            )
+            self._controls.append(self.pick_by_click)
+            self.pick_camera = gui.add_dropdown("camera", CAMERAS, initial_value=self.runtime.camera or "top")
+            self.pick_u = gui.add_number("u (px)", 160.0, min=0.0, max=4096.0, step=1.0)
+            self.pick_v = gui.add_number("v (px)", 120.0, min=0.0, max=4096.0, step=1.0)
+            button("pick pixel", "control", self._pick_pixel, icon=Icon.TARGET)
+
+        with gui.add_folder("Teleop"):
+            self.jog_speed = gui.add_slider("jog speed (m/s)", 0.05, 0.3, 0.01, 0.15)
+            for label, (vx, vy, wz), icon in (
+                ("forward", (1, 0, 0), Icon.ARROW_UP),
+                ("back", (-1, 0, 0), Icon.ARROW_DOWN),
+                ("left", (0, 1, 0), Icon.ARROW_LEFT),
+                ("right", (0, -1, 0), Icon.ARROW_RIGHT),
+                ("turn left", (0, 0, 1), Icon.ROTATE_2),
+                ("turn right", (0, 0, -1), Icon.ROTATE_CLOCKWISE),
+            ):
+                handle = gui.add_button(label, disabled=True, icon=icon, hint="Hold to keep moving")
+                handle.on_hold(self._jogger(label, vx, vy, wz), callback_hz=JOG_HOLD_HZ)
+                self._controls.append(handle)
+            state = viewer._state
+            joints = state.joints_rad if state is not None else {}
+            yaw_range = slider_range(HEAD_YAW_LIMITS_RAD, SLIDER_STEP_RAD)
+            pitch_range = slider_range(HEAD_PITCH_LIMITS_RAD, SLIDER_STEP_RAD)
+            self.head_yaw = gui.add_slider(
+                "head yaw (rad)", *yaw_range, SLIDER_STEP_RAD, round(joints.get("HeadYaw", 0.0), 2)
+            )
+            self.head_pitch = gui.add_slider(
+                "head pitch (rad)", *pitch_range, SLIDER_STEP_RAD, round(joints.get("HeadPitch", 0.0), 2)
+            )
+            for slider in (self.head_yaw, self.head_pitch):
+                slider.disabled = True
+                slider.on_update(lambda event: self._head(event))
+                self._controls.append(slider)
+            for side in ("right", "left"):
+                for action in ("open", "close"):
+                    button(f"{side} hand {action}", "control", self._hand(side, action), icon=Icon.HAND_GRAB)
+
+        self._show_login()
+        self.ready = True
+
+    # -- authority -----------------------------------------------------------------------------
+
+    def session_token(self) -> str:
+        """The session this browser's socket was authenticated with at its upgrade."""
+        return self._session
+
+    def authorize(self, need: str) -> Any:
+        """Asked again for every command: a logout or an expired login refuses it."""
+        desk = self.viewer.desk
+        return desk.who(self._session) if need == "login" else desk.require_control(self._session)
+
+    def run(self, label: str, need: str, action: Callable[[], Any]) -> Any:
+        """One command from this browser: checked with the control desk, then carried out; failures notified."""
+        try:
+            self.authorize(need)
+            result = action()
+        except (PepperGraspError, ValueError) as error:
+            self.error(label, error)
+            return None
+        except Exception as error:  # a command's bug must reach the operator, not vanish in viser's pool
+            log.exception("viewer command %s failed", label)
+            self.error(label, error)
+            return None
+        if isinstance(result, str):
+            self.notify(label, result, "blue", auto_close_s=4.0)
+        return result
+
+    def _show_login(self) -> None:
+        operator = self.viewer.desk.peek(self._session)
+        if operator is None:  # ended in the instant since the upgrade: the proxy closes this socket
+            self._enable(False)
+            self.who.content = LOGIN_ENDED
+            return
+        self._show_who(operator)
+        self._enable(True)
+
+    def _show_who(self, operator: Any) -> None:
+        holder = self.viewer.desk.controller()
+        if holder is not None and holder.session_token == operator.session_token:
+            self.who.content = f"Logged in as **{operator.name}**; you control the robot."
+        elif holder is None:
+            self.who.content = f"Logged in as **{operator.name}**; nobody controls the robot: take control."
+        else:
+            self.who.content = f"Logged in as **{operator.name}**; **{holder.name}** controls the robot."
+
+    def _enable(self, enabled: bool) -> None:
+        for handle in self._controls:
+            handle.disabled = not enabled
+
+    def notify(self, title: str, body: str, color: str, auto_close_s: float | None = 6.0) -> None:
+        try:
+            self.client.add_notification(title, body, color=color, auto_close_seconds=auto_close_s)
+        except Exception:  # the browser went away
+            pass
+
+    def error(self, label: str, error: Exception) -> None:
+        text = f"{error}" or type(error).__name__
+        now = time.monotonic()
+        if self._last_error[0] == text and now - self._last_error[1] < ERROR_REPEAT_S:
+            return
+        self._last_error = (text, now)
+        self.notify(f"{label}: refused", text, "red", auto_close_s=8.0)
+
+    # -- what the panel shows -------------------------------------------------------------------
+
+    def show_plan(self, text: str) -> None:
+        self.phases.content = text
+
+    def show_image(self, camera: str, picture: np.ndarray, info: CameraFrameInfo) -> None:
+        self.image.image = picture
+        self.image.label = f"{camera} camera, {info.width_px}x{info.height_px} (u right, v down)"
+
+    # -- commands --------------------------------------------------------------------------------
+
+    def _estop(self) -> str:
+        latency = self.runtime.estop()
+        return f"stopped in {latency * 1000:.0f} ms"
+
+    def _take_control(self) -> str:
+        operator = self.viewer.desk.take(self._session)
+        self._show_who(operator)
+        return f"{operator.name} controls the robot"
+
+    def _start_step(self) -> str:
+        session = self.runtime.start_session(RunMode.STEP)
+        return f"session {session.id} started: run its phases one by one"
+
+    def _ran(self, phase: Any) -> str:
+        return f"running {phase.value}"
+
+    def _retry(self) -> str:
+        plan = self.runtime.plan()
+        if not plan.phases:
+            raise ViewerCommandError("no phase has run yet in this session")
+        return self._ran(self.runtime.run_phase(plan.phases[-1].phase))
+
+    def _autonomous(self) -> str:
+        machine = self.runtime.machine
+        if machine is None or machine.finished:
+            session = self.runtime.start_session(RunMode.AUTONOMOUS)
+            return f"session {session.id} runs by itself"
+        self.runtime.continue_autonomously()
+        return "the session goes on by itself"
+
+    def _pick_pixel(self) -> str:
+        command = TargetPixelCommand(camera=self.pick_camera.value, u_px=self.pick_u.value, v_px=self.pick_v.value)
+        point = self.runtime.set_target_pixel(command.camera, (command.u_px, command.v_px))
+        self.viewer._mark_pick(point)
+        return f"{command.camera} pixel ({command.u_px:.0f}, {command.v_px:.0f}) → {fmt_point(point)} m (base frame)"
+
+    def _jogger(self, label: str, vx: float, vy: float, wz: float) -> Callable[[Any], None]:
+        def jog(_event: Any) -> None:
+            speed = float(self.jog_speed.value)
+            yaw_rate = speed / 0.3 * self.viewer.settings.app.max_jog_yaw_rate_rad_s
+
+            def send() -> dict:
+                command = BaseJogCommand(vx_mps=vx * speed, vy_mps=vy * speed, wz_rad_s=wz * yaw_rate)
+                return self.runtime.jog(command.vx_mps, command.vy_mps, command.wz_rad_s)
+
+            self.run(label, "control", send)
+
+        return jog
+
+    def _head(self, event: Any) -> None:
+        if event.client is None:  # set from here, not by the operator
+            return
+
+        def send() -> dict:
+            command = HeadCommand(yaw_rad=self.head_yaw.value, pitch_rad=self.head_pitch.value, duration_s=HEAD_MOVE_S)
+            return self.runtime.head(command.yaw_rad, command.pitch_rad, command.duration_s)
+
+        self.run("head", "control", send)
+
+    def _hand(self, side: str, action: str) -> Callable[[], str]:
+        def move() -> str:
+            command = HandAction(side=side, action=action)  # type: ignore[arg-type]
+            sent = self.runtime.hand(command.side, command.action)
+            return f"{side} hand {action}: opening {sent['opening']:.2f}"
+
+        return move
+
+
+def slider_range(limits: tuple[float, float], step: float) -> tuple[float, float]:
+    """A joint's limits rounded inwards to a slider's step: the slider never offers an angle outside them."""
+    return round(math.ceil(limits[0] / step) * step, 6), round(math.floor(limits[1] / step) * step, 6)

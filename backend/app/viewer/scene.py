@@ -1,0 +1,480 @@
+"""The 3D view's scene: the robot, its cameras, the target, the path, the depth cloud and the preview ghost,
+kept in step with the runtime's feeds; one panel per browser (`panel.py`)."""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from backend.app.control import ControlDesk
+from backend.app.runtime import AppRuntime, FramePacket
+from backend.app.schemas import (
+    CameraFrameInfo,
+    PlanInfo,
+    RobotStateMessage,
+    TargetPixelCommand,
+)
+from backend.app.viewer.geometry import (
+    base_pose_matrix,
+    pixel_on_frustum,
+    ray_meets_height,
+    vertical_fov,
+    wxyz_of,
+)
+from backend.app.viewer.layout import (
+    CAMERAS,
+    CLOUD_POINT_M,
+    DEFAULT_SUPPORT_HEIGHT_M,
+    FRUSTUM_SCALE,
+    GHOST_RGBA,
+    OBJECT_HEIGHT_M,
+    OBJECT_RADIUS_M,
+    PATH_HEIGHT_M,
+    PATH_RGB,
+    PATH_THICKNESS_M,
+    PLAN_REFRESH_S,
+    VIEW_PATH,
+)
+from backend.app.viewer.panel import _Panel
+from backend.app.viewer.pictures import annotate, fmt_point, phase_markdown
+from backend.app.viewer.viser_gate import install_ticket_gate, start_viser_server, stop_viser_server
+from backend.app.viewer_proxy import TicketBook, ViewerProxy
+from backend.config import Settings
+from backend.errors import ViewerCommandError, ViewerGateError
+from backend.geometry.transforms import apply, invert, planar_transform
+from backend.pepper import BASE_JOINTS, URDF_PATH
+from backend.perception.depth_cloud import DepthCloud
+from backend.planner.records import PhaseRecord, SessionRecord, SessionStatus
+
+log = logging.getLogger(__name__)
+
+
+class Viewer:
+    def __init__(self, app: Any, runtime: AppRuntime, settings: Settings) -> None:
+        from viser.extras import ViserUrdf
+
+        from backend.kinematics.urdf_model import load_urdf
+
+        self.app = app
+        self.runtime = runtime
+        self.settings = settings
+        self._closed = False
+        self._close_lock = threading.Lock()
+        self.tickets = TicketBook()
+        self._sessions: dict[int, str] = {}  # viser's client id -> the session its socket was let in with
+        self._panels: dict[int, _Panel] = {}
+        self._panels_lock = threading.Lock()  # also guards _sessions, which the gate fills from viser's loop
+        self.server = start_viser_server(settings.app.viewer_port)
+        try:
+            install_ticket_gate(self.server, self._admit, self._forget)
+            self.server.gui.set_panel_label("pepper-grasp")
+            scene = self.server.scene
+            scene.set_up_direction("+z")
+            self.server.initial_camera.position = (-1.6, -1.8, 1.9)
+            self.server.initial_camera.look_at = (0.6, 0.0, 0.6)
+            scene.add_grid("/floor", width=8.0, height=8.0, plane="xy", cell_size=0.25, section_size=1.0)
+            self._base = scene.add_frame("/robot", show_axes=False)
+            self.robot = ViserUrdf(self.server, URDF_PATH, root_node_name="/robot")
+            self._names = tuple(self.robot.get_actuated_joint_names())
+            self._cfg = np.zeros(len(self._names))
+            self._model = load_urdf(URDF_PATH)  # the cameras' poses when they are not streaming
+            self._ghost_base = scene.add_frame("/preview", show_axes=False, visible=False)
+            self.ghost: Any = None  # the preview's Pepper, loaded by the worker
+            self._ghost_offset = np.eye(4)  # the preview's base motion (a whole-body reach moves the base)
+            self._frustums: dict[str, Any] = {}
+            self._frustum_T: dict[str, np.ndarray] = {}  # base frame
+            self._frustum_info: dict[str, CameraFrameInfo] = {}
+            self._target = scene.add_icosphere("/target", radius=0.02, color=(230, 30, 30), visible=False)
+            self._object = scene.add_cylinder(
+                "/target/object",
+                radius=OBJECT_RADIUS_M,
+                height=OBJECT_HEIGHT_M,
+                color=(255, 140, 40),
+                opacity=0.45,
+                visible=False,
+            )
+            self._pick = scene.add_icosphere("/pick", radius=0.015, color=(255, 220, 0), visible=False)
+            self._path: Any = None  # the planned base path, redrawn as the plan changes
+            self._cloud: Any = None  # the dense depth's point cloud, when the depth estimator makes one
+            self._state: RobotStateMessage | None = None
+            self._plan: PlanInfo | None = None
+            self._frame: FramePacket | None = None
+            self._frame_seen: dict[str, float] = {}  # monotonic time each camera's image was last drawn
+            self._notified: set[tuple] = set()
+            self._cond = threading.Condition()
+            self._pending: dict[str, Any] = {}
+            self._notes: deque[tuple[str, Any]] = deque(maxlen=100)
+            self._add_frustums()
+            self.server.on_client_connect(self._on_connect)
+            self.server.on_client_disconnect(self._on_disconnect)
+            scene.on_click()(self._on_scene_click)
+            self._unsubscribe = runtime.subscribe(self._listen)
+            self._pending["plan"] = runtime.plan()
+            self._worker = threading.Thread(target=self._work, name="viewer", daemon=True)
+            self._worker.start()
+            self.proxy = ViewerProxy(
+                self.server.get_port(),
+                self.tickets,
+                VIEW_PATH,
+                max_message_bytes=settings.app.max_websocket_message_bytes,
+            )
+            self.proxy.install(app)
+        except BaseException:
+            stop_viser_server(self.server)
+            raise
+
+    # -- the extra's interface ---------------------------------------------------------------
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    def describe(self) -> dict:
+        return {"viewer_port": self.port, "path": VIEW_PATH}
+
+    def close(self) -> None:
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._unsubscribe()
+        with self._cond:
+            self._cond.notify_all()
+        self._worker.join(timeout=3.0)
+        try:
+            self.proxy.uninstall(self.app)
+        finally:
+            stop_viser_server(self.server)
+
+    def joint_configuration(self) -> dict[str, float]:
+        """The joint angles the robot model is drawn with now."""
+        return dict(zip(self._names, (float(v) for v in self._cfg), strict=True))
+
+    def base_pose(self) -> tuple[float, float, float]:
+        """The model's base pose in the odometry frame: x, y, yaw."""
+        x, y = (float(v) for v in self._base.position[:2])
+        w, _, _, z = (float(v) for v in self._base.wxyz)
+        return x, y, 2.0 * math.atan2(z, w)
+
+    # -- feeds: the runtime's listeners hand over, the worker draws ---------------------------
+
+    def _listen(self, topic: str, message: Any) -> None:
+        with self._cond:
+            if topic in ("state", "frame", "plan", "cloud"):
+                self._pending[topic] = message  # only the newest counts
+            elif topic in ("record", "fault"):
+                self._notes.append((topic, message))
+            else:
+                return
+            self._cond.notify()
+
+    def _work(self) -> None:
+        try:
+            self._load_ghost()
+        except Exception:
+            log.exception("the reach preview's model could not be loaded")
+        next_refresh = 0.0
+        while True:
+            with self._cond:
+                if not (self._closed or self._pending or self._notes):
+                    self._cond.wait(timeout=PLAN_REFRESH_S)
+                if self._closed:
+                    return
+                pending, self._pending = self._pending, {}
+                notes = list(self._notes)
+                self._notes.clear()
+            if time.monotonic() > next_refresh:
+                next_refresh = time.monotonic() + PLAN_REFRESH_S
+                if "plan" not in pending and self.runtime.machine is not None:
+                    pending["plan"] = self._guarded_plan()  # the machine does not publish every change
+            for topic in ("state", "plan", "frame", "cloud"):  # the plan's target needs the base pose
+                if topic in pending:
+                    self._guard(getattr(self, f"_show_{topic}"), pending[topic])
+            for topic, message in notes:
+                self._guard(self._notify_about, topic, message)
+
+    def _guarded_plan(self) -> PlanInfo | None:
+        try:
+            return self.runtime.plan()
+        except Exception:  # the robot is not answering: the fault says so
+            return None
+
+    def _guard(self, call: Callable[..., None], *args: Any) -> None:
+        try:
+            call(*args)
+        except Exception:  # drawing must not stop the view
+            log.exception("viewer: %s failed", getattr(call, "__name__", call))
+
+    def _load_ghost(self) -> None:
+        from viser.extras import ViserUrdf
+
+        ghost = ViserUrdf(self.server, URDF_PATH, root_node_name="/preview", mesh_color_override=GHOST_RGBA)
+        self.ghost = ghost
+        if self._plan is not None:
+            self._show_preview(self._plan)
+
+    def _show_state(self, state: RobotStateMessage) -> None:
+        self._state = state
+        joints = state.joints_rad
+        cfg = np.array([joints.get(name, self._cfg[i]) for i, name in enumerate(self._names)], dtype=float)
+        T = base_pose_matrix(state)
+        with self.server.atomic():
+            self.robot.update_cfg(cfg)
+            self._cfg = cfg
+            self._base.position = T[:3, 3]
+            self._base.wxyz = wxyz_of(T)
+            self._place_ghost(T)
+            now = time.monotonic()
+            for camera in CAMERAS:
+                streaming = camera == state.camera and now - self._frame_seen.get(camera, -1e9) < 1.0
+                if not streaming:
+                    self._place_frustum(camera, self._camera_fk(camera, joints))
+
+    def _place_ghost(self, T_odom_base: np.ndarray) -> None:
+        T = T_odom_base @ self._ghost_offset
+        self._ghost_base.position = T[:3, 3]
+        self._ghost_base.wxyz = wxyz_of(T)
+
+    def _camera_fk(self, camera: str, joints: dict[str, float]) -> np.ndarray:
+        from backend.kinematics.cameras import T_base_camera
+
+        return np.asarray(T_base_camera(self._model, camera, joints), dtype=float)
+
+    def _add_frustums(self) -> None:
+        cam = self.settings.camera
+        fov = math.radians(cam.vfov_deg)
+        for i, camera in enumerate(CAMERAS):
+            self._frustums[camera] = self.server.scene.add_camera_frustum(
+                f"/robot/camera_{camera}",
+                fov=fov,
+                aspect=cam.width_px / cam.height_px,
+                scale=FRUSTUM_SCALE,
+                color=(40, 120, 220) if i == 0 else (40, 170, 90),
+                thickness=0.004,
+            )
+            self._place_frustum(camera, self._camera_fk(camera, {}))
+
+    def _place_frustum(self, camera: str, T_base_camera: np.ndarray) -> None:
+        frustum = self._frustums[camera]
+        frustum.position = T_base_camera[:3, 3]
+        frustum.wxyz = wxyz_of(T_base_camera)
+        self._frustum_T[camera] = T_base_camera
+
+    def _show_frame(self, packet: FramePacket) -> None:
+        self._frame = packet
+        if not self.server.get_clients():  # nobody is looking: it is drawn when someone connects
+            return
+        info = packet.info
+        camera = info.camera
+        if camera not in self._frustums:
+            return
+        picture = annotate(packet)
+        frustum = self._frustums[camera]
+        with self.server.atomic():
+            frustum.fov = vertical_fov(info)
+            frustum.aspect = info.width_px / info.height_px
+            frustum.image = picture
+            self._place_frustum(camera, np.asarray(info.T_base_camera, dtype=float))
+        self._frustum_info[camera] = info
+        self._frame_seen[camera] = time.monotonic()
+        for panel in self._panel_list():
+            panel.show_image(camera, picture, info)
+
+    def _show_plan(self, plan: PlanInfo | None) -> None:
+        if plan is None:
+            return
+        was_pending = self._plan is not None and self._plan.preview_pending
+        self._plan = plan
+        if plan.target_base_m is not None:
+            point = apply(base_pose_matrix(self._state), np.asarray(plan.target_base_m, dtype=float))
+            self._target.position = point
+            self._target.visible = True
+            self._object.visible = True
+        else:
+            self._target.visible = False
+            self._object.visible = False
+        self._show_preview(plan)
+        self._show_path(plan)
+        text = phase_markdown(plan)
+        for panel in self._panel_list():
+            panel.show_plan(text)
+        if plan.preview_pending and not was_pending:
+            self._broadcast(
+                "Reach preview", "The translucent arm shows the grasp posture: approve or reject.", "yellow"
+            )
+
+    def _show_path(self, plan: PlanInfo) -> None:
+        """The base's planned path (base frame at the plan's time) as a line on the floor, in odometry."""
+        if self._path is not None:
+            self._path.remove()
+            self._path = None
+        if len(plan.base_path_base_m) < 2:
+            return
+        T = base_pose_matrix(self._state)
+        points = np.array([apply(T, np.array([x, y, PATH_HEIGHT_M])) for x, y in plan.base_path_base_m])
+        segments = np.stack([points[:-1], points[1:]], axis=1)
+        self._path = self.server.scene.add_line_segments(
+            "/plan/base_path", points=segments, colors=PATH_RGB, thickness=PATH_THICKNESS_M
+        )
+
+    def _show_cloud(self, cloud: DepthCloud) -> None:
+        if self._cloud is not None:
+            self._cloud.remove()
+        self._cloud = self.server.scene.add_point_cloud(
+            f"/depth/{cloud.camera}", points=cloud.points_odom_m, colors=cloud.colors_rgb, point_size=CLOUD_POINT_M
+        )
+
+    def _show_preview(self, plan: PlanInfo) -> None:
+        ghost = self.ghost
+        if ghost is None:
+            return
+        joints = plan.preview.grasp.joints_rad if plan.preview is not None else {}
+        if plan.preview_pending and joints:
+            current = self.joint_configuration()
+            ghost.update_cfg(np.array([joints.get(n, current[n]) for n in self._names], dtype=float))
+            self._ghost_offset = planar_transform(*(float(joints.get(n, 0.0)) for n in BASE_JOINTS))
+            self._place_ghost(base_pose_matrix(self._state))
+            self._ghost_base.visible = True
+        else:
+            self._ghost_base.visible = False
+
+    def _notify_about(self, topic: str, message: Any) -> None:
+        if topic == "fault":
+            if message is None:
+                self._broadcast("Robot answering again", "The state feed is back.", "green")
+            else:
+                self._broadcast("Robot fault", str(message), "red")
+            return
+        if isinstance(message, PhaseRecord) and message.outcome is not None:
+            key = ("phase", message.session_id, message.seq)
+            if key in self._notified:
+                return
+            self._notified.add(key)
+            body = message.outcome.value
+            if message.cause is not None:
+                body += f" ({message.cause.value})"
+            if message.message:
+                body += f": {message.message}"
+            color = {"succeeded": "green", "failed": "red"}.get(message.outcome.value, "gray")
+            self._broadcast(f"{message.phase.value} {message.outcome.value}", body, color)
+        elif isinstance(message, SessionRecord) and message.status != SessionStatus.RUNNING:
+            key = ("session", message.id, message.status.value)
+            if key in self._notified:
+                return
+            self._notified.add(key)
+            body = message.message or message.status.value
+            if message.cause is not None:
+                body = f"{message.cause.value}: {body}"
+            color = "green" if message.status == SessionStatus.SUCCEEDED else "red"
+            self._broadcast(f"Session {message.status.value}", body, color)
+
+    def _broadcast(self, title: str, body: str, color: str) -> None:
+        for panel in self._panel_list():
+            panel.notify(title, body, color)
+
+    # -- clients ---------------------------------------------------------------------------------
+
+    def _panel_list(self) -> list[_Panel]:
+        connected = self.server.get_clients()  # a browser that has just gone may still have its panel
+        with self._panels_lock:
+            return [p for client_id, p in self._panels.items() if client_id in connected and p.ready]
+
+    def panel(self, client_id: int) -> _Panel | None:
+        with self._panels_lock:
+            panel = self._panels.get(client_id)
+        return panel if panel is not None and panel.ready else None
+
+    def _admit(self, client_id: int, ticket: str | None) -> bool:
+        """The gate's question, in viser's loop: a ticket minted by the proxy, unused, for a live login."""
+        session_token = self.tickets.redeem(ticket)
+        if session_token is None or self.desk.peek(session_token) is None:
+            return False
+        with self._panels_lock:
+            self._sessions[client_id] = session_token
+        return True
+
+    def _forget(self, client_id: int) -> None:
+        with self._panels_lock:
+            self._sessions.pop(client_id, None)
+
+    def session_of(self, client_id: int) -> str | None:
+        """The session a connected browser's socket was let in with (its panel's authority)."""
+        with self._panels_lock:
+            return self._sessions.get(client_id)
+
+    def _on_connect(self, client: Any) -> None:
+        session_token = self.session_of(client.client_id)
+        if session_token is None:  # closed at the gate: a message it sent first must not build a panel
+            return
+        panel = _Panel(self, client, session_token)
+        panel.show_plan(phase_markdown(self._plan))
+        if self._frame is not None and "frame" not in self._pending:
+            self._listen("frame", self._frame)  # the latest picture, even if nobody was watching when it came
+
+    async def _on_disconnect(self, client: Any) -> None:  # in viser's loop: it runs even while viser stops
+        with self._panels_lock:
+            self._panels.pop(client.client_id, None)
+
+    @property
+    def desk(self) -> ControlDesk:
+        return self.app.state.desk
+
+    # -- picking -----------------------------------------------------------------------------------
+
+    def _on_scene_click(self, event: Any) -> None:
+        panel = self.panel(event.client_id)
+        if panel is None or not panel.pick_by_click.value:
+            return
+        origin = np.asarray(event.ray_origin, dtype=float)
+        direction = np.asarray(event.ray_direction, dtype=float)
+        panel.run("pick target", "control", lambda: self.pick_from_ray(origin, direction))
+
+    def pick_from_ray(self, origin: np.ndarray, direction: np.ndarray) -> str:
+        """Pick the target under a click: a camera image's pixel, else the support plane's point."""
+        T_odom_base = base_pose_matrix(self._state)
+        hits: list[tuple[float, str, Any]] = []
+        for camera, info in list(self._frustum_info.items()):
+            T_world_camera = T_odom_base @ self._frustum_T[camera]
+            hit = pixel_on_frustum(T_world_camera, info, vertical_fov(info), origin, direction)
+            if hit is not None:
+                hits.append((hit[0], camera, hit[1]))
+        plan = self._plan
+        height = plan.target_base_m[2] if plan is not None and plan.target_base_m else DEFAULT_SUPPORT_HEIGHT_M
+        on_plane = ray_meets_height(origin, direction, height)
+        if on_plane is not None:
+            hits.append((on_plane[0], "plane", on_plane[1]))
+        if not hits:
+            raise ViewerCommandError("the click's ray meets neither a camera image nor the support plane")
+        _, what, where = min(hits, key=lambda h: h[0])
+        if what == "plane":
+            point_base = apply(invert(T_odom_base), where)
+            result = self.runtime.set_target_point(tuple(float(v) for v in point_base))
+            label = f"point on the {height:.2f} m plane"
+        else:
+            command = TargetPixelCommand(camera=what, u_px=where[0], v_px=where[1])
+            result = self.runtime.set_target_pixel(command.camera, (command.u_px, command.v_px))
+            label = f"{what} camera pixel ({where[0]:.0f}, {where[1]:.0f})"
+        self._mark_pick(result)
+        return f"{label} → {fmt_point(result)} m (base frame)"
+
+    def _mark_pick(self, point_base: list[float]) -> None:
+        self._pick.position = apply(base_pose_matrix(self._state), np.asarray(point_base, dtype=float))
+        self._pick.visible = True
+        self._listen("plan", self.runtime.plan())
+
+
+def start_viewer(app: Any, runtime: AppRuntime, settings: Settings) -> Viewer | None:
+    """The 3D view, or None (logged as an error) when viser's server cannot be gated: an ungated viewer
+    would show the robot to, and take commands from, anything on this machine."""
+    try:
+        return Viewer(app, runtime, settings)
+    except ViewerGateError as error:
+        log.error("the 3D view is not served: %s", error)
+        return None

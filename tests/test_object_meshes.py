@@ -11,7 +11,7 @@ import pytest
 from PIL import Image
 
 from backend.util.quiet_import import import_quietly
-from robot_adapters.sim import object_meshes as om
+from robot_adapters.sim import meshes as om
 
 pybullet = import_quietly("pybullet")
 

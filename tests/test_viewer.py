@@ -31,7 +31,6 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus  # noqa: E402
 from websockets.sync.client import ClientConnection  # noqa: E402
 from websockets.sync.client import connect as ws_connect  # noqa: E402
 
-from backend.app.viewer import scene as viewer_module  # noqa: E402
 from backend.app import viewer_proxy  # noqa: E402
 from backend.app.runtime import FramePacket, encode_jpeg  # noqa: E402
 from backend.app.schemas import CameraFrameInfo, DetectionInfo, PlanInfo  # noqa: E402
@@ -52,6 +51,7 @@ from backend.app.viewer import (  # noqa: E402
     stop_viser_server,
     vertical_fov,
 )
+from backend.app.viewer import scene as viewer_module  # noqa: E402
 from backend.app.viewer_proxy import SESSION_COOKIE, TICKET_HEADER, ViewerProxy  # noqa: E402
 from backend.config import Settings  # noqa: E402
 from backend.perception.depth_cloud import DepthCloud  # noqa: E402

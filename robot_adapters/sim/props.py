@@ -1,6 +1,6 @@
 """The furniture and objects of a simulated room, as pybullet bodies.
 
-Objects get one pre-sized, textured mesh file each (from `object_meshes`),
+Objects get one pre-sized, textured mesh file each (from `meshes`),
 which both of pybullet's renderers show correctly. Object frames sit at the
 centre of the object's base; each object's centre of mass is higher, which
 pybullet reports instead, so `Prop.com_offset_m` is kept to convert.
@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from backend.util.quiet_import import import_quietly
-from robot_adapters.sim import object_meshes as meshes
+from robot_adapters.sim import meshes
 from robot_adapters.sim.scenario import Furniture, Placed, TableWorld
 
 pybullet = import_quietly("pybullet")

@@ -1,4 +1,5 @@
 """The operator pages under web/: served by the app, self-contained, and calling only routes the API has.
+They are assembled from web/shell.html (what every page shares) and one file per page in web/pages/.
 
 One app for the module (its lifespan starts a simulated robot, which takes a few seconds), with a
 session store and a reports folder of its own so the replay's frame URLs and the report links can be
@@ -17,6 +18,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 import backend.app.api as api_module
+from backend.app.pages import PAGES_DIR, SHELL, assemble_page, assemble_pages
 from backend.app.server import WEB_DIR, create_app
 from backend.config import Settings
 from backend.planner.records import Phase, PhaseOutcome, PhaseRecord, RunMode, SessionRecord, SessionStatus
@@ -45,6 +47,13 @@ PAGE_IDS: dict[str, set[str]] = {
     "reports.html": set(f"{LOGIN_IDS} report-list reports-empty reports-help refresh".split()),
 }
 PAGES = sorted(PAGE_IDS)
+# Each page's own title, data-page and the nav link marked as the current one.
+PAGE_HEADS = {
+    "index.html": ("pepper-grasp · control", "control", "index.html"),
+    "sessions.html": ("pepper-grasp · sessions", "sessions", "sessions.html"),
+    "session.html": ("pepper-grasp · session", "session", "sessions.html"),
+    "reports.html": ("pepper-grasp · reports", "reports", "reports.html"),
+}
 SESSION_ID = "20250101-120000-web001"
 URL_ATTRIBUTES = {"src", "href", "action", "formaction", "poster", "srcset", "data", "background", "manifest"}
 
@@ -129,8 +138,12 @@ def client(store: SessionStore, reports_folder: Path):
             yield client
 
 
+SERVED = assemble_pages(WEB_DIR)
+
+
 def _web_text(name: str) -> str:
-    return (WEB_DIR / name).read_text(encoding="utf-8")
+    """A file of web/, or for a page the HTML it is served as."""
+    return SERVED[name] if name in SERVED else (WEB_DIR / name).read_text(encoding="utf-8")
 
 
 # -- serving -------------------------------------------------------------------------------------
@@ -154,7 +167,7 @@ def test_page_is_served_with_its_element_ids(client: TestClient, name: str) -> N
 def test_root_serves_the_control_page(client: TestClient) -> None:
     reply = client.get("/")
     assert reply.status_code == 200
-    assert reply.text == _web_text("index.html")
+    assert reply.text == _web_text("index.html") == client.get("/index.html").text
 
 
 @pytest.mark.parametrize(("name", "kind"), [("app.js", "javascript"), ("app.css", "text/css")])
@@ -163,6 +176,91 @@ def test_assets_are_served(client: TestClient, name: str, kind: str) -> None:
     assert reply.status_code == 200
     assert kind in reply.headers["content-type"]
     assert reply.text == _web_text(name)
+
+
+def test_the_served_pages_are_exactly_the_assembled_ones() -> None:
+    assert sorted(SERVED) == PAGES
+    assert not any((WEB_DIR / name).exists() for name in PAGES), "a page file left beside the shell would be stale"
+
+
+def _between(text: str, start: str, end: str) -> str:
+    """The first `start`...`end` block of `text`, both included."""
+    head = text.index(start)
+    return text[head : text.index(end, head) + len(end)]
+
+
+# What the shell writes once for every page: a marker of each part and where the part starts and ends.
+SHELL_PARTS = {
+    "head": ('href="app.css"', "<head>", "</head>"),
+    "top bar": ('id="estop"', '<header class="topbar">', "</header>"),
+    "login card": ('id="login-form"', '<section class="card login"', "</section>"),
+    "toasts": ('id="toasts"', '<div class="toasts"', "</div>"),
+}
+
+
+def test_the_shared_parts_are_written_once_in_the_shell() -> None:
+    sources = {
+        path.relative_to(WEB_DIR).as_posix(): path.read_text(encoding="utf-8")
+        for path in WEB_DIR.rglob("*")
+        if path.suffix in (".html", ".js")
+    }
+    assert SHELL in sources and {f"{PAGES_DIR}/{name}" for name in PAGES} <= set(sources)
+    for part, (marker, _, _) in SHELL_PARTS.items():
+        holders = {name: text.count(marker) for name, text in sources.items() if marker in text}
+        assert holders == {SHELL: 1}, f"the {part} ({marker}) is written in {holders}, not once in {SHELL}"
+    for name in PAGES:
+        text = sources[f"{PAGES_DIR}/{name}"]
+        for tag in ("<html", "<head", "<body", "<main", "<nav", 'id="panel"', "<title"):
+            assert tag not in text, f"{PAGES_DIR}/{name} repeats the shell's {tag}"
+
+
+@pytest.mark.parametrize("name", PAGES)
+def test_every_page_has_the_shells_parts_and_its_own_head(client: TestClient, name: str) -> None:
+    served = client.get(f"/{name}").text
+    shell = _web_text(SHELL)
+    for part, (_, start, end) in SHELL_PARTS.items():
+        expected = _between(shell, start, end).replace("{{title}}", PAGE_HEADS[name][0])
+        got = _between(served, start, end).replace(' aria-current="page"', "")
+        assert got == expected, f"{name}'s {part} differs from the shell's"
+    title, data_page, current = PAGE_HEADS[name]
+    assert f"<title>{title}</title>" in served
+    assert f'<body data-page="{data_page}">' in served
+    nav = _between(served, "<nav>", "</nav>")
+    assert re.findall(r'<a href="([^"]+)" aria-current="page">', nav) == [current]
+    assert served.count('aria-current="page"') == 1
+    assert "{{" not in served
+
+
+@pytest.mark.parametrize(
+    "path",
+    ["/shell.html", "/Shell.html", "/pages/index.html", "/pages/", "/%2e%2e/web/shell.html", "/%2e%2e/web/pages/"],
+)
+def test_the_shell_and_page_files_are_not_served(client: TestClient, path: str) -> None:
+    assert client.get(path).status_code == 404
+
+
+NAV = '<nav><a href="x.html"></a></nav>'
+
+
+@pytest.mark.parametrize(
+    ("shell", "source", "error"),
+    [
+        (None, "<p>no header</p>", "does not start with"),
+        (None, "<!--\n  title: t\n  page: p\n-->\n<p></p>", "header names"),
+        (None, "<!--\n  title: t\n  page: p\n  nav: nowhere.html\n-->\n<p></p>", "no single"),
+        (NAV + "{{other}}", "<!--\n  title: t\n  page: p\n  nav: x.html\n-->\n", "no value"),
+    ],
+)
+def test_a_malformed_page_or_shell_stops_the_assembly(shell: str | None, source: str, error: str) -> None:
+    with pytest.raises(ValueError, match=error):
+        assemble_page(shell or _web_text(SHELL), source)
+
+
+def test_a_page_s_content_is_inserted_as_written() -> None:
+    page = assemble_page(
+        NAV + "<title>{{title}}</title>{{content}}", "<!--\ntitle: a<b\npage: p\nnav: x.html\n-->\n{{title}}"
+    )
+    assert page == '<nav><a href="x.html" aria-current="page"></a></nav><title>a&lt;b</title>{{title}}'
 
 
 def test_pages_work_without_a_login_but_the_api_does_not(client: TestClient) -> None:

@@ -15,11 +15,11 @@ from typing import Annotated, Any
 
 from fastapi import Depends, FastAPI, HTTPException, Request, Response
 from fastapi.security import HTTPAuthorizationCredentials
-from fastapi.staticfiles import StaticFiles
 
 from backend.app.api import BEARER, SESSION_COOKIE, build_router, install_error_handlers
 from backend.app.control import ControlDesk
 from backend.app.guard import RequestGuard
+from backend.app.pages import WebFiles
 from backend.app.runtime import AppRuntime
 from backend.app.schemas import BusAccess
 from backend.config import AppSettings, Settings
@@ -113,7 +113,7 @@ def create_app(
         return bus.access()
 
     if WEB_DIR.is_dir():
-        app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="web")
+        app.mount("/", WebFiles(WEB_DIR), name="web")  # after the API, so /api/... is never shadowed
     return app
 
 

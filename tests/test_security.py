@@ -40,21 +40,11 @@ from backend.errors import (  # noqa: E402
 from backend.paths import file_inside  # noqa: E402
 from backend.robot_password import PASSWORD_ENV, robot_password  # noqa: E402
 from backend.sessions.store import SessionStore  # noqa: E402
-from tests.support.served import serve_app  # noqa: E402
+from tests.support.served import serve_app, wait_for  # noqa: E402
 
 FOREIGN_ORIGIN = "http://127.0.0.1:9"  # another port of the same machine: the same "site" for cookies
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
-
-
-def wait_for(condition, timeout_s: float, period_s: float = 0.02):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = condition()
-        if value:
-            return value
-        time.sleep(period_s)
-    return condition()
 
 
 @pytest.fixture(scope="module")

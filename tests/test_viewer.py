@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import math
 import socket
-import threading
 import time
 from pathlib import Path
 
@@ -23,7 +22,6 @@ import pytest
 pytest.importorskip("viser")
 pytest.importorskip("uvicorn")
 
-import uvicorn  # noqa: E402
 import viser  # noqa: E402
 from fastapi import FastAPI  # noqa: E402
 from starlette.routing import Mount  # noqa: E402
@@ -56,36 +54,12 @@ from backend.app.viewer_proxy import SESSION_COOKIE, TICKET_HEADER, ViewerProxy 
 from backend.config import Settings  # noqa: E402
 from backend.perception.depth_cloud import DepthCloud  # noqa: E402
 from backend.planner.records import FailureCause, Phase, PhaseOutcome, PhaseRecord, RunMode  # noqa: E402
+from tests.support.served import serve_app, wait_for  # noqa: E402
 
 TOKEN = "secret"
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
 PROTOCOL = f"viser-v{viser.__version__}"  # what viser's page asks for; viser refuses any other version
-
-
-def wait_for(condition, timeout_s: float, period_s: float = 0.02):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = condition()
-        if value:
-            return value
-        time.sleep(period_s)
-    return condition()
-
-
-@contextlib.contextmanager
-def serving(app, lifespan: str = "on"):
-    """An ASGI app under uvicorn on a free loopback port: its base URL."""
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning", lifespan=lifespan))
-    thread = threading.Thread(target=server.run, name="app-under-test", daemon=True)
-    thread.start()
-    assert wait_for(lambda: server.started, 60.0, 0.05), "the app did not start"
-    port = server.servers[0].sockets[0].getsockname()[1]
-    try:
-        yield f"http://127.0.0.1:{port}"
-    finally:
-        server.should_exit = True
-        thread.join(timeout=20.0)
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +68,7 @@ def served():
     settings = Settings()
     settings = settings.model_copy(update={"app": settings.app.model_copy(update={"bus_enabled": False})})
     app = create_app(settings, token=TOKEN)
-    with serving(app) as base:
+    with serve_app(app) as base:
         yield base, app
 
 
@@ -114,7 +88,7 @@ def proxy_alone(served, viewer) -> str:
     bare = FastAPI()
     bare.state.desk = app.state.desk
     ViewerProxy(viewer.port, viewer.tickets, max_message_bytes=viewer.proxy.max_message_bytes).install(bare)
-    with serving(bare, lifespan="off") as base:
+    with serve_app(bare, lifespan="off") as base:
         yield base
 
 

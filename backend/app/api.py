@@ -42,16 +42,8 @@ from backend.app.schemas import (
     TargetPixelCommand,
     TargetPointCommand,
 )
+from backend.app.statuses import ERROR_STATUS
 from backend.config import AppSettings
-from backend.errors import (
-    AppCommandError,
-    AuthError,
-    ControlError,
-    PepperGraspError,
-    RobotError,
-    SessionStateError,
-    TargetRejected,
-)
 from backend.paths import cache_dir, file_inside
 
 SESSION_COOKIE = "pepper_grasp_session"
@@ -374,13 +366,8 @@ def install_error_handlers(app: FastAPI) -> None:
         return JSONResponse({"detail": message or "malformed request", "errors": problems}, status_code=422)
 
     app.add_exception_handler(RequestValidationError, invalid_request)
-    app.add_exception_handler(AuthError, reply(401))
-    app.add_exception_handler(ControlError, reply(403))
-    app.add_exception_handler(AppCommandError, reply(409))
-    app.add_exception_handler(SessionStateError, reply(409))
-    app.add_exception_handler(TargetRejected, reply(422))
-    app.add_exception_handler(RobotError, reply(503))
-    app.add_exception_handler(PepperGraspError, reply(409))
+    for error_class, status in ERROR_STATUS.items():
+        app.add_exception_handler(error_class, reply(status))
 
 
 __all__ = ["ControlDesk", "build_router", "install_error_handlers"]

@@ -74,17 +74,12 @@ from backend.app.schemas import (
     TargetPixelCommand,
     TargetPointCommand,
 )
+from backend.app.statuses import status_of
 from backend.config import Settings
 from backend.errors import (
-    AppCommandError,
-    AuthError,
     BusCommandError,
     BusConfigError,
-    ControlError,
     PepperGraspError,
-    RobotError,
-    SessionStateError,
-    TargetRejected,
 )
 
 log = logging.getLogger(__name__)
@@ -92,16 +87,6 @@ CAMERAS = ("top", "bottom")
 MAX_COMMAND_BYTES = 64 * 1024
 BUS_PASSWORD_ENV = "PEPPER_GRASP_BUS_PASSWORD"
 LOOPBACK_NAMES = frozenset({"localhost", "localhost."})
-# The API's error statuses (backend.app.api.install_error_handlers): the most specific class wins.
-ERROR_STATUS: dict[type[Exception], int] = {
-    AuthError: 401,
-    ControlError: 403,
-    AppCommandError: 409,
-    SessionStateError: 409,
-    TargetRejected: 422,
-    RobotError: 503,
-    PepperGraspError: 409,
-}
 
 
 class _Envelope(BaseModel):
@@ -168,13 +153,6 @@ COMMANDS: dict[str, Command] = {
     "take_over": Command(_Empty, _then_plan(lambda r: r.take_over())),
     "autonomous": Command(_Empty, _then_plan(lambda r: r.continue_autonomously())),
 }
-
-
-def _status_of(error: Exception) -> int:
-    for cls in type(error).__mro__:
-        if cls in ERROR_STATUS:
-            return ERROR_STATUS[cls]
-    return 500
 
 
 def _validation_detail(error: ValidationError) -> str:
@@ -539,7 +517,7 @@ class StateBus:
         except BusCommandError as error:
             return {"ok": False, "status": error.status, "detail": str(error)}
         except PepperGraspError as error:
-            return {"ok": False, "status": _status_of(error), "detail": str(error)}
+            return {"ok": False, "status": status_of(error), "detail": str(error)}
         except Exception as error:
             log.exception("state bus: cmd/%s failed", name)
             return {"ok": False, "status": 500, "detail": f"{type(error).__name__}: {error}"}

@@ -4,24 +4,38 @@
         httpx.get(base_url + "/api/health")
 
 `LOOPBACK_URL` is the base URL for FastAPI's TestClient: the app answers loopback Host names only.
+`wait_for(condition, timeout_s)` polls until the condition holds, and returns its last value.
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
 LOOPBACK_URL = "http://127.0.0.1"
 
 
+def wait_for(condition: Callable[[], Any], timeout_s: float, period_s: float = 0.02) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(period_s)
+    return condition()
+
+
 @contextmanager
 def serve_app(app: Any, start_timeout_s: float = 60.0, **config: Any) -> Iterator[str]:
+    """`config`: more uvicorn settings (e.g. lifespan="off" for an app without one)."""
     import uvicorn
 
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning", lifespan="on", **config))
+    server = uvicorn.Server(
+        uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning", **{"lifespan": "on", **config})
+    )
     thread = threading.Thread(target=server.run, name="app-under-test", daemon=True)
     thread.start()
     deadline = time.monotonic() + start_timeout_s

@@ -256,11 +256,12 @@
     },
 
     lost(detail) {
-      const wasIn = this.me !== null;
+      // A poll of a login that has already ended (logged out here) must not overwrite what the form says.
+      if (this.me === null) return;
       this.generation += 1;
       this.me = null;
-      if (wasIn) this.onLost();
-      this.showLogin(wasIn ? `Your login ended: ${detail}. (Idle too long, logged out elsewhere, or the app restarted.) Log in again.` : "");
+      this.onLost();
+      this.showLogin(`Your login ended: ${detail}. (Idle too long, logged out elsewhere, or the app restarted.) Log in again.`);
     },
   };
 

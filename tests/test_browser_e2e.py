@@ -16,6 +16,7 @@ from collections.abc import Iterator
 import pytest
 
 from backend.app.viewer_proxy import SESSION_COOKIE
+from backend.geometry.transforms import wrap_angle
 from tests.support.browser import (
     OperatorPage,
     Served,
@@ -26,7 +27,6 @@ from tests.support.browser import (
     quiet_robot,
     served,
     wait_until,
-    wrap_angle,
 )
 
 pytest.importorskip("selenium")

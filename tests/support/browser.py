@@ -12,7 +12,6 @@
 from __future__ import annotations
 
 import contextlib
-import math
 import re
 import time
 from collections.abc import Callable, Iterator
@@ -147,10 +146,6 @@ def wait_until(condition: Callable[[], Any], timeout_s: float, period_s: float =
         if time.monotonic() > deadline:
             raise AssertionError(message or f"not within {timeout_s} s")
         time.sleep(period_s)
-
-
-def wrap_angle(angle: float) -> float:
-    return math.atan2(math.sin(angle), math.cos(angle))
 
 
 def quiet_robot(runtime: Any, timeout_s: float = 30.0) -> None:

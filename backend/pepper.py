@@ -19,6 +19,7 @@ TORSO_FRAME = "torso"
 CameraName = Literal["top", "bottom"]
 HandSide = Literal["right", "left"]
 
+CAMERAS: tuple[CameraName, ...] = ("top", "bottom")
 CAMERA_OPTICAL_FRAMES: dict[str, str] = {
     "top": "CameraTop_optical_frame",
     "bottom": "CameraBottom_optical_frame",

@@ -20,6 +20,7 @@ from backend.perception.depth import (
 )
 from backend.perception.detection import Detection
 from backend.perception.oracles import SegmentationDetector
+from backend.perception.support_plane import SupportPlane
 from robot_adapters.sim.scenario import generate_world, load_scenario
 from robot_adapters.sim.session import SimSession
 
@@ -106,29 +107,33 @@ def test_the_ground_truth_oracle_is_exact_and_can_be_noisy(tmp_path):
 def test_fused_depth_is_no_worse_than_its_better_half_and_measures_the_table(look):
     frames, world = look
     (first, first_box, _), (second, second_box, truth_point) = frames
-    fused = FusedDepth(support_height_m=0.0)  # only the floor is assumed at first
+    support = SupportPlane(0.0)  # only the floor is assumed at first
+    fused = FusedDepth(support)
     estimate = fused.estimate(second, second_box, [Observation(first, first_box)])
     two_view = TwoViewDepth().estimate(second, second_box, [Observation(first, first_box)])
     assert np.linalg.norm(estimate.point_base_m - truth_point) <= max(
         0.02, np.linalg.norm(two_view.point_base_m - truth_point) * 1.2
     )
     assert estimate.uncertainty_m <= two_view.uncertainty_m + 1e-9
-    # The floor was wrong for a bottle on a table: the two views replaced it when they were sure enough.
-    if two_view.uncertainty_m <= fused.plane_trust_m:
-        assert fused.plane_measured
+    # The floor was wrong for a bottle on a table: the look measured the table, for the plane's owner to add.
+    assert estimate.support_height_m == pytest.approx(world.table.height_m, abs=0.03)
+    assert support.height_m == 0.0, "an estimator reads the shared plane; it does not change it"
+    support.measure(estimate.support_height_m, estimate.uncertainty_m)
+    if support.measured:
         assert fused.support_height_m == pytest.approx(world.table.height_m, abs=0.03)
 
 
 def test_fused_depth_falls_back_to_the_plane_with_one_look_and_fails_only_when_both_fail(look):
     frames, world = look
     frame, box, truth_point = frames[0]
-    fused = FusedDepth()
-    fused.measure_support(world.table.height_m)
+    support = SupportPlane(0.0)
+    support.measure(world.table.height_m, 0.01)
+    fused = FusedDepth(support)
     alone = fused.estimate(frame, box)
     assert alone.method == "support-plane"
     assert np.linalg.norm(alone.point_base_m - truth_point) < 0.02
     with pytest.raises(DepthError, match="fused depth: two-view depth: no earlier look"):
-        FusedDepth(support_height_m=2.0).estimate(frame, box, [Observation(frame, box)])
+        FusedDepth(2.0).estimate(frame, box, [Observation(frame, box)])
 
 
 def test_a_calibration_rescales_the_distance_along_the_same_ray(look):
@@ -145,3 +150,21 @@ def test_a_calibration_rescales_the_distance_along_the_same_ray(look):
         CalibratedDepth(plane, scale=0.0)
     with pytest.raises(DepthError, match="does not fit"):
         CalibratedDepth(plane, scale=1.0, offset_m=-10.0).estimate(frame, box)
+
+
+def test_the_support_plane_is_assumed_until_measured_and_fuses_its_measurements():
+    plane = SupportPlane(0.0, trust_m=0.03)
+    assert (plane.height_m, plane.measured) == (0.0, False) and plane.uncertainty_m == math.inf
+    plane.measure(0.74, 0.05)  # one loose look: not yet to be trusted
+    assert plane.height_m == pytest.approx(0.74) and not plane.measured
+    plane.measure(0.72, 0.01)
+    assert plane.measured and 0.72 < plane.height_m < 0.722  # the better look weighs 25 times more
+    for bad in (math.nan, -0.1, math.inf):
+        plane.measure(bad, 0.01)  # no measurement: nothing changes
+    assert 0.72 < plane.height_m < 0.722
+    copy = plane.with_measurement(0.9, 0.01)
+    assert copy.height_m > plane.height_m and 0.72 < plane.height_m < 0.722  # the copy alone moved
+    plane.reset()
+    assert plane.height_m == 0.0 and not plane.measured
+    with pytest.raises(DepthError):
+        SupportPlane(math.nan)

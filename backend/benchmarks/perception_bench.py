@@ -34,6 +34,7 @@ from backend.pepper import HEAD_PITCH_LIMITS_RAD
 from backend.perception.depth import TARGET_HEIGHT_FRACTION, FusedDepth, Observation, SupportPlaneDepth, TwoViewDepth
 from backend.perception.detection import Detection
 from backend.perception.oracles import SegmentationDetector
+from backend.perception.support_plane import SupportPlane
 from robot_adapters.interface import BasePose, CameraFrame
 from robot_adapters.sim.scenario import ScenarioSpec, generate_world
 from robot_adapters.sim.session import SimSession
@@ -365,9 +366,9 @@ def run_perception_bench(
 
 def _fused(perception, table_height_m: float) -> FusedDepth:
     """The default estimator, given the table's height as the robot measures it from close by."""
-    estimator = FusedDepth(0.0, perception.pixel_error_px, perception.tilt_error_rad, perception.odometry_error_m)
-    estimator.measure_support(table_height_m, TABLE_HEIGHT_ERROR_M)
-    return estimator
+    support = SupportPlane(0.0)
+    support.measure(table_height_m, TABLE_HEIGHT_ERROR_M)
+    return FusedDepth(support, perception.pixel_error_px, perception.tilt_error_rad, perception.odometry_error_m)
 
 
 def plot_rmse(report: dict, out: Path) -> Path:

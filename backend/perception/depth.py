@@ -30,6 +30,7 @@ from backend.errors import DepthError, GeometryError
 from backend.geometry.rays import Ray, height_on_vertical, intersect_plane, triangulate
 from backend.geometry.transforms import apply, invert
 from backend.perception.detection import Detection
+from backend.perception.support_plane import SupportPlane
 from robot_adapters.interface import CameraFrame
 
 UP = np.array([0.0, 0.0, 1.0])
@@ -66,32 +67,39 @@ class DepthEstimator(Protocol):
 
 
 class SupportPlaneDepth:
-    """Bottom-centre ray meets a horizontal support plane at `support_height_m` above the floor."""
+    """Bottom-centre ray meets the horizontal support plane (a height above the floor, or the shared
+    `SupportPlane` estimate, read at each estimate)."""
 
     name = "support-plane"
 
     def __init__(
         self,
-        support_height_m: float,
+        support: float | SupportPlane,
         pixel_noise_px: float = 1.0,
         tilt_noise_rad: float = 0.005,
-        plane_uncertainty_m: float = 0.0,
+        assumed_uncertainty_m: float = 0.0,
     ) -> None:
-        if not math.isfinite(support_height_m) or support_height_m < 0:
-            raise DepthError(
-                f"the support plane height must be a finite height above the floor, got {support_height_m}"
-            )
-        self.support_height_m = support_height_m
+        self.support = support if isinstance(support, SupportPlane) else SupportPlane(support)
         self.pixel_noise_px = pixel_noise_px
         self.tilt_noise_rad = tilt_noise_rad
-        self.plane_uncertainty_m = plane_uncertainty_m  # of the plane's height: large when only assumed
+        # Of the plane's height while it is only assumed: 0 when the table's height is known (configured).
+        self.assumed_uncertainty_m = assumed_uncertainty_m
+
+    @property
+    def support_height_m(self) -> float:
+        return self.support.height_m
+
+    @property
+    def plane_uncertainty_m(self) -> float:
+        return self.support.uncertainty_m if self.support.measured else self.assumed_uncertainty_m
 
     def estimate(self, frame: CameraFrame, detection: Detection, history: Sequence[Observation] = ()) -> DepthEstimate:
         x0, y0, x1, y1 = detection.box_xyxy_px
         xc = (x0 + x1) / 2
         bottom_ray = frame.ray_base((xc, y1))
+        plane_height_m, plane_uncertainty_m = self.support_height_m, self.plane_uncertainty_m
         try:
-            foot, range_to_foot = intersect_plane(bottom_ray, (0.0, 0.0, self.support_height_m), UP)
+            foot, range_to_foot = intersect_plane(bottom_ray, (0.0, 0.0, plane_height_m), UP)
             height = height_on_vertical(frame.ray_base((xc, y0)), foot)
         except GeometryError as error:
             raise DepthError(f"support-plane depth: {error}") from None
@@ -114,17 +122,22 @@ class SupportPlaneDepth:
         edge_error_px = max(self.pixel_noise_px, BOX_EDGE_ERROR_FRACTION * detection.height_px)
         angle_error = self.tilt_noise_rad + edge_error_px / frame.intrinsics.fy_px
         # A plane higher by dh moves the foot dh / grazing along the ray.
-        uncertainty = math.hypot(range_to_foot * angle_error, self.plane_uncertainty_m) / max(grazing, 1e-3)
-        return DepthEstimate(point, distance, uncertainty, self.name, height, self.support_height_m)
+        uncertainty = math.hypot(range_to_foot * angle_error, plane_uncertainty_m) / max(grazing, 1e-3)
+        return DepthEstimate(point, distance, uncertainty, self.name, height)  # the plane was given, not measured
 
 
 class TwoViewDepth:
-    """Triangulate the box centre from this look and the earlier look with the widest baseline."""
+    """Triangulate the box centre from this look and the earlier look with the widest baseline. Where the
+    bottom ray meets the object's axis is the height of the plane it stands on: each estimate carries that
+    measurement (`support_height_m`)."""
 
     name = "two-view"
 
     def __init__(
-        self, pixel_noise_px: float = 1.5, min_baseline_m: float = MIN_BASELINE_M, odometry_noise_m: float = 0.01
+        self,
+        pixel_noise_px: float = 1.5,
+        min_baseline_m: float = MIN_BASELINE_M,
+        odometry_noise_m: float = 0.01,
     ) -> None:
         self.pixel_noise_px = pixel_noise_px
         self.min_baseline_m = min_baseline_m
@@ -195,41 +208,33 @@ def fuse_estimates(estimates: Sequence[DepthEstimate], camera_m: NDArray[np.floa
 class FusedDepth:
     """Support plane and two views together, each weighed by its uncertainty; either alone when only it applies.
 
-    The plane starts at `support_height_m` (0: the floor), assumed rather than measured: alone, its
-    estimates carry a large uncertainty (ASSUMED_PLANE_UNCERTAINTY_M of plane height), and beside
-    two views they are not used. A two-view estimate certain to `plane_trust_m` measures the plane
-    the object stands on, replacing the plane held when it is more certain. A measured plane's
-    estimate that disagrees with the two views (beyond `gate_sigmas`) is dropped: the object does
-    not stand on that plane.
+    The plane is `support`: the shared `SupportPlane` estimate (or, standing alone, a height assumed).
+    Until it is measured to its `trust_m` an assumed plane's estimates carry a large uncertainty
+    (ASSUMED_PLANE_UNCERTAINTY_M of plane height) and are not used beside two views. The look's own
+    triangulation measures the plane too, and counts at once for this estimate (the owner of `support`
+    adds it for the next). A plane estimate that disagrees with the two views (beyond `gate_sigmas`) is
+    dropped: the object does not stand on that plane.
     """
 
     name = "fused"
 
     def __init__(
         self,
-        support_height_m: float = 0.0,
+        support: float | SupportPlane = 0.0,
         pixel_noise_px: float = 1.5,
         tilt_noise_rad: float = math.radians(1.0),
         odometry_noise_m: float = 0.01,
-        plane_trust_m: float = 0.03,
         gate_sigmas: float = 3.0,
     ) -> None:
-        self.plane = SupportPlaneDepth(support_height_m, pixel_noise_px, tilt_noise_rad, ASSUMED_PLANE_UNCERTAINTY_M)
+        self.support = support if isinstance(support, SupportPlane) else SupportPlane(support)
+        self.pixel_noise_px = pixel_noise_px
+        self.tilt_noise_rad = tilt_noise_rad
         self.two_view = TwoViewDepth(pixel_noise_px, odometry_noise_m=odometry_noise_m)
-        self.plane_trust_m = plane_trust_m
         self.gate_sigmas = gate_sigmas
-        self.plane_measured = False
-        self._plane_sigma_m = math.inf
 
     @property
     def support_height_m(self) -> float:
-        return self.plane.support_height_m
-
-    def measure_support(self, height_m: float, uncertainty_m: float = 0.01) -> None:
-        """Use a support plane measured elsewhere (e.g. a table the robot has seen), to `uncertainty_m`."""
-        self.plane = SupportPlaneDepth(height_m, self.plane.pixel_noise_px, self.plane.tilt_noise_rad, uncertainty_m)
-        self.plane_measured = True
-        self._plane_sigma_m = uncertainty_m
+        return self.support.height_m
 
     def estimate(self, frame: CameraFrame, detection: Detection, history: Sequence[Observation] = ()) -> DepthEstimate:
         reasons: list[str] = []
@@ -239,19 +244,20 @@ class FusedDepth:
                 triangulated = self.two_view.estimate(frame, detection, history)
             except DepthError as error:
                 reasons.append(str(error))
+        plane = self.support
         if triangulated is not None and triangulated.support_height_m is not None:
-            support, sigma = triangulated.support_height_m, triangulated.uncertainty_m
-            if support >= 0 and sigma <= self.plane_trust_m and sigma < self._plane_sigma_m:
-                self.measure_support(support, sigma)
+            plane = plane.with_measurement(triangulated.support_height_m, triangulated.uncertainty_m)
         try:
-            planar = self.plane.estimate(frame, detection)
+            planar = SupportPlaneDepth(
+                plane, self.pixel_noise_px, self.tilt_noise_rad, ASSUMED_PLANE_UNCERTAINTY_M
+            ).estimate(frame, detection)
         except DepthError as error:
             reasons.append(str(error))
         if triangulated is None and planar is None:
             raise DepthError("fused depth: " + "; ".join(reasons))
         if triangulated is None or planar is None:
             return triangulated or planar  # type: ignore[return-value]
-        if not self.plane_measured:  # an assumed plane is a guess, not a measurement: the two views alone
+        if not plane.measured:  # an assumed plane is a guess, not a measurement: the two views alone
             return triangulated
         gap = float(np.linalg.norm(triangulated.point_base_m - planar.point_base_m))
         if gap > self.gate_sigmas * math.hypot(triangulated.uncertainty_m, planar.uncertainty_m):

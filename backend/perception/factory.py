@@ -16,6 +16,7 @@ from backend.perception.depth import CalibratedDepth, DepthEstimator, FusedDepth
 from backend.perception.detection import Detector
 from backend.perception.look import TargetLook
 from backend.perception.oracles import GroundTruthSource
+from backend.perception.support_plane import SupportPlane
 
 # Depth Anything networks by (folder, max_depth, input size): large, so built once per process.
 _SHARED_DEPTH_ANYTHING: dict[tuple, Any] = {}
@@ -92,19 +93,23 @@ def build_look(settings: PerceptionSettings, truth: GroundTruthSource | None = N
 
 
 def build_depth(
-    settings: PerceptionSettings, camera: str, truth: GroundTruthSource | None = None, calibrated: bool = True
+    settings: PerceptionSettings,
+    camera: str,
+    truth: GroundTruthSource | None = None,
+    calibrated: bool = True,
+    support: SupportPlane | None = None,
 ) -> DepthEstimator:
-    """The depth estimator configured for `camera` ("top" or "bottom"), with its calibration applied."""
+    """The depth estimator configured for `camera` ("top" or "bottom"), with its calibration applied. The
+    plane-based ones read `support` (shared by the cameras and the planner; else the configured height)."""
     if camera not in ("top", "bottom"):
         raise ValueError(f"camera must be 'top' or 'bottom', not {camera!r}")
     backend = settings.depth_top if camera == "top" else settings.depth_bottom
     estimator: DepthEstimator
+    plane = support if support is not None else SupportPlane(settings.support_height_m)
     if backend == "fused":
-        estimator = FusedDepth(
-            settings.support_height_m, settings.pixel_error_px, settings.tilt_error_rad, settings.odometry_error_m
-        )
-    elif backend == "support-plane":
-        estimator = SupportPlaneDepth(settings.support_height_m, settings.pixel_error_px, settings.tilt_error_rad)
+        estimator = FusedDepth(plane, settings.pixel_error_px, settings.tilt_error_rad, settings.odometry_error_m)
+    elif backend == "support-plane":  # chosen when the table's height is known: its configured plane is trusted
+        estimator = SupportPlaneDepth(plane, settings.pixel_error_px, settings.tilt_error_rad)
     elif backend == "two-view":
         estimator = TwoViewDepth(settings.pixel_error_px, odometry_noise_m=settings.odometry_error_m)
     elif backend == "depth-anything-v2":

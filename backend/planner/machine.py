@@ -109,10 +109,14 @@ class GraspMachine:
         **kwargs: Any,
     ) -> GraspMachine:
         from backend.perception.factory import build_depth, build_look
+        from backend.perception.support_plane import SupportPlane
 
         look = build_look(settings.perception, truth)
-        depth = {camera: build_depth(settings.perception, camera, truth) for camera in ("top", "bottom")}
-        perceiver = Perceiver(adapter, look, depth, settings)
+        support = SupportPlane(settings.perception.support_height_m)  # one plane for both cameras and the phases
+        depth = {
+            camera: build_depth(settings.perception, camera, truth, support=support) for camera in ("top", "bottom")
+        }
+        perceiver = Perceiver(adapter, look, depth, settings, support=support)
         return cls(adapter, perceiver, Kinematics(settings.ik), load_urdf(URDF_PATH), settings, store, **kwargs)
 
     # -- lifecycle ---------------------------------------------------------------------

@@ -22,6 +22,7 @@ from backend.geometry.transforms import apply, invert
 from backend.perception.depth import DepthEstimate, DepthEstimator, Observation, SupportPlaneDepth
 from backend.perception.detection import Detection
 from backend.perception.look import LookResult, TargetLook
+from backend.perception.support_plane import SupportPlane
 from backend.perception.tracking import TargetTrack
 from backend.planner.records import BoxRecord, EstimateRecord, LookRecord
 from robot_adapters.interface import BasePose, CameraFrame, RobotAdapter
@@ -30,8 +31,6 @@ HISTORY_LOOKS = 6  # per camera: enough for a baseline, few enough that the odom
 OPERATOR_POINT_UNCERTAINTY_M = 0.01
 OTHER_LABELS_FOR_TABLES = ("table", "desk")
 CUT_OFF_MARGIN_PX = 2  # a box this close to the image's bottom edge is cut off by it
-SUPPORT_FLOOR_M = 0.005  # no single look measures the support plane better than this
-SUPPORT_TRUST_M = 0.03  # a support plane known this well is used by the plane-based estimators
 
 
 @dataclass(frozen=True)
@@ -77,7 +76,8 @@ class Perceiver:
     settings: Settings
     track: TargetTrack = field(default_factory=TargetTrack)
     operator_point_odom: NDArray[np.float64] | None = None
-    _support_weights: list[tuple[float, float]] = field(default_factory=list)  # (weight, support height)
+    # The plane the target stands on: the looks measure it here, the depth estimators read it.
+    support: SupportPlane = field(default_factory=SupportPlane)
     _history: dict[str, deque[Observation]] = field(default_factory=dict)
     _track_has_bottom: bool = False  # whether the track holds a bottom-camera look yet
 
@@ -109,25 +109,9 @@ class Perceiver:
                 self._track_has_bottom = True
             else:
                 self.track.update(estimate, frame.base_odometry)
-            if estimate.support_height_m is not None and estimate.support_height_m >= 0:
-                weight = 1.0 / max(estimate.uncertainty_m, SUPPORT_FLOOR_M) ** 2
-                self._support_weights.append((weight, estimate.support_height_m))
-                self._share_support()
+            if estimate.support_height_m is not None:  # this look measured the plane
+                self.support.measure(estimate.support_height_m, estimate.uncertainty_m)
         return Sighting(frame, result, target, estimate, error)
-
-    def support_uncertainty_m(self) -> float:
-        total = sum(w for w, _ in self._support_weights)
-        return 1.0 / math.sqrt(total) if total > 0 else math.inf
-
-    def _share_support(self) -> None:
-        """Hand the support plane measured over all looks to the estimators that use one."""
-        sigma = self.support_uncertainty_m()
-        if sigma > SUPPORT_TRUST_M:
-            return
-        for estimator in self.depth.values():
-            inner = getattr(estimator, "inner", estimator)  # under a calibration
-            if hasattr(inner, "measure_support"):
-                inner.measure_support(self.support_height_m(), sigma)
 
     def candidates(self, sighting: Sighting) -> list[Detection]:
         """Target-label boxes seen but not confirmed: leads worth a closer look."""
@@ -163,7 +147,7 @@ class Perceiver:
         self.track = TargetTrack(self.track.settings)
         self._track_has_bottom = False
         self.operator_point_odom = None
-        self._support_weights.clear()
+        self.support.reset()
         self.forget_views()
 
     def target_in_base(self, odometry: BasePose | None = None) -> NDArray[np.float64] | None:
@@ -187,14 +171,11 @@ class Perceiver:
 
     def support_height_m(self) -> float:
         """The plane the target stands on: the looks' measurements weighed by certainty, else the configured one."""
-        if not self._support_weights:
-            return self.settings.perception.support_height_m
-        total = sum(w for w, _ in self._support_weights)
-        return sum(w * h for w, h in self._support_weights) / total
+        return self.support.height_m
 
     def point_from_pixel(self, frame: CameraFrame, pixel: tuple[float, float]) -> NDArray[np.float64]:
         """An operator's click: the detected box under it on the support plane, else the click's ray on that plane."""
-        plane = SupportPlaneDepth(self.support_height_m())
+        plane = SupportPlaneDepth(self.support_height_m())  # taken as known: a click names its plane
         under = [d for d in self.look.look(frame.image_rgb).detections if d.contains(pixel)]
         try:
             if under:

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from backend.geometry import transforms as tf
+from backend.geometry.transforms import planar_between, planar_compose, wrap_angle
 
 
 def _random_rotation(rng):
@@ -49,3 +52,23 @@ def test_angles_between_rotations_and_vectors():
 def test_zero_axis_is_refused():
     with pytest.raises(ValueError):
         tf.axis_angle_to_matrix((0, 0, 0), 1.0)
+
+
+@pytest.mark.parametrize("delta", [(0.8, 0.3, 2.5), (-0.2, 0.5, -3.0), (0.0, 0.0, 0.7), (1.5, -0.4, 0.0)])
+def test_a_planar_move_and_the_move_between_two_poses_undo_each_other(delta):
+    start = (0.4, -1.2, 2.9)
+    end = planar_compose(start, delta)
+    assert planar_between(start, end) == pytest.approx((delta[0], delta[1], wrap_angle(delta[2])))
+
+
+def test_moves_chained_from_where_each_ends_reach_the_goal_and_evenly_split_ones_do_not():
+    goal = (0.8, 0.3, 2.5)
+    pose = (0.0, 0.0, 0.0)
+    for k in range(1, 5):  # each piece from the pose reached to the next waypoint on the straight way
+        waypoint = (goal[0] * k / 4, goal[1] * k / 4, goal[2] * k / 4)
+        pose = planar_compose(pose, planar_between(pose, waypoint))
+    assert pose == pytest.approx(goal)
+    arc = (0.0, 0.0, 0.0)
+    for _ in range(4):
+        arc = planar_compose(arc, (goal[0] / 4, goal[1] / 4, goal[2] / 4))
+    assert math.hypot(arc[0] - goal[0], arc[1] - goal[1]) > 0.15  # the arc the evenly split moves drive

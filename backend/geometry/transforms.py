@@ -132,3 +132,19 @@ def angle_between_vectors(a: ArrayLike, b: ArrayLike) -> float:
 def wrap_angle(angle_rad: float) -> float:
     """The same angle in (-pi, pi]."""
     return math.atan2(math.sin(angle_rad), math.cos(angle_rad))
+
+
+def planar_compose(pose: tuple[float, float, float], delta: tuple[float, float, float]) -> tuple[float, float, float]:
+    """The floor pose (x, y, yaw) reached from `pose` by `delta`, a move expressed in `pose`'s own frame
+    (NAOqi's moveTo: translate in the frame the robot has at the start, end turned by the delta's yaw)."""
+    x, y, yaw = pose
+    dx, dy, dyaw = delta
+    c, s = math.cos(yaw), math.sin(yaw)
+    return x + c * dx - s * dy, y + s * dx + c * dy, wrap_angle(yaw + dyaw)
+
+
+def planar_between(start: tuple[float, float, float], end: tuple[float, float, float]) -> tuple[float, float, float]:
+    """The move, in `start`'s own frame, that takes a robot at `start` to `end` (the inverse of planar_compose)."""
+    c, s = math.cos(start[2]), math.sin(start[2])
+    dx, dy = end[0] - start[0], end[1] - start[1]
+    return c * dx + s * dy, -s * dx + c * dy, wrap_angle(end[2] - start[2])

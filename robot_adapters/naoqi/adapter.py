@@ -30,6 +30,7 @@ from backend.errors import (
     RobotTimeoutError,
 )
 from backend.geometry.camera import PinholeCamera
+from backend.geometry.transforms import planar_between, planar_compose
 from backend.kinematics.cameras import optical_frame
 from backend.kinematics.urdf_model import load_urdf
 from backend.pepper import CAMERA_HFOV_DEG, CAMERA_VFOV_DEG, URDF_PATH
@@ -404,7 +405,12 @@ class NaoqiRobotAdapter(RobotAdapter):
     # ----------------------------------------------------------------- base --
 
     def move_to(self, x_m: float, y_m: float, theta_rad: float, timeout_s: float = 30.0) -> MoveCommand:
-        """Sent as moveTo segments of bounded length: a lost client leaves at most one running."""
+        """Sent as moveTo segments of bounded length: a lost client leaves at most one running.
+
+        Each moveTo is relative to where *that* call starts, so N calls of the goal / N would drive an arc
+        (0.16 m off for 0.8 m at 0.8 rad). Each segment is instead the move from the pose the robot has
+        now (its odometry) to the next waypoint along the straight way to the goal, so segments never add
+        up their errors and the last one ends on the goal."""
         check_finite(x_m=x_m, y_m=y_m, theta_rad=theta_rad, timeout_s=timeout_s)
         s = self._settings
         with self._busy():
@@ -415,7 +421,9 @@ class NaoqiRobotAdapter(RobotAdapter):
                 1, math.ceil(max(math.hypot(x_m, y_m) / s.move_segment_m, abs(theta_rad) / s.move_segment_rad))
             )
             completed, timed_out = True, False
-            for _ in range(pieces):
+            for piece in range(1, pieces + 1):
+                fraction = piece / pieces
+                waypoint = planar_compose(tuple(start), (x_m * fraction, y_m * fraction, theta_rad * fraction))
                 if self._stopped:
                     completed = False
                     break
@@ -423,10 +431,9 @@ class NaoqiRobotAdapter(RobotAdapter):
                 if remaining <= 0:
                     completed, timed_out = False, True
                     break
+                here = tuple(self._call("ALMotion", "getRobotPosition", True)) if piece > 1 else tuple(start)
                 try:
-                    ok = self._call(
-                        "ALMotion", "moveTo", x_m / pieces, y_m / pieces, theta_rad / pieces, timeout_s=remaining
-                    )
+                    ok = self._call("ALMotion", "moveTo", *planar_between(here, waypoint), timeout_s=remaining)
                 except RobotTimeoutError:
                     self._send("ALMotion", "stopMove")
                     completed, timed_out = False, True
@@ -435,11 +442,7 @@ class NaoqiRobotAdapter(RobotAdapter):
                     completed = False
                     break
             end = self._call("ALMotion", "getRobotPosition", True)
-        c, s_ = math.cos(start[2]), math.sin(start[2])
-        dx, dy = end[0] - start[0], end[1] - start[1]
-        achieved = BasePose(
-            c * dx + s_ * dy, -s_ * dx + c * dy, math.atan2(math.sin(end[2] - start[2]), math.cos(end[2] - start[2]))
-        )
+        achieved = BasePose(*planar_between(tuple(start), tuple(end)))
         return MoveCommand(
             x_m=float(x_m),
             y_m=float(y_m),

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from backend.errors import RobotAsleepError, RobotCommandError, RobotConnectionError, RobotStoppedError
+from backend.geometry.transforms import planar_between, wrap_angle
 from backend.kinematics.cameras import T_base_camera
 from backend.kinematics.urdf_model import load_urdf
 from backend.pepper import URDF_PATH
@@ -134,6 +135,17 @@ class AdapterContract:
         assert command.achieved.theta_rad == pytest.approx(0.5, abs=0.02)
         assert math.hypot(end.x_m - start.x_m, end.y_m - start.y_m) == pytest.approx(math.hypot(0.3, 0.1), abs=0.01)
         assert command.duration_s >= math.hypot(0.3, 0.1) / MAX_BASE_SPEED_MPS
+
+    def test_a_long_move_with_a_turn_ends_on_its_goal_not_on_an_arc(self, adapter):
+        """Longer than one moveTo segment and turning 143 degrees: each segment is relative to where it
+        starts, so splitting the goal evenly would end 0.2 m off."""
+        start = adapter.state().base_odometry
+        command = adapter.move_to(0.8, 0.3, 2.5, 40.0)
+        end = adapter.state().base_odometry
+        assert command.completed, command
+        x, y, theta = planar_between((start.x_m, start.y_m, start.theta_rad), (end.x_m, end.y_m, end.theta_rad))
+        assert math.hypot(x - 0.8, y - 0.3) <= 0.02, (x, y)
+        assert abs(wrap_angle(theta - 2.5)) <= math.radians(1.0), theta
 
     def test_velocity_commands_are_capped_at_peppers_speeds(self, adapter):
         command = adapter.move_toward(2.0, 0.0, -5.0)

@@ -30,6 +30,7 @@ HEAD_JOINTS = ("HeadYaw", "HeadPitch")
 HEAD_YAW_LIMITS_RAD = (-2.0857, 2.0857)
 HEAD_PITCH_LIMITS_RAD = (-0.7069, 0.6370)
 LEG_JOINTS = ("HipRoll", "HipPitch", "KneePitch")
+HAND_JOINTS = ("RHand", "LHand")
 # Virtual joints of the omnidirectional base used by whole-body IK (not in the URDF).
 BASE_JOINTS = ("base_x", "base_y", "base_yaw")
 

@@ -77,3 +77,16 @@ def test_a_bottle_heavier_than_the_hand_can_lift_slips_out(kinematics, tmp_path)
         assert not result.success and result.failure == "grasp_missed"
         assert sim.truth.held_by() is None
         assert sim.truth.bottle_height_above_table_m() < 0.05  # back on the table (standing or fallen)
+
+
+@pytest.mark.parametrize("grasp_mode", ["friction", "attach"])
+def test_an_estop_keeps_the_grip_on_a_lifted_bottle(kinematics, tmp_path, grasp_mode):
+    """Held where they are, squeezing paddles would stop squeezing: the stop holds the hands' command."""
+    settings = STEPPED.model_copy(update={"grasp_mode": grasp_mode})
+    with SimSession(_world(), settings, tmp_path) as sim:
+        sim.adapter.connect()
+        assert run_episode(sim.adapter, sim.truth, kinematics).success
+        sim.adapter.stop()
+        sim.adapter.wait(2.0)
+        assert sim.truth.held_by() == "right"
+        assert sim.truth.bottle_height_above_table_m() > 0.05

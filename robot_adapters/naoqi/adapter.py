@@ -33,7 +33,7 @@ from backend.geometry.camera import PinholeCamera
 from backend.geometry.transforms import planar_between, planar_compose
 from backend.kinematics.cameras import optical_frame
 from backend.kinematics.urdf_model import load_urdf
-from backend.pepper import CAMERA_HFOV_DEG, CAMERA_VFOV_DEG, URDF_PATH
+from backend.pepper import CAMERA_HFOV_DEG, CAMERA_VFOV_DEG, HAND_JOINTS, URDF_PATH
 from robot_adapters.interface import (
     BasePose,
     CameraFrame,
@@ -537,12 +537,13 @@ class NaoqiRobotAdapter(RobotAdapter):
     # ---------------------------------------------------------------- safety --
 
     def stop(self) -> None:
-        """stopMove + killAll, then hold where the joints are; latched until resume()."""
+        """stopMove + killAll, then hold where the joints are; latched until resume(). The hands are left
+        out of the hold: held where it is, a hand squeezing a bottle stops squeezing and drops it."""
         self._stopped = True
         self._send("ALMotion", "stopMove")
         self._send("ALMotion", "killAll")
         try:
-            joints = self._joints()
+            joints = {n: v for n, v in self._joints().items() if n not in HAND_JOINTS}
             self._send("ALMotion", "setAngles", list(joints), list(joints.values()), 0.2)
         except (RobotConnectionError, RobotTimeoutError, RobotCommandError):
             pass  # the stop itself is already queued

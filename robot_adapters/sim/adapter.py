@@ -23,7 +23,7 @@ from backend.geometry.camera import PinholeCamera
 from backend.geometry.transforms import wrap_angle
 from backend.kinematics.cameras import optical_frame
 from backend.kinematics.urdf_model import RobotModel, load_urdf
-from backend.pepper import CAMERA_HFOV_DEG, CAMERA_VFOV_DEG, URDF_PATH
+from backend.pepper import CAMERA_HFOV_DEG, CAMERA_VFOV_DEG, HAND_JOINTS, URDF_PATH
 from robot_adapters.interface import (
     BasePose,
     CameraFrame,
@@ -264,7 +264,7 @@ class SimRobotAdapter(RobotAdapter):
 
     def _halt(self) -> None:
         self._base.halt()
-        self._joints.freeze(self._measured)
+        self._joints.freeze(self._measured, keep=HAND_JOINTS)  # a stop must not drop what a hand holds
         self._closing_hands.clear()
 
     # -------------------------------------------------------------- state --
@@ -463,7 +463,7 @@ class SimRobotAdapter(RobotAdapter):
 
     def halt_joints(self) -> None:
         with self._lock:
-            self._joints.freeze(self._measured)
+            self._joints.freeze(self._measured, keep=HAND_JOINTS)
             self._tick.notify_all()
 
     def resume(self) -> None:

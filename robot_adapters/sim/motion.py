@@ -59,11 +59,12 @@ class JointSetpoints:
             self.trajectories[name] = _Trajectory(self.setpoint[name], value, t_s, duration)
         return duration
 
-    def freeze(self, measured: Mapping[str, float]) -> None:
-        """Hold where the joints are now: the stop of every joint motion."""
+    def freeze(self, measured: Mapping[str, float], keep: tuple[str, ...] = ()) -> None:
+        """Hold where the joints are now: the stop of every joint motion. Joints in `keep` hold their
+        command instead (a hand squeezing an object keeps squeezing: held where it is, it would let go)."""
         self.trajectories.clear()
         for name, value in measured.items():
-            if name in self.setpoint:
+            if name in self.setpoint and name not in keep:
                 self.setpoint[name] = value
                 self.goal[name] = value
 

@@ -166,14 +166,17 @@ def test_a_malformed_image_over_the_wire_is_refused_not_decoded(tmp_path):
 
     from backend.config import SimSettings
     from robot_adapters.sim.scenario import generate_world, load_scenario
-    from robot_adapters.virtual_naoqi.services import IMAGE_SIGNATURE, ALVideoDevice, services_for
+    from robot_adapters.virtual_naoqi.services import OPTIONAL_IMAGE_SIGNATURE, ALVideoDevice, services_for
 
     class TruncatingVideoDevice(ALVideoDevice):
         """A camera service whose buffers come back a row short."""
 
-        @qi.bind(IMAGE_SIGNATURE, (qi.String,))
+        @qi.bind(OPTIONAL_IMAGE_SIGNATURE, (qi.String,))
         def getImageRemote(self, nameId):
-            reply = list(super().getImageRemote(nameId))
+            image = super().getImageRemote(nameId)
+            if image is None:  # no image yet: null, as before
+                return None
+            reply = list(image)
             reply[6] = reply[6][: -reply[0] * 3]
             return tuple(reply)
 
@@ -201,6 +204,66 @@ def test_a_malformed_image_over_the_wire_is_refused_not_decoded(tmp_path):
             robot.close()
             services["ALVideoDevice"].close()
             server.close()
+
+
+def _raw_video(url: str):
+    import qi
+
+    session = qi.Session()
+    session.connect(url)
+    return session, session.service("ALVideoDevice")
+
+
+def test_subscriptions_are_named_like_naoqis_and_past_six_give_null_images(endpoint):
+    session, video = _raw_video(endpoint[1])
+    try:
+        handles = [video.subscribeCamera("probe", 0, 1, 11, 15) for _ in range(7)]
+        assert handles == [f"probe_{n}" for n in range(7)]
+        deadline = time.monotonic() + 5.0
+        while video.getImageRemote("probe_0") is None and time.monotonic() < deadline:
+            time.sleep(0.05)  # null until the stream's first image
+        assert video.getImageRemote("probe_0") is not None
+        assert video.getImageRemote("probe_6") is None  # the seventh of a name: null images
+    finally:
+        session.close()
+
+
+def test_connecting_drops_the_subscriptions_a_dead_client_left_and_images_still_come(endpoint):
+    session, video = _raw_video(endpoint[1])
+    try:
+        for _ in range(6):  # what six crashed runs of this app would leave
+            video.subscribeCamera("pepper_grasp", 0, 1, 11, 15)
+        video.subscribeCamera("someone_else", 1, 1, 11, 15)
+        robot = NaoqiRobotAdapter(endpoint[1], settings=FAST)
+        robot.connect()
+        try:
+            assert sorted(video.getSubscribers()) == ["someone_else_0"]
+            robot.select_camera("top")
+            assert robot.camera_frame().image_rgb.shape == (240, 320, 3)
+            assert [h for h in video.getSubscribers() if h.startswith("pepper_grasp")] == ["pepper_grasp_0"]
+        finally:
+            robot.close()
+    finally:
+        session.close()
+
+
+def test_reconnecting_again_and_again_never_runs_out_of_subscriptions(endpoint, adapter):
+    for _ in range(8):
+        adapter.select_camera("bottom")
+        assert adapter.camera_frame().camera == "bottom"
+        adapter.connect()  # over a live link: the old subscription is given back
+    session, video = _raw_video(endpoint[1])
+    try:
+        assert len([h for h in video.getSubscribers() if h.startswith("pepper_grasp")]) <= 1
+    finally:
+        session.close()
+
+
+def test_the_first_frame_after_switching_cameras_is_the_new_cameras(adapter):
+    for camera in ("top", "bottom", "top", "bottom"):
+        adapter.select_camera(camera)
+        frame = adapter.camera_frame()  # null images right after the switch are asked again
+        assert frame.camera == camera
 
 
 def test_the_naoqi_benchmark_prints_its_figures_as_json():

@@ -43,7 +43,9 @@ def run_naoqi_bench(settings: Settings | None = None) -> dict:
             motion.robotIsWakeUp()
             calls.append(time.perf_counter() - t0)
         handle = video.subscribeCamera("bench", 0, 1, 11, 15)
-        decode_image_reply(video.getImageRemote(handle))  # the stream is running from here on
+        deadline = time.monotonic() + 5.0
+        while video.getImageRemote(handle) is None and time.monotonic() < deadline:
+            time.sleep(1 / 30)  # null until the stream's first image; from here on it is running
         images = []
         for _ in range(IMAGES):
             t0 = time.perf_counter()

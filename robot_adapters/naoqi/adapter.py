@@ -25,6 +25,7 @@ from backend.errors import (
     RobotAsleepError,
     RobotCommandError,
     RobotConnectionError,
+    RobotError,
     RobotReplyError,
     RobotStoppedError,
     RobotTimeoutError,
@@ -66,6 +67,8 @@ K_RGB, K_BGR = 11, 13
 # libqi's words for a link that is gone.
 LINK_LOST_MARKERS = ("session closed", "socket is not connected", "disconnected", "broken pipe", "reset by peer")
 MOVING_RAD_S = 0.02
+SUBSCRIBER_NAME = "pepper_grasp"  # NAOqi names our subscriptions pepper_grasp_0, pepper_grasp_1...
+FRAME_RETRY_S = 1.0 / 30  # a null image is asked again this soon: within a frame at 15 fps
 
 
 def require_qi() -> None:
@@ -177,6 +180,11 @@ class NaoqiRobotAdapter(RobotAdapter):
     def connect(self) -> None:
         require_qi()
         with self._lock:
+            if self._subscriber is not None and self._session is not None and self._dropped is None:
+                try:  # reconnecting over a live link: give the old subscription back first
+                    self._unsubscribe()
+                except RobotError:
+                    pass
             self._close_session()
             s = self._settings
             session = qi.Session()
@@ -203,6 +211,7 @@ class NaoqiRobotAdapter(RobotAdapter):
             except RuntimeError as error:
                 self._close_session()
                 raise RobotConnectionError(f"{self.url} does not offer the NAOqi services needed: {error}") from None
+            self._drop_leftover_subscriptions()
             # Autonomous Life would move the head and body on its own: switch it off first.
             self._call("ALAutonomousLife", "setState", "disabled")
             self._body = list(self._call("ALMotion", "getBodyNames", "Body"))
@@ -361,6 +370,13 @@ class NaoqiRobotAdapter(RobotAdapter):
             self._call("ALVideoDevice", "unsubscribe", self._subscriber)
             self._subscriber = None
 
+    def _drop_leftover_subscriptions(self) -> None:
+        """Unsubscribe what a client of ours that died left behind: NAOqi keeps at most a few working
+        subscriptions per name (`name_0`, `name_1`...), and past them every image is null."""
+        for handle in self._call("ALVideoDevice", "getSubscribers"):
+            if str(handle).startswith(SUBSCRIBER_NAME + "_") or str(handle) == SUBSCRIBER_NAME:
+                self._call("ALVideoDevice", "unsubscribe", str(handle))
+
     def select_camera(self, camera: str, resolution: str = "qvga") -> None:
         check_camera(camera, resolution)
         with self._lock:
@@ -371,7 +387,7 @@ class NaoqiRobotAdapter(RobotAdapter):
                 self._subscriber = self._call(
                     "ALVideoDevice",
                     "subscribeCamera",
-                    "pepper_grasp",
+                    SUBSCRIBER_NAME,
                     CAMERA_INDEX[camera],
                     RESOLUTION_INDEX[resolution],
                     K_RGB,
@@ -383,10 +399,8 @@ class NaoqiRobotAdapter(RobotAdapter):
         with self._lock:
             if self._subscriber is None:
                 self.select_camera(*self._camera)
-            reply = self._call("ALVideoDevice", "getImageRemote", self._subscriber, timeout_s=timeout_s)
+            reply = self._fresh_image(timeout_s)
             captured = self._now()
-            if reply is None:
-                raise RobotReplyError(f"the {self._camera[0]} camera gave no image")
             image, _robot_stamp = decode_image_reply(reply)
             joints = self._joints()  # the pose the frame was taken from, read right after it
             pose = self._call("ALMotion", "getRobotPosition", True)
@@ -401,6 +415,21 @@ class NaoqiRobotAdapter(RobotAdapter):
             base_odometry=BasePose(*map(float, pose)),
             T_base_camera=self._model.fk(optical_frame(self._camera[0]), joints),
         )
+
+    def _fresh_image(self, timeout_s: float) -> Any:
+        """getImageRemote until it answers an image of the camera asked for: right after subscribing or
+        switching, NAOqi answers null, or the other camera's last image, for a frame or two."""
+        deadline = time.monotonic() + timeout_s
+        wanted = CAMERA_INDEX[self._camera[0]]
+        while True:
+            remaining = deadline - time.monotonic()
+            reply = self._call("ALVideoDevice", "getImageRemote", self._subscriber, timeout_s=max(remaining, 0.05))
+            if reply is not None and (len(reply) < 8 or reply[7] == wanted):
+                return reply
+            if time.monotonic() + FRAME_RETRY_S > deadline:
+                what = "no image" if reply is None else f"images of camera {reply[7]} only"
+                raise RobotReplyError(f"the {self._camera[0]} camera gave {what} within {timeout_s:.1f} s")
+            time.sleep(FRAME_RETRY_S)
 
     # ----------------------------------------------------------------- base --
 

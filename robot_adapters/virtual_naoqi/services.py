@@ -48,6 +48,9 @@ CAMERAS = {0: "top", 1: "bottom"}  # 2 (depth) and 3 (stereo) do not exist on th
 RESOLUTIONS = {1: "qvga", 2: "vga"}
 COLOR_SPACES = {11: "RGB", 13: "BGR"}
 IMAGE_SIGNATURE = "(iiiiiiriffff)"  # ALImage: w, h, layers, colorspace, s, us, data, camera, 4 angles
+# getImageRemote answers an ALImage or null ("+": optional keeps the buffer a buffer, where a dynamic value
+# would turn it into its repr text).
+OPTIONAL_IMAGE_SIGNATURE = "+" + IMAGE_SIGNATURE
 HAND_NAMES = {"RHand": "right", "LHand": "left"}
 
 
@@ -330,14 +333,18 @@ class ALMotion:
 
 @qi.multiThreaded()
 class ALVideoDevice:
-    """Subscriptions and images.
+    """Subscriptions and images, as NAOqi's ALVideoDevice gives them.
 
-    Like the robot's, one camera streams at a time into a buffer at its frame rate, and
-    getImageRemote hands out the newest image at once; asking for the other camera switches the
-    stream and waits for its first image.
+    Like the robot's, one camera streams at a time into a buffer at its frame rate, and getImageRemote
+    hands out the newest image at once, or null while there is none: right after subscribing, and after
+    asking for the other camera, until the stream has switched. Subscriptions are named `name_0`,
+    `name_1`... (the lowest free index); a name has at most `MAX_SUBSCRIBERS_PER_NAME` working ones, and
+    images for the subscriptions beyond come back null. A client that dies leaves its subscriptions
+    behind (getSubscribers lists them). Sources: NAOqi's ALVideoDevice documentation (subscribeCamera,
+    getImageRemote, getSubscribers) and the field reports gathered in the project's facts sheet.
     """
 
-    FIRST_FRAME_TIMEOUT_S = 3.0
+    MAX_SUBSCRIBERS_PER_NAME = 6
 
     def __init__(self, robot: RobotAdapter) -> None:
         self._robot = robot
@@ -390,10 +397,10 @@ class ALVideoDevice:
         if not 1 <= rate <= 30:
             raise NaoqiCallError(f"{method}: fps must be within 1..30, got {rate}")
         with self._lock:
-            handle, n = base, 0
-            while handle in self._subscribers:  # NAOqi appends _N to a name already in use
+            n = 0
+            while f"{base}_{n}" in self._subscribers:  # NAOqi names each subscription name_N, lowest N free
                 n += 1
-                handle = f"{base}_{n}"
+            handle = f"{base}_{n}"
             self._subscribers[handle] = (CAMERAS[camera], RESOLUTIONS[res], space)
         return handle
 
@@ -410,23 +417,24 @@ class ALVideoDevice:
         with self._lock:
             return list(self._subscribers)
 
-    @qi.bind(IMAGE_SIGNATURE, (qi.String,))
-    def getImageRemote(self, nameId: Any) -> tuple:
+    @qi.bind(OPTIONAL_IMAGE_SIGNATURE, (qi.String,))
+    def getImageRemote(self, nameId: Any) -> tuple | None:
         method = "ALVideoDevice.getImageRemote"
         handle = _string(method, "nameId", nameId)
         with self._lock:
             if handle not in self._subscribers:
                 raise NaoqiCallError(f"{method}: no subscriber {handle!r}; call subscribeCamera first")
+            _, _, index = handle.rpartition("_")
+            if int(index) >= self.MAX_SUBSCRIBERS_PER_NAME:
+                return None  # past the per-name cap: null images
             camera, resolution, space = self._subscribers[handle]
             wanted = (camera, resolution)
             if self._stream != wanted:
                 self._stream = wanted
                 self._latest = None
                 self._lock.notify_all()
-            if not self._lock.wait_for(
-                lambda: self._latest is not None and self._latest[0] == wanted, self.FIRST_FRAME_TIMEOUT_S
-            ):
-                raise NaoqiCallError(f"{method}: the {camera} camera gave no image")
+            if self._latest is None or self._latest[0] != wanted:
+                return None  # the stream has not delivered this camera's first image yet
             frame, stamp = self._latest[1]
         image = frame.image_rgb if space == 11 else frame.image_rgb[:, :, ::-1]
         seconds = int(stamp)

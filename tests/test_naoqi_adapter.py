@@ -266,6 +266,25 @@ def test_the_first_frame_after_switching_cameras_is_the_new_cameras(adapter):
         assert frame.camera == camera
 
 
+def test_angle_interpolation_returns_when_its_trajectory_ends_and_the_adapter_waits_for_the_arm(endpoint, adapter):
+    session, _ = _raw_video(endpoint[1])
+    try:
+        motion = session.service("ALMotion")
+        goal = [1.2, -0.3]
+        t0 = time.monotonic()
+        motion.angleInterpolation(["RShoulderPitch", "RShoulderRoll"], goal, [0.6, 0.6], True)
+        returned_s = time.monotonic() - t0
+        commanded = motion.getAngles(["RShoulderPitch", "RShoulderRoll"], False)
+        assert commanded == pytest.approx(goal, abs=1e-3)  # the command is at its goal when the call returns
+        assert returned_s < 0.6 + 0.4  # the trajectory's time and the link's, not the arm's settling
+    finally:
+        session.close()
+    command = adapter.interpolate_angles(["RShoulderPitch", "RShoulderRoll"], [0.5, -0.8], 0.6)
+    measured = adapter.state().joints_rad
+    assert command.completed
+    assert (measured["RShoulderPitch"], measured["RShoulderRoll"]) == pytest.approx((0.5, -0.8), abs=0.011)
+
+
 def test_the_naoqi_benchmark_prints_its_figures_as_json():
     import json
     import subprocess

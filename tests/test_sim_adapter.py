@@ -45,7 +45,8 @@ class TestSimulatedPepperKeepsTheContract(AdapterContract, WatchdogContract):
 def test_ground_truth_is_not_reachable_through_the_adapter(sim):
     interface = {name for name in dir(RobotAdapter) if not name.startswith("_")}
     public = {name for name in dir(sim.adapter) if not name.startswith("_")}
-    assert public - interface == {"halt_base", "halt_joints"}  # NAOqi's non-latching stops, nothing more
+    # NAOqi's non-latching stops and its commanded angles (getAngles without sensors), nothing more.
+    assert public - interface == {"halt_base", "halt_joints", "commanded_angles"}
     for value in vars(sim.adapter).values():
         assert not isinstance(value, GroundTruth)
 

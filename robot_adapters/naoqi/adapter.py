@@ -69,6 +69,10 @@ LINK_LOST_MARKERS = ("session closed", "socket is not connected", "disconnected"
 MOVING_RAD_S = 0.02
 SUBSCRIBER_NAME = "pepper_grasp"  # NAOqi names our subscriptions pepper_grasp_0, pepper_grasp_1...
 FRAME_RETRY_S = 1.0 / 30  # a null image is asked again this soon: within a frame at 15 fps
+# After angleInterpolation: the joints count as on their goal within this, checked this often, for at most this.
+JOINT_SETTLED_RAD = 0.01
+SETTLE_POLL_S = 0.04  # two ALMotion cycles (50 Hz)
+SETTLE_TIMEOUT_S = 0.5
 
 
 def require_qi() -> None:
@@ -525,11 +529,28 @@ class NaoqiRobotAdapter(RobotAdapter):
                     True,
                     timeout_s=limit,
                 )
-                completed = not self._stopped
+                # angleInterpolation returns when its trajectory ends; the arm lags behind it (and sags).
+                completed = not self._stopped and self._settle(names, sent)
             except RobotTimeoutError:
                 self._send("ALMotion", "killAll")
                 completed = False
         return JointCommand(names, sent, clamped, duration_s=duration, completed=completed)
+
+    def _settle(self, names: Sequence[str], goal: Sequence[float]) -> bool:
+        """Wait (at most SETTLE_TIMEOUT_S) for the measured joints to reach the goal; False if they stopped
+        short (something in the way) or were still on their way."""
+        deadline = time.monotonic() + SETTLE_TIMEOUT_S
+        previous: list[float] | None = None
+        while True:
+            measured = [float(v) for v in self._call("ALMotion", "getAngles", list(names), True)]
+            errors = [abs(m - g) for m, g in zip(measured, goal, strict=True)]
+            if max(errors, default=0.0) <= JOINT_SETTLED_RAD:
+                return True
+            stalled = previous is not None and max(abs(a - b) for a, b in zip(measured, previous, strict=True)) < 1e-3
+            if stalled or time.monotonic() >= deadline or self._stopped:
+                return False
+            previous = measured
+            time.sleep(SETTLE_POLL_S)
 
     def go_to_posture(self, name: str, fraction_max_speed: float = 0.5) -> JointCommand:
         fraction = clamp_fraction(fraction_max_speed)

@@ -384,8 +384,15 @@ class SimRobotAdapter(RobotAdapter):
         return JointCommand(names, sent, clamped, fraction_max_speed=fraction)
 
     def interpolate_angles(
-        self, names: Sequence[str], angles_rad: Sequence[float], duration_s: float, timeout_s: float | None = None
+        self,
+        names: Sequence[str],
+        angles_rad: Sequence[float],
+        duration_s: float,
+        timeout_s: float | None = None,
+        settle: bool = True,
     ) -> JointCommand:
+        """Blocks until the joints have settled on the goal (the port's promise). `settle=False` returns when
+        the commanded trajectory ends instead, as NAOqi's angleInterpolation does (the virtual Pepper's)."""
         check_finite(duration_s=duration_s)
         names, sent, clamped = clamp_joint_command(names, angles_rad, self.joint_limits())
         with self._lock:
@@ -393,8 +400,13 @@ class SimRobotAdapter(RobotAdapter):
             duration = self._joints.interpolate(dict(zip(names, sent, strict=True)), self._time_s, max(0.0, duration_s))
         limit = timeout_s if timeout_s is not None else duration + 2.0
         done = self._advance_until(lambda: self._stopped or self._joints.settled(names), limit)
-        completed = done and not self._stopped and self._settled_measured(names, sent)
+        completed = done and not self._stopped and (not settle or self._settled_measured(names, sent))
         return JointCommand(names, sent, clamped, duration_s=duration, completed=completed)
+
+    def commanded_angles(self) -> dict[str, float]:
+        """What the joints are told to be at now (NAOqi's getAngles with useSensors false)."""
+        with self._lock:
+            return {n: float(v) for n, v in self._joints.setpoint.items()}
 
     def _settled_measured(self, names, sent) -> bool:
         # Setpoints are done; give the motors a moment to catch up with the last one.

@@ -177,7 +177,8 @@ class ALMotion:
         duration = max(
             abs(v - state.joints_rad[n]) / (speeds[n] * fraction) for n, v in zip(joints, values, strict=True)
         )
-        _guard(method, lambda: self._robot.interpolate_angles(joints, values, duration))
+        # Like NAOqi's, it returns when the trajectory ends, not when the joints have settled.
+        _guard(method, lambda: self._robot.interpolate_angles(joints, values, duration, settle=False))
 
     @qi.bind(qi.Void, (qi.Dynamic, qi.Dynamic, qi.Dynamic, qi.Bool))
     def angleInterpolation(self, names: Any, angleLists: Any, timeLists: Any, isAbsolute: Any) -> None:
@@ -208,14 +209,23 @@ class ALMotion:
             values = [_number(method, "angle", keyframes[j][k]) for j in range(len(joints))]
             if start is not None:
                 values = [start[n] + v for n, v in zip(joints, values, strict=True)]
-            _guard(method, lambda v=values, d=moment - previous: self._robot.interpolate_angles(joints, v, d))
+            _guard(
+                method,
+                lambda v=values, d=moment - previous: self._robot.interpolate_angles(joints, v, d, settle=False),
+            )
             previous = moment
 
     @qi.bind(qi.List(qi.Float), (qi.Dynamic, qi.Bool))
     def getAngles(self, names: Any, useSensors: Any) -> list[float]:
+        """The sensors' angles, or with useSensors false the commanded ones (which a lagging arm is behind)."""
         joints = _names("ALMotion.getAngles", names)
-        state = self._robot.state().joints_rad
-        return [float(state[n]) for n in joints]
+        angles = self._robot.state().joints_rad if useSensors else self._commanded()
+        return [float(angles[n]) for n in joints]
+
+    def _commanded(self) -> dict[str, float]:
+        measured = self._robot.state().joints_rad
+        commanded = getattr(self._robot, "commanded_angles", None)  # the simulator's; other robots: measured
+        return {**measured, **commanded()} if commanded is not None else measured
 
     @qi.bind(qi.List(qi.String), (qi.String,))
     def getBodyNames(self, name: Any) -> list[str]:

@@ -29,18 +29,11 @@ class RobotSpec:
     # The simulator's clock: None keeps `[sim] realtime_factor`; 0 steps it only while a call waits.
     realtime_factor: float | None = None
 
-    @property
-    def name(self) -> str:
-        """How sessions record the robot: "sim", "virtual", or the URL without credentials."""
-        return self.robot
-
 
 @dataclass
 class OpenedRobot:
     adapter: RobotAdapter
-    spec: RobotSpec
     truth: Any = None  # robot_adapters.sim.session.GroundTruth, in simulation only
-    world_spec: Any = None  # the generated world, in simulation only
     virtual_process: Any = None  # the virtual Pepper's process, for "virtual"
 
 
@@ -65,7 +58,7 @@ def open_robot(spec: RobotSpec, settings: Settings) -> Iterator[OpenedRobot]:
             raise ValueError(f"unknown robot {spec.robot!r}: use sim, virtual, tcp://IP:9559 or tcps://IP:9503")
         adapter = NaoqiRobotAdapter(url, spec.password, settings.naoqi, settings.robot)
         stack.callback(adapter.close)
-        yield OpenedRobot(adapter, spec, virtual_process=process)
+        yield OpenedRobot(adapter, virtual_process=process)
 
 
 def _open_sim(spec: RobotSpec, settings: Settings, stack: ExitStack) -> OpenedRobot:
@@ -78,4 +71,4 @@ def _open_sim(spec: RobotSpec, settings: Settings, stack: ExitStack) -> OpenedRo
     if spec.realtime_factor is not None:
         sim_settings = sim_settings.model_copy(update={"realtime_factor": spec.realtime_factor})
     sim = stack.enter_context(SimSession(world, sim_settings, robot=settings.robot))
-    return OpenedRobot(sim.adapter, spec, truth=sim.truth, world_spec=world)
+    return OpenedRobot(sim.adapter, truth=sim.truth)

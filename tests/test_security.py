@@ -9,7 +9,6 @@ whose client vanished while the robot's state could not be read.
 from __future__ import annotations
 
 import http.server
-import json
 import os
 import socket
 import stat
@@ -577,7 +576,8 @@ def test_switching_a_session_to_autonomous_is_recorded(base, app, store, operato
     me = operator("switcher")
     me.take_control()
     runtime = app.state.runtime
-    runtime.release_stop() if runtime.adapter.state().stopped else None
+    if runtime.adapter.state().stopped:
+        runtime.release_stop()
     session = httpx.post(base + "/api/sessions", json={"mode": "step"}, headers=me.bearer, timeout=10.0).json()
     try:
         reply = httpx.post(base + "/api/session/autonomous", headers=me.bearer, timeout=10.0)
@@ -619,4 +619,3 @@ def test_a_vanished_jog_stops_on_time_while_the_robots_state_cannot_be_read(base
     assert wait_for(lambda: stops, deadman_s + 1.0), "the jog was never stopped"
     assert stops[0] - jogged <= deadman_s + 0.1, f"stopped {stops[0] - jogged:.3f} s after the last jog"
     monkeypatch.undo()
-    json.dumps(stops)  # nothing non-finite

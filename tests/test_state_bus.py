@@ -7,15 +7,11 @@ hear nothing and get no answer; a watcher cannot put anything that reaches anyon
 
 from __future__ import annotations
 
-import datetime
 import io
-import ipaddress
 import json
 import stat
 import threading
 import time
-from collections.abc import Callable
-from pathlib import Path
 
 import httpx
 import pytest
@@ -40,8 +36,9 @@ from backend.app.schemas import BusAccess, CameraFrameInfo, DepthEstimateInfo, R
 from backend.app.server import create_app
 from backend.config import AppSettings, Settings
 from backend.planner.records import EstimateRecord, LookRecord
+from robot_adapters.virtual_naoqi.tls_terminator import self_signed_certificate
 from tests.conftest import free_loopback_port
-from tests.support.served import LOOPBACK_URL, serve_app
+from tests.support.served import LOOPBACK_URL, serve_app, wait_for
 
 TOKEN = "secret"
 
@@ -84,46 +81,6 @@ def stranger_session(locators: list[str], user: str | None = None, password: str
     if user is not None:
         config.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
     return zenoh.open(config)
-
-
-def wait_for(condition: Callable[[], bool], timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.05)
-    return condition()
-
-
-def self_signed_certificate(folder: Path) -> tuple[Path, Path]:
-    """(certificate, private key) PEM files for localhost and 127.0.0.1, valid for a day."""
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes, serialization
-    from cryptography.hazmat.primitives.asymmetric import ec
-    from cryptography.x509.oid import NameOID
-
-    key = ec.generate_private_key(ec.SECP256R1())
-    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "localhost")])
-    now = datetime.datetime.now(datetime.UTC)
-    names = [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]
-    certificate = (
-        x509.CertificateBuilder()
-        .subject_name(name)
-        .issuer_name(name)
-        .public_key(key.public_key())
-        .serial_number(x509.random_serial_number())
-        .not_valid_before(now - datetime.timedelta(minutes=5))
-        .not_valid_after(now + datetime.timedelta(days=1))
-        .add_extension(x509.SubjectAlternativeName(names), critical=False)
-        .sign(key, hashes.SHA256())
-    )
-    cert_path, key_path = folder / "bus.crt", folder / "bus.key"
-    cert_path.write_bytes(certificate.public_bytes(serialization.Encoding.PEM))
-    key_path.write_bytes(
-        key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
-    )
-    key_path.chmod(0o600)
-    return cert_path, key_path
 
 
 class Collector:
@@ -580,7 +537,7 @@ def test_a_tls_listener_needs_its_certificate_and_key(tmp_path):
 
 
 def test_a_tls_listener_on_loopback_serves_an_authenticated_client(rig: Rig, tmp_path):
-    cert, key = self_signed_certificate(tmp_path)
+    cert, key = self_signed_certificate(tmp_path, "localhost", ("localhost", "127.0.0.1"), days=1)
     settings = with_app(
         rig.runtime.settings,
         bus_listen=("tls/127.0.0.1:0",),

@@ -18,7 +18,7 @@ from fastapi.responses import JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ValidationError
 
-from backend.app.control import ControlDesk, Operator
+from backend.app.control import SESSION_COOKIE, ControlDesk, Operator
 from backend.app.runtime import AppRuntime
 from backend.app.schemas import (
     ApproveCommand,
@@ -46,7 +46,6 @@ from backend.app.statuses import ERROR_STATUS
 from backend.config import AppSettings
 from backend.paths import cache_dir, file_inside
 
-SESSION_COOKIE = "pepper_grasp_session"
 # Names a URL may give for a stored file: no separators, no leading dot, at most one dot (the suffix).
 SESSION_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,99}")
 FILE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,150}\.[a-z0-9]{1,8}")

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from backend.errors import AuthError, ControlError, NameTakenError
 
 log = logging.getLogger(__name__)
+SESSION_COOKIE = "pepper_grasp_session"  # the browser's login: httpOnly, SameSite=Strict (POST /api/login)
 
 
 @dataclass

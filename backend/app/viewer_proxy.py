@@ -41,13 +41,12 @@ from starlette.routing import BaseRoute, Mount, Route, WebSocketRoute
 from starlette.websockets import WebSocket, WebSocketDisconnect
 from websockets.asyncio.client import connect
 
-from backend.app.control import ControlDesk, Operator
+from backend.app.control import SESSION_COOKIE, ControlDesk, Operator
 from backend.errors import PepperGraspError
 
 log = logging.getLogger(__name__)
 # What an upstream reply keeps; the rest (hop-by-hop headers, the length) is the app server's to set.
 KEPT_HEADERS = ("content-type", "content-encoding", "cache-control", "etag", "last-modified")
-SESSION_COOKIE = "pepper_grasp_session"  # set by POST /api/login (backend.app.api)
 TICKET_HEADER = "X-Pepper-Grasp-Ticket"
 TICKET_TTL_S = 10.0  # longer than the upstream connect's timeout; a ticket is redeemed within milliseconds
 SESSION_WATCH_S = 0.5  # how often a proxied socket's login is checked: it closes within this of a logout

@@ -17,30 +17,46 @@ from pathlib import Path
 CHUNK_BYTES = 65536
 
 
-def self_signed_certificate(directory: Path) -> tuple[Path, Path]:
+def self_signed_certificate(
+    directory: Path, common_name: str = "virtual-pepper", hosts: tuple[str, ...] = (), days: int = 30
+) -> tuple[Path, Path]:
+    """(certificate, private key) PEM files, the key 0600. `hosts` (names or IP addresses) go in the subject
+    alternative names, which clients that verify the certificate (zenoh's TLS) check."""
+    import ipaddress
+
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
     from cryptography.x509.oid import NameOID
 
     key = ec.generate_private_key(ec.SECP256R1())
-    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "virtual-pepper")])
+    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common_name)])
     now = datetime.datetime.now(datetime.UTC)
-    certificate = (
+    builder = (
         x509.CertificateBuilder()
         .subject_name(name)
         .issuer_name(name)
         .public_key(key.public_key())
         .serial_number(x509.random_serial_number())
         .not_valid_before(now - datetime.timedelta(minutes=5))
-        .not_valid_after(now + datetime.timedelta(days=30))
-        .sign(key, hashes.SHA256())
+        .not_valid_after(now + datetime.timedelta(days=days))
     )
+    if hosts:
+
+        def alternative(host: str) -> x509.GeneralName:
+            try:
+                return x509.IPAddress(ipaddress.ip_address(host))
+            except ValueError:
+                return x509.DNSName(host)
+
+        builder = builder.add_extension(x509.SubjectAlternativeName([alternative(h) for h in hosts]), critical=False)
+    certificate = builder.sign(key, hashes.SHA256())
     cert_path, key_path = directory / "cert.pem", directory / "key.pem"
     cert_path.write_bytes(certificate.public_bytes(serialization.Encoding.PEM))
     key_path.write_bytes(
         key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
     )
+    key_path.chmod(0o600)
     return cert_path, key_path
 
 

@@ -60,6 +60,7 @@ def _bench_sim(args: argparse.Namespace) -> int:
 def _virtual_pepper(args: argparse.Namespace) -> int:
     import dataclasses
 
+    from backend.robot_password import robot_password
     from robot_adapters.sim.scenario import generate_world
 
     try:
@@ -67,10 +68,11 @@ def _virtual_pepper(args: argparse.Namespace) -> int:
     except ImportError as error:
         print(f"pepper-grasp: the virtual Pepper needs libqi: pip install -e '.[pepper]' ({error})", file=sys.stderr)
         return 2
+    password = robot_password(args.listen, args.password_file)  # tcps only: the one it will accept
     world = generate_world(_scenario(args), args.trial)
     if args.robot_start is not None:
         world = dataclasses.replace(world, robot_start=tuple(args.robot_start))
-    return main(args.listen, world, load_settings(args.config))
+    return main(args.listen, world, load_settings(args.config), password, args.judge_on_stdin)
 
 
 def _bench_naoqi(args: argparse.Namespace) -> int:
@@ -173,6 +175,9 @@ def _bench_grasp(args: argparse.Namespace) -> int:
     if args.trials < 1:
         print("pepper-grasp: --trials must be at least 1", file=sys.stderr)
         return 2
+    if args.robot == "virtual" and args.perception != "embedded":
+        print("pepper-grasp: --robot virtual runs the embedded perception only", file=sys.stderr)
+        return 2
     store = _store(args) if args.store else None
     report = run_grasp_bench(
         spec,
@@ -182,6 +187,7 @@ def _bench_grasp(args: argparse.Namespace) -> int:
         quiet=args.json,
         report=Path(args.report) if args.report else None,
         store=store,
+        robot=args.robot,
     )
     print(json.dumps(report) if args.json else json.dumps(report, indent=2))
     return 0
@@ -260,6 +266,13 @@ def build_parser() -> argparse.ArgumentParser:
         default="embedded",
         help="embedded: the configured detector and depth (default); oracle: the simulator's truth",
     )
+    grasp.add_argument(
+        "--robot",
+        choices=("sim", "virtual"),
+        default="sim",
+        help="sim: the simulator driven directly (default); virtual: through the NAOqi adapter and libqi to a "
+        "virtual Pepper process, in real time",
+    )
     grasp.add_argument("--report", metavar="OUT.html", help="also write an HTML report with a PNG beside it")
     grasp.add_argument("--store", metavar="DIR", help="keep every session in this session store")
     grasp.add_argument("--json", action="store_true", help="print one JSON object")
@@ -281,6 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--perception", choices=("embedded", "oracle", "oracle-boxes", "oracle-depth"), default="embedded")
     run.add_argument("--store", metavar="DIR", help="session store folder (default: the user cache)")
     run.add_argument("--password-file", metavar="FILE", help=PASSWORD_HELP)
+    run.add_argument("--wake", action="store_true", help="wake the robot first; it stands up")
     run.set_defaults(run=_run)
 
     serve = commands.add_parser(
@@ -313,7 +327,9 @@ def build_parser() -> argparse.ArgumentParser:
     models.add_argument("name", nargs="?", help="model to fetch (see `models list`)")
     models.set_defaults(run=_models)
 
-    virtual = commands.add_parser("virtual-pepper", help="serve a simulated Pepper as a NAOqi endpoint (libqi)")
+    virtual = commands.add_parser(
+        "virtual-pepper", help="serve a simulated Pepper as a NAOqi endpoint (libqi)", allow_abbrev=False
+    )
     virtual.add_argument(
         "--listen",
         default="tcp://127.0.0.1:9559",
@@ -328,6 +344,17 @@ def build_parser() -> argparse.ArgumentParser:
         nargs=3,
         metavar=("X", "Y", "YAW"),
         help="put the robot here in the room instead of the scenario's start",
+    )
+    virtual.add_argument(
+        "--password-file",
+        metavar="FILE",
+        help="for tcps://: a file (mode 600) whose first line is the password clients must give; "
+        "else $PEPPER_GRASP_ROBOT_PASSWORD, else a prompt",
+    )
+    virtual.add_argument(
+        "--judge-on-stdin",
+        action="store_true",
+        help="for benchmarks: answer each 'judge' line on stdin with the grasp's outcome by the simulator's truth",
     )
     virtual.set_defaults(run=_virtual_pepper)
 

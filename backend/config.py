@@ -76,6 +76,9 @@ class RobotSettings(_Section):
 
     # Continuing motion stops when the controlling side goes quiet this long (field practice: 0.3-0.6 s).
     watchdog_timeout_s: float = Field(0.4, ge=0.1, le=2.0)
+    # The reach may switch the arm's external-collision protection off (NAOqi 2.5 only; 2.9 refuses), so
+    # the arm moves at full speed over the table. Off unless the robot's owner allows it here.
+    allow_disabling_arm_protection: bool = False
 
 
 class NaoqiSettings(_Section):
@@ -90,6 +93,8 @@ class NaoqiSettings(_Section):
     # A velocity command is sent as a move that ends by itself after this long unless renewed.
     jog_horizon_s: float = Field(0.5, gt=0, le=2.0)
     camera_fps: int = Field(15, ge=1, le=30)
+    # Arm speed clipping near furniture can stretch a joint trajectory this much (to a tenth of its speed).
+    clipped_motion_slowdown: float = Field(10.0, ge=1.0, le=100.0)
 
 
 class SimSettings(_Section):
@@ -114,8 +119,19 @@ class SimSettings(_Section):
     base_yaw_rate_rad_s: float = Field(1.0, gt=0, le=2.0)
     base_accel_mps2: float = Field(0.8, gt=0, le=10)
     base_yaw_accel_rad_s2: float = Field(3.0, gt=0, le=30)
-    # Collision protection: the base refuses to come closer than this to an obstacle.
+    # Contact: the body (skirt, hips, chest) stops this close to anything solid, a table top included.
     obstacle_stop_distance_m: float = Field(0.05, ge=0, le=1.0)
+    # NAOqi's external-collision reflexes (robot_adapters/sim/reflexes.py says where each figure comes from).
+    # The base's security distances, NAOqi's documented defaults on Pepper, against what its floor-level
+    # sensors see (walls, furniture, table legs).
+    tangential_security_distance_m: float = Field(0.10, ge=0, le=1.0)
+    orthogonal_security_distance_m: float = Field(0.40, ge=0, le=2.0)
+    # Arm speed clipping near furniture (the table, top included): full speed from this far, down to
+    # the floor fraction at contact.
+    arm_clip_full_speed_distance_m: float = Field(0.15, gt=0, le=1.0)
+    arm_clip_floor_fraction: float = Field(0.1, gt=0, le=1.0)
+    # NAOqi 2.5 lets a client switch arm protection off (setExternalCollisionProtectionEnabled); 2.9 does not.
+    arm_protection_can_be_disabled: bool = True
     move_position_tolerance_m: float = Field(0.005, gt=0, le=0.5)
     move_yaw_tolerance_rad: float = Field(0.01, gt=0, le=1.0)
     joint_settled_rad: float = Field(0.01, gt=0, le=0.5)  # a blocking joint command is done within this
@@ -202,8 +218,14 @@ class GraspSettings(_Section):
     edge_clearance_m: float = Field(0.34, gt=0.2, le=1.0)
     max_grasp_x_m: float = Field(0.46, gt=0.2, lt=0.6)
     via_point_m: float = Field(0.2, gt=0, le=1.0)  # long refine moves back out this far square to the stance first
+    # A move stopped by the base's security distance finishes at this speed (NAOqi's MaxVelXY: 0.1 and up).
+    final_approach_speed_mps: float = Field(0.12, ge=0.1, le=0.55)
     orbit_step_rad: float = Field(0.5, gt=0, lt=1.6)  # blocked with no table edge seen: circle the target this much
-    max_refine_iterations: int = Field(5, ge=1, le=50)
+    # Refine looks go on while they converge: stopped when `refine_stall_looks` looks in a row bring the target
+    # no closer than refine_min_progress_m to the stance; max_refine_iterations only caps a run-away.
+    max_refine_iterations: int = Field(12, ge=1, le=50)
+    refine_min_progress_m: float = Field(0.01, ge=0, le=0.2)
+    refine_stall_looks: int = Field(2, ge=1, le=10)
     refine_range_m: float = Field(0.8, gt=0.3, le=3.0)  # a target further than this is approached again first
     # Out of refine moves but this close to the stance: grasp if the IK reaches the target from here.
     refine_accept_m: float = Field(0.08, gt=0, le=0.5)

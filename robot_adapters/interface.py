@@ -127,6 +127,18 @@ class HandCommand:
 
 
 @dataclass(frozen=True)
+class ReflexEvent:
+    """One firing of a NAOqi safety reflex, with what its ALMemory event carries."""
+
+    time_s: float  # robot time it was seen
+    kind: Literal["MoveFailed", "ChainVelocityClipped"]
+    chain: str  # "Base" for MoveFailed; "RArm" / "LArm" for clipping
+    detail: str  # MoveFailed's cause ("Safety"); for clipping, the share of speed left
+    status: int  # MoveFailed: 0 the move was not started, 1 stopped on the way; clipping: 0
+    obstacle_xyz: tuple[float, float, float]  # in the base frame (NAOqi's FRAME_ROBOT), metres
+
+
+@dataclass(frozen=True)
 class Health:
     connected: bool
     time_s: float
@@ -164,8 +176,13 @@ class RobotAdapter(ABC):
     # -- base --
 
     @abstractmethod
-    def move_to(self, x_m: float, y_m: float, theta_rad: float, timeout_s: float = 30.0) -> MoveCommand:
-        """Move by (x, y, theta) relative to the robot; blocks until done, stopped, blocked or timed out."""
+    def move_to(
+        self, x_m: float, y_m: float, theta_rad: float, timeout_s: float = 30.0, speed_mps: float | None = None
+    ) -> MoveCommand:
+        """Move by (x, y, theta) relative to the robot; blocks until done, stopped, blocked or timed out.
+
+        `speed_mps` caps the cruise speed (NAOqi's MaxVelXY): the base's security distance shrinks with
+        speed, so a slow final approach comes closer to furniture before the reflex stops it."""
 
     @abstractmethod
     def move_toward(self, vx_mps: float, vy_mps: float, wz_rad_s: float) -> VelocityCommand:
@@ -192,6 +209,16 @@ class RobotAdapter(ABC):
 
     @abstractmethod
     def go_to_posture(self, name: PostureName, fraction_max_speed: float = 0.5) -> JointCommand: ...
+
+    # -- reflexes --
+
+    @abstractmethod
+    def reflex_events(self) -> list[ReflexEvent]:
+        """The safety reflexes that fired since the last call, oldest first."""
+
+    @abstractmethod
+    def set_arm_protection(self, enabled: bool) -> bool:
+        """Switch the arms' external-collision protection; False if the robot refuses (NAOqi 2.9 does)."""
 
     # -- power and safety --
 
@@ -258,6 +285,16 @@ def clamp_joint_command(
             clamped.append(name)
         sent.append(value)
     return names, tuple(sent), tuple(clamped)
+
+
+def check_speed_cap(speed_mps: float | None) -> float | None:
+    """A move's cruise-speed cap, within (0, MAX_BASE_SPEED_MPS]; None leaves the robot's own."""
+    if speed_mps is None:
+        return None
+    check_finite(speed_mps=speed_mps)
+    if speed_mps <= 0:
+        raise RobotCommandError(f"speed_mps must be positive, got {speed_mps}")
+    return min(float(speed_mps), MAX_BASE_SPEED_MPS)
 
 
 def clamp_fraction(fraction_max_speed: float) -> float:

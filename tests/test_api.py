@@ -1,4 +1,5 @@
-"""The operator API over a live simulated Pepper: login, one controller at a time, bad requests, and a fuzz."""
+"""The operator API over a live simulated Pepper: login, one controller at a time, waking and rest, bad requests,
+and a fuzz."""
 
 from __future__ import annotations
 
@@ -10,12 +11,18 @@ pytest.importorskip("fastapi")
 
 from fastapi.testclient import TestClient  # noqa: E402
 
+from backend.app.control import SESSION_COOKIE  # noqa: E402
 from backend.app.server import create_app  # noqa: E402
 from backend.config import Settings  # noqa: E402
 from backend.sessions.store import SessionStore  # noqa: E402
 from tests.support.served import LOOPBACK_URL  # noqa: E402
 
 TOKEN = "test-token"
+FOREIGN_ORIGIN = "http://127.0.0.1:9999"  # another port of this machine: the same site, another origin
+POWER = ("/api/robot/wake", "/api/robot/rest")
+RESTING = "the robot is resting (motors off): wake it up first (it will stand up)"
+STAND_INIT_HIP_PITCH_RAD = -0.03
+REST_HIP_PITCH_RAD = -1.0
 
 
 @pytest.fixture(scope="module")
@@ -118,6 +125,108 @@ def test_a_jog_lapses_unless_renewed(client, alice):
     assert client.get("/api/state", headers=alice).json()["base_moving"]
     time.sleep(1.5)  # nobody renewed it
     assert not client.get("/api/state", headers=alice).json()["base_moving"]
+
+
+# -- waking and rest: the robot stands up only when the operator in control asks ---------------------------
+
+
+def awake(client: TestClient, headers: dict[str, str]) -> bool:
+    return client.get("/api/state", headers=headers).json()["awake"]
+
+
+@pytest.fixture
+def resting(client, alice):
+    """Alice's robot put to rest through the API; woken again after the test, whatever it left behind."""
+    reply = client.post("/api/robot/rest", headers=alice)
+    assert reply.status_code == 200, reply.text
+    yield alice
+    if client.get("/api/plan", headers=alice).json()["status"] == "running":
+        client.post("/api/session/stop", headers=alice)
+    if client.get("/api/state", headers=alice).json()["stopped"]:
+        client.post("/api/estop/release", headers=alice)
+    woken = client.post("/api/robot/wake", headers=alice)
+    assert woken.status_code == 200 and woken.json()["awake"], woken.text
+
+
+def test_waking_and_rest_need_a_login(client):
+    for path in POWER:
+        reply = client.post(path)
+        assert reply.status_code == 401 and "log in" in reply.json()["detail"], path
+
+
+def test_waking_and_rest_need_the_control(app, client, alice):
+    bob = login(app, "bob")
+    for path in POWER:
+        reply = client.post(path, headers=bob)
+        assert reply.status_code == 403 and "alice controls" in reply.json()["detail"], path
+    assert awake(client, alice)
+
+
+@pytest.mark.parametrize("path", POWER)
+@pytest.mark.parametrize("browser_headers", [{"Origin": FOREIGN_ORIGIN}, {"Sec-Fetch-Site": "cross-site"}])
+def test_waking_and_rest_from_another_origin_are_refused_even_with_the_login_cookie(
+    client, alice, path, browser_headers
+):
+    client.cookies.set(SESSION_COOKIE, alice["Authorization"].removeprefix("Bearer "))
+    try:
+        reply = client.post(path, headers=browser_headers)
+    finally:
+        client.cookies.clear()
+    assert reply.status_code == 403, reply.text
+    assert awake(client, alice)
+
+
+def test_rest_turns_the_motors_off_and_wake_up_stands_the_robot_up(client, alice):
+    rested = client.post("/api/robot/rest", headers=alice)
+    assert rested.status_code == 200 and rested.json()["awake"] is False
+    state = client.get("/api/state", headers=alice).json()
+    assert state["awake"] is False
+    assert state["joints_rad"]["HipPitch"] == pytest.approx(REST_HIP_PITCH_RAD, abs=0.15)  # bent forward
+
+    woken = client.post("/api/robot/wake", headers=alice)
+    assert woken.status_code == 200 and woken.json()["awake"] is True
+    state = client.get("/api/state", headers=alice).json()
+    assert state["awake"] is True
+    assert state["joints_rad"]["HipPitch"] == pytest.approx(STAND_INIT_HIP_PITCH_RAD, abs=0.1)  # standing
+
+
+def test_starting_a_session_while_the_robot_rests_is_409_with_the_way_out(client, resting):
+    before = client.get("/api/plan", headers=resting).json()
+    reply = client.post("/api/sessions", json={"mode": "step"}, headers=resting)
+    assert reply.status_code == 409 and reply.json()["detail"] == RESTING
+    assert client.get("/api/plan", headers=resting).json()["session_id"] == before["session_id"]  # none started
+
+
+def test_phases_and_teleop_while_the_robot_rests_are_409_with_the_way_out(client, alice):
+    assert client.post("/api/sessions", json={"mode": "step"}, headers=alice).status_code == 200
+    assert client.post("/api/robot/rest", headers=alice).status_code == 200
+    try:
+        for path, body in (
+            ("/api/phases/run", {}),
+            ("/api/teleop/jog", {"vx_mps": 0.1}),
+            ("/api/teleop/head", {"yaw_rad": 0.2, "pitch_rad": 0.0}),
+            ("/api/teleop/hand", {"side": "right", "action": "open"}),
+        ):
+            reply = client.post(path, json=body, headers=alice)
+            assert reply.status_code == 409 and reply.json()["detail"] == RESTING, (path, reply.text)
+        assert client.get("/api/plan", headers=alice).json()["running_phase"] is None
+    finally:
+        assert client.post("/api/session/stop", headers=alice).status_code == 200
+        assert client.post("/api/estop/release", headers=alice).status_code == 200
+        assert client.post("/api/robot/wake", headers=alice).status_code == 200
+
+
+def test_waking_or_resting_while_the_estop_is_pressed_is_409_and_changes_nothing(client, resting):
+    assert client.post("/api/estop", headers=resting).status_code == 200
+    reply = client.post("/api/robot/wake", headers=resting)
+    assert reply.status_code == 409 and "release the stop" in reply.json()["detail"]
+    assert not awake(client, resting)
+    assert client.post("/api/estop/release", headers=resting).status_code == 200
+    assert client.post("/api/robot/wake", headers=resting).status_code == 200
+    assert client.post("/api/estop", headers=resting).status_code == 200
+    reply = client.post("/api/robot/rest", headers=resting)
+    assert reply.status_code == 409 and "release the stop" in reply.json()["detail"]
+    assert awake(client, resting)
 
 
 @pytest.mark.parametrize(

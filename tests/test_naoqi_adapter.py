@@ -11,10 +11,10 @@ import time
 
 import pytest
 
-pytest.importorskip("qi")
+qi = pytest.importorskip("qi")
 
 from backend.config import NaoqiSettings  # noqa: E402
-from backend.errors import RobotConnectionError, RobotReplyError, RobotTimeoutError  # noqa: E402
+from backend.errors import RobotAsleepError, RobotConnectionError, RobotReplyError, RobotTimeoutError  # noqa: E402
 from robot_adapters.naoqi.adapter import NaoqiRobotAdapter, decode_image_reply  # noqa: E402
 from tests.contract.adapter_contract import AdapterContract, WatchdogContract  # noqa: E402
 from tests.support.virtual_pepper import virtual_pepper  # noqa: E402
@@ -32,6 +32,7 @@ def endpoint():
 def adapter(endpoint):
     robot = NaoqiRobotAdapter(endpoint[1], settings=FAST)
     robot.connect()
+    robot.wake_up()  # connecting leaves Pepper in rest (Autonomous Life disabled)
     yield robot
     robot.close()
 
@@ -61,7 +62,7 @@ def test_tls_to_a_plain_port_names_naoqi_2_5(endpoint):
 
 
 def test_the_tcps_path_with_credentials_through_a_tls_terminator():
-    with virtual_pepper("tcps") as (_, url):
+    with virtual_pepper("tcps", password="the robot's password") as (_, url):
         assert url.startswith("tcps://")
         plain = NaoqiRobotAdapter(url.replace("tcps://", "tcp://"), settings=FAST)
         with pytest.raises((RobotConnectionError, RobotTimeoutError), match="2.9|tcps"):
@@ -71,6 +72,7 @@ def test_the_tcps_path_with_credentials_through_a_tls_terminator():
         robot = NaoqiRobotAdapter(url, password="the robot's password", settings=FAST)
         robot.connect()
         try:
+            robot.wake_up()
             assert robot.state().awake
             robot.select_camera("top")
             assert robot.camera_frame().image_rgb.shape == (240, 320, 3)
@@ -134,8 +136,30 @@ def test_after_a_drop_reconnecting_is_explicit_and_works():
         with pytest.raises(RobotConnectionError, match="reconnect"):
             robot.state()
         robot.connect()
-        assert robot.state().awake
+        assert robot.state().time_s >= 0
         robot.close()
+
+
+def test_connecting_leaves_the_robot_resting_as_autonomous_life_does_and_only_wake_up_stands_it_up():
+    """Disabling Autonomous Life puts Pepper in rest; the adapter switches breathing off and never wakes the
+    robot by itself: standing up moves the whole body, and that is the operator's call."""
+    with virtual_pepper() as (_, url):
+        robot = NaoqiRobotAdapter(url, settings=FAST)
+        robot.connect()
+        try:
+            assert not robot.state().awake
+            with pytest.raises(RobotAsleepError):
+                robot.move_to(0.1, 0.0, 0.0)
+            session = qi.Session()
+            session.connect(url)
+            assert session.service("ALAutonomousLife").getState() == "disabled"
+            assert session.service("ALMotion").getBreathEnabled("Body") is False
+            session.close()
+            robot.wake_up()
+            assert robot.state().awake
+            assert robot.move_to(0.1, 0.0, 0.0).completed
+        finally:
+            robot.close()
 
 
 @pytest.mark.parametrize(
@@ -199,7 +223,7 @@ def test_a_malformed_image_over_the_wire_is_refused_not_decoded(tmp_path):
             robot.select_camera("top")
             with pytest.raises(RobotReplyError, match="bytes for 320x240x3"):
                 robot.camera_frame()
-            assert robot.state().awake  # the link itself is fine
+            assert robot.state().time_s > 0 and robot.heartbeat().connected  # the link itself is fine
         finally:
             robot.close()
             services["ALVideoDevice"].close()

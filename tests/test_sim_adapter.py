@@ -57,15 +57,46 @@ def test_the_base_refuses_to_drive_into_a_wall(tmp_path):
         _drive_into_the_left_wall(sim)
 
 
-def _drive_into_the_left_wall(sim):
-    adapter, world = sim.adapter, sim.world
-    command = adapter.move_to(0.0, 3.5, 0.0, timeout_s=20.0)  # the bare wall is about 3.3 m to the left
+def _gap_to_left_wall_m(sim) -> float:
+    _, y, _ = sim.truth.robot_pose()
+    return sim.world.spec.room_size_m[1] / 2 - 0.05 - (y + 0.225)  # wall face to skirt edge
+
+
+def _drive_into_the_left_wall(sim, speed_mps=None):
+    adapter = sim.adapter
+    command = adapter.move_to(0.0, 3.5, 0.0, timeout_s=30.0, speed_mps=speed_mps)  # the wall is ~3.3 m away
     assert command.blocked_by_obstacle and not command.completed
-    x, y, _ = sim.truth.robot_pose()
-    skirt_edge = y + 0.225
-    wall_face = world.spec.room_size_m[1] / 2 - 0.05
-    assert wall_face - skirt_edge >= world.settings.obstacle_stop_distance_m - 0.01
-    assert wall_face - skirt_edge < 0.1  # it got close before refusing
+    return command
+
+
+def test_the_security_distance_grows_with_speed_as_naoqi_documents(tmp_path):
+    """NAOqi: 0.10 m tangential, 0.40 m straight ahead at full speed, proportional to the stopping distance
+    in between (robot_adapters/sim/reflexes.py)."""
+    s = STEPPED
+    with SimSession(open_space_world(furniture=()), s, tmp_path) as sim:
+        sim.adapter.connect()
+        _drive_into_the_left_wall(sim)  # at moveTo's cruise speed, 0.35 m/s
+        fast_gap = _gap_to_left_wall_m(sim)
+        expected = (
+            s.tangential_security_distance_m
+            + (s.orthogonal_security_distance_m - s.tangential_security_distance_m) * (s.base_speed_mps / 0.55) ** 2
+        )
+        assert fast_gap == pytest.approx(expected, abs=0.02)
+        (event,) = [e for e in sim.adapter.reflex_events() if e.kind == "MoveFailed"]
+        assert (event.chain, event.detail, event.status) == ("Base", "Safety", 1)  # stopped on the way
+        assert event.obstacle_xyz[1] == pytest.approx(fast_gap + 0.225, abs=0.03)  # the wall, to the left
+
+        _drive_into_the_left_wall(sim, speed_mps=0.08)  # slowly, it comes closer, to the tangential distance
+        slow_gap = _gap_to_left_wall_m(sim)
+        assert s.tangential_security_distance_m - 0.005 <= slow_gap < fast_gap - 0.08
+        assert slow_gap < s.tangential_security_distance_m + 0.02
+
+        sim.adapter.reflex_events()
+        refused = sim.adapter.move_to(0.0, 0.3, 0.0, speed_mps=0.08)  # closer is refused at once
+        assert refused.blocked_by_obstacle and abs(refused.achieved.y_m) < 0.01
+        assert [e.kind for e in sim.adapter.reflex_events()] == ["MoveFailed"]
+        away = sim.adapter.move_to(0.0, -0.3, 0.0)  # and moving away is always allowed
+        assert away.completed
 
 
 def test_without_noise_odometry_is_the_true_motion(sim):

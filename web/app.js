@@ -377,6 +377,14 @@
     onClick("approve", () => api.post("/api/preview", { approved: true }), () => toast("Reach approved", "success"));
     onClick("reject", () => api.post("/api/preview", { approved: false }), () => toast("Reach rejected", "warn"));
     onClick("release", () => api.post("/api/estop/release"), () => toast("Stop released: the robot may move", "success"));
+    onClick("wake", () => api.post("/api/robot/wake"), (state) => {
+      renderState(state);
+      toast("The robot is awake and standing", "success");
+    });
+    onClick("rest", () => api.post("/api/robot/rest"), (state) => {
+      renderState(state);
+      toast("The robot rests: motors off until you wake it up");
+    });
     onClick("hand-open", () => api.post("/api/teleop/hand", { side: $("hand-side").value, action: "open" }));
     onClick("hand-close", () => api.post("/api/teleop/hand", { side: $("hand-side").value, action: "close" }));
 
@@ -646,26 +654,32 @@
 
     function updateButtons() {
       const mine = Boolean(ui.control?.you_control);
+      // Until the first state arrives the robot counts as awake: the server refuses what it cannot do anyway.
+      const resting = ui.state ? !ui.state.awake : false;
+      const stopped = Boolean(ui.state?.stopped);
       const p = ui.plan || {};
       const live = Boolean(p.session_id) && p.status === "running";
       const busy = Boolean(p.running_phase);
       const step = p.mode === "step";
       const auto = p.mode === "autonomous";
       const last = lastRecord();
-      setEnabled("start-step", mine && !live);
-      setEnabled("start-autonomous", mine && !live);
-      setEnabled("run-next", mine && live && step && !busy && Boolean(p.next_phase));
-      setEnabled("retry", mine && live && step && !busy && Boolean(last));
+      const moves = mine && !resting; // what would move the robot waits for a wake-up
+      setEnabled("start-step", moves && !live);
+      setEnabled("start-autonomous", moves && !live);
+      setEnabled("run-next", moves && live && step && !busy && Boolean(p.next_phase));
+      setEnabled("retry", moves && live && step && !busy && Boolean(last));
       setEnabled("pause", mine && live && auto);
-      setEnabled("resume", mine && live && auto);
+      setEnabled("resume", moves && live && auto);
       setEnabled("session-step", mine && live && auto);
-      setEnabled("session-autonomous", mine && live && step && !busy);
+      setEnabled("session-autonomous", moves && live && step && !busy);
       setEnabled("approve", mine);
       setEnabled("reject", mine);
-      for (const id of ["release", "camera-select", "hand-open", "hand-close", "hand-side", "head-yaw", "head-pitch", "head-center"]) {
-        setEnabled(id, mine && !busy);
+      for (const id of ["release", "camera-select"]) setEnabled(id, mine && !busy);
+      for (const id of ["hand-open", "hand-close", "hand-side", "head-yaw", "head-pitch", "head-center"]) {
+        setEnabled(id, moves && !busy);
       }
-      for (const button of document.querySelectorAll("#jog-pad .jog")) button.disabled = !mine || busy;
+      for (const id of ["wake", "rest"]) setEnabled(id, mine && !busy && !stopped); // both move the whole body
+      for (const button of document.querySelectorAll("#jog-pad .jog")) button.disabled = !moves || busy;
       if (jog.button && jog.button.disabled) stopJog();
       $("run-next").textContent = p.next_phase && live ? `Run next phase (${p.next_phase})` : "Run next phase";
       $("retry").textContent = last && live ? `Retry ${last.phase}` : "Retry last phase";
@@ -791,6 +805,11 @@
         show("fault", true);
         return;
       }
+      renderState(s);
+    }
+
+    /** A RobotStateMessage: the state line, the fault, stop and rest banners, the head sliders, the buttons. */
+    function renderState(s) {
       ui.state = s;
       const odo = s.base_odometry || {};
       const motion = s.stopped ? "STOPPED" : s.base_moving ? "base moving" : s.joints_moving ? "joints moving" : "still";
@@ -800,16 +819,20 @@
         motion,
         `camera ${s.camera || "–"}`,
       ];
-      if (!s.awake) parts.push("asleep");
+      if (!s.awake) parts.push("RESTING (motors off)");
       const line = $("status");
       line.textContent = parts.join(" · ");
       line.dataset.stopped = String(s.stopped);
+      line.dataset.awake = String(s.awake);
       line.dataset.moving = String(s.base_moving || s.joints_moving);
       const fault = s.fault || (s.connected === false ? "the robot link is down" : null);
       $("fault").textContent = fault ? `Robot fault: ${fault}` : "";
       show("fault", Boolean(fault));
       show("stopped-banner", s.stopped);
       document.body.classList.toggle("robot-stopped", s.stopped);
+      show("resting-banner", !s.awake);
+      show("rest", s.awake);
+      document.body.classList.toggle("robot-resting", !s.awake);
       const select = $("camera-select");
       if (s.camera && document.activeElement !== select) select.value = s.camera;
       if (!ui.headTouched && s.joints_rad) {
@@ -817,6 +840,7 @@
         if (isNumber(s.joints_rad.HeadPitch)) $("head-pitch").value = s.joints_rad.HeadPitch;
         showHead();
       }
+      updateButtons(); // resting or stopped changes what may be pressed
     }
 
     async function loadConfig() {

@@ -2,6 +2,7 @@
 
 Reading (state, camera, plan, sessions, config) needs a login; commanding needs control (one operator
 at a time, `backend.app.control`). The e-stop needs only a login: anyone watching may stop the robot.
+Waking the robot (it stands up) and putting it to rest are commands too: nothing wakes it unasked.
 Errors are JSON `{"detail": message}`: 401 not logged in, 403 someone else controls, 409 not now
 (a phase is running, no session...), 422 a malformed or out-of-range request, 503 the robot is not
 answering. A rejected command changes nothing.
@@ -155,11 +156,13 @@ def build_router(runtime_of, desk_of) -> APIRouter:
         holder = desk_of(request).controller()
         return ControlStatus(controller=None if holder is None else holder.name, you=you.name, you_control=False)
 
+    def current_state(request: Request) -> RobotStateMessage:
+        runtime: AppRuntime = runtime_of(request)
+        return runtime.latest_state().model_copy(update={"fault": runtime.fault, "connected": runtime.fault is None})
+
     @router.get("/state")
     def state(request: Request, _: Watcher) -> RobotStateMessage:
-        runtime: AppRuntime = runtime_of(request)
-        message = runtime.latest_state().model_copy(update={"fault": runtime.fault, "connected": runtime.fault is None})
-        return message
+        return current_state(request)
 
     @router.get("/camera")
     def camera_info(request: Request, _: Watcher) -> CameraFrameInfo:
@@ -317,6 +320,18 @@ def build_router(runtime_of, desk_of) -> APIRouter:
     def release(request: Request, _: Controller) -> dict:
         runtime_of(request).release_stop()
         return {"stopped": False}
+
+    @router.post("/robot/wake")
+    def wake(request: Request, you: Controller) -> RobotStateMessage:
+        """Motors on, and a resting robot stands up. 409 while the e-stop is pressed or a phase runs."""
+        runtime_of(request).wake_up(you.name)
+        return current_state(request)
+
+    @router.post("/robot/rest")
+    def rest(request: Request, you: Controller) -> RobotStateMessage:
+        """Rest posture, motors off: sessions, phases and teleop are refused (409) until a wake-up."""
+        runtime_of(request).rest(you.name)
+        return current_state(request)
 
     @router.get("/config")
     def read_config(request: Request, _: Watcher) -> dict[str, Any]:

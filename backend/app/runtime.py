@@ -13,8 +13,8 @@ import io
 import logging
 import threading
 import time
-from collections.abc import Callable
-from contextlib import ExitStack
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,7 +22,7 @@ import numpy as np
 
 from backend.app.schemas import CameraFrameInfo, DepthEstimateInfo, DetectionInfo, PlanInfo, RobotStateMessage
 from backend.config import Settings
-from backend.errors import AppCommandError, PepperGraspError, RobotError, SessionStateError
+from backend.errors import AppCommandError, PepperGraspError, RobotAsleepError, RobotError, SessionStateError
 from backend.perception.depth_cloud import depth_cloud
 from backend.perception.factory import build_depth
 from backend.planner.grasp_geometry import choose_hand, planned_base_path, stance_for
@@ -33,6 +33,8 @@ from robot_adapters.interface import CameraFrame, RobotAdapter
 log = logging.getLogger(__name__)
 SIGHTING_FRESH_S = 2.0  # the planner's boxes are drawn on frames this close to their look
 DENSE_DEPTH = {"depth-anything-v2"}  # depth backends that give a whole map, shown as a cloud in the 3D view
+# What a command that would move a resting robot is told: the way out, and what it will do.
+RESTING = "the robot is resting (motors off): wake it up first (it will stand up)"
 # (topic, message): "state", "frame", "cloud", "depth", "plan", "record", "event", "fault"
 Listener = Callable[[str, Any], None]
 
@@ -113,8 +115,9 @@ class AppRuntime:
 
             ensure("ssd-oidv4")  # the embedded detector: fetched (and hash-checked) on first use, then cached
         self.adapter = self._open_robot()
+        # No wake_up: a real Pepper rests once Autonomous Life is off, and waking it stands it up, which
+        # only the operator may ask for (`wake_up`).
         self.adapter.connect()
-        self.adapter.wake_up()
         feeds = [
             ("state-feed", self._state_loop),
             ("camera-feed", self._camera_loop),
@@ -347,6 +350,7 @@ class AppRuntime:
         return [[round(x, 4), round(y, 4)] for x, y in planned_base_path(target, wanted, facing, standoff)]
 
     def start_session(self, mode: RunMode) -> SessionRecord:
+        self._require_awake()
         with self._lock:
             if self.machine is not None and not self.machine.finished:
                 raise AppCommandError(f"session {self.machine.session.id} is still running: stop it first")
@@ -376,6 +380,7 @@ class AppRuntime:
             chosen = phase or machine.next_phase
             if chosen is None:
                 raise AppCommandError("no phase is left to run in this session")
+            self._require_awake()
             self._spawn(lambda: machine.run_phase(chosen))
         return chosen
 
@@ -401,7 +406,9 @@ class AppRuntime:
         self._require_machine().pause()
 
     def resume_session(self) -> None:
-        self._require_machine().resume()
+        machine = self._require_machine()
+        self._require_awake()
+        machine.resume()
 
     def take_over(self) -> None:
         self._require_machine().take_over()
@@ -413,6 +420,7 @@ class AppRuntime:
         with self._lock:
             if self._worker is not None and self._worker.is_alive():
                 raise AppCommandError("a phase is running: wait for it")
+            self._require_awake()
             machine.go_autonomous()
             self._spawn(machine.run)
 
@@ -434,12 +442,26 @@ class AppRuntime:
         if self._worker is not None and self._worker.is_alive():
             raise AppCommandError(f"a grasp phase is moving the robot: {what} waits until it ends (or stop)")
 
+    def _require_awake(self) -> None:
+        """Before work that moves the robot on the session worker, where a refusal would be a phase failure."""
+        if not self.adapter.state().awake:
+            raise AppCommandError(RESTING)
+
+    @contextmanager
+    def _motion(self) -> Iterator[None]:
+        """A resting robot's refusal of a motion is the operator's 409 with the way out, not a robot fault."""
+        try:
+            yield
+        except RobotAsleepError:
+            raise AppCommandError(RESTING) from None
+
     def jog(self, vx: float, vy: float, wz: float) -> dict:
         self._require_idle("teleop")
         a = self.settings.app
         vx, vy = (max(-a.max_jog_speed_mps, min(a.max_jog_speed_mps, v)) for v in (vx, vy))
         wz = max(-a.max_jog_yaw_rate_rad_s, min(a.max_jog_yaw_rate_rad_s, wz))
-        sent = self.adapter.move_toward(vx, vy, wz)
+        with self._motion():
+            sent = self.adapter.move_toward(vx, vy, wz)
         with self._jog:
             self._jogging = bool(vx or vy or wz)
             self._jog_until = time.monotonic() + a.jog_deadman_s
@@ -453,7 +475,8 @@ class AppRuntime:
 
     def head(self, yaw: float, pitch: float, duration_s: float) -> dict:
         self._require_idle("teleop")
-        sent = self.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [yaw, pitch], duration_s)
+        with self._motion():
+            sent = self.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [yaw, pitch], duration_s)
         return {"names": list(sent.names), "angles_rad": list(sent.angles_rad), "clamped": list(sent.clamped)}
 
     def arm(self, names: list[str], angles: list[float], duration_s: float) -> dict:
@@ -462,12 +485,14 @@ class AppRuntime:
         unknown = [n for n in names if n not in limits]
         if unknown:
             raise AppCommandError(f"unknown joints {unknown}")
-        sent = self.adapter.interpolate_angles(names, angles, duration_s)
+        with self._motion():
+            sent = self.adapter.interpolate_angles(names, angles, duration_s)
         return {"names": list(sent.names), "angles_rad": list(sent.angles_rad), "clamped": list(sent.clamped)}
 
     def hand(self, side: str, action: str) -> dict:
         self._require_idle("teleop")
-        sent = self.adapter.open_hand(side) if action == "open" else self.adapter.close_hand(side)
+        with self._motion():
+            sent = self.adapter.open_hand(side) if action == "open" else self.adapter.close_hand(side)
         return {"side": sent.side, "opening": sent.achieved_opening}
 
     def select_camera(self, camera: str) -> None:
@@ -478,9 +503,7 @@ class AppRuntime:
     def estop(self) -> float:
         """Stop everything now; the seconds from here to the adapter's stop returning."""
         t0 = time.perf_counter()
-        with self._jog:
-            self._jogging = False
-            self._jog.notify_all()
+        self._end_jog()
         if self.machine is not None and not self.machine.finished:
             self.machine.stop()
         else:
@@ -492,6 +515,36 @@ class AppRuntime:
     def release_stop(self) -> None:
         self._require_idle("releasing the stop")
         self.adapter.resume()
+
+    def _end_jog(self) -> None:
+        with self._jog:
+            self._jogging = False
+            self._jog.notify_all()
+
+    # -- power: waking moves the whole body, so it happens only when the operator asks ---------------------
+
+    def wake_up(self, operator: str) -> None:
+        """Motors on, and a resting robot stands up (StandInit, as NAOqi's wakeUp does; the simulator's
+        wake_up alone would hold the rest posture). Refused while stopped: it is a motion."""
+        self._require_idle("waking the robot")
+        state = self.adapter.state()
+        if state.stopped:
+            raise AppCommandError("the robot is stopped: release the stop before waking it up (it will stand up)")
+        log.info("%s wakes the robot up", operator)
+        self.adapter.wake_up()
+        if not state.awake:
+            self.adapter.go_to_posture("StandInit")
+
+    def rest(self, operator: str) -> None:
+        """Rest posture, motors off: nothing moves until the operator wakes the robot. Refused while stopped,
+        since going to the rest posture moves the whole body."""
+        self._require_idle("putting the robot to rest")
+        if self.adapter.state().stopped:
+            raise AppCommandError("the robot is stopped: release the stop before putting it to rest (it crouches)")
+        log.info("%s puts the robot to rest", operator)
+        self._end_jog()
+        self._safe(lambda: self.adapter.move_toward(0.0, 0.0, 0.0))  # a jog's base first: the deadman is off now
+        self.adapter.rest()
 
     def _safe(self, call: Callable[[], Any]) -> None:
         try:

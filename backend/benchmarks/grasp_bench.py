@@ -3,6 +3,10 @@
 Each trial is a fresh world (scenario seed, trial index): table, bottle, distractors, lighting and
 a start 0.5-3 m from the bottle at any heading. Times are simulated robot time from the session's
 start to the object lifted; wall time is what the trial took on this machine.
+
+`--robot sim` drives the simulator directly, stepped as fast as the CPU allows. `--robot virtual` runs
+each trial through the NAOqi adapter against a virtual Pepper process over a real libqi socket, against
+the clock like a real robot: tcp (NAOqi 2.5), and tcps with a password (2.9) every TCPS_EVERY-th trial.
 """
 
 from __future__ import annotations
@@ -18,15 +22,18 @@ from tqdm import tqdm
 
 from backend.config import Settings
 from backend.planner.records import PHASE_ORDER
-from backend.planner.sim_runs import TrialResult, run_sim_session, with_perception
+from backend.planner.sim_runs import TrialResult, run_sim_session, run_virtual_session, with_perception
 from robot_adapters.sim.scenario import ScenarioSpec
+
+TCPS_EVERY = 10  # trials 0, 10, 20... of a virtual run go through TLS with a password
+ROBOTS = ("sim", "virtual")
 
 
 def _quantile(values: list[float], q: float) -> float | None:
     return round(float(np.quantile(values, q)), 2) if values else None
 
 
-def summarize(results: list[TrialResult], perception: str, spec: ScenarioSpec) -> dict:
+def summarize(results: list[TrialResult], perception: str, spec: ScenarioSpec, robot: str = "sim") -> dict:
     successes = [r for r in results if r.success]
     times = [r.robot_time_s for r in successes]
     phase_medians = {}
@@ -42,10 +49,18 @@ def summarize(results: list[TrialResult], perception: str, spec: ScenarioSpec) -
         "p90_time_s": _quantile(times, 0.9),
         "phase_median_s": phase_medians,
         "wall_s_per_trial": round(float(np.mean([r.wall_time_s for r in results])), 2) if results else None,
+        "refine_moves_median": _quantile([float(r.refine_moves) for r in results], 0.5),
+        "refine_moves_per_trial": [r.refine_moves for r in results],
+        "robot": robot,
+        "links": dict(Counter(r.robot for r in results)),
         "perception": perception,
         "scenario": spec.name,
         "seed": spec.seed,
-        "failed_trials": [{"trial": r.trial, "cause": r.cause, "message": r.message} for r in results if not r.success],
+        "failed_trials": [
+            {"trial": r.trial, "cause": r.cause, "message": r.message, "robot": r.robot}
+            for r in results
+            if not r.success
+        ],
         "machine": f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}",
     }
 
@@ -58,13 +73,22 @@ def run_grasp_bench(
     quiet: bool = False,
     report: Path | None = None,
     store=None,
+    robot: str = "sim",
 ) -> dict:
+    if robot not in ROBOTS:
+        raise ValueError(f"unknown robot {robot!r}: use {' or '.join(ROBOTS)}")
+    if robot == "virtual" and perception != "embedded":
+        raise ValueError("the virtual Pepper is judged from outside its process: only embedded perception runs there")
     settings = with_perception(settings or Settings(), perception)
     spec = spec.model_copy(update={"trials": max(trials, 1)})
     results = []
     for trial in tqdm(range(trials), desc="trials", file=sys.stderr, disable=True if quiet else None, leave=False):
-        results.append(run_sim_session(spec, trial, settings, store))
-    figures = summarize(results, perception, spec)
+        if robot == "virtual":
+            scheme = "tcps" if trial % TCPS_EVERY == 0 else "tcp"
+            results.append(run_virtual_session(spec, trial, settings, store, scheme))
+        else:
+            results.append(run_sim_session(spec, trial, settings, store))
+    figures = summarize(results, perception, spec, robot)
     if report is not None:
         write_report(figures, results, report)
     return figures

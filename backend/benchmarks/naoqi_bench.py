@@ -56,6 +56,7 @@ def run_naoqi_bench(settings: Settings | None = None) -> dict:
 
         robot = NaoqiRobotAdapter(url, settings=settings.naoqi, robot=settings.robot)
         robot.connect()
+        robot.wake_up()  # connecting leaves it in rest
         robot.select_camera("top")
         frames = []
         for _ in range(20):

@@ -23,7 +23,7 @@ from backend.kinematics.ik_problem import IkResult
 from backend.kinematics.urdf_model import RobotModel
 from backend.planner.perceiver import Perceiver, Sighting
 from backend.planner.records import FailureCause, IkSolutionRecord, ReachPreview, jsonable
-from robot_adapters.interface import RobotAdapter
+from robot_adapters.interface import ReflexEvent, RobotAdapter
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +42,9 @@ RECORDED_COMMANDS = (
     "rest",
 )
 
+# Commands during which NAOqi's collision reflexes may act (the base's security distance, arm clipping).
+REFLEX_PRONE_COMMANDS = ("move_to", "move_toward", "set_angles", "interpolate_angles", "go_to_posture")
+
 
 def cause_of(error: BaseException) -> FailureCause:
     if isinstance(error, RobotStoppedError):
@@ -57,6 +60,7 @@ class RecordingAdapter:
     def __init__(self, adapter: RobotAdapter, log: Callable[[dict[str, Any]], None]) -> None:
         self._adapter = adapter
         self._log = log
+        self.last_reflexes: list[ReflexEvent] = []  # what the robot's safety reflexes did during the last command
 
     def __getattr__(self, name: str) -> Any:
         attribute = getattr(self._adapter, name)
@@ -70,7 +74,9 @@ class RecordingAdapter:
             except Exception as exc:
                 self._log({**entry, "error": f"{type(exc).__name__}: {exc}"})
                 raise
-            self._log({**entry, "sent": jsonable(result)})
+            self.last_reflexes = self._adapter.reflex_events() if name in REFLEX_PRONE_COMMANDS else []
+            reflexes = {"reflexes": jsonable(self.last_reflexes)} if self.last_reflexes else {}
+            self._log({**entry, "sent": jsonable(result), **reflexes})
             return result
 
         return recorded

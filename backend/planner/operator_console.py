@@ -3,6 +3,9 @@
 In step-through mode the operator presses Enter to run the next phase, types a phase name to run
 that one instead (a retry, or a skip ahead), `q` to stop; the reach preview is shown and must be
 approved (`y`) before the arm moves.
+
+A real Pepper rests once Autonomous Life is off, and waking it stands it up: the run wakes it only with
+`--wake`, and otherwise stops (exit code 2) with a message saying so.
 """
 
 from __future__ import annotations
@@ -17,8 +20,13 @@ from backend.errors import SessionStateError
 from backend.planner.machine import GraspMachine
 from backend.planner.records import PhaseRecord, RunMode, SessionEvent, SessionRecord
 from backend.planner.sim_runs import run_sim_session, with_perception
+from robot_adapters.interface import RobotAdapter
 
 PREVIEW_POLL_S = 0.05
+RESTING = (
+    "pepper-grasp: the robot is resting (motors off). Waking it stands it up: make room around it, "
+    "then run again with --wake"
+)
 
 
 class ProgressPrinter:
@@ -90,6 +98,18 @@ def _ask_about(machine: GraspMachine, preview, read, out: TextIO) -> None:
         pass
 
 
+def ready_to_move(adapter: RobotAdapter, wake: bool, err: TextIO = sys.stderr) -> bool:
+    """Whether the robot may run a session: woken first when the operator asked for it (`--wake`), else it
+    must be awake already; a resting robot is left as it is, with the message saying how to wake it."""
+    if wake:
+        adapter.wake_up()
+        return True
+    if adapter.state().awake:
+        return True
+    print(RESTING, file=err)
+    return False
+
+
 def run_from_console(args: argparse.Namespace, settings: Settings, store: Any) -> int:
     settings = with_perception(settings, args.perception)
     mode = RunMode.STEP if args.step else RunMode.AUTONOMOUS
@@ -117,7 +137,8 @@ def run_from_console(args: argparse.Namespace, settings: Settings, store: Any) -
     with open_robot(spec, settings) as robot:
         adapter = robot.adapter
         adapter.connect()
-        adapter.wake_up()
+        if not ready_to_move(adapter, args.wake):
+            return 2
         machine = GraspMachine.create(
             adapter, settings, store, mode=mode, robot_name=adapter.url, listeners=(progress,)
         )

@@ -18,12 +18,14 @@ lift     raise the object, wait, check the hand again: it dropped, or it is held
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 
 from backend.errors import EdgeNotFound, GeometryError, PhaseFailure
 from backend.geometry.rays import intersect_plane
-from backend.geometry.transforms import apply, invert, wrap_angle
+from backend.geometry.transforms import apply, invert, planar_between, wrap_angle
 from backend.kinematics.ik_problem import SIDE_GRASP, FullOrientation, IkRequest, preliminary_posture
 from backend.pepper import ARMS, LEG_JOINTS
 from backend.perception.detection import Detection
@@ -48,11 +50,32 @@ GRASP_BELOW_MID_HEIGHT_M = 0.02  # grasp the body a little below the middle the 
 SETTLE_AFTER_LIFT_S = 0.5  # a slipping object shows itself in this time
 TURN_BACK_OFF_M = 0.2  # a turn refused by collision protection is tried again this far away
 ORBIT_BACK_OFF_M = 0.2  # out from the table before walking round the target
+STANCE_LEVER_M = 0.3  # from the base centre to the grasp point, about: turns a heading error into an offset
 UNKNOWN_LEAD_DISTANCE_M = 2.0  # an unconfirmed bottle with no table under it: assume this far
 MAX_LOST_IN_SEARCH = 3  # a bottle confirmed, then not found again when faced, this often: it is not there
 
 
 # -- shared moves ------------------------------------------------------------------
+
+
+def careful_move(ctx: PhaseContext, x_m: float, y_m: float, theta_rad: float, timeout_s: float = 30.0):
+    """A base move near furniture. Stopped short by the base's security distance (NAOqi's MoveFailed),
+    the rest goes again slowly: the zone shrinks with speed, down to its tangential 0.1 m."""
+    sent = ctx.adapter.move_to(x_m, y_m, theta_rad, timeout_s=timeout_s)
+    failed = [e for e in getattr(ctx.adapter, "last_reflexes", ()) if e.kind == "MoveFailed"]
+    if not sent.blocked_by_obstacle or not failed:
+        return sent
+    a = sent.achieved
+    rest = planar_between((a.x_m, a.y_m, a.theta_rad), (x_m, y_m, theta_rad))
+    speed = ctx.settings.grasp.final_approach_speed_mps
+    ctx.observe(
+        {
+            "note": f"the base's security distance stopped the move: the last {math.hypot(*rest[:2]) * 100:.0f} cm "
+            f"at {speed} m/s",
+            "obstacle_base_m": [round(v, 3) for v in failed[-1].obstacle_xyz],
+        }
+    )
+    return ctx.adapter.move_to(*rest, timeout_s=timeout_s, speed_mps=speed)
 
 
 def turn(ctx: PhaseContext, angle_rad: float) -> None:
@@ -311,7 +334,7 @@ def approach_legs(ctx: PhaseContext) -> None:
         if distance <= g.approach_standoff_m + STANDOFF_REACHED_M:
             break
         move = move_towards(target, g.approach_standoff_m, g.approach_step_m)
-        sent = ctx.adapter.move_to(move.x_m, move.y_m, move.theta_rad, timeout_s=30.0)
+        sent = careful_move(ctx, move.x_m, move.y_m, move.theta_rad)
         if sent.blocked_by_obstacle:
             ctx.plan.blocked_at_table = True
             ctx.observe({"note": "the base stopped at an obstacle on the way in"})
@@ -332,8 +355,10 @@ def run_refine(ctx: PhaseContext) -> None:
     plan = ctx.plan
     plan.hand = plan.hand or choose_hand(ctx.target(), g.hand)  # a recovery may have chosen the other one
     position_error = heading_error = math.inf
+    best, stalled, looks = math.inf, 0, 0
     for iteration in range(g.max_refine_iterations):
         ctx.check_time()
+        looks = iteration + 1
         if math.hypot(*ctx.target()[:2]) > g.refine_range_m:  # the refined target is further than thought
             ctx.observe({"note": "the target is beyond the bottom camera's range: approaching again"})
             approach_legs(ctx)
@@ -354,6 +379,14 @@ def run_refine(ctx: PhaseContext) -> None:
         )
         if position_error <= g.max_error_m and heading_error <= g.max_heading_error_rad:
             return
+        # Closed loop on what each look measures: go on while the looks converge on the stance (a heading
+        # error counts as the offset it makes at the grasp point, about STANCE_LEVER_M ahead).
+        error = position_error + STANCE_LEVER_M * heading_error
+        stalled = stalled + 1 if error > best - g.refine_min_progress_m else 0
+        best = min(best, error)
+        if stalled >= g.refine_stall_looks:
+            ctx.observe({"note": f"the refine stopped converging after {looks} looks"})
+            break
         move = move_placing_target(target, ideal, facing)
         if move.distance_m > g.via_point_m or abs(move.theta_rad) > g.max_heading_error_rad * 3:
             # Out from the table first, then to a point square in front of the stance, then straight in:
@@ -363,9 +396,9 @@ def run_refine(ctx: PhaseContext) -> None:
             pre = np.array([move.x_m - back * math.cos(move.theta_rad), move.y_m - back * math.sin(move.theta_rad)])
             ctx.adapter.move_to(float(out[0]), float(out[1]), 0.0)
             ctx.adapter.move_to(float(pre[0] - out[0]), float(pre[1] - out[1]), move.theta_rad)
-            sent = ctx.adapter.move_to(back, 0.0, 0.0)
+            sent = careful_move(ctx, back, 0.0, 0.0)
         else:
-            sent = ctx.adapter.move_to(move.x_m, move.y_m, move.theta_rad)
+            sent = careful_move(ctx, move.x_m, move.y_m, move.theta_rad)
         if sent.blocked_by_obstacle and plan.edge_normal_odom is None:
             # Blocked, and no table edge to square up to (a pale table on a pale floor, seen from its
             # corner): walk round the target to another side and look again from there.
@@ -375,7 +408,7 @@ def run_refine(ctx: PhaseContext) -> None:
         # Not at the stance, but close, and the arm reaches the target from here: good enough to grasp.
         ctx.observe(
             {
-                "note": f"{position_error * 100:.1f} cm from the stance after {g.max_refine_iterations} moves; "
+                "note": f"{position_error * 100:.1f} cm from the stance after {looks} looks; "
                 "the IK reaches the target from here"
             }
         )
@@ -383,7 +416,7 @@ def run_refine(ctx: PhaseContext) -> None:
     raise PhaseFailure(
         FailureCause.UNREACHABLE,
         f"the target is still {position_error * 100:.1f} cm and {math.degrees(heading_error):.0f} deg from the grasp "
-        f"stance after {g.max_refine_iterations} moves",
+        f"stance after {looks} looks",
     )
 
 
@@ -469,6 +502,21 @@ def plan_reach(ctx: PhaseContext) -> ReachPlan:
     return ReachPlan(hand, [float(v) for v in target], pregrasp, grasp, lift)
 
 
+@contextmanager
+def arm_protection_off(ctx: PhaseContext) -> Iterator[None]:
+    """Arm motions over the table, with the arms' collision protection off where the robot's owner allows
+    it (`[robot] allow_disabling_arm_protection`, NAOqi 2.5 only): it clips the arm to a crawl near a desk."""
+    allowed = ctx.settings.robot.allow_disabling_arm_protection
+    off = allowed and ctx.adapter.set_arm_protection(False)
+    if allowed and not off:
+        ctx.observe({"note": "the robot keeps its arm protection on (NAOqi 2.9): the arm moves slowly near the table"})
+    try:
+        yield
+    finally:
+        if off:
+            ctx.adapter.set_arm_protection(True)
+
+
 def arm_and_legs(hand: str) -> list[str]:
     return [*ARMS[hand].joints, *LEG_JOINTS]
 
@@ -485,7 +533,8 @@ def run_reach(ctx: PhaseContext) -> None:
     ctx.adapter.interpolate_angles(list(tucked), list(tucked.values()), g.arm_move_s)
     joints = arm_and_legs(plan.hand)
     for name, solution in (("pre-grasp", plan.pregrasp), ("grasp", plan.grasp)):
-        ctx.adapter.interpolate_angles(joints, [solution.joints[n] for n in joints], g.arm_move_s)
+        with arm_protection_off(ctx):
+            ctx.adapter.interpolate_angles(joints, [solution.joints[n] for n in joints], g.arm_move_s)
         missed = hand_error_m(ctx, plan.hand, solution.joints)
         if missed > g.arm_blocked_m:
             raise PhaseFailure(
@@ -538,7 +587,8 @@ def run_lift(ctx: PhaseContext) -> None:
     if reach is None:
         raise PhaseFailure(FailureCause.IK_FAILED, "no reach plan to lift from: run the reach first")
     joints = arm_and_legs(hand)
-    ctx.adapter.interpolate_angles(joints, [reach.lift.joints[n] for n in joints], ctx.settings.grasp.arm_move_s)
+    with arm_protection_off(ctx):
+        ctx.adapter.interpolate_angles(joints, [reach.lift.joints[n] for n in joints], ctx.settings.grasp.arm_move_s)
     ctx.adapter.wait(SETTLE_AFTER_LIFT_S)
     empty, opening = hand_is_empty(ctx, hand)
     ctx.observe({"hand_opening": round(opening, 3)})
@@ -555,7 +605,8 @@ def recover_arm(ctx: PhaseContext, back_off_m: float) -> None:
     if ctx.plan.reach is not None:
         joints = arm_and_legs(hand)
         pre = ctx.plan.reach.pregrasp
-        ctx.adapter.interpolate_angles(joints, [pre.joints[n] for n in joints], ctx.settings.grasp.arm_move_s)
+        with arm_protection_off(ctx):
+            ctx.adapter.interpolate_angles(joints, [pre.joints[n] for n in joints], ctx.settings.grasp.arm_move_s)
     ctx.adapter.go_to_posture("Stand")
     if back_off_m > 0:
         ctx.adapter.move_to(-back_off_m, 0.0, 0.0)

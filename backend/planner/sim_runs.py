@@ -7,15 +7,18 @@ simulator agrees that a hand holds it clear of the table.
 
 from __future__ import annotations
 
+import secrets
+import tempfile
 import time
 from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 from backend.config import Settings
 from backend.planner.machine import GraspMachine, Listener
-from backend.planner.records import RunMode, SessionStatus
+from backend.planner.records import Phase, RunMode, SessionStatus
 from robot_adapters.factory import RobotSpec, open_robot
 from robot_adapters.sim.scenario import ScenarioSpec
 
@@ -43,6 +46,8 @@ class TrialResult:
     phases_run: int = 0
     lifted_m: float = 0.0
     session_id: str = ""
+    refine_moves: int = 0  # base moves the refine made (its looks' side steps included)
+    robot: str = "sim"
 
 
 def with_perception(settings: Settings, preset: str) -> Settings:
@@ -86,11 +91,60 @@ def run_sim_session(
             drive(machine)
         else:
             machine.run()
-        session = machine.session
-        lifted = sim.truth.bottle_height_above_table_m()
-        held = sim.truth.held_by() is not None
+        verdict = Verdict(sim.truth.bottle_height_above_table_m(), sim.truth.held_by())
+    return trial_result(machine, trial, verdict, wall0)
+
+
+def run_virtual_session(
+    spec: ScenarioSpec, trial: int, settings: Settings, store: Any | None = None, scheme: str = "tcp"
+) -> TrialResult:
+    """One autonomous session through the NAOqi adapter, against a virtual Pepper in its own process over a
+    real libqi socket (tcps: behind TLS, with a password), judged by the simulator's truth over the process's
+    own pipe, which the planner never sees. The robot runs against the clock, like a real one."""
+    from robot_adapters.naoqi.adapter import NaoqiRobotAdapter
+    from robot_adapters.virtual_naoqi.process import judge, running_virtual_pepper
+
+    wall0 = time.perf_counter()
+    password = secrets.token_urlsafe(18) if scheme == "tcps" else None
+    with tempfile.TemporaryDirectory(prefix="grasp-bench-") as folder:
+        scenario = Path(folder) / "scenario.json"
+        scenario.write_text(spec.model_dump_json())
+        extra = ["--scenario", str(scenario), "--trial", str(trial)]
+        with running_virtual_pepper(scheme, robot_start=None, extra=extra, password=password, judged=True) as (
+            process,
+            url,
+        ):
+            adapter = NaoqiRobotAdapter(url, password, settings.naoqi, settings.robot)
+            adapter.connect()
+            try:
+                adapter.wake_up()  # the bench's operator asks for it: connecting leaves Pepper in rest
+                machine = GraspMachine.create(
+                    adapter,
+                    settings,
+                    store,
+                    robot_name=f"virtual ({scheme})",
+                    scenario=spec.name,
+                    seed=spec.seed,
+                    trial=trial,
+                )
+                machine.start()
+                machine.run()
+                verdict = Verdict(**judge(process))
+            finally:
+                adapter.close()
+    return trial_result(machine, trial, verdict, wall0, robot=f"virtual-{scheme}")
+
+
+@dataclass(frozen=True)
+class Verdict:
+    lifted_m: float
+    held_by: str | None
+
+
+def trial_result(machine: GraspMachine, trial: int, verdict: Verdict, wall0: float, robot: str = "sim") -> TrialResult:
+    session = machine.session
     said_success = session.status == SessionStatus.SUCCEEDED
-    success = said_success and held and lifted >= LIFTED_SUCCESS_M
+    success = said_success and verdict.held_by is not None and verdict.lifted_m >= LIFTED_SUCCESS_M
     cause = session.cause.value if session.cause is not None else None
     if said_success and not success:
         cause = NOT_HELD_DESPITE_SUCCESS
@@ -98,6 +152,13 @@ def run_sim_session(
     for record in machine.phases:
         if record.ended_robot_s is not None:
             times[record.phase.value] += record.ended_robot_s - record.started_robot_s
+    refine_moves = sum(
+        1
+        for record in machine.phases
+        if record.phase == Phase.REFINE
+        for command in record.commands
+        if command.get("command") == "move_to"
+    )
     return TrialResult(
         trial=trial,
         success=success,
@@ -108,6 +169,8 @@ def run_sim_session(
         wall_time_s=time.perf_counter() - wall0,
         phase_times_s=dict(times),
         phases_run=len(machine.phases),
-        lifted_m=lifted,
+        lifted_m=verdict.lifted_m,
         session_id=session.id,
+        refine_moves=refine_moves,
+        robot=robot,
     )

@@ -14,6 +14,7 @@ import contextlib
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Sequence
 from typing import Any
 from urllib.parse import urlparse
@@ -42,11 +43,13 @@ from robot_adapters.interface import (
     Health,
     JointCommand,
     MoveCommand,
+    ReflexEvent,
     RobotAdapter,
     RobotState,
     VelocityCommand,
     check_camera,
     check_finite,
+    check_speed_cap,
     clamp_base_velocity,
     clamp_fraction,
     clamp_joint_command,
@@ -73,6 +76,29 @@ FRAME_RETRY_S = 1.0 / 30  # a null image is asked again this soon: within a fram
 JOINT_SETTLED_RAD = 0.01
 SETTLE_POLL_S = 0.04  # two ALMotion cycles (50 Hz)
 SETTLE_TIMEOUT_S = 0.5
+# ALMemory keys of the external-collision reflexes, and the bounds of moveTo's MaxVelXY on Pepper.
+MOVE_FAILED_KEY = "ALMotion/MoveFailed"
+VELOCITY_CLIPPED_KEY = "ALMotion/Safety/ChainVelocityClipped"
+MIN_MAX_VEL_XY_MPS = 0.1
+MAX_REFLEX_EVENTS = 256
+
+
+def parse_reflex_value(key: str, value: Any, time_s: float) -> list[ReflexEvent]:
+    """ALMemory's value of a reflex event -> our events (MoveFailed: [cause, status, [x, y, z]];
+    ChainVelocityClipped: [[chain, [x, y, z]], ...])."""
+
+    def point(xyz: Any) -> tuple[float, float, float]:
+        x, y, z = (float(v) for v in list(xyz)[:3])
+        if not all(math.isfinite(v) for v in (x, y, z)):
+            raise ValueError("non-finite obstacle position")
+        return x, y, z
+
+    if key == MOVE_FAILED_KEY:
+        cause, status, where = value[0], int(value[1]), value[2]
+        return [ReflexEvent(time_s, "MoveFailed", "Base", str(cause), status, point(where))]
+    return [
+        ReflexEvent(time_s, "ChainVelocityClipped", str(chain), "clipped", 0, point(where)) for chain, where in value
+    ]
 
 
 def require_qi() -> None:
@@ -101,6 +127,12 @@ def explain_connect_error(url: str, message: str) -> str:
         return (
             f"{url} closed the connection ({message}): this looks like NAOqi 2.9's TLS port; "
             "use tcps://IP:9503 with the robot's user and password."
+        )
+    if "disconnected" in low and scheme == "tcps":
+        # libqi drops the robot's "authentication failed" answer and reports only that the link closed.
+        return (
+            f"{url} closed the connection during login ({message}): the robot likely refused the credentials; "
+            "check the robot's user and password (NAOqi 2.9)."
         )
     if "auth" in low or "token" in low or "password" in low:
         return f"{url} refused the credentials ({message}): check the robot's user and password (NAOqi 2.9)."
@@ -178,6 +210,8 @@ class NaoqiRobotAdapter(RobotAdapter):
         self._camera = ("top", "qvga")
         self._subscriber: str | None = None
         self._last_joints: tuple[float, dict[str, float]] | None = None
+        self._reflex_events: deque[ReflexEvent] = deque(maxlen=MAX_REFLEX_EVENTS)
+        self._seen_reflex_values: dict[str, Any] = {}
 
     # ---------------------------------------------------------- lifecycle --
 
@@ -210,14 +244,17 @@ class NaoqiRobotAdapter(RobotAdapter):
             self._dropped = None
             session.disconnected.connect(self._on_disconnected)
             try:
-                for name in ("ALMotion", "ALVideoDevice", "ALRobotPosture", "ALAutonomousLife"):
+                for name in ("ALMotion", "ALVideoDevice", "ALRobotPosture", "ALAutonomousLife", "ALMemory"):
                     self._services[name] = session.service(name, _async=True).value(int(s.call_timeout_s * 1000))
             except RuntimeError as error:
                 self._close_session()
                 raise RobotConnectionError(f"{self.url} does not offer the NAOqi services needed: {error}") from None
             self._drop_leftover_subscriptions()
-            # Autonomous Life would move the head and body on its own: switch it off first.
-            self._call("ALAutonomousLife", "setState", "disabled")
+            # Autonomous Life would move the head and body on its own: switch it off first. That leaves the
+            # robot in rest; waking it (it stands up) is the operator's call. Breathing (idle motion) off too.
+            self._call("ALAutonomousLife", "setState", "disabled", timeout_s=30.0)  # as long as a rest takes
+            self._call("ALMotion", "setBreathEnabled", "Body", False)
+            self._seen_reflex_values = {key: self._reflex_value(key) for key in (MOVE_FAILED_KEY, VELOCITY_CLIPPED_KEY)}
             self._body = list(self._call("ALMotion", "getBodyNames", "Body"))
             limits = self._call("ALMotion", "getLimits", "Body")
             self._limits = {n: (float(lim[0]), float(lim[1])) for n, lim in zip(self._body, limits, strict=True)}
@@ -437,7 +474,9 @@ class NaoqiRobotAdapter(RobotAdapter):
 
     # ----------------------------------------------------------------- base --
 
-    def move_to(self, x_m: float, y_m: float, theta_rad: float, timeout_s: float = 30.0) -> MoveCommand:
+    def move_to(
+        self, x_m: float, y_m: float, theta_rad: float, timeout_s: float = 30.0, speed_mps: float | None = None
+    ) -> MoveCommand:
         """Sent as moveTo segments of bounded length: a lost client leaves at most one running.
 
         Each moveTo is relative to where *that* call starts, so N calls of the goal / N would drive an arc
@@ -445,6 +484,9 @@ class NaoqiRobotAdapter(RobotAdapter):
         now (its odometry) to the next waypoint along the straight way to the goal, so segments never add
         up their errors and the last one ends on the goal."""
         check_finite(x_m=x_m, y_m=y_m, theta_rad=theta_rad, timeout_s=timeout_s)
+        cap = check_speed_cap(speed_mps)
+        # MaxVelXY: Pepper accepts 0.1 m/s and up.
+        config = [] if cap is None else [[["MaxVelXY", max(cap, MIN_MAX_VEL_XY_MPS)]]]
         s = self._settings
         with self._busy():
             self._require_motion_allowed()
@@ -466,7 +508,7 @@ class NaoqiRobotAdapter(RobotAdapter):
                     break
                 here = tuple(self._call("ALMotion", "getRobotPosition", True)) if piece > 1 else tuple(start)
                 try:
-                    ok = self._call("ALMotion", "moveTo", *planar_between(here, waypoint), timeout_s=remaining)
+                    ok = self._call("ALMotion", "moveTo", *planar_between(here, waypoint), *config, timeout_s=remaining)
                 except RobotTimeoutError:
                     self._send("ALMotion", "stopMove")
                     completed, timed_out = False, True
@@ -475,6 +517,8 @@ class NaoqiRobotAdapter(RobotAdapter):
                     completed = False
                     break
             end = self._call("ALMotion", "getRobotPosition", True)
+            if not completed:
+                self._collect_reflexes()
         achieved = BasePose(*planar_between(tuple(start), tuple(end)))
         return MoveCommand(
             x_m=float(x_m),
@@ -516,7 +560,9 @@ class NaoqiRobotAdapter(RobotAdapter):
         self._require_link()
         names, sent, clamped = clamp_joint_command(names, angles_rad, self._limits)
         duration = max(duration_s, 0.05)
-        limit = timeout_s if timeout_s is not None else duration + self._settings.call_timeout_s + 2.0
+        # Near furniture the arm protection slows the trajectory itself, and the call returns that much later.
+        slowest = duration * self._settings.clipped_motion_slowdown
+        limit = timeout_s if timeout_s is not None else slowest + self._settings.call_timeout_s + 2.0
         with self._busy():
             self._require_motion_allowed()
             try:
@@ -583,6 +629,41 @@ class NaoqiRobotAdapter(RobotAdapter):
 
     def close_hand(self, side: str, timeout_s: float = 3.0) -> HandCommand:
         return self._hand(side, "closeHand", timeout_s)
+
+    # ------------------------------------------------------------- reflexes --
+
+    def _reflex_value(self, key: str) -> Any:
+        try:
+            return self._call("ALMemory", "getData", key)
+        except RobotCommandError:  # never raised since boot: ALMemory has no such key yet
+            return None
+
+    def _collect_reflexes(self) -> None:
+        """Read the reflexes' ALMemory events; a value that changed since the last read is a new firing."""
+        now = self._now()
+        for key in (MOVE_FAILED_KEY, VELOCITY_CLIPPED_KEY):
+            value = self._reflex_value(key)
+            if value is None or value == self._seen_reflex_values.get(key):
+                continue
+            self._seen_reflex_values[key] = value
+            try:
+                self._reflex_events.extend(parse_reflex_value(key, value, now))
+            except (TypeError, ValueError, IndexError):
+                raise RobotReplyError(f"malformed {key} event: {value!r:.200}") from None
+
+    def reflex_events(self) -> list[ReflexEvent]:
+        with self._lock:
+            self._collect_reflexes()
+            events = list(self._reflex_events)
+            self._reflex_events.clear()
+            return events
+
+    def set_arm_protection(self, enabled: bool) -> bool:
+        """NAOqi 2.5 allows it (for a client the robot's owner trusts); 2.9 through its gateway does not."""
+        try:
+            return bool(self._call("ALMotion", "setExternalCollisionProtectionEnabled", "Arms", bool(enabled)))
+        except RobotCommandError:
+            return False
 
     # ---------------------------------------------------------------- safety --
 

@@ -13,6 +13,7 @@ import contextlib
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -23,19 +24,22 @@ from backend.geometry.camera import PinholeCamera
 from backend.geometry.transforms import wrap_angle
 from backend.kinematics.cameras import optical_frame
 from backend.kinematics.urdf_model import RobotModel, load_urdf
-from backend.pepper import CAMERA_HFOV_DEG, CAMERA_VFOV_DEG, HAND_JOINTS, URDF_PATH
+from backend.pepper import ARMS, CAMERA_HFOV_DEG, CAMERA_VFOV_DEG, HAND_JOINTS, URDF_PATH
 from robot_adapters.interface import (
+    MAX_BASE_SPEED_MPS,
     BasePose,
     CameraFrame,
     HandCommand,
     Health,
     JointCommand,
     MoveCommand,
+    ReflexEvent,
     RobotAdapter,
     RobotState,
     VelocityCommand,
     check_camera,
     check_finite,
+    check_speed_cap,
     clamp_base_velocity,
     clamp_fraction,
     clamp_joint_command,
@@ -43,12 +47,16 @@ from robot_adapters.interface import (
 )
 from robot_adapters.postures import posture
 from robot_adapters.sim.motion import BaseController, BaseLimits, JointSetpoints, integrate_pose
+from robot_adapters.sim.reflexes import arm_speed_fraction, security_breach
 from robot_adapters.sim.world import SimWorld
 from robot_adapters.watchdog import CommandWatchdog
 
 HAND_OPEN = 0.98
 HAND_CLOSED = 0.02
 MOVING_RAD_S = 0.02  # a joint slower than this counts as still
+ARM_CHAINS = {"right": "RArm", "left": "LArm"}
+CLIP_EVENT_PERIOD_S = 0.5  # a clipped arm raises its event at most this often
+MAX_REFLEX_EVENTS = 256  # kept until read
 
 
 class SimRobotAdapter(RobotAdapter):
@@ -97,6 +105,10 @@ class SimRobotAdapter(RobotAdapter):
             )
         )
         self._base_blocked = False
+        self._base_has_moved = False  # in the current move: MoveFailed's status 1 (stopped) rather than 0
+        self._arm_protection = True
+        self._reflex_events: deque[ReflexEvent] = deque(maxlen=MAX_REFLEX_EVENTS)
+        self._last_clip_event_s: dict[str, float] = {}
         self._watchdog_timeout_s = watchdog_timeout_s
         self._watchdog: CommandWatchdog | None = None
         self._fault: str | None = None
@@ -219,7 +231,7 @@ class SimRobotAdapter(RobotAdapter):
         self._step_base(dt)
         # A copy: the thumbs mirror their hand here, in what is sent, not in the controller's own setpoints
         # (its goals for them never change, so writing there would leave the joints "moving" for ever).
-        setpoints = dict(self._joints.step(self._time_s, dt))
+        setpoints = dict(self._joints.step(dt, self._arm_speed_share()))
         setpoints["RHandThumb"], setpoints["LHandThumb"] = -setpoints["RHand"], -setpoints["LHand"]
         w.apply_setpoints(setpoints, motors_on=self._awake)
         w.step_physics(self._substeps)
@@ -237,14 +249,75 @@ class SimRobotAdapter(RobotAdapter):
         noise = self._world.spec.actuation_noise
         actual = tuple(v * (1 + noise * self._rng.standard_normal()) for v in velocity) if noise else velocity
         target = integrate_pose(self._world.true_pose, actual, dt)
-        if self._world.base_blocked_at(target):
+        breach = self._security_breach(target, actual)
+        where = breach.point_xyz if breach is not None else self._world.base_blocked_at(target)
+        if where is not None:
             self._base.halt()
             self._base_blocked = True
+            self._record("MoveFailed", "Base", "Safety", int(self._base_has_moved), where)
             return
+        self._base_has_moved = True
         self._world.place_base(target)
         odo_noise = self._world.spec.odometry_noise
         sensed = tuple(v * (1 + odo_noise * self._rng.standard_normal()) for v in actual) if odo_noise else actual
         self._odometry = integrate_pose(self._odometry, sensed, dt)
+
+    def _security_breach(self, target: tuple[float, float, float], velocity):
+        """The obstacle inside the base's speed-dependent security zone at `target`, if any."""
+        s = self._settings
+        yaw = self._world.true_pose[2]
+        c, sn = math.cos(yaw), math.sin(yaw)
+        world_velocity = (c * velocity[0] - sn * velocity[1], sn * velocity[0] + c * velocity[1])
+        reach = max(s.orthogonal_security_distance_m, s.tangential_security_distance_m)
+        points = self._world.security_points(target, reach)
+        return security_breach(
+            points,
+            world_velocity,
+            s.tangential_security_distance_m,
+            s.orthogonal_security_distance_m,
+            MAX_BASE_SPEED_MPS,
+        )
+
+    def _arm_speed_share(self) -> dict[str, float]:
+        """Per arm joint, the share of its speed left by the arm protection (absent: full speed)."""
+        if not self._arm_protection:
+            return {}
+        s = self._settings
+        share: dict[str, float] = {}
+        for side, chain in ARM_CHAINS.items():
+            joints = ARMS[side].joints
+            if self._joints.settled(joints):
+                continue
+            nearest = self._world.arm_obstacle(side, s.arm_clip_full_speed_distance_m)
+            if nearest is None:
+                continue
+            fraction = arm_speed_fraction(nearest[0], s.arm_clip_full_speed_distance_m, s.arm_clip_floor_fraction)
+            share.update(dict.fromkeys(joints, fraction))
+            if self._time_s - self._last_clip_event_s.get(chain, -math.inf) >= CLIP_EVENT_PERIOD_S:
+                self._last_clip_event_s[chain] = self._time_s
+                self._record("ChainVelocityClipped", chain, f"{fraction:.2f}", 0, nearest[1])
+        return share
+
+    def _record(self, kind, chain: str, detail: str, status: int, point_world) -> None:
+        x, y, yaw = self._world.true_pose
+        dx, dy = point_world[0] - x, point_world[1] - y
+        c, s = math.cos(yaw), math.sin(yaw)
+        obstacle = (c * dx + s * dy, -s * dx + c * dy, float(point_world[2]))
+        self._reflex_events.append(ReflexEvent(self._time_s, kind, chain, detail, status, obstacle))
+
+    def reflex_events(self) -> list[ReflexEvent]:
+        with self._lock:
+            events = list(self._reflex_events)
+            self._reflex_events.clear()
+            return events
+
+    def set_arm_protection(self, enabled: bool) -> bool:
+        self._require_connected()
+        with self._lock:
+            if not enabled and not self._settings.arm_protection_can_be_disabled:
+                return False
+            self._arm_protection = bool(enabled)
+            return True
 
     def _update_grasps(self, before: dict[str, float]) -> None:
         w = self._world
@@ -332,15 +405,19 @@ class SimRobotAdapter(RobotAdapter):
 
     # --------------------------------------------------------------- base --
 
-    def move_to(self, x_m: float, y_m: float, theta_rad: float, timeout_s: float = 30.0) -> MoveCommand:
+    def move_to(
+        self, x_m: float, y_m: float, theta_rad: float, timeout_s: float = 30.0, speed_mps: float | None = None
+    ) -> MoveCommand:
         check_finite(x_m=x_m, y_m=y_m, theta_rad=theta_rad, timeout_s=timeout_s)
+        cap = check_speed_cap(speed_mps)
         with self._lock:
             self._require_motion_allowed()
             t0, start = self._time_s, self._odometry
             c, s = math.cos(start[2]), math.sin(start[2])
             goal = (start[0] + c * x_m - s * y_m, start[1] + s * x_m + c * y_m, wrap_angle(start[2] + theta_rad))
             self._base_blocked = False
-            self._base.go_to(goal)
+            self._base_has_moved = False
+            self._base.go_to(goal, cap)
         finished = self._advance_until(
             lambda: self._base.goal is None or self._stopped or self._base_blocked, timeout_s
         )
@@ -367,6 +444,7 @@ class SimRobotAdapter(RobotAdapter):
         with self._lock:
             self._require_motion_allowed()
             self._base_blocked = False
+            self._base_has_moved = False
             self._base.drive(command.vx_mps, command.vy_mps, command.wz_rad_s)
             if command.vx_mps or command.vy_mps or command.wz_rad_s:
                 self._arm()
@@ -397,8 +475,9 @@ class SimRobotAdapter(RobotAdapter):
         names, sent, clamped = clamp_joint_command(names, angles_rad, self.joint_limits())
         with self._lock:
             self._require_motion_allowed()
-            duration = self._joints.interpolate(dict(zip(names, sent, strict=True)), self._time_s, max(0.0, duration_s))
-        limit = timeout_s if timeout_s is not None else duration + 2.0
+            duration = self._joints.interpolate(dict(zip(names, sent, strict=True)), max(0.0, duration_s))
+        # Arm speed clipping slows the trajectory itself: allow for the slowest it can be.
+        limit = timeout_s if timeout_s is not None else duration / self._settings.arm_clip_floor_fraction + 2.0
         done = self._advance_until(lambda: self._stopped or self._joints.settled(names), limit)
         completed = done and not self._stopped and (not settle or self._settled_measured(names, sent))
         return JointCommand(names, sent, clamped, duration_s=duration, completed=completed)

@@ -17,20 +17,24 @@ from backend.geometry.transforms import wrap_angle
 
 @dataclass
 class _Trajectory:
+    """A smooth move from `start` to `end` over `duration_s` of *trajectory* time, which runs slower than the
+    clock while the arm's speed is clipped (NAOqi's arm protection slows the trajectory itself)."""
+
     start: float
     end: float
-    t0_s: float
     duration_s: float
+    elapsed_s: float = 0.0
 
-    def at(self, t_s: float) -> float:
+    def advance(self, dt_s: float) -> float:
+        self.elapsed_s += dt_s
         if self.duration_s <= 0:
             return self.end
-        s = min(max((t_s - self.t0_s) / self.duration_s, 0.0), 1.0)
+        s = min(max(self.elapsed_s / self.duration_s, 0.0), 1.0)
         blend = 0.5 - 0.5 * math.cos(math.pi * s)  # zero speed at both ends
         return self.start + (self.end - self.start) * blend
 
-    def done(self, t_s: float) -> bool:
-        return t_s >= self.t0_s + self.duration_s
+    def done(self) -> bool:
+        return self.elapsed_s >= self.duration_s - 1e-9
 
 
 class JointSetpoints:
@@ -47,7 +51,7 @@ class JointSetpoints:
             self.goal[name] = value
             self.speed[name] = self.max_speed[name] * fraction_max_speed
 
-    def interpolate(self, goals: Mapping[str, float], t_s: float, duration_s: float) -> float:
+    def interpolate(self, goals: Mapping[str, float], duration_s: float) -> float:
         """Start smooth moves to `goals`; returns the duration used (stretched if a joint is too slow)."""
         # The cosine blend peaks at pi/2 times the mean speed.
         needed = max(
@@ -56,7 +60,7 @@ class JointSetpoints:
         duration = max(duration_s, needed)
         for name, value in goals.items():
             self.goal[name] = value
-            self.trajectories[name] = _Trajectory(self.setpoint[name], value, t_s, duration)
+            self.trajectories[name] = _Trajectory(self.setpoint[name], value, duration)
         return duration
 
     def freeze(self, measured: Mapping[str, float], keep: tuple[str, ...] = ()) -> None:
@@ -68,16 +72,19 @@ class JointSetpoints:
                 self.setpoint[name] = value
                 self.goal[name] = value
 
-    def step(self, t_s: float, dt_s: float) -> dict[str, float]:
+    def step(self, dt_s: float, speed_share: Mapping[str, float] | None = None) -> dict[str, float]:
+        """One control step; `speed_share` slows some joints to a share of their speed (clipping)."""
+        share = speed_share or {}
         for name in self.setpoint:
+            dt = dt_s * share.get(name, 1.0)
             trajectory = self.trajectories.get(name)
             if trajectory is not None:
-                self.setpoint[name] = trajectory.at(t_s)
-                if trajectory.done(t_s):
+                self.setpoint[name] = trajectory.advance(dt)
+                if trajectory.done():
                     del self.trajectories[name]
                 continue
             error = self.goal[name] - self.setpoint[name]
-            step = self.speed[name] * dt_s
+            step = self.speed[name] * dt
             self.setpoint[name] = (
                 self.goal[name] if abs(error) <= step else self.setpoint[name] + math.copysign(step, error)
             )
@@ -105,14 +112,17 @@ class BaseController:
         self.velocity = (0.0, 0.0, 0.0)  # vx, vy (robot frame), wz
         self.goal: tuple[float, float, float] | None = None  # odometry frame
         self.commanded: tuple[float, float, float] | None = None  # velocity mode, robot frame
+        self.speed_cap_mps: float | None = None  # this move's MaxVelXY
 
     @property
     def active(self) -> bool:
         return self.goal is not None or self.commanded is not None or any(self.velocity)
 
-    def go_to(self, goal: tuple[float, float, float]) -> None:
+    def go_to(self, goal: tuple[float, float, float], speed_mps: float | None = None) -> None:
+        """Drive to `goal`, no faster than `speed_mps` (moveTo's MaxVelXY) when given."""
         self.commanded = None
         self.goal = goal
+        self.speed_cap_mps = speed_mps
 
     def drive(self, vx: float, vy: float, wz: float) -> None:
         self.goal = None
@@ -143,7 +153,8 @@ class BaseController:
             dx, dy = self.goal[0] - pose[0], self.goal[1] - pose[1]
             distance = math.hypot(dx, dy)
             # Brake in time, and never overshoot within one step.
-            speed = min(lim.speed_mps, math.sqrt(2 * lim.accel_mps2 * distance), distance / dt_s)
+            cruise = lim.speed_mps if self.speed_cap_mps is None else min(lim.speed_mps, self.speed_cap_mps)
+            speed = min(cruise, math.sqrt(2 * lim.accel_mps2 * distance), distance / dt_s)
             c, s = math.cos(pose[2]), math.sin(pose[2])
             vx_w, vy_w = (dx / distance * speed, dy / distance * speed) if distance > 1e-9 else (0.0, 0.0)
             want_vx, want_vy = c * vx_w + s * vy_w, -s * vx_w + c * vy_w

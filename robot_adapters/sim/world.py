@@ -25,7 +25,7 @@ from backend.geometry.camera import PinholeCamera
 from backend.geometry.transforms import Matrix, make_transform, quaternion_xyzw_to_matrix, rot_z
 from backend.pepper import LEG_JOINTS, URDF_PATH
 from backend.util.quiet_import import import_quietly, silenced_stdio
-from robot_adapters.sim import props
+from robot_adapters.sim import props, reflexes
 from robot_adapters.sim.rendering import Lights, load_egl, render
 from robot_adapters.sim.scenario import WorldSpec
 
@@ -35,6 +35,11 @@ T = TypeVar("T")
 # Collision protection watches these: the skirt and wheels, and the body above them, which a table top
 # overhanging the skirt would hit (Pepper's base can roll under a table top, its chest cannot).
 BASE_LINKS = ("Tibia", "WheelFL_link", "WheelFR_link", "WheelB_link", "Pelvis", "Hip", "torso")
+# The base's security distance is kept by these: the skirt and wheels, where Pepper's lasers and sonars are.
+SKIRT_LINKS = ("Tibia", "WheelFL_link", "WheelFR_link", "WheelB_link")
+# Arm speed clipping watches these links of each arm.
+ARM_LINKS = {"right": ("RForeArm", "r_wrist", "r_hand"), "left": ("LForeArm", "l_wrist", "l_hand")}
+FLOOR_OBSTACLE_MAX_BOTTOM_M = 0.05  # a body whose bottom is this low stands on the floor: the lasers see it
 FINGER_LINKS = {"right": ("r_finger", "r_thumb"), "left": ("l_finger", "l_thumb")}
 HAND_LINKS = {"right": "r_hand", "left": "l_hand"}
 GRIP_LEVER_M = 0.04  # from the paddle hinge to where it touches a bottle
@@ -119,6 +124,8 @@ class SimWorld:
                 self.max_speed[name] = info[11]
                 self.effort[name] = info[10]
         self._base_links = [self.link_index[n] for n in BASE_LINKS]
+        self._skirt_links = [self.link_index[n] for n in SKIRT_LINKS]
+        self._arm_links = {side: [self.link_index[n] for n in links] for side, links in ARM_LINKS.items()}
         for links in FINGER_LINKS.values():
             for link in links:
                 pybullet.changeDynamics(
@@ -186,11 +193,11 @@ class SimWorld:
         )
         self.true_pose = pose
 
-    def _base_clearance_m(self) -> float:
-        """Distance from the base to the nearest obstacle, when within the stop distance; else inf."""
+    def _base_clearance(self) -> tuple[float, tuple[float, float, float] | None]:
+        """Distance from the body to the nearest obstacle, and its point, when within the stop distance."""
         attached = {a.body for a in self.attachments.values()}
         margin = self.settings.obstacle_stop_distance_m
-        nearest = math.inf
+        nearest, where = math.inf, None
         for body in (*self.walls, *self.table_bodies, *self.objects):
             if body in attached:
                 continue
@@ -198,23 +205,85 @@ class SimWorld:
                 for point in pybullet.getClosestPoints(
                     self.robot, body, margin, linkIndexA=link, physicsClientId=self.client
                 ):
-                    nearest = min(nearest, point[8])
-        return nearest
+                    if point[8] < nearest:
+                        nearest, where = point[8], tuple(float(v) for v in point[6])
+        return nearest, where
 
     @in_world_thread
-    def base_blocked_at(self, pose: tuple[float, float, float]) -> bool:
-        """Would moving to `pose` bring the base closer than the stop distance to an obstacle?
+    def base_blocked_at(self, pose: tuple[float, float, float]) -> tuple[float, float, float] | None:
+        """Where the body would come closer than the stop distance to an obstacle at `pose` (None: free).
 
         Moving away from an obstacle that is already too close stays allowed, as on Pepper.
         """
         previous = self.true_pose
-        now = self._base_clearance_m()
+        now, _ = self._base_clearance()
         self.place_base(pose)
         try:
-            then = self._base_clearance_m()
+            then, where = self._base_clearance()
         finally:
             self.place_base(previous)
-        return then < self.settings.obstacle_stop_distance_m and then < now - 1e-6
+        return where if then < self.settings.obstacle_stop_distance_m and then < now - 1e-6 else None
+
+    def _floor_obstacles(self) -> list[int]:
+        """What Pepper's floor-level sensors (lasers, sonars) see: walls, furniture, table legs, anything
+        standing on the floor; not a table top, which overhangs at table height."""
+        attached = {a.body for a in self.attachments.values()}
+        return [
+            body
+            for body in (*self.walls, *self.table_bodies, *self.objects)
+            if body not in attached
+            and pybullet.getAABB(body, physicsClientId=self.client)[0][2] <= FLOOR_OBSTACLE_MAX_BOTTOM_M
+        ]
+
+    @in_world_thread
+    def security_points(self, pose: tuple[float, float, float], reach_m: float) -> list[reflexes.ObstaclePoint]:
+        """The nearest point of each floor obstacle within `reach_m` of the skirt, were the base at `pose`."""
+        previous = self.true_pose
+        self.place_base(pose)
+        found: list[reflexes.ObstaclePoint] = []
+        try:
+            for body in self._floor_obstacles():
+                nearest = None
+                for link in self._skirt_links:
+                    for point in pybullet.getClosestPoints(
+                        self.robot, body, reach_m, linkIndexA=link, physicsClientId=self.client
+                    ):
+                        if nearest is None or point[8] < nearest[8]:
+                            nearest = point
+                if nearest is None:
+                    continue
+                on_robot, on_obstacle = np.array(nearest[5]), np.array(nearest[6])
+                direction = on_obstacle[:2] - on_robot[:2]
+                norm = float(np.linalg.norm(direction))
+                if norm < 1e-9:  # touching: towards the obstacle from the base's centre
+                    direction = on_obstacle[:2] - np.array(pose[:2])
+                    norm = max(float(np.linalg.norm(direction)), 1e-9)
+                found.append(
+                    reflexes.ObstaclePoint(
+                        distance_m=max(float(nearest[8]), 0.0),
+                        direction_xy=(float(direction[0] / norm), float(direction[1] / norm)),
+                        point_xyz=tuple(float(v) for v in on_obstacle),
+                    )
+                )
+        finally:
+            self.place_base(previous)
+        return found
+
+    @in_world_thread
+    def arm_obstacle(self, side: str, reach_m: float) -> tuple[float, tuple[float, float, float]] | None:
+        """(distance, world point) of the furniture nearest to this arm within `reach_m`: walls, furniture and
+        the table, top included (Pepper's arm protection sees a desk under the hand); not the objects."""
+        nearest = None
+        for body in (*self.walls, *self.table_bodies):
+            for link in self._arm_links[side]:
+                for point in pybullet.getClosestPoints(
+                    self.robot, body, reach_m, linkIndexA=link, physicsClientId=self.client
+                ):
+                    if nearest is None or point[8] < nearest[8]:
+                        nearest = point
+        if nearest is None:
+            return None
+        return max(float(nearest[8]), 0.0), tuple(float(v) for v in nearest[6])
 
     def T_world_base(self) -> Matrix:
         x, y, yaw = self.true_pose

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -14,23 +16,68 @@ from contextlib import contextmanager
 # The robot in the middle of the default room, facing 2.5 m of free floor.
 OPEN_SPACE_START = (-1.2, -0.3, 0.0)
 STARTUP_TIMEOUT_S = 60.0
+PASSWORD_FILE_NAME = "password"
+JUDGE_PREFIX = "judge: "  # a verdict line on the virtual Pepper's stdout
 
 
 @contextmanager
 def running_virtual_pepper(
-    scheme: str = "tcp", robot_start: Sequence[float] | None = OPEN_SPACE_START, extra: Sequence[str] = ()
+    scheme: str = "tcp",
+    robot_start: Sequence[float] | None = OPEN_SPACE_START,
+    extra: Sequence[str] = (),
+    password: str | None = None,
+    judged: bool = False,
 ) -> Iterator[tuple[subprocess.Popen, str]]:
-    """Yield (process, URL) of a virtual Pepper listening on a free loopback port."""
+    """Yield (process, URL) of a virtual Pepper listening on a free loopback port; a tcps one takes `password`.
+    `judged`: it also answers `judge(process)` over its own pipes (benchmarks)."""
     command = [sys.executable, "-m", "backend.cli", "virtual-pepper", "--listen", f"{scheme}://127.0.0.1:0", *extra]
+    if judged:
+        command.append("--judge-on-stdin")
     if robot_start is not None:
         command += ["--robot-start", *map(str, robot_start)]
+    secret = _password_folder(password) if password is not None else None
+    if secret is not None:
+        command += ["--password-file", os.path.join(secret.name, PASSWORD_FILE_NAME)]
     process = subprocess.Popen(
-        command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True
+        command,
+        stdin=subprocess.PIPE,  # the judge's channel; else closed input: it never waits on a terminal
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        start_new_session=True,
     )
     try:
         yield process, _read_url(process)
     finally:
         stop(process)
+        if secret is not None:
+            secret.cleanup()
+
+
+def _password_folder(password: str) -> tempfile.TemporaryDirectory:
+    """A folder only this user can enter, holding the password (mode 600) for --password-file: never the command
+    line, which every user of the machine sees. Removed by cleanup(), or when collected if the child never ran."""
+    if [password] != password.strip().splitlines():  # the child reads the first line, stripped
+        raise ValueError("the virtual Pepper's password must be one line without surrounding spaces")
+    folder = tempfile.TemporaryDirectory(prefix="virtual-pepper-")
+    fd = os.open(os.path.join(folder.name, PASSWORD_FILE_NAME), os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as file:
+        file.write(password + "\n")
+    return folder
+
+
+def judge(process: subprocess.Popen, timeout_s: float = 10.0) -> dict:
+    """The grasp's outcome by the simulator's truth: {"lifted_m": float, "held_by": "right"|"left"|None}."""
+    process.stdin.write("judge\n")
+    process.stdin.flush()
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        line = process.stdout.readline()
+        if not line and process.poll() is not None:
+            break
+        if line.startswith(JUDGE_PREFIX):
+            return json.loads(line[len(JUDGE_PREFIX) :])
+    raise RuntimeError("the virtual Pepper gave no verdict")
 
 
 def _read_url(process: subprocess.Popen) -> str:

@@ -1,7 +1,9 @@
 """`pepper-grasp virtual-pepper`: a NAOqi endpoint any libqi client can talk to, backed by the simulator.
 
     pepper-grasp virtual-pepper --listen tcp://127.0.0.1:9559     # like NAOqi 2.5
-    pepper-grasp virtual-pepper --listen tcps://127.0.0.1:9503    # like NAOqi 2.9 (TLS in front)
+    pepper-grasp virtual-pepper --listen tcps://127.0.0.1:9503 --password-file FILE   # like NAOqi 2.9
+
+Like NAOqi 2.9, the tcps endpoint (TLS in front) refuses a wrong user or password.
 
 The simulated robot runs in real time. Like a real Pepper it has no deadman:
 a client that drops leaves a velocity command running.
@@ -9,7 +11,9 @@ a client that drops leaves a velocity command running.
 
 from __future__ import annotations
 
+import json
 import signal
+import sys
 import threading
 from urllib.parse import urlparse
 
@@ -18,8 +22,9 @@ from backend.errors import RobotCommandError
 from robot_adapters.qi_runtime import load_qi
 from robot_adapters.sim.scenario import WorldSpec
 from robot_adapters.sim.session import SimSession
+from robot_adapters.virtual_naoqi.process import JUDGE_PREFIX
 from robot_adapters.virtual_naoqi.services import services_for
-from robot_adapters.virtual_naoqi.tls_terminator import TlsTerminator
+from robot_adapters.virtual_naoqi.tls_terminator import Credentials, TlsTerminator
 
 qi = load_qi()
 
@@ -32,9 +37,16 @@ def parse_listen_url(url: str) -> tuple[str, str, int]:
 
 
 class VirtualPepper:
-    def __init__(self, listen_url: str, world: WorldSpec, settings: Settings | None = None) -> None:
+    def __init__(
+        self, listen_url: str, world: WorldSpec, settings: Settings | None = None, password: str | None = None
+    ) -> None:
         settings = settings or Settings()
         scheme, host, port = parse_listen_url(listen_url)
+        if scheme == "tcps" and not password:
+            raise RobotCommandError(
+                f"{listen_url}: a tcps:// (NAOqi 2.9) virtual Pepper checks a password like the robot: "
+                "give it --password-file FILE or $PEPPER_GRASP_ROBOT_PASSWORD"
+            )
         sim_settings = settings.sim.model_copy(update={"realtime_factor": max(settings.sim.realtime_factor, 1.0)})
         self.sim = SimSession(world, sim_settings, watchdog=False)
         self.sim.adapter.connect()
@@ -42,21 +54,34 @@ class VirtualPepper:
         self._terminator: TlsTerminator | None = None
         inner = f"tcp://{host}:{port}" if scheme == "tcp" else f"tcp://{host}:0"
         self._session.listenStandalone(inner)
-        self._services = services_for(self.sim.adapter)
+        self._services = services_for(self.sim.adapter, "2.9" if scheme == "tcps" else "2.5")
         for name, service in self._services.items():
             self._session.registerService(name, service)
         plain_port = int(next(e for e in self._session.endpoints() if e.startswith("tcp://")).rsplit(":", 1)[1])
         if scheme == "tcps":
-            self._terminator = TlsTerminator(host, port, host, plain_port)
+            credentials = Credentials(settings.naoqi.user, password)
+            self._terminator = TlsTerminator(host, port, host, plain_port, credentials)
             self.url = f"tcps://{host}:{self._terminator.port}"
         else:
             self.url = f"tcp://{host}:{plain_port}"
         self._stopped = threading.Event()
 
-    def serve_forever(self) -> None:
+    def serve_forever(self, judge_on_stdin: bool = False) -> None:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: self._stopped.set())
+        if judge_on_stdin:
+            threading.Thread(target=self._answer_judge, name="judge", daemon=True).start()
         self._stopped.wait()
+
+    def _answer_judge(self) -> None:
+        """The benchmark's channel to the simulator's truth: its own pipe, which no libqi client (the planner
+        included) can reach. Each "judge" line is answered with one JSON line; end of input stops the robot."""
+        for line in sys.stdin:
+            if line.strip() == "judge":
+                truth = self.sim.truth
+                verdict = {"lifted_m": truth.bottle_height_above_table_m(), "held_by": truth.held_by()}
+                print(JUDGE_PREFIX + json.dumps(verdict), flush=True)
+        self._stopped.set()
 
     def close(self) -> None:
         if self._terminator is not None:
@@ -66,11 +91,13 @@ class VirtualPepper:
         self.sim.close()
 
 
-def main(listen_url: str, world: WorldSpec, settings: Settings) -> int:
-    pepper = VirtualPepper(listen_url, world, settings)
+def main(
+    listen_url: str, world: WorldSpec, settings: Settings, password: str | None = None, judge_on_stdin: bool = False
+) -> int:
+    pepper = VirtualPepper(listen_url, world, settings, password)
     print(f"virtual Pepper listening on {pepper.url}", flush=True)
     try:
-        pepper.serve_forever()
+        pepper.serve_forever(judge_on_stdin)
     finally:
         pepper.close()
     return 0

@@ -1,4 +1,5 @@
-"""NAOqi services (ALMotion, ALVideoDevice, ALRobotPosture, ALAutonomousLife) backed by the simulated Pepper.
+"""NAOqi services (ALMotion, ALVideoDevice, ALRobotPosture, ALAutonomousLife, ALMemory) backed by the
+simulated Pepper.
 
 Method names, argument order and return layouts are NAOqi 2.5's. libqi does not
 enforce the declared types of a Python service, so every method checks its
@@ -18,8 +19,8 @@ import numpy as np
 from backend.errors import NaoqiCallError, PepperGraspError
 from backend.geometry.transforms import invert, matrix_to_rpy
 from backend.kinematics.urdf_model import load_urdf
-from backend.pepper import URDF_PATH
-from robot_adapters.interface import MAX_BASE_SPEED_MPS, MAX_BASE_YAW_RATE_RAD_S, RobotAdapter
+from backend.pepper import LEG_JOINTS, URDF_PATH
+from robot_adapters.interface import MAX_BASE_SPEED_MPS, MAX_BASE_YAW_RATE_RAD_S, ReflexEvent, RobotAdapter
 from robot_adapters.postures import POSTURES
 from robot_adapters.qi_runtime import load_qi
 
@@ -52,6 +53,12 @@ IMAGE_SIGNATURE = "(iiiiiiriffff)"  # ALImage: w, h, layers, colorspace, s, us, 
 # would turn it into its repr text).
 OPTIONAL_IMAGE_SIGNATURE = "+" + IMAGE_SIGNATURE
 HAND_NAMES = {"RHand": "right", "LHand": "left"}
+# moveTo's move configuration (ALMotion "Move config"): Pepper's bounds for the planar speed cap.
+MAX_VEL_XY_BOUNDS_MPS = (0.1, 0.55)
+MOVE_FAILED_KEY = "ALMotion/MoveFailed"
+VELOCITY_CLIPPED_KEY = "ALMotion/Safety/ChainVelocityClipped"
+BREATH_CHAINS = ("Body", "Legs", "Arms", "LArm", "RArm", "Head")
+NaoqiVersion = str  # "2.5" (tcp) or "2.9" (tcps, behind the gateway)
 
 
 def _string(method: str, what: str, value: Any) -> str:
@@ -116,11 +123,13 @@ def _guard(method: str, call):
 class ALMotion:
     """Joints, hands, base and stiffness. Multi-threaded: stopMove must not wait behind a moveTo."""
 
-    def __init__(self, robot: RobotAdapter) -> None:
+    def __init__(self, robot: RobotAdapter, version: NaoqiVersion = "2.5") -> None:
         self._robot = robot
+        self._version = version
         self._model = load_urdf(URDF_PATH)
         self._collision_protection = {"Arms": True, "Move": True, "All": True}
         self._stiffness = dict.fromkeys(BODY, 1.0)
+        self._breathing = dict.fromkeys(BREATH_CHAINS, True)  # Autonomous Life's idle motion, on at boot
 
     # -- stiffness --
 
@@ -143,8 +152,14 @@ class ALMotion:
 
     @qi.bind(qi.Void, (qi.Dynamic, qi.Dynamic))
     def setStiffnesses(self, names: Any, stiffnesses: Any) -> None:
-        joints = _names("ALMotion.setStiffnesses", names)
-        values = _values("ALMotion.setStiffnesses", "stiffnesses", stiffnesses, len(joints))
+        """Pepper manages its legs' stiffness itself: naming a leg joint is refused; "Body" leaves them be."""
+        method = "ALMotion.setStiffnesses"
+        joints = _names(method, names)
+        values = _values(method, "stiffnesses", stiffnesses, len(joints))
+        if names != "Body" and any(j in LEG_JOINTS for j in joints):
+            raise NaoqiCallError(f"{method}: the leg joints' stiffness cannot be set on Pepper")
+        kept = [(j, v) for j, v in zip(joints, values, strict=True) if j not in LEG_JOINTS]
+        joints, values = [j for j, _ in kept], [v for _, v in kept]
         if any(not 0.0 <= v <= 1.0 for v in values):
             raise NaoqiCallError("ALMotion.setStiffnesses: stiffnesses must be within [0, 1]")
         self._stiffness.update(zip(joints, values, strict=True))
@@ -262,12 +277,29 @@ class ALMotion:
 
     @qi.bind(qi.Bool, (qi.Float, qi.Float, qi.Float))
     def moveTo(self, x: Any, y: Any, theta: Any) -> bool:
-        """Blocking, in FRAME_ROBOT; False when the move was interrupted or refused."""
+        """Blocking, in FRAME_ROBOT; False when the move was interrupted or refused (ALMotion/MoveFailed)."""
+        return self._move_to("ALMotion.moveTo", x, y, theta, None)
+
+    @qi.bind(qi.Bool, (qi.Float, qi.Float, qi.Float, qi.Dynamic), methodName="moveTo")
+    def moveToWithConfig(self, x: Any, y: Any, theta: Any, moveConfig: Any) -> bool:
+        """moveTo with a move configuration: [["MaxVelXY", m/s], ...]; other keys are accepted and ignored."""
         method = "ALMotion.moveTo"
+        speed = None
+        if not isinstance(moveConfig, (list, tuple)):
+            raise NaoqiCallError(f"{method}: moveConfig must be a list of [name, value] pairs")
+        for pair in moveConfig:
+            if not isinstance(pair, (list, tuple)) or len(pair) != 2 or not isinstance(pair[0], str):
+                raise NaoqiCallError(f"{method}: moveConfig must be a list of [name, value] pairs")
+            if pair[0] == "MaxVelXY":
+                low, high = MAX_VEL_XY_BOUNDS_MPS
+                speed = min(max(_number(method, "MaxVelXY", pair[1]), low), high)
+        return self._move_to(method, x, y, theta, speed)
+
+    def _move_to(self, method: str, x: Any, y: Any, theta: Any, speed_mps: float | None) -> bool:
         args = [_number(method, n, v) for n, v in (("x", x), ("y", y), ("theta", theta))]
         distance = math.hypot(args[0], args[1])
         timeout = 10.0 + distance / 0.1 + abs(args[2]) / 0.2
-        result = _guard(method, lambda: self._robot.move_to(*args, timeout_s=timeout))
+        result = _guard(method, lambda: self._robot.move_to(*args, timeout_s=timeout, speed_mps=speed_mps))
         return bool(result.completed)
 
     @qi.bind(qi.Void, (qi.Float, qi.Float, qi.Float))
@@ -328,13 +360,33 @@ class ALMotion:
 
     @qi.bind(qi.Bool, (qi.String, qi.Bool))
     def setExternalCollisionProtectionEnabled(self, name: Any, enable: Any) -> bool:
-        part = _string("ALMotion.setExternalCollisionProtectionEnabled", "name", name)
+        """NAOqi 2.5 lets a client switch the arms' protection off; on 2.9 the call is not reachable (field
+        report: the reference thesis' robot). The base's protection stays on in this model either way."""
+        method = "ALMotion.setExternalCollisionProtectionEnabled"
+        part = _string(method, "name", name)
+        if self._version != "2.5":
+            raise NaoqiCallError(f"{method}: not reachable on this robot (NAOqi {self._version})")
         if part not in self._collision_protection:
-            raise NaoqiCallError("ALMotion.setExternalCollisionProtectionEnabled: name must be Arms, Move or All")
-        # Like NAOqi 2.9 behind its gateway, the base's protection stays on whatever is asked.
-        if part == "Arms":
+            raise NaoqiCallError(f"{method}: name must be Arms, Move or All")
+        if part == "Arms" and _guard(method, lambda: self._robot.set_arm_protection(bool(enable))):
             self._collision_protection["Arms"] = bool(enable)
-        return True
+        return self._collision_protection[part] == bool(enable)
+
+    @qi.bind(qi.Void, (qi.String, qi.Bool))
+    def setBreathEnabled(self, pChain: Any, pIsEnabled: Any) -> None:
+        chain = _string("ALMotion.setBreathEnabled", "pChain", pChain)
+        if chain not in BREATH_CHAINS:
+            raise NaoqiCallError(f"ALMotion.setBreathEnabled: unknown chain {chain!r}; use {', '.join(BREATH_CHAINS)}")
+        chains = BREATH_CHAINS if chain == "Body" else (chain,)
+        for name in chains:
+            self._breathing[name] = bool(pIsEnabled)
+
+    @qi.bind(qi.Bool, (qi.String,))
+    def getBreathEnabled(self, pChain: Any) -> bool:
+        chain = _string("ALMotion.getBreathEnabled", "pChain", pChain)
+        if chain not in BREATH_CHAINS:
+            raise NaoqiCallError(f"ALMotion.getBreathEnabled: unknown chain {chain!r}")
+        return self._breathing[chain]
 
     @qi.bind(qi.Bool, (qi.String,))
     def getExternalCollisionProtectionEnabled(self, name: Any) -> bool:
@@ -495,16 +547,23 @@ class ALRobotPosture:
 
 
 class ALAutonomousLife:
+    """Autonomous Life: a robot boots "solitary"; disabling it leaves the robot in rest (NAOqi's
+    ALAutonomousLife docs: "disabled" sets the robot to rest), and only wakeUp stands it up again."""
+
     STATES = ("disabled", "solitary", "interactive", "safeguard")
 
-    def __init__(self) -> None:
-        self._state = "solitary"  # what a robot boots into
+    def __init__(self, robot: RobotAdapter) -> None:
+        self._robot = robot
+        self._state = "solitary"
 
     @qi.bind(qi.Void, (qi.String,))
     def setState(self, state: Any) -> None:
-        value = _string("ALAutonomousLife.setState", "state", state)
+        method = "ALAutonomousLife.setState"
+        value = _string(method, "state", state)
         if value not in self.STATES:
-            raise NaoqiCallError(f"ALAutonomousLife.setState: unknown state {value!r}; use {', '.join(self.STATES)}")
+            raise NaoqiCallError(f"{method}: unknown state {value!r}; use {', '.join(self.STATES)}")
+        if value == "disabled" and self._state != "disabled":
+            _guard(method, self._robot.rest)
         self._state = value
 
     @qi.bind(qi.String, ())
@@ -512,10 +571,50 @@ class ALAutonomousLife:
         return self._state
 
 
-def services_for(robot: RobotAdapter) -> dict[str, object]:
+@qi.multiThreaded()
+class ALMemory:
+    """The reflexes' events, as ALMemory keeps them: getData answers an event's last value.
+
+    Layouts (NAOqi's ALMotion event docs and what naoqi_driver publishes from them):
+    ALMotion/MoveFailed = [cause, status (0 not started, 1 stopped), [x, y, z] obstacle in FRAME_ROBOT];
+    ALMotion/Safety/ChainVelocityClipped = [[chain name, [x, y, z] obstacle in FRAME_ROBOT], ...].
+    """
+
+    def __init__(self, robot: RobotAdapter) -> None:
+        self._robot = robot
+        self._lock = threading.Lock()
+        self._values: dict[str, Any] = {}
+
+    def _collect(self) -> None:
+        for event in self._robot.reflex_events():
+            self._values[_event_key(event)] = _event_value(event)
+
+    @qi.bind(qi.Dynamic, (qi.String,))
+    def getData(self, key: Any) -> Any:
+        name = _string("ALMemory.getData", "key", key)
+        with self._lock:
+            self._collect()
+            if name not in self._values:
+                raise NaoqiCallError(f"ALMemory.getData: there is no data for {name!r}")
+            return self._values[name]
+
+
+def _event_key(event: ReflexEvent) -> str:
+    return MOVE_FAILED_KEY if event.kind == "MoveFailed" else VELOCITY_CLIPPED_KEY
+
+
+def _event_value(event: ReflexEvent) -> list:
+    where = [float(v) for v in event.obstacle_xyz]
+    if event.kind == "MoveFailed":
+        return [event.detail, event.status, where]
+    return [[event.chain, where]]
+
+
+def services_for(robot: RobotAdapter, version: NaoqiVersion = "2.5") -> dict[str, object]:
     return {
-        "ALMotion": ALMotion(robot),
+        "ALMotion": ALMotion(robot, version),
         "ALVideoDevice": ALVideoDevice(robot),
         "ALRobotPosture": ALRobotPosture(robot),
-        "ALAutonomousLife": ALAutonomousLife(),
+        "ALAutonomousLife": ALAutonomousLife(robot),
+        "ALMemory": ALMemory(robot),
     }

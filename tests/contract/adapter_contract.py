@@ -147,6 +147,37 @@ class AdapterContract:
         assert math.hypot(x - 0.8, y - 0.3) <= 0.02, (x, y)
         assert abs(wrap_angle(theta - 2.5)) <= math.radians(1.0), theta
 
+    def test_a_speed_capped_move_is_slower_and_still_ends_on_its_goal(self, adapter):
+        start = adapter.state().base_odometry
+        command = adapter.move_to(0.3, 0.0, 0.0, speed_mps=0.1)
+        end = adapter.state().base_odometry
+        assert command.completed, command
+        assert command.duration_s >= 0.3 / 0.1 * 0.95  # never faster than the cap
+        x, y, _ = planar_between((start.x_m, start.y_m, start.theta_rad), (end.x_m, end.y_m, end.theta_rad))
+        assert math.hypot(x - 0.3, y) <= 0.02
+        with pytest.raises(RobotCommandError):
+            adapter.move_to(0.1, 0.0, 0.0, speed_mps=-0.1)
+        with pytest.raises(RobotCommandError):
+            adapter.move_to(0.1, 0.0, 0.0, speed_mps=math.nan)
+
+    def test_driving_at_a_wall_stops_at_the_security_distance_and_says_where_the_wall_is(self, adapter):
+        """NAOqi's secure move: stopped as the wall enters the security zone (0.1 m, more at speed), with
+        ALMotion/MoveFailed naming the obstacle. The wall (or furniture along it) is 2-3.3 m to the left."""
+        adapter.reflex_events()
+        command = adapter.move_to(0.0, 3.5, 0.0, 40.0)
+        assert command.blocked_by_obstacle and not command.completed, command
+        assert 1.5 < command.achieved.y_m < 3.3
+        failed = [e for e in adapter.reflex_events() if e.kind == "MoveFailed"]
+        assert failed and failed[-1].chain == "Base"
+        x, y, _ = failed[-1].obstacle_xyz
+        assert 0.2 < y < 0.7 and abs(x) < 0.4  # to the left of the robot, past its skirt
+        assert adapter.move_to(0.0, -0.3, 0.0).completed  # moving away is allowed
+
+    def test_arm_protection_can_be_asked_off_and_on(self, adapter):
+        assert adapter.set_arm_protection(True) is True
+        assert isinstance(adapter.set_arm_protection(False), bool)  # NAOqi 2.9 refuses (False)
+        adapter.set_arm_protection(True)
+
     def test_velocity_commands_are_capped_at_peppers_speeds(self, adapter):
         command = adapter.move_toward(2.0, 0.0, -5.0)
         assert (command.vx_mps, command.wz_rad_s) == pytest.approx((MAX_BASE_SPEED_MPS, -MAX_BASE_YAW_RATE_RAD_S))

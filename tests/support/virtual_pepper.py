@@ -8,6 +8,6 @@ from robot_adapters.virtual_naoqi.process import running_virtual_pepper
 
 
 @contextmanager
-def virtual_pepper(scheme: str = "tcp"):
-    with running_virtual_pepper(scheme) as (process, url):
+def virtual_pepper(scheme: str = "tcp", password: str | None = None):
+    with running_virtual_pepper(scheme, password=password) as (process, url):
         yield process, url

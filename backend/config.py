@@ -93,6 +93,11 @@ class NaoqiSettings(_Section):
     # A velocity command is sent as a move that ends by itself after this long unless renewed.
     jog_horizon_s: float = Field(0.5, gt=0, le=2.0)
     camera_fps: int = Field(15, ge=1, le=30)
+    # Frames are paired with the joints and odometry at their capture: the state is polled this often while
+    # a camera streams, and the robot's image pipeline delay (capture to getImageRemote) is this; measure it
+    # on your robot.
+    state_sample_hz: float = Field(25.0, ge=1.0, le=100.0)
+    camera_latency_s: float = Field(0.06, ge=0, le=1.0)
     # Arm speed clipping near furniture can stretch a joint trajectory this much (to a tenth of its speed).
     clipped_motion_slowdown: float = Field(10.0, ge=1.0, le=100.0)
 
@@ -107,6 +112,9 @@ class SimSettings(_Section):
     renderer: Literal["auto", "tiny", "egl"] = "auto"
     camera_fps: float = Field(15.0, gt=0, le=60)
     camera_switch_s: float = Field(0.2, ge=0, le=5.0)  # top and bottom cannot stream together; switching takes time
+    # The virtual Pepper hands an image out this long after its capture stamp (the camera pipeline's delay;
+    # NAOqi does not document it: about one frame at 15 fps is our choice).
+    camera_latency_s: float = Field(0.06, ge=0, le=1.0)
     # Joint motors: documented effort times this, to hold the arm like Pepper's geared motors do.
     joint_torque_scale: float = Field(4.0, gt=0, le=100)
     # Per paddle, squeezing. With the friction below, a friction grasp holds the scenario bottles

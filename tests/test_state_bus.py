@@ -375,6 +375,18 @@ def test_estop_needs_only_a_watcher_and_is_not_queued_behind_a_slow_command(rig:
     assert wait_for(lambda: not rig.state().stopped, 2.0)
 
 
+def test_rest_and_wake_over_the_bus_need_the_control_and_change_the_power_state(rig: Rig, operators):
+    controller, watcher = operators
+    assert rig.command("rest", watcher)["status"] == 403
+    rested = rig.command("rest", controller)
+    assert rested["ok"] is True and rested["result"]["awake"] is False, rested
+    refused = rig.command("jog", controller, {"vx_mps": 0.1})
+    assert refused["ok"] is False and refused["status"] == 409 and "wake it up" in refused["detail"], refused
+    assert rig.command("wake", watcher)["status"] == 403
+    woken = rig.command("wake", controller)
+    assert woken["ok"] is True and woken["result"]["awake"] is True, woken
+
+
 def test_session_commands_answer_like_the_api(rig: Rig, operators):
     controller, _ = operators
     reply = rig.command("pause", controller)

@@ -110,6 +110,7 @@ class Command:
     run: Callable[[AppRuntime, Any], Any]
     needs_control: bool = True
     inline: bool = False  # answered on zenoh's own thread at once: never queued behind a slow command
+    by_operator: bool = False  # `run` also takes the operator's name (for the record)
 
 
 def _select_camera(runtime: AppRuntime, body: _CameraChoice) -> dict:
@@ -123,6 +124,14 @@ def _then_plan(action: Callable[[AppRuntime], Any]) -> Callable[[AppRuntime, Any
     def run(runtime: AppRuntime, _body: Any) -> PlanInfo:
         action(runtime)
         return runtime.plan()
+
+    return run
+
+
+def _power(action: str) -> Callable[[AppRuntime, Any, str], Any]:
+    def run(runtime: AppRuntime, _body: Any, operator: str) -> Any:
+        runtime.wake_up(operator) if action == "wake" else runtime.rest(operator)
+        return runtime.latest_state()
 
     return run
 
@@ -141,6 +150,8 @@ COMMANDS: dict[str, Command] = {
     "camera": Command(_CameraChoice, _select_camera),
     "estop": Command(_Empty, lambda r, b: StopReply(stopped=True, latency_s=r.estop()), False, True),
     "release": Command(_Empty, _release),
+    "wake": Command(_Empty, _power("wake"), by_operator=True),  # the robot stands up
+    "rest": Command(_Empty, _power("rest"), by_operator=True),
     "session": Command(SessionRequest, lambda r, b: r.start_session(b.mode)),
     "phase": Command(PhaseRequest, lambda r, b: {"running": r.run_phase(b.phase).value}),
     "approve": Command(ApproveCommand, lambda r, b: (r.approve(b.approved), r.plan())[1]),
@@ -504,14 +515,15 @@ class StateBus:
                 raise BusCommandError(422, f"unknown command {name!r}; known: {', '.join(sorted(COMMANDS))}")
             envelope = parse_envelope(payload)
             if command.needs_control:
-                self.desk.require_control(envelope.session_token)
+                operator = self.desk.require_control(envelope.session_token)
             else:
-                self.desk.who(envelope.session_token)
+                operator = self.desk.who(envelope.session_token)
             try:
                 body = command.model.model_validate(envelope.command)
             except ValidationError as error:
                 raise BusCommandError(422, _validation_detail(error)) from None
-            result = to_jsonable_python(command.run(self.runtime, body))
+            extra = (operator.name,) if command.by_operator else ()
+            result = to_jsonable_python(command.run(self.runtime, body, *extra))
             json.dumps(result, allow_nan=False)  # a result JSON cannot carry is a failure, not a reply
             return {"ok": True, "result": result}
         except BusCommandError as error:

@@ -524,16 +524,14 @@ class AppRuntime:
     # -- power: waking moves the whole body, so it happens only when the operator asks ---------------------
 
     def wake_up(self, operator: str) -> None:
-        """Motors on, and a resting robot stands up (StandInit, as NAOqi's wakeUp does; the simulator's
-        wake_up alone would hold the rest posture). Refused while stopped: it is a motion."""
+        """Motors on, and a resting robot stands up (StandInit, as NAOqi's wakeUp does). Refused while
+        stopped: it is a motion."""
         self._require_idle("waking the robot")
         state = self.adapter.state()
         if state.stopped:
             raise AppCommandError("the robot is stopped: release the stop before waking it up (it will stand up)")
         log.info("%s wakes the robot up", operator)
         self.adapter.wake_up()
-        if not state.awake:
-            self.adapter.go_to_posture("StandInit")
 
     def rest(self, operator: str) -> None:
         """Rest posture, motors off: nothing moves until the operator wakes the robot. Refused while stopped,

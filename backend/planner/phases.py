@@ -50,6 +50,7 @@ GRASP_BELOW_MID_HEIGHT_M = 0.02  # grasp the body a little below the middle the 
 SETTLE_AFTER_LIFT_S = 0.5  # a slipping object shows itself in this time
 TURN_BACK_OFF_M = 0.2  # a turn refused by collision protection is tried again this far away
 ORBIT_BACK_OFF_M = 0.2  # out from the table before walking round the target
+MAX_APPROACH_DETOURS = 3  # walks round the target when furniture shuts the way in, before giving up
 STANCE_LEVER_M = 0.3  # from the base centre to the grasp point, about: turns a heading error into an offset
 UNKNOWN_LEAD_DISTANCE_M = 2.0  # an unconfirmed bottle with no table under it: assume this far
 MAX_LOST_IN_SEARCH = 3  # a bottle confirmed, then not found again when faced, this often: it is not there
@@ -124,10 +125,10 @@ def triangulate(ctx: PhaseContext, camera: str, first: Sighting, come_back: bool
     step = side_step_m(ctx, min(guess, 3.0))
     u = first.target.centre_px[0] if first.target is not None else first.frame.image_rgb.shape[1] / 2
     direction = -1.0 if u > first.frame.image_rgb.shape[1] / 2 else 1.0
-    move = ctx.adapter.move_to(0.0, direction * step, 0.0)
+    move = careful_move(ctx, 0.0, direction * step, 0.0)
     if move.blocked_by_obstacle:  # something on that side: the other side instead
         ctx.adapter.move_to(-move.achieved.x_m, -move.achieved.y_m, 0.0)
-        move = ctx.adapter.move_to(0.0, -direction * step, 0.0)
+        move = careful_move(ctx, 0.0, -direction * step, 0.0)
     second = sight(ctx, camera, keep_as)
     if second.target is None and first.target is not None:
         # Look where the first look's ray was, from here (at its distance guess).
@@ -327,6 +328,7 @@ def approach_legs(ctx: PhaseContext) -> None:
     """Legs towards the stand-off, a top-camera look after each, until the target is that close."""
     g = ctx.settings.grasp
     ctx.plan.blocked_at_table = False
+    detours = 0
     for _leg in range(12):
         ctx.check_time()
         target = ctx.target()
@@ -338,7 +340,17 @@ def approach_legs(ctx: PhaseContext) -> None:
         if sent.blocked_by_obstacle:
             ctx.plan.blocked_at_table = True
             ctx.observe({"note": "the base stopped at an obstacle on the way in"})
-            break
+            left = math.hypot(*ctx.target()[:2])
+            if left <= g.refine_range_m or detours >= MAX_APPROACH_DETOURS:
+                break
+            # Furniture (a table's legs) stops the base far short of the target: the way in from this side
+            # is shut. Walk round the target, further each time, alternating sides, and come in again.
+            detours += 1
+            orbit(ctx, ctx.target(), g.orbit_step_rad * 2 * detours * (1 if detours % 2 else -1))
+            look_at(ctx, "top", ctx.target())
+            if sight(ctx, "top").target is None:
+                rescan(ctx, "top")
+            continue
         look_at(ctx, "top", ctx.target())
         seen = sight(ctx, "top")
         if seen.target is None:

@@ -55,6 +55,7 @@ from robot_adapters.interface import (
     clamp_joint_command,
     hand_joint,
 )
+from robot_adapters.naoqi.frame_timing import RobotClock, StateHistory, StateSample
 from robot_adapters.postures import posture
 from robot_adapters.qi_runtime import load_qi
 from robot_adapters.watchdog import CommandWatchdog
@@ -212,6 +213,11 @@ class NaoqiRobotAdapter(RobotAdapter):
         self._last_joints: tuple[float, dict[str, float]] | None = None
         self._reflex_events: deque[ReflexEvent] = deque(maxlen=MAX_REFLEX_EVENTS)
         self._seen_reflex_values: dict[str, Any] = {}
+        # Frames are paired with the state at their capture: polled state, and the robot's image clock.
+        self._history = StateHistory()
+        self._clock = RobotClock(self._settings.camera_latency_s)
+        self._sampler: threading.Thread | None = None
+        self._sampler_stop = threading.Event()
 
     # ---------------------------------------------------------- lifecycle --
 
@@ -263,6 +269,12 @@ class NaoqiRobotAdapter(RobotAdapter):
             self._subscriber = None
             if self._watchdog is None:
                 self._watchdog = CommandWatchdog(self._watchdog_timeout_s, self._on_watchdog, "naoqi-watchdog")
+            self._history.clear()
+            self._clock.reset()
+            self._sampler_stop.clear()
+            if self._sampler is None or not self._sampler.is_alive():
+                self._sampler = threading.Thread(target=self._sample_state, name="naoqi-state-sampler", daemon=True)
+                self._sampler.start()
 
     def close(self) -> None:
         with self._lock:
@@ -273,6 +285,7 @@ class NaoqiRobotAdapter(RobotAdapter):
                 except (RobotConnectionError, RobotTimeoutError, RobotReplyError, RobotCommandError):
                     pass
             self._connected = False
+            self._sampler_stop.set()
             self._close_session()
         if self._watchdog is not None:
             self._watchdog.close()
@@ -300,7 +313,7 @@ class NaoqiRobotAdapter(RobotAdapter):
         if self._session is None:
             raise RobotConnectionError(f"not connected to {self.url}; call connect()")
 
-    def _call(self, service: str, method: str, *args: Any, timeout_s: float | None = None) -> Any:
+    def _call(self, service: str, method: str, *args: Any, timeout_s: float | None = None, renew: bool = True) -> Any:
         self._require_link()
         timeout = self._settings.call_timeout_s if timeout_s is None else timeout_s
         try:
@@ -318,7 +331,7 @@ class NaoqiRobotAdapter(RobotAdapter):
                     "call connect() to reconnect"
                 ) from None
             raise RobotCommandError(f"{service}.{method} was refused: {message.splitlines()[0]}") from None
-        if self._watchdog is not None:
+        if renew and self._watchdog is not None:
             self._watchdog.renew()  # only an answered call proves the link and the controller alive
         return value
 
@@ -358,8 +371,29 @@ class NaoqiRobotAdapter(RobotAdapter):
     def _now(self) -> float:
         return time.monotonic() - self._t0
 
-    def _joints(self) -> dict[str, float]:
-        return dict(zip(self._body, map(float, self._call("ALMotion", "getAngles", "Body", True)), strict=True))
+    def _joints(self, renew: bool = True) -> dict[str, float]:
+        angles = self._call("ALMotion", "getAngles", "Body", True, renew=renew)
+        return dict(zip(self._body, map(float, angles), strict=True))
+
+    def _sample(self, renew: bool = True) -> StateSample:
+        """Joints and odometry now, stamped with the middle of the two calls; kept in the history."""
+        t0 = self._now()
+        joints = self._joints(renew)
+        pose = tuple(map(float, self._call("ALMotion", "getRobotPosition", True, renew=renew)))
+        sample = StateSample((t0 + self._now()) / 2, joints, pose)
+        self._history.add(sample)
+        return sample
+
+    def _sample_state(self) -> None:
+        """While a camera streams, poll the state for the history frames are paired from. These polls do not
+        renew the watchdog: they prove the link, not that the controlling side is alive."""
+        period = 1.0 / self._settings.state_sample_hz
+        while not self._sampler_stop.wait(period):
+            if self._connected and self._subscriber is not None and self._dropped is None:
+                try:
+                    self._sample(renew=False)
+                except (RobotError, KeyError):
+                    pass  # the commands report a lost link; the sampler only misses a sample
 
     def state(self) -> RobotState:
         with self._lock:
@@ -441,20 +475,22 @@ class NaoqiRobotAdapter(RobotAdapter):
             if self._subscriber is None:
                 self.select_camera(*self._camera)
             reply = self._fresh_image(timeout_s)
-            captured = self._now()
-            image, _robot_stamp = decode_image_reply(reply)
-            joints = self._joints()  # the pose the frame was taken from, read right after it
-            pose = self._call("ALMotion", "getRobotPosition", True)
+            arrived_epoch, arrived = time.time(), self._now()
+            image, robot_stamp = decode_image_reply(reply)
+            latest = self._sample()  # brackets the capture from after, with the poller's samples before it
+        self._clock.observe(arrived_epoch, robot_stamp)
+        captured = arrived - (arrived_epoch - self._clock.capture_time(robot_stamp))
+        at_capture = self._history.at(captured) or latest  # older than the history: the newest state
         height, width = image.shape[:2]
         camera = PinholeCamera.from_fov(width, height, CAMERA_HFOV_DEG, CAMERA_VFOV_DEG)
         return CameraFrame(
             camera=self._camera[0],
             image_rgb=image,
             intrinsics=camera,
-            capture_time_s=captured,
-            joints_rad=joints,
-            base_odometry=BasePose(*map(float, pose)),
-            T_base_camera=self._model.fk(optical_frame(self._camera[0]), joints),
+            capture_time_s=min(captured, arrived),
+            joints_rad=at_capture.joints_rad,
+            base_odometry=BasePose(*at_capture.pose),
+            T_base_camera=self._model.fk(optical_frame(self._camera[0]), at_capture.joints_rad),
         )
 
     def _fresh_image(self, timeout_s: float) -> Any:

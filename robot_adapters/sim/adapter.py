@@ -563,10 +563,19 @@ class SimRobotAdapter(RobotAdapter):
             self._stopped = False
 
     def wake_up(self) -> None:
+        """Motors on; a resting robot then stands up to StandInit, as NAOqi's wakeUp does."""
+        was_resting = not self.motors_on()
+        if was_resting and not self._stopped:
+            self.go_to_posture("StandInit", 0.5)
+
+    def motors_on(self) -> bool:
+        """Stiffness on where the joints are (NAOqi's setStiffnesses); returns whether they were on already."""
         self._require_connected()
         with self._lock:
+            was_on = self._awake
             self._joints.freeze(self._measured)
             self._awake = True
+            return was_on
 
     def rest(self) -> None:
         self._require_connected()

@@ -54,7 +54,8 @@ class VirtualPepper:
         self._terminator: TlsTerminator | None = None
         inner = f"tcp://{host}:{port}" if scheme == "tcp" else f"tcp://{host}:0"
         self._session.listenStandalone(inner)
-        self._services = services_for(self.sim.adapter, "2.9" if scheme == "tcps" else "2.5")
+        version = "2.9" if scheme == "tcps" else "2.5"
+        self._services = services_for(self.sim.adapter, version, settings.sim.camera_latency_s)
         for name, service in self._services.items():
             self._session.registerService(name, service)
         plain_port = int(next(e for e in self._session.endpoints() if e.startswith("tcp://")).rsplit(":", 1)[1])

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -135,11 +136,9 @@ class ALMotion:
 
     @qi.bind(qi.Void, ())
     def wakeUp(self) -> None:
-        was_resting = not self._robot.state().awake
-        self._robot.wake_up()
+        """Motors on; a resting robot stands up to StandInit (the simulated Pepper's wake_up does it)."""
+        _guard("ALMotion.wakeUp", self._robot.wake_up)
         self._stiffness = dict.fromkeys(BODY, 1.0)
-        if was_resting:
-            _guard("ALMotion.wakeUp", lambda: self._robot.go_to_posture("StandInit", 0.5))
 
     @qi.bind(qi.Void, ())
     def rest(self) -> None:
@@ -166,7 +165,8 @@ class ALMotion:
         if all(v == 0.0 for v in self._stiffness.values()):
             _guard("ALMotion.setStiffnesses", self._robot.rest)
         elif not self._robot.state().awake and any(values):
-            self._robot.wake_up()
+            motors_on = getattr(self._robot, "motors_on", self._robot.wake_up)  # the simulator's: no posture
+            motors_on()
 
     @qi.bind(qi.List(qi.Float), (qi.Dynamic,))
     def getStiffnesses(self, names: Any) -> list[float]:
@@ -404,16 +404,20 @@ class ALVideoDevice:
     images for the subscriptions beyond come back null. A client that dies leaves its subscriptions
     behind (getSubscribers lists them). Sources: NAOqi's ALVideoDevice documentation (subscribeCamera,
     getImageRemote, getSubscribers) and the field reports gathered in the project's facts sheet.
+
+    Each image carries the robot's clock at its capture (ALImage's seconds and microseconds) and is handed
+    out only `latency_s` later: the camera pipeline's delay, so the newest image is always a little old.
     """
 
     MAX_SUBSCRIBERS_PER_NAME = 6
 
-    def __init__(self, robot: RobotAdapter) -> None:
+    def __init__(self, robot: RobotAdapter, latency_s: float = 0.0) -> None:
         self._robot = robot
+        self._latency_s = latency_s
         self._subscribers: dict[str, tuple[str, str, int]] = {}  # handle -> camera, resolution, colour space
         self._lock = threading.Condition()
         self._stream: tuple[str, str] | None = None  # what the capture thread records
-        self._latest: tuple[tuple[str, str], tuple] | None = None
+        self._recent: deque[tuple[tuple[str, str], Any, float]] = deque(maxlen=8)  # (stream, frame, stamp)
         self._closed = False
         self._thread = threading.Thread(target=self._capture_loop, name="virtual-camera", daemon=True)
         self._thread.start()
@@ -437,10 +441,18 @@ class ALVideoDevice:
             except PepperGraspError:
                 time.sleep(0.1)
                 continue
-            stamp = time.time()
+            stamp = time.time()  # the robot's clock when the image was ready
             with self._lock:
-                self._latest = (stream, (frame, stamp))
+                self._recent.append((stream, frame, stamp))
                 self._lock.notify_all()
+
+    def _deliverable(self, wanted: tuple[str, str]) -> tuple[Any, float] | None:
+        """The newest image of this stream that has come through the pipeline by now."""
+        now = time.time()
+        for stream, frame, stamp in reversed(self._recent):
+            if stream == wanted and stamp <= now - self._latency_s:
+                return frame, stamp
+        return None
 
     @qi.bind(qi.String, (qi.String, qi.Int32, qi.Int32, qi.Int32, qi.Int32))
     def subscribeCamera(self, name: Any, cameraIndex: Any, resolution: Any, colorSpace: Any, fps: Any) -> str:
@@ -493,11 +505,12 @@ class ALVideoDevice:
             wanted = (camera, resolution)
             if self._stream != wanted:
                 self._stream = wanted
-                self._latest = None
+                self._recent.clear()
                 self._lock.notify_all()
-            if self._latest is None or self._latest[0] != wanted:
+            deliverable = self._deliverable(wanted)
+            if deliverable is None:
                 return None  # the stream has not delivered this camera's first image yet
-            frame, stamp = self._latest[1]
+            frame, stamp = deliverable
         image = frame.image_rgb if space == 11 else frame.image_rgb[:, :, ::-1]
         seconds = int(stamp)
         h, w = image.shape[:2]
@@ -610,10 +623,12 @@ def _event_value(event: ReflexEvent) -> list:
     return [[event.chain, where]]
 
 
-def services_for(robot: RobotAdapter, version: NaoqiVersion = "2.5") -> dict[str, object]:
+def services_for(
+    robot: RobotAdapter, version: NaoqiVersion = "2.5", camera_latency_s: float = 0.0
+) -> dict[str, object]:
     return {
         "ALMotion": ALMotion(robot, version),
-        "ALVideoDevice": ALVideoDevice(robot),
+        "ALVideoDevice": ALVideoDevice(robot, camera_latency_s),
         "ALRobotPosture": ALRobotPosture(robot),
         "ALAutonomousLife": ALAutonomousLife(robot),
         "ALMemory": ALMemory(robot),

@@ -20,6 +20,7 @@ from backend.kinematics.cameras import T_base_camera
 from backend.kinematics.urdf_model import load_urdf
 from backend.pepper import URDF_PATH
 from robot_adapters.interface import MAX_BASE_SPEED_MPS, MAX_BASE_YAW_RATE_RAD_S, RobotAdapter
+from robot_adapters.postures import posture
 
 ARM = ["RShoulderPitch", "RShoulderRoll", "RElbowYaw", "RElbowRoll", "RWristYaw"]
 MODEL = load_urdf(URDF_PATH)
@@ -236,9 +237,11 @@ class AdapterContract:
         assert not adapter.state().awake
         with pytest.raises(RobotAsleepError):
             adapter.set_angles(["HeadYaw"], [0.2], 0.5)
-        adapter.wake_up()
-        adapter.go_to_posture("StandInit", 0.8)
-        assert adapter.state().awake
+        adapter.wake_up()  # like NAOqi's wakeUp: motors on, and a resting robot stands up (StandInit)
+        state = adapter.state()
+        assert state.awake
+        assert state.joints_rad["HipPitch"] == pytest.approx(posture("StandInit")["HipPitch"], abs=0.05)
+        assert state.joints_rad["RShoulderPitch"] == pytest.approx(posture("StandInit")["RShoulderPitch"], abs=0.05)
 
     # ---------------------------------------------------------- cameras --
 

@@ -50,6 +50,7 @@ GRASP_BELOW_MID_HEIGHT_M = 0.02  # grasp the body a little below the middle the 
 SETTLE_AFTER_LIFT_S = 0.5  # a slipping object shows itself in this time
 TURN_BACK_OFF_M = 0.2  # a turn refused by collision protection is tried again this far away
 ORBIT_BACK_OFF_M = 0.2  # out from the table before walking round the target
+BESIDE_M = 0.1  # an obstacle this far to one side of the base centre is beside it, not ahead
 MAX_APPROACH_DETOURS = 3  # walks round the target when furniture shuts the way in, before giving up
 STANCE_LEVER_M = 0.3  # from the base centre to the grasp point, about: turns a heading error into an offset
 UNKNOWN_LEAD_DISTANCE_M = 2.0  # an unconfirmed bottle with no table under it: assume this far
@@ -368,6 +369,7 @@ def run_refine(ctx: PhaseContext) -> None:
     plan.hand = plan.hand or choose_hand(ctx.target(), g.hand)  # a recovery may have chosen the other one
     position_error = heading_error = math.inf
     best, stalled, looks = math.inf, 0, 0
+    switched = False
     for iteration in range(g.max_refine_iterations):
         ctx.check_time()
         looks = iteration + 1
@@ -411,7 +413,13 @@ def run_refine(ctx: PhaseContext) -> None:
             sent = careful_move(ctx, back, 0.0, 0.0)
         else:
             sent = careful_move(ctx, move.x_m, move.y_m, move.theta_rad)
-        if sent.blocked_by_obstacle and plan.edge_normal_odom is None:
+        if sent.blocked_by_obstacle and not switched and g.switch_hand_when_blocked and furniture_beside_stance(ctx):
+            # A table leg where the base must stand for this hand: the other hand's stance is on the other
+            # side of the target, away from it.
+            switched, plan.hand = True, "left" if plan.hand == "right" else "right"
+            best, stalled = math.inf, 0
+            ctx.observe({"note": f"furniture beside the grasp stance: the {plan.hand} hand instead"})
+        elif sent.blocked_by_obstacle and plan.edge_normal_odom is None:
             # Blocked, and no table edge to square up to (a pale table on a pale floor, seen from its
             # corner): walk round the target to another side and look again from there.
             orbit(ctx, target, g.orbit_step_rad * (1 if iteration % 2 == 0 else -2))
@@ -430,6 +438,18 @@ def run_refine(ctx: PhaseContext) -> None:
         f"the target is still {position_error * 100:.1f} cm and {math.degrees(heading_error):.0f} deg from the grasp "
         f"stance after {looks} looks",
     )
+
+
+def furniture_beside_stance(ctx: PhaseContext) -> bool:
+    """Did the security distance stop the base at an obstacle on the side its stance lies, away from the hand?
+    (The right hand's stance is left of the target.)"""
+    failed = [e for e in getattr(ctx.adapter, "last_reflexes", ()) if e.kind == "MoveFailed"]
+    if not failed:
+        return False
+    y = failed[-1].obstacle_xyz[1]
+    if abs(y) < BESIDE_M:  # dead ahead: the other hand's stance is no further from it
+        return False
+    return y > 0.0 if ctx.plan.hand == "right" else y < 0.0
 
 
 def orbit(ctx: PhaseContext, target: np.ndarray, angle_rad: float) -> None:

@@ -401,6 +401,7 @@ class NaoqiRobotAdapter(RobotAdapter):
             joints = self._joints()
             now = self._now()
             pose = self._call("ALMotion", "getRobotPosition", True)
+            self._history.add(StateSample(now, joints, tuple(map(float, pose))))  # frames are paired from it too
             moving = False
             if self._last_joints is not None and now > self._last_joints[0]:
                 dt = now - self._last_joints[0]

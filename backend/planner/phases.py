@@ -325,7 +325,7 @@ def run_approach(ctx: PhaseContext) -> None:
     approach_legs(ctx)
 
 
-def approach_legs(ctx: PhaseContext) -> None:
+def approach_legs(ctx: PhaseContext, max_detours: int = MAX_APPROACH_DETOURS) -> None:
     """Legs towards the stand-off, a top-camera look after each, until the target is that close."""
     g = ctx.settings.grasp
     ctx.plan.blocked_at_table = False
@@ -342,7 +342,7 @@ def approach_legs(ctx: PhaseContext) -> None:
             ctx.plan.blocked_at_table = True
             ctx.observe({"note": "the base stopped at an obstacle on the way in"})
             left = math.hypot(*ctx.target()[:2])
-            if left <= g.refine_range_m or detours >= MAX_APPROACH_DETOURS:
+            if left <= g.refine_range_m or detours >= max_detours:
                 break
             # Furniture (a table's legs) stops the base far short of the target: the way in from this side
             # is shut. Walk round the target, further each time, alternating sides, and come in again.
@@ -375,7 +375,7 @@ def run_refine(ctx: PhaseContext) -> None:
         looks = iteration + 1
         if math.hypot(*ctx.target()[:2]) > g.refine_range_m:  # the refined target is further than thought
             ctx.observe({"note": "the target is beyond the bottom camera's range: approaching again"})
-            approach_legs(ctx)
+            approach_legs(ctx, max_detours=1 if iteration == 0 else 0)  # the refine's own walks round do the rest
         seen = measured_look(ctx, "bottom", come_back=True, keep_as=f"refine-{iteration}")
         update_edge(ctx, seen)
         target = ctx.target()

@@ -102,6 +102,16 @@ def parse_reflex_value(key: str, value: Any, time_s: float) -> list[ReflexEvent]
     ]
 
 
+def _reply_stamp(reply: Any) -> float | None:
+    """An ALImage reply's robot stamp in seconds, None if its fields are not numbers (decoding refuses it)."""
+    if not isinstance(reply, (list, tuple)) or len(reply) < 7:
+        return None
+    seconds, micros = reply[4], reply[5]
+    if isinstance(seconds, bool) or not isinstance(seconds, int) or not isinstance(micros, int):
+        return None
+    return seconds + micros * 1e-6
+
+
 def require_qi() -> None:
     if qi is None:
         raise RobotConnectionError(
@@ -218,6 +228,7 @@ class NaoqiRobotAdapter(RobotAdapter):
         self._clock = RobotClock(self._settings.camera_latency_s)
         self._sampler: threading.Thread | None = None
         self._sampler_stop = threading.Event()
+        self._last_stamp = -math.inf  # the robot stamp of the last image handed out
 
     # ---------------------------------------------------------- lifecycle --
 
@@ -495,17 +506,26 @@ class NaoqiRobotAdapter(RobotAdapter):
         )
 
     def _fresh_image(self, timeout_s: float) -> Any:
-        """getImageRemote until it answers an image of the camera asked for: right after subscribing or
-        switching, NAOqi answers null, or the other camera's last image, for a frame or two."""
+        """getImageRemote until it answers a new image of the camera asked for: right after subscribing or
+        switching, NAOqi answers null, or the other camera's last image, for a frame or two; asked again
+        within a frame period, it answers the same image (same stamp) again."""
         deadline = time.monotonic() + timeout_s
         wanted = CAMERA_INDEX[self._camera[0]]
         while True:
             remaining = deadline - time.monotonic()
             reply = self._call("ALVideoDevice", "getImageRemote", self._subscriber, timeout_s=max(remaining, 0.05))
             if reply is not None and (len(reply) < 8 or reply[7] == wanted):
-                return reply
+                stamp = _reply_stamp(reply)
+                if stamp is None or stamp > self._last_stamp:
+                    self._last_stamp = stamp if stamp is not None else self._last_stamp
+                    return reply
             if time.monotonic() + FRAME_RETRY_S > deadline:
-                what = "no image" if reply is None else f"images of camera {reply[7]} only"
+                if reply is None:
+                    what = "no image"
+                elif len(reply) >= 8 and reply[7] != wanted:
+                    what = f"images of camera {reply[7]} only"
+                else:
+                    what = "no new image"
                 raise RobotReplyError(f"the {self._camera[0]} camera gave {what} within {timeout_s:.1f} s")
             time.sleep(FRAME_RETRY_S)
 

@@ -50,6 +50,9 @@ GRASP_BELOW_MID_HEIGHT_M = 0.02  # grasp the body a little below the middle the 
 SETTLE_AFTER_LIFT_S = 0.5  # a slipping object shows itself in this time
 TURN_BACK_OFF_M = 0.2  # a turn refused by collision protection is tried again this far away
 ORBIT_BACK_OFF_M = 0.2  # out from the table before walking round the target
+SLIDE_BACK_OFF_M = 0.3  # a shut way in: back off this far from what stopped the base...
+SLIDE_STEP_M = 0.45  # ...and step this far sideways (times the attempt) away from it
+SLIDE_DEAD_AHEAD_M = 0.03  # an obstacle this close to dead ahead: alternate the sides instead
 BESIDE_M = 0.1  # an obstacle this far to one side of the base centre is beside it, not ahead
 MAX_APPROACH_DETOURS = 3  # walks round the target when furniture shuts the way in, before giving up
 STANCE_LEVER_M = 0.3  # from the base centre to the grasp point, about: turns a heading error into an offset
@@ -345,9 +348,12 @@ def approach_legs(ctx: PhaseContext, max_detours: int = MAX_APPROACH_DETOURS) ->
             if left <= g.refine_range_m or detours >= max_detours:
                 break
             # Furniture (a table's legs) stops the base far short of the target: the way in from this side
-            # is shut. Walk round the target, further each time, alternating sides, and come in again.
+            # is shut. Step back and slide clear of what stopped it (the side away from it, as MoveFailed
+            # placed it), further each time; with no position reported, walk round the target instead.
             detours += 1
-            orbit(ctx, ctx.target(), g.orbit_step_rad * 2 * detours * (1 if detours % 2 else -1))
+            slide_clear(ctx, detours) or orbit(
+                ctx, ctx.target(), g.orbit_step_rad * 2 * detours * (1 if detours % 2 else -1)
+            )
             look_at(ctx, "top", ctx.target())
             if sight(ctx, "top").target is None:
                 rescan(ctx, "top")
@@ -438,6 +444,22 @@ def run_refine(ctx: PhaseContext) -> None:
         f"the target is still {position_error * 100:.1f} cm and {math.degrees(heading_error):.0f} deg from the grasp "
         f"stance after {looks} looks",
     )
+
+
+def slide_clear(ctx: PhaseContext, attempt: int) -> bool:
+    """Back off, then step sideways away from the obstacle the last move was stopped at; False if no
+    MoveFailed said where it is."""
+    failed = [e for e in getattr(ctx.adapter, "last_reflexes", ()) if e.kind == "MoveFailed"]
+    if not failed:
+        return False
+    y = failed[-1].obstacle_xyz[1]
+    side = -math.copysign(1.0, y) if abs(y) >= SLIDE_DEAD_AHEAD_M else (1.0 if attempt % 2 else -1.0)
+    ctx.adapter.move_to(-SLIDE_BACK_OFF_M, 0.0, 0.0)
+    careful_move(ctx, 0.0, side * SLIDE_STEP_M * attempt, 0.0)
+    ctx.observe(
+        {"note": f"stepped {SLIDE_STEP_M * attempt:.2f} m to the {'left' if side > 0 else 'right'}, clear of it"}
+    )
+    return True
 
 
 def furniture_beside_stance(ctx: PhaseContext) -> bool:

@@ -321,3 +321,18 @@ def test_the_naoqi_benchmark_prints_its_figures_as_json():
     report = json.loads(result.stdout)
     assert report["image_ms_median"] > 0 and report["call_ms_median"] > 0
     assert report["watchdog_timeout_s"] <= report["watchdog_stop_latency_s_median"] < 1.0
+
+
+def test_pepper_refuses_manual_stiffness_on_its_legs_and_leaves_them_be_for_the_body(endpoint):
+    session = qi.Session()
+    session.connect(endpoint[1])
+    try:
+        motion = session.service("ALMotion")
+        with pytest.raises(RuntimeError, match="leg joints"):
+            motion.setStiffnesses("HipPitch", 1.0)
+        with pytest.raises(RuntimeError, match="leg joints"):
+            motion.setStiffnesses("Leg", 0.5)
+        motion.setStiffnesses("Body", 1.0)  # allowed: the legs stay the robot's to manage
+        assert motion.getStiffnesses("HeadYaw") == [1.0]
+    finally:
+        session.close()

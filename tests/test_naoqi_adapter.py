@@ -334,5 +334,7 @@ def test_pepper_refuses_manual_stiffness_on_its_legs_and_leaves_them_be_for_the_
             motion.setStiffnesses("Leg", 0.5)
         motion.setStiffnesses("Body", 1.0)  # allowed: the legs stay the robot's to manage
         assert motion.getStiffnesses("HeadYaw") == [1.0]
+        motion.setStiffnesses("Body", 0.0)  # every joint it may set is off: the robot rests
+        assert motion.robotIsWakeUp() is False
     finally:
         session.close()

@@ -162,7 +162,7 @@ class ALMotion:
         if any(not 0.0 <= v <= 1.0 for v in values):
             raise NaoqiCallError("ALMotion.setStiffnesses: stiffnesses must be within [0, 1]")
         self._stiffness.update(zip(joints, values, strict=True))
-        if all(v == 0.0 for v in self._stiffness.values()):
+        if all(v == 0.0 for n, v in self._stiffness.items() if n not in LEG_JOINTS):  # legs: the robot's
             _guard("ALMotion.setStiffnesses", self._robot.rest)
         elif not self._robot.state().awake and any(values):
             motors_on = getattr(self._robot, "motors_on", self._robot.wake_up)  # the simulator's: no posture

@@ -30,6 +30,7 @@ PostureName = Literal["Stand", "StandInit"]
 # Pepper's base speed caps (documented).
 MAX_BASE_SPEED_MPS = 0.55
 MAX_BASE_YAW_RATE_RAD_S = 2.0
+MIN_SPEED_CAP_MPS = 0.1  # moveTo's MaxVelXY on Pepper: a slower cap is taken as this
 
 
 @dataclass(frozen=True)
@@ -288,13 +289,14 @@ def clamp_joint_command(
 
 
 def check_speed_cap(speed_mps: float | None) -> float | None:
-    """A move's cruise-speed cap, within (0, MAX_BASE_SPEED_MPS]; None leaves the robot's own."""
+    """A move's cruise-speed cap, within [MIN_SPEED_CAP_MPS, MAX_BASE_SPEED_MPS] as Pepper takes it; None
+    leaves the robot's own."""
     if speed_mps is None:
         return None
     check_finite(speed_mps=speed_mps)
     if speed_mps <= 0:
         raise RobotCommandError(f"speed_mps must be positive, got {speed_mps}")
-    return min(float(speed_mps), MAX_BASE_SPEED_MPS)
+    return min(max(float(speed_mps), MIN_SPEED_CAP_MPS), MAX_BASE_SPEED_MPS)
 
 
 def clamp_fraction(fraction_max_speed: float) -> float:

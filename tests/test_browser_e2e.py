@@ -22,8 +22,8 @@ from tests.support.browser import (
     Served,
     ViewPage,
     browser_settings,
+    browser_test_marks,
     chromium,
-    chromium_available,
     quiet_robot,
     served,
     wait_until,
@@ -32,10 +32,7 @@ from tests.support.browser import (
 pytest.importorskip("selenium")
 pytest.importorskip("uvicorn")
 
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(not chromium_available(), reason="Debian's chromium and chromedriver are not installed"),
-]
+pytestmark = browser_test_marks()
 
 from selenium.webdriver.common.action_chains import ActionChains  # noqa: E402
 from selenium.webdriver.common.by import By  # noqa: E402

@@ -8,16 +8,13 @@ from __future__ import annotations
 
 import pytest
 
-from tests.support.browser import OperatorPage, browser_settings, chromium, chromium_available
+from tests.support.browser import OperatorPage, browser_settings, browser_test_marks, chromium
 
 pytest.importorskip("qi")
 pytest.importorskip("selenium")
 pytest.importorskip("uvicorn")
 
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(not chromium_available(), reason="Debian's chromium and chromedriver are not installed"),
-]
+pytestmark = browser_test_marks()
 
 from backend.app.server import create_app  # noqa: E402
 from backend.benchmarks.serve_bench import TOKEN  # noqa: E402  (the token OperatorPage logs in with)

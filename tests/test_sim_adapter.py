@@ -87,13 +87,13 @@ def test_the_security_distance_grows_with_speed_as_naoqi_documents(tmp_path):
         assert (event.chain, event.detail, event.status) == ("Base", "Safety", 1)  # stopped on the way
         assert event.obstacle_xyz[1] == pytest.approx(fast_gap + 0.225, abs=0.03)  # the wall, to the left
 
-        _drive_into_the_left_wall(sim, speed_mps=0.08)  # slowly, it comes closer, to the tangential distance
+        _drive_into_the_left_wall(sim, speed_mps=0.1)  # slowly (MaxVelXY's least): it comes closer
         slow_gap = _gap_to_left_wall_m(sim)
         assert s.tangential_security_distance_m - 0.005 <= slow_gap < fast_gap - 0.08
         assert slow_gap < s.tangential_security_distance_m + 0.02
 
         sim.adapter.reflex_events()
-        refused = sim.adapter.move_to(0.0, 0.3, 0.0, speed_mps=0.08)  # closer is refused at once
+        refused = sim.adapter.move_to(0.0, 0.3, 0.0, speed_mps=0.1)  # closer is refused at once
         assert refused.blocked_by_obstacle and abs(refused.achieved.y_m) < 0.01
         assert [e.kind for e in sim.adapter.reflex_events()] == ["MoveFailed"]
         away = sim.adapter.move_to(0.0, -0.3, 0.0)  # and moving away is always allowed

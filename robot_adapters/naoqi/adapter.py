@@ -77,10 +77,9 @@ FRAME_RETRY_S = 1.0 / 30  # a null image is asked again this soon: within a fram
 JOINT_SETTLED_RAD = 0.01
 SETTLE_POLL_S = 0.04  # two ALMotion cycles (50 Hz)
 SETTLE_TIMEOUT_S = 0.5
-# ALMemory keys of the external-collision reflexes, and the bounds of moveTo's MaxVelXY on Pepper.
+# ALMemory keys of the external-collision reflexes.
 MOVE_FAILED_KEY = "ALMotion/MoveFailed"
 VELOCITY_CLIPPED_KEY = "ALMotion/Safety/ChainVelocityClipped"
-MIN_MAX_VEL_XY_MPS = 0.1
 MAX_REFLEX_EVENTS = 256
 
 
@@ -542,8 +541,7 @@ class NaoqiRobotAdapter(RobotAdapter):
         up their errors and the last one ends on the goal."""
         check_finite(x_m=x_m, y_m=y_m, theta_rad=theta_rad, timeout_s=timeout_s)
         cap = check_speed_cap(speed_mps)
-        # MaxVelXY: Pepper accepts 0.1 m/s and up.
-        config = [] if cap is None else [[["MaxVelXY", max(cap, MIN_MAX_VEL_XY_MPS)]]]
+        config = [] if cap is None else [[["MaxVelXY", cap]]]
         s = self._settings
         with self._busy():
             self._require_motion_allowed()

@@ -53,6 +53,16 @@ def chromium_available() -> bool:
     return CHROMIUM.exists() and CHROMEDRIVER.exists()
 
 
+def browser_test_marks() -> list:
+    """What every browser test module is marked with: slow, and skipped where Debian's Chromium is missing."""
+    import pytest
+
+    return [
+        pytest.mark.slow,
+        pytest.mark.skipif(not chromium_available(), reason="Debian's chromium and chromedriver are not installed"),
+    ]
+
+
 def browser_settings(**sections: Any) -> Settings:
     """The app's settings for the browser tests: the simulator 3x faster than the clock, no state bus,
     the grasp and perception defaults unless a section is given (a dict of changes per section)."""

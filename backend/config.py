@@ -198,6 +198,11 @@ class PerceptionSettings(_Section):
     baseline_per_range: float = Field(0.15, gt=0, le=1.0)
     baseline_min_m: float = Field(0.10, gt=0, le=1.0)
     baseline_max_m: float = Field(0.30, gt=0, le=2.0)
+    # The first bottom-camera look replaces the top camera's track, unless it lands further from it than this
+    # (or the track's 3-sigma gate, if wider): then it is another object, not a better measurement of this one.
+    bottom_handover_gate_m: float = Field(0.15, gt=0, le=2.0)
+    # A look with several confirmed boxes measures up to this many, nearest the track first, for one that agrees.
+    max_boxes_measured: int = Field(3, ge=1, le=10)
     # Depth Anything V2 (metric indoor, transformers folder); the reference's max_depth: top 20, bottom 13.
     depth_anything_model_dir: str = Field("", max_length=4096)
     depth_anything_max_depth_top_m: float = Field(20.0, gt=0, le=100)

@@ -78,3 +78,15 @@ def test_a_restart_from_a_better_look_drops_the_biased_earlier_looks():
     track.restart(_look(near, sigma=0.02), near)
     assert track.point_odom_m == pytest.approx(TARGET_ODOM)
     assert track.looks == 1 and track.uncertainty_m == pytest.approx(0.02)
+
+
+def test_a_track_agrees_with_a_look_within_its_gate_or_a_wider_floor():
+    pose = BasePose()
+    track = TargetTrack()
+    assert track.agrees(_look(pose, error=(5.0, 0, 0)), pose)  # an empty track takes anything
+    track.update(_look(pose, sigma=0.02), pose)
+    near, far = _look(pose, error=(0.05, 0, 0), sigma=0.02), _look(pose, error=(0.2, 0, 0), sigma=0.02)
+    assert track.agrees(near, pose)
+    assert not track.agrees(far, pose)
+    assert track.agrees(far, pose, floor_m=0.25)
+    assert track.gap_m(far, pose) == pytest.approx(0.2, abs=1e-9)

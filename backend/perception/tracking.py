@@ -47,18 +47,43 @@ class TargetTrack:
             self._travelled_m += math.hypot(pose.x_m - self._last_pose.x_m, pose.y_m - self._last_pose.y_m)
         self._last_pose = pose
 
+    def _travelled_since(self, pose: BasePose) -> float:
+        if self._last_pose is None:
+            return self._travelled_m
+        return self._travelled_m + math.hypot(pose.x_m - self._last_pose.x_m, pose.y_m - self._last_pose.y_m)
+
+    def gate_m(self, estimate: DepthEstimate, base_odometry: BasePose) -> float:
+        """How far from the track a look may land and still be this target (3 sigma of both, drift included)."""
+        drift = self.settings.odometry_drift_per_m * self._travelled_since(base_odometry)
+        sigma = max(estimate.uncertainty_m, self.settings.min_uncertainty_m)
+        return self.settings.gate_sigmas * math.sqrt(self.variance_m2 + drift * drift + sigma * sigma)
+
+    def gap_m(self, estimate: DepthEstimate, base_odometry: BasePose) -> float:
+        """How far this look lands from the track, in metres (inf while the track is empty)."""
+        if self.point_odom_m is None:
+            return math.inf
+        point = apply(base_odometry.T_odom_base(), estimate.point_base_m)
+        return float(np.linalg.norm(point - self.point_odom_m))
+
+    def agrees(self, estimate: DepthEstimate, base_odometry: BasePose, floor_m: float = 0.0) -> bool:
+        """Whether the look is within the gate (or `floor_m`, if wider): an empty track agrees with anything."""
+        if self.point_odom_m is None:
+            return True
+        return self.gap_m(estimate, base_odometry) <= max(self.gate_m(estimate, base_odometry), floor_m)
+
     def update(self, estimate: DepthEstimate, base_odometry: BasePose) -> bool:
         """Add a look taken with the base at `base_odometry`; False when it was refused as an outlier."""
+        if self.point_odom_m is None:
+            self._drive(base_odometry)
+            self._restart(*self._in_odom(estimate, base_odometry))
+            return True
+        accepted = self.agrees(estimate, base_odometry)
         self._drive(base_odometry)
         point, variance = self._in_odom(estimate, base_odometry)
-        if self.point_odom_m is None:
-            self._restart(point, variance)
-            return True
         drift = self.settings.odometry_drift_per_m * self._travelled_m
         track_variance = self.variance_m2 + drift * drift
         self._travelled_m = 0.0
-        gap = float(np.linalg.norm(point - self.point_odom_m))
-        if gap > self.settings.gate_sigmas * math.sqrt(track_variance + variance):
+        if not accepted:
             self.refusals += 1
             self.variance_m2 = track_variance
             if self.refusals >= self.settings.restart_after_refusals:

@@ -41,7 +41,9 @@ class Sighting:
     look: LookResult
     target: Detection | None
     estimate: DepthEstimate | None = None
-    depth_error: str | None = None
+    depth_error: str | None = None  # why no estimate, or why the track refused it
+    track_gap_m: float | None = None  # how far the estimate landed from the track before this look
+    refused: bool = False  # the track took the estimate for another object's: the target is where it was
 
     def record(self) -> LookRecord:
         """What a phase records about the look."""
@@ -65,6 +67,7 @@ class Sighting:
                 support_height_m=estimate.support_height_m,
             ),
             depth_error=self.depth_error,
+            track_gap_m=None if self.track_gap_m is None else round(self.track_gap_m, 4),
         )
 
 
@@ -88,30 +91,46 @@ class Perceiver:
         return self.adapter.camera_frame()
 
     def sight(self, camera: str, measure: bool = True) -> Sighting:
-        """A look from `camera`: the target box (nearest the track, else the best) and, if asked, its depth."""
+        """A look from `camera`: the target box (the confirmed box nearest the track whose depth agrees with it,
+        else the nearest) and, if asked, its depth, fused into the track."""
         frame = self.capture(camera)
         result = self.look.look(frame.image_rgb)
-        target = self._pick(frame, result)
-        if target is None or not measure:
-            return Sighting(frame, result, target)
+        boxes = self._by_expected_pixel(frame, result)
+        if not boxes or not measure:
+            return Sighting(frame, result, boxes[0] if boxes else None)
         history = list(self._history.get(camera, ()))
-        estimate, error = None, None
-        try:
-            estimate = self.depth[camera].estimate(frame, target, history)
-        except DepthError as exc:
-            error = str(exc)
-        self._history.setdefault(camera, deque(maxlen=HISTORY_LOOKS)).append(Observation(frame, target))
+        handover = camera == "bottom" and not self._track_has_bottom
+        floor_m = self.settings.perception.bottom_handover_gate_m if handover else 0.0
+        measured: list[tuple[Detection, DepthEstimate | None, str | None]] = []
+        agreeing = None
+        for box in boxes[: self.settings.perception.max_boxes_measured]:
+            try:
+                measured.append((box, self.depth[camera].estimate(frame, box, history), None))
+            except DepthError as exc:
+                measured.append((box, None, str(exc)))
+                continue
+            if self.track.agrees(measured[-1][1], frame.base_odometry, floor_m):
+                agreeing = measured[-1]
+                break
+        # The box that agrees with the track, else the one nearest it (which the track then weighs as a refusal).
+        target, estimate, error = agreeing or measured[0]
+        gap_m, refused = None, False
         if estimate is not None:
-            if camera == "bottom" and not self._track_has_bottom:
+            gap_m = self.track.gap_m(estimate, frame.base_odometry)
+            if handover and agreeing is not None:
                 # Up close the bottom camera measures to about 2 cm; the top camera's looks from afar carry
                 # biases of several cm along their rays, which turning towards the table makes lateral.
                 self.track.restart(estimate, frame.base_odometry)
                 self._track_has_bottom = True
-            else:
-                self.track.update(estimate, frame.base_odometry)
-            if estimate.support_height_m is not None:  # this look measured the plane
+            elif not self.track.update(estimate, frame.base_odometry):
+                refused = True
+                error = f"refused: {gap_m:.2f} m from where the looks so far put the target"
+            if estimate.support_height_m is not None and not refused:  # this look measured the plane
                 self.support.measure(estimate.support_height_m, estimate.uncertainty_m)
-        return Sighting(frame, result, target, estimate, error)
+        if not refused:  # a later two-view estimate pairs its box with this one: never with another object's
+            self._history.setdefault(camera, deque(maxlen=HISTORY_LOOKS)).append(Observation(frame, target))
+        gap = None if gap_m is None or math.isinf(gap_m) else gap_m
+        return Sighting(frame, result, target, estimate, error, gap, refused)
 
     def candidates(self, sighting: Sighting) -> list[Detection]:
         """Target-label boxes seen but not confirmed: leads worth a closer look."""
@@ -120,14 +139,12 @@ class Perceiver:
     def tables(self, sighting: Sighting) -> list[Detection]:
         return [d for d in sighting.look.detections if d.label.casefold() in OTHER_LABELS_FOR_TABLES and d.score >= 0.3]
 
-    def _pick(self, frame: CameraFrame, result: LookResult) -> Detection | None:
-        if not result.confirmed:
-            return None
+    def _by_expected_pixel(self, frame: CameraFrame, result: LookResult) -> list[Detection]:
+        """The confirmed boxes, nearest where the track says the target is first: another bottle is not this one."""
         expected = self.expected_pixel(frame)
         if expected is None:
-            return result.confirmed[0]
-        # The confirmed box nearest where the track says the target is: another bottle is not this one.
-        return min(result.confirmed, key=lambda d: math.dist(d.centre_px, expected))
+            return list(result.confirmed)
+        return sorted(result.confirmed, key=lambda d: math.dist(d.centre_px, expected))
 
     def expected_pixel(self, frame: CameraFrame) -> tuple[float, float] | None:
         point = self.target_in_base(frame.base_odometry)

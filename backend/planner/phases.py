@@ -123,9 +123,8 @@ def side_step_m(ctx: PhaseContext, distance_m: float) -> float:
 
 
 def triangulate(ctx: PhaseContext, camera: str, first: Sighting, come_back: bool, keep_as: str) -> Sighting:
-    """A second look a sideways step from the first (the step grows with range); back again if asked.
-
-    The step goes to the side that brings the target towards the image centre.
+    """A second look a sideways step from the first (the step grows with range), aimed at the target again;
+    back again if asked. The step goes to the side that brings the target towards the image centre.
     """
     guess = first.estimate.distance_m if first.estimate is not None else 1.5
     step = side_step_m(ctx, min(guess, 3.0))
@@ -135,6 +134,9 @@ def triangulate(ctx: PhaseContext, camera: str, first: Sighting, come_back: bool
     if move.blocked_by_obstacle:  # something on that side: the other side instead
         ctx.adapter.move_to(-move.achieved.x_m, -move.achieved.y_m, 0.0)
         move = careful_move(ctx, 0.0, -direction * step, 0.0)
+    # Aimed again from here: a step of 0.2 m at half a metre puts the target at the bottom camera's edge,
+    # where it can drop out of view and leave only a look-alike in it.
+    look_at(ctx, camera, ctx.target())
     second = sight(ctx, camera, keep_as)
     if second.target is None and first.target is not None:
         # Look where the first look's ray was, from here (at its distance guess).
@@ -498,7 +500,7 @@ def refine_goal(ctx: PhaseContext) -> RefineGoal:
 
 def update_edge(ctx: PhaseContext, seen: Sighting) -> None:
     """Measure the edge of the surface under the target from this look; keep it in the odometry frame."""
-    if seen.target is None or seen.estimate is None:
+    if seen.target is None or seen.estimate is None or seen.refused:  # a refused box is not the target's
         return
     height = ctx.perceiver.support_height_m()
     try:

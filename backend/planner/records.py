@@ -111,7 +111,8 @@ class LookRecord(_Record):
     detections: list[BoxRecord] = Field(default_factory=list)  # the best 12
     target: BoxRecord | None = None  # the box taken for the target
     estimate: EstimateRecord | None = None
-    depth_error: str | None = None  # why no estimate, when there is a target but none
+    depth_error: str | None = None  # why no estimate (or why the track refused it), when there is a target
+    track_gap_m: float | None = None  # how far the estimate landed from the target's track before this look
 
 
 class IkSolutionRecord(_Record):

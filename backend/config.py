@@ -199,7 +199,8 @@ class PerceptionSettings(_Section):
     baseline_min_m: float = Field(0.10, gt=0, le=1.0)
     baseline_max_m: float = Field(0.30, gt=0, le=2.0)
     # The first bottom-camera look replaces the top camera's track, unless it lands further from it than this
-    # (or the track's 3-sigma gate, if wider): then it is another object, not a better measurement of this one.
+    # (or the track's 3-sigma gate, if wider): then it is held, and the next bottom look decides (beside it:
+    # the two replace the track; beside the track: the held look was of another object).
     bottom_handover_gate_m: float = Field(0.15, gt=0, le=2.0)
     # A look with several confirmed boxes measures up to this many, nearest the track first, for one that agrees.
     max_boxes_measured: int = Field(3, ge=1, le=10)

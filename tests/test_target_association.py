@@ -1,5 +1,6 @@
-"""Which box is the target: a look-alike elsewhere on the table (a mug the detector calls a bottle) must
-neither replace the target's track nor be measured in its place.
+"""Which box is the target: one look at a look-alike elsewhere on the table (a mug the detector calls a
+bottle) must neither replace the target's track nor be measured in its place; two bottom looks that agree
+with each other, not with a top-camera track, take it over (the top camera had the wrong object).
 
 The simulator renders the real scene; the detector boxes the bottle and, labelled "Bottle" too, a box
 standing 0.35 m beside it on the table, from the segmentation mask; depth is the support plane's geometry.
@@ -99,4 +100,21 @@ def test_with_the_bottle_and_a_look_alike_in_view_the_bottle_is_measured(scene):
     assert len(seen.look.confirmed) == 2
     assert not seen.refused
     assert np.linalg.norm(seen.estimate.point_base_m[:2] - true_target(sim)[:2]) < 0.05
+    assert np.linalg.norm(perceiver.target_in_base()[:2] - true_target(sim)[:2]) < 0.05
+
+
+def test_two_bottom_looks_at_the_bottle_take_over_a_track_the_top_camera_had_of_a_look_alike(scene):
+    sim, machine, detector = scene
+    perceiver = machine.perceiver
+    detector.show = {"look-alike"}
+    aim(machine, "top", true_target(sim))
+    perceiver.sight("top")
+    assert np.linalg.norm(perceiver.target_in_base()[:2] - true_target(sim)[:2]) > 0.3
+
+    detector.show = {"bottle"}
+    aim(machine, "bottom", true_target(sim))
+    first, second = perceiver.sight("bottom"), perceiver.sight("bottom")
+
+    assert first.refused  # one look alone could be of a look-alike
+    assert not second.refused
     assert np.linalg.norm(perceiver.target_in_base()[:2] - true_target(sim)[:2]) < 0.05

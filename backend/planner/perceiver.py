@@ -83,6 +83,7 @@ class Perceiver:
     support: SupportPlane = field(default_factory=SupportPlane)
     _history: dict[str, deque[Observation]] = field(default_factory=dict)
     _track_has_bottom: bool = False  # whether the track holds a bottom-camera look yet
+    _held_handover: NDArray[np.float64] | None = None  # a first bottom look far from the track (odometry frame)
 
     # -- frames and looks --------------------------------------------------------
 
@@ -92,7 +93,12 @@ class Perceiver:
 
     def sight(self, camera: str, measure: bool = True) -> Sighting:
         """A look from `camera`: the target box (the confirmed box nearest the track whose depth agrees with it,
-        else the nearest) and, if asked, its depth, fused into the track."""
+        else the nearest) and, if asked, its depth, fused into the track.
+
+        The bottom camera's first looks take the track over from the top camera's, which they measure far
+        better; one that lands more than `bottom_handover_gate_m` from it is held instead, since a single
+        look can be of a look-alike. The next bottom look decides: beside the held one, the two are the
+        target (the top camera's track was of something else); beside the track, the held one was not."""
         frame = self.capture(camera)
         result = self.look.look(frame.image_rgb)
         boxes = self._by_expected_pixel(frame, result)
@@ -100,7 +106,7 @@ class Perceiver:
             return Sighting(frame, result, boxes[0] if boxes else None)
         history = list(self._history.get(camera, ()))
         handover = camera == "bottom" and not self._track_has_bottom
-        floor_m = self.settings.perception.bottom_handover_gate_m if handover else 0.0
+        pose = frame.base_odometry
         measured: list[tuple[Detection, DepthEstimate | None, str | None]] = []
         agreeing = None
         for box in boxes[: self.settings.perception.max_boxes_measured]:
@@ -109,28 +115,47 @@ class Perceiver:
             except DepthError as exc:
                 measured.append((box, None, str(exc)))
                 continue
-            if self.track.agrees(measured[-1][1], frame.base_odometry, floor_m):
+            if self._agrees(measured[-1][1], pose, handover):
                 agreeing = measured[-1]
                 break
-        # The box that agrees with the track, else the one nearest it (which the track then weighs as a refusal).
+        # The box that agrees, else the one nearest the track (which the track then weighs as a refusal).
         target, estimate, error = agreeing or measured[0]
         gap_m, refused = None, False
         if estimate is not None:
-            gap_m = self.track.gap_m(estimate, frame.base_odometry)
-            if handover and agreeing is not None:
-                # Up close the bottom camera measures to about 2 cm; the top camera's looks from afar carry
-                # biases of several cm along their rays, which turning towards the table makes lateral.
-                self.track.restart(estimate, frame.base_odometry)
-                self._track_has_bottom = True
-            elif not self.track.update(estimate, frame.base_odometry):
-                refused = True
+            gap_m = self.track.gap_m(estimate, pose)
+            if handover:
+                refused = not self._hand_over(estimate, pose, agreeing is not None)
+            else:
+                refused = not self.track.update(estimate, pose)
+            if refused:
                 error = f"refused: {gap_m:.2f} m from where the looks so far put the target"
-            if estimate.support_height_m is not None and not refused:  # this look measured the plane
+            elif estimate.support_height_m is not None:  # this look measured the plane
                 self.support.measure(estimate.support_height_m, estimate.uncertainty_m)
         if not refused:  # a later two-view estimate pairs its box with this one: never with another object's
             self._history.setdefault(camera, deque(maxlen=HISTORY_LOOKS)).append(Observation(frame, target))
         gap = None if gap_m is None or math.isinf(gap_m) else gap_m
         return Sighting(frame, result, target, estimate, error, gap, refused)
+
+    def _agrees(self, estimate: DepthEstimate, pose: BasePose, handover: bool) -> bool:
+        if not handover:
+            return self.track.agrees(estimate, pose)
+        gate = self.settings.perception.bottom_handover_gate_m
+        held = self._held_handover
+        beside_held = (
+            held is not None and float(np.linalg.norm(apply(pose.T_odom_base(), estimate.point_base_m) - held)) <= gate
+        )
+        return self.track.agrees(estimate, pose, gate) or beside_held
+
+    def _hand_over(self, estimate: DepthEstimate, pose: BasePose, agrees: bool) -> bool:
+        """The bottom camera's look at the hand-over: True when it took the track over, False when held."""
+        if not agrees:
+            self._held_handover = apply(pose.T_odom_base(), estimate.point_base_m)
+            return False
+        # Up close the bottom camera measures to about 2 cm; the top camera's looks from afar carry
+        # biases of several cm along their rays, which turning towards the table makes lateral.
+        self.track.restart(estimate, pose)
+        self._track_has_bottom, self._held_handover = True, None
+        return True
 
     def candidates(self, sighting: Sighting) -> list[Detection]:
         """Target-label boxes seen but not confirmed: leads worth a closer look."""
@@ -163,6 +188,7 @@ class Perceiver:
     def reset_track(self) -> None:
         self.track = TargetTrack(self.track.settings)
         self._track_has_bottom = False
+        self._held_handover = None
         self.operator_point_odom = None
         self.support.reset()
         self.forget_views()

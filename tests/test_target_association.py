@@ -59,27 +59,26 @@ def scene():
         yield sim, machine, detector
 
 
-def aim(machine, camera: str, point_base) -> None:
-    adapter = machine.perceiver.adapter
-    yaw, pitch = aim_head(machine.model, adapter.state().joints_rad, camera, point_base)
-    adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [yaw, pitch], 0.35)
-
-
 def true_target(sim) -> np.ndarray:
     return sim.truth.bottle_point_in_base(TARGET_HEIGHT_FRACTION)
 
 
-def test_a_first_bottom_look_that_sees_only_a_far_look_alike_is_refused_and_the_track_stays(scene):
+def look(scene, camera: str, shown: set[str]):
+    """A look from `camera`, aimed at the bottle, with the detector boxing only what `shown` names."""
     sim, machine, detector = scene
-    perceiver = machine.perceiver
-    detector.show = {"bottle"}
-    aim(machine, "top", true_target(sim))
-    assert perceiver.sight("top").estimate is not None
+    detector.show = shown
+    adapter = machine.perceiver.adapter
+    yaw, pitch = aim_head(machine.model, adapter.state().joints_rad, camera, true_target(sim))
+    adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [yaw, pitch], 0.35)
+    return machine.perceiver.sight(camera)
+
+
+def test_a_first_bottom_look_that_sees_only_a_far_look_alike_is_refused_and_the_track_stays(scene):
+    perceiver = scene[1].perceiver
+    assert look(scene, "top", {"bottle"}).estimate is not None
     before = perceiver.target_in_base().copy()
 
-    detector.show = {"look-alike"}
-    aim(machine, "bottom", true_target(sim))
-    seen = perceiver.sight("bottom")
+    seen = look(scene, "bottom", {"look-alike"})
 
     assert seen.refused and seen.track_gap_m > 0.3
     assert "refused" in seen.depth_error
@@ -87,15 +86,10 @@ def test_a_first_bottom_look_that_sees_only_a_far_look_alike_is_refused_and_the_
 
 
 def test_with_the_bottle_and_a_look_alike_in_view_the_bottle_is_measured(scene):
-    sim, machine, detector = scene
-    perceiver = machine.perceiver
-    detector.show = {"bottle"}
-    aim(machine, "top", true_target(sim))
-    perceiver.sight("top")
+    sim, perceiver = scene[0], scene[1].perceiver
+    look(scene, "top", {"bottle"})
 
-    detector.show = {"bottle", "look-alike"}
-    aim(machine, "bottom", true_target(sim))
-    seen = perceiver.sight("bottom")
+    seen = look(scene, "bottom", {"bottle", "look-alike"})
 
     assert len(seen.look.confirmed) == 2
     assert not seen.refused
@@ -104,16 +98,11 @@ def test_with_the_bottle_and_a_look_alike_in_view_the_bottle_is_measured(scene):
 
 
 def test_two_bottom_looks_at_the_bottle_take_over_a_track_the_top_camera_had_of_a_look_alike(scene):
-    sim, machine, detector = scene
-    perceiver = machine.perceiver
-    detector.show = {"look-alike"}
-    aim(machine, "top", true_target(sim))
-    perceiver.sight("top")
+    sim, perceiver = scene[0], scene[1].perceiver
+    look(scene, "top", {"look-alike"})
     assert np.linalg.norm(perceiver.target_in_base()[:2] - true_target(sim)[:2]) > 0.3
 
-    detector.show = {"bottle"}
-    aim(machine, "bottom", true_target(sim))
-    first, second = perceiver.sight("bottom"), perceiver.sight("bottom")
+    first, second = look(scene, "bottom", {"bottle"}), look(scene, "bottom", {"bottle"})
 
     assert first.refused  # one look alone could be of a look-alike
     assert not second.refused

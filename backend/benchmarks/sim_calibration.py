@@ -29,14 +29,14 @@ def calibrate_simulated_robot(spec: ScenarioSpec, trial: int, settings: Settings
     return out, fits
 
 
-def _calibrated_in_the_open(robot, camera: str):
+def _calibrated_in_the_open(robot, camera: str, turns: int = 3):
     """Calibrate facing where the robot stands; with the board hidden (a table or a wall in the way), turn a
     quarter and try again, as an operator would lead the robot into open space."""
-    for _ in range(3):
+    for turn in range(turns + 1):
         images, _ = board_views_from(robot, camera, CALIBRATION_BOARD, ask=lambda pose: None)
         try:
             return calibrate(images, CALIBRATION_BOARD)
         except CalibrationError:
+            if turn == turns:
+                raise
             robot.adapter.move_to(0.0, 0.0, math.pi / 2)
-    images, _ = board_views_from(robot, camera, CALIBRATION_BOARD, ask=lambda pose: None)
-    return calibrate(images, CALIBRATION_BOARD)

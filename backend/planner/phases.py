@@ -27,7 +27,7 @@ from backend.errors import EdgeNotFound, GeometryError, PhaseFailure
 from backend.geometry.rays import intersect_plane
 from backend.geometry.transforms import apply, invert, planar_between, wrap_angle
 from backend.kinematics.balance import com_with_load, quasi_static_duration_s
-from backend.kinematics.ik_problem import SIDE_GRASP, FullOrientation, IkRequest, preliminary_posture
+from backend.kinematics.ik_problem import SIDE_GRASP, FullOrientation, IkRequest, IkResult, preliminary_posture
 from backend.pepper import ARMS, LEG_JOINTS
 from backend.perception.detection import Detection
 from backend.perception.support_edge import find_support_edge
@@ -572,7 +572,7 @@ def plan_reach(ctx: PhaseContext) -> ReachPlan:
     return ReachPlan(hand, [float(v) for v in target], pregrasp, grasp, lift, margin)
 
 
-def refuse_for_balance(ctx: PhaseContext, name: str, result) -> None:
+def refuse_for_balance(ctx: PhaseContext, name: str, result: IkResult) -> None:
     """A point the balance keeps out of reach ends the reach as unreachable, and the next refine stands closer
     by what the hand fell short (and a little more)."""
     if result.reached or not result.limited_by_balance:

@@ -46,9 +46,10 @@ class TestSimulatedPepperKeepsTheContract(AdapterContract, WatchdogContract):
 def test_ground_truth_is_not_reachable_through_the_adapter(sim):
     interface = {name for name in dir(RobotAdapter) if not name.startswith("_")}
     public = {name for name in dir(sim.adapter) if not name.startswith("_")}
-    # NAOqi's non-latching stops, its commanded angles (getAngles without sensors) and setStiffnesses' motors
-    # on without a posture, nothing more.
-    assert public - interface == {"halt_base", "halt_joints", "commanded_angles", "motors_on"}
+    # NAOqi's non-latching stops, its commanded angles (getAngles without sensors), setStiffnesses' motors
+    # on without a posture and the wall clock at the last exposure (ALImage's stamp), nothing more.
+    extra = {"halt_base", "halt_joints", "commanded_angles", "motors_on", "last_capture_epoch_s"}
+    assert public - interface == extra
     for value in vars(sim.adapter).values():
         assert not isinstance(value, GroundTruth)
 

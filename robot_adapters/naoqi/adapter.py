@@ -77,6 +77,7 @@ SUBSCRIBER_NAME = "pepper_grasp"  # NAOqi names our subscriptions pepper_grasp_0
 FRAME_RETRY_S = 1.0 / 30  # a null image is asked again this soon: within a frame at 15 fps
 # After angleInterpolation: the joints count as on their goal within this, checked this often, for at most this.
 JOINT_SETTLED_RAD = 0.01
+JOINT_STILL_RAD = 1e-3  # per poll: slower than 0.025 rad/s
 SETTLE_POLL_S = 0.04  # two ALMotion cycles (50 Hz)
 SETTLE_TIMEOUT_S = 0.5
 # ALMemory keys of the external-collision reflexes.
@@ -237,6 +238,9 @@ class NaoqiRobotAdapter(RobotAdapter):
         self._sampler: threading.Thread | None = None
         self._sampler_stop = threading.Event()
         self._last_stamp = -math.inf  # the robot stamp of the last image handed out
+        # When the last blocking motion ended (this side's clock): a frame captured before it shows the
+        # camera moving, blurred, and at a pose the polled history only approximates.
+        self._still_since = -math.inf
 
     # ---------------------------------------------------------- lifecycle --
 
@@ -382,6 +386,15 @@ class NaoqiRobotAdapter(RobotAdapter):
     def _busy(self):
         return self._watchdog.busy() if self._watchdog is not None else contextlib.nullcontext()
 
+    @contextlib.contextmanager
+    def _moving(self):
+        """A blocking motion of the body: the cameras' frames count again only from its end."""
+        try:
+            with self._busy():
+                yield
+        finally:
+            self._still_since = self._now()
+
     def _on_watchdog(self) -> None:
         self._send("ALMotion", "stopMove")
         self._send("ALMotion", "killAll")
@@ -498,15 +511,21 @@ class NaoqiRobotAdapter(RobotAdapter):
 
     def camera_frame(self, timeout_s: float = 2.0) -> CameraFrame:
         check_finite(timeout_s=timeout_s)
-        with self._lock:
-            if self._subscriber is None:
-                self.select_camera(*self._camera)
-            reply = self._fresh_image(timeout_s)
-            arrived_epoch, arrived = time.time(), self._now()
-            image, robot_stamp = decode_image_reply(reply)
-            latest = self._sample()  # brackets the capture from after, with the poller's samples before it
-        self._clock.observe(arrived_epoch, robot_stamp)
-        captured = arrived - (arrived_epoch - self._clock.capture_time(robot_stamp))
+        deadline = time.monotonic() + timeout_s
+        while True:
+            with self._lock:
+                if self._subscriber is None:
+                    self.select_camera(*self._camera)
+                reply = self._fresh_image(max(deadline - time.monotonic(), 0.05))
+                arrived_epoch, arrived = time.time(), self._now()
+                image, robot_stamp = decode_image_reply(reply)
+                latest = self._sample()  # brackets the capture from after, with the poller's samples before it
+            self._clock.observe(arrived_epoch, robot_stamp)
+            captured = arrived - (arrived_epoch - self._clock.capture_time(robot_stamp))
+            # The newest image is a pipeline's delay old: right after a motion it still shows the camera
+            # moving. Wait for one captured after it; the camera delivers one within a few frames.
+            if captured >= self._still_since or time.monotonic() + FRAME_RETRY_S > deadline:
+                break
         at_capture = self._history.at(captured) or latest  # older than the history: the newest state
         height, width = image.shape[:2]
         camera = PinholeCamera.from_fov(width, height, CAMERA_HFOV_DEG, CAMERA_VFOV_DEG)
@@ -562,7 +581,7 @@ class NaoqiRobotAdapter(RobotAdapter):
         cap = check_speed_cap(speed_mps)
         config = [] if cap is None else [[["MaxVelXY", cap]]]
         s = self._settings
-        with self._busy():
+        with self._moving():
             self._require_motion_allowed()
             t0 = time.monotonic()
             start = self._call("ALMotion", "getRobotPosition", True)
@@ -637,7 +656,7 @@ class NaoqiRobotAdapter(RobotAdapter):
         # Near furniture the arm protection slows the trajectory itself, and the call returns that much later.
         slowest = duration * self._settings.clipped_motion_slowdown
         limit = timeout_s if timeout_s is not None else slowest + self._settings.call_timeout_s + 2.0
-        with self._busy():
+        with self._moving():
             self._require_motion_allowed()
             try:
                 self._call(
@@ -664,18 +683,20 @@ class NaoqiRobotAdapter(RobotAdapter):
         while True:
             measured = [float(v) for v in self._call("ALMotion", "getAngles", list(names), True)]
             errors = [abs(m - g) for m, g in zip(measured, goal, strict=True)]
-            if max(errors, default=0.0) <= JOINT_SETTLED_RAD:
+            change = math.inf if previous is None else max(abs(a - b) for a, b in zip(measured, previous, strict=True))
+            # On the goal, and still: a joint creeping the last few mrad in still moves a camera on the head.
+            if max(errors, default=0.0) <= JOINT_SETTLED_RAD and change < JOINT_STILL_RAD:
                 return True
-            stalled = previous is not None and max(abs(a - b) for a, b in zip(measured, previous, strict=True)) < 1e-3
+            stalled = change < JOINT_STILL_RAD
             if stalled or time.monotonic() >= deadline or self._stopped:
-                return False
+                return max(errors, default=0.0) <= JOINT_SETTLED_RAD
             previous = measured
             time.sleep(SETTLE_POLL_S)
 
     def go_to_posture(self, name: str, fraction_max_speed: float = 0.5) -> JointCommand:
         fraction = clamp_fraction(fraction_max_speed)
         goals = posture(name)
-        with self._busy():
+        with self._moving():
             self._require_motion_allowed()
             ok = self._call("ALRobotPosture", "goToPosture", name, fraction, timeout_s=30.0)
         names = tuple(goals)

@@ -97,6 +97,7 @@ class SimRobotAdapter(RobotAdapter):
         self._resolution = (320, 240)
         self._camera_ready_s = 0.0
         self._last_frame_s = -math.inf
+        self.last_capture_epoch_s: float | None = None  # wall clock at the last frame's exposure
         self._thread: threading.Thread | None = None
         start = posture("StandInit")
         start["RHandThumb"], start["LHandThumb"] = -start["RHand"], -start["LHand"]
@@ -415,6 +416,7 @@ class SimRobotAdapter(RobotAdapter):
         if not self._advance_until(lambda: self._time_s >= next_slot - 1e-9, timeout_s):
             raise RobotTimeoutError(f"no camera frame within {timeout_s} s")
         with self._lock:
+            self.last_capture_epoch_s = time.time()  # the shutter, on the wall clock (a virtual Pepper's stamp)
             nominal = PinholeCamera.from_fov(*self._resolution, CAMERA_HFOV_DEG, CAMERA_VFOV_DEG)
             T_base_camera = self._model.fk(optical_frame(self._camera), self._measured)
             # Rendered as the camera really is; reported as the software believes it (nominal, or calibrated).

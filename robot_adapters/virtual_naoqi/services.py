@@ -442,7 +442,8 @@ class ALVideoDevice:
             except PepperGraspError:
                 time.sleep(0.1)
                 continue
-            stamp = time.time()  # the robot's clock when the image was ready
+            # The robot's clock at the exposure, as ALImage stamps it: not when the render was done.
+            stamp = getattr(self._robot, "last_capture_epoch_s", None) or time.time()
             with self._lock:
                 self._recent.append((stream, frame, stamp))
                 self._lock.notify_all()

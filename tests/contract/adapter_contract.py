@@ -276,6 +276,17 @@ class AdapterContract:
         later = adapter.camera_frame()
         assert later.capture_time_s > frame.capture_time_s
 
+    def test_a_frame_asked_for_right_after_a_head_move_was_taken_after_it_with_the_head_on_its_goal(self, adapter):
+        adapter.select_camera("top")
+        adapter.camera_frame()  # the stream is running: its newest image is always a pipeline's delay old
+        adapter.interpolate_angles(["HeadYaw"], [0.6], 0.5)
+        returned = adapter.heartbeat().time_s
+        frame = adapter.camera_frame()
+        # The newest image when the move returns was captured during it (the virtual camera's pipeline delay
+        # is 60 ms): blurred, at a head angle the polled history only approximates.
+        assert frame.capture_time_s >= returned - 0.04
+        assert frame.joints_rad["HeadYaw"] == pytest.approx(0.6, abs=0.01)
+
     def test_one_camera_streams_at_a_time_and_vga_is_available(self, adapter):
         adapter.select_camera("bottom", "vga")
         frame = adapter.camera_frame()

@@ -10,7 +10,6 @@ import tomllib
 
 import numpy as np
 import pytest
-from PIL import Image
 
 from backend.cli import main
 from backend.config import PerceptionSettings, Settings, SimSettings, load_settings
@@ -18,6 +17,7 @@ from backend.errors import CalibrationError
 from backend.perception.calibration import CalibrationFit, calibrate, fit_scale_offset, load_samples, write_calibration
 from backend.perception.depth import TARGET_HEIGHT_FRACTION
 from backend.perception.oracles import SegmentationDetector
+from backend.util.images import write_png
 from robot_adapters.sim.scenario import generate_world
 from robot_adapters.sim.session import SimSession
 from tests.support.grasp_sim import DATASHEET_SCENARIO
@@ -26,7 +26,7 @@ TRUE_FACTOR = 1.25  # the tape reads this much more than the truth: a miscalibra
 
 
 def _image(path, width=320, height=240):
-    Image.fromarray(np.full((height, width, 3), 128, dtype=np.uint8)).save(path)
+    write_png(path, np.full((height, width, 3), 128, dtype=np.uint8))
 
 
 def _dataset(folder, rows, header=("image", "camera", "distance_m", "x_min", "y_min", "x_max", "y_max")):
@@ -199,7 +199,7 @@ def test_samples_without_a_box_take_the_detectors_confirmed_box_or_are_skipped(t
     monkeypatch.setattr(factory, "build_look", lambda settings, truth=None: Look())
     folder = tmp_path / "set"
     folder.mkdir()
-    Image.fromarray(np.zeros((240, 320, 3), dtype=np.uint8)).save(folder / "dark.png")
+    write_png(folder / "dark.png", np.zeros((240, 320, 3), dtype=np.uint8))
     rows = [
         ["bright.png", "top", "1.0", "", "", "", "", "0", "0.2"],
         ["dark.png", "top", "1.0", "", "", "", "", "0", "0.2"],
@@ -317,7 +317,7 @@ def sim_dataset(tmp_path_factory):
     for trial, (camera, distance) in enumerate(SIM_LOOKS):
         frame, box, true_distance, table_height = _sim_look(trial, camera, distance, 0.05 * (trial % 3 - 1), assets)
         name = f"{trial:02d}_{camera}.png"
-        Image.fromarray(frame.image_rgb).save(folder / name)
+        write_png(folder / name, frame.image_rgb)
         rows.append(
             [
                 name,

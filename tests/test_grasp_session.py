@@ -17,7 +17,6 @@ import time
 
 import numpy as np
 import pytest
-from PIL import Image
 
 from backend import cli
 from backend.config import Settings
@@ -36,6 +35,7 @@ from backend.planner.records import (
 )
 from backend.planner.sim_runs import run_sim_session, with_perception
 from backend.sessions.store import INTERRUPTED_MESSAGE, SessionStore
+from backend.util.images import JPEG_MAGIC, read_image
 from robot_adapters.sim.scenario import load_scenario
 from tests.support.grasp_sim import (
     DATASHEET_SCENARIO,
@@ -129,8 +129,8 @@ def test_the_store_keeps_the_key_frames_as_pictures_beside_it(oracle_session):
     assert any(n.startswith("lift-lifted") for n in names)
     for frame in frames:
         path = store.folder / frame.data["path"]
-        with Image.open(path) as image:
-            assert image.format == "JPEG" and image.size == (frame.data["width"], frame.data["height"])
+        assert path.read_bytes()[:2] == JPEG_MAGIC
+        assert read_image(path).shape[:2] == (frame.data["height"], frame.data["width"])
 
 
 @pytest.mark.needs_model

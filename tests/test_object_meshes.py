@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import Image
 
+from backend.util.images import read_image
 from backend.util.quiet_import import import_quietly
 from robot_adapters.sim import meshes as om
 
@@ -241,7 +241,7 @@ def test_writer_produces_obj_mtl_and_png_with_a_relative_texture_path(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([obj.name, mtl.name, png.name])
     assert f"mtllib {mtl.name}" in obj.read_text().splitlines()
     assert f"map_Kd {png.name}" in mtl.read_text().splitlines()  # bare file name: the set can move
-    image = np.asarray(Image.open(png))
+    image = read_image(png)
     assert image.dtype == np.uint8 and image.shape == (*om.BOTTLE_TEXTURE_SIZE_PX, 3)
 
 

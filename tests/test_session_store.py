@@ -14,7 +14,6 @@ import zipfile
 
 import numpy as np
 import pytest
-from PIL import Image
 
 from backend.errors import PepperGraspError, SessionNotFoundError, SessionStoreError
 from backend.pepper import REPO_ROOT
@@ -30,6 +29,7 @@ from backend.planner.records import (
 )
 from backend.sessions.cli import add_sessions_parser, run_sessions
 from backend.sessions.store import DB_NAME, INTERRUPTED_MESSAGE, SessionStore
+from backend.util.images import JPEG_MAGIC, read_image
 
 
 def _session(session_id="s1", started=1000.0, **fields) -> SessionRecord:
@@ -183,9 +183,10 @@ def test_a_saved_frame_is_a_numbered_jpeg_logged_as_a_frame_event(store):
     second = store.save_frame("s1", "bottom", image, None)
     assert first == store.folder / "frames" / "s1" / "0001_top_camera_x.jpg"
     assert second.name == "0002_bottom.jpg"
-    with Image.open(first) as jpeg:
-        assert jpeg.format == "JPEG" and jpeg.size == (64, 48)
-        assert np.abs(np.asarray(jpeg, dtype=float) - image).mean() < 4  # lossy, but the same picture
+    assert first.read_bytes()[:2] == JPEG_MAGIC
+    jpeg = read_image(first)
+    assert jpeg.shape == (48, 64, 3)
+    assert np.abs(jpeg.astype(float) - image).mean() < 4  # lossy, but the same picture
     events = store.events("s1", kinds=["frame"])
     assert [e.data["path"] for e in events] == ["frames/s1/0001_top_camera_x.jpg", "frames/s1/0002_bottom.jpg"]
     assert events[0].robot_time_s == 3.25 and events[0].data["camera"] == "top"

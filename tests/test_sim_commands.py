@@ -7,7 +7,8 @@ import subprocess
 import sys
 
 import numpy as np
-from PIL import Image
+
+from backend.util.images import read_image
 
 
 def _cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
@@ -18,7 +19,7 @@ def test_a_snapshot_shows_both_cameras_and_an_overview(tmp_path):
     out = tmp_path / "world.png"
     result = _cli("sim", "--seed", "3", "--trial", "1", "--snapshot", str(out))
     assert result.returncode == 0, result.stderr
-    image = np.asarray(Image.open(out))
+    image = read_image(out)
     assert image.shape == (480, 3 * 640, 3)
     for panel in np.split(image, 3, axis=1):
         assert panel.std() > 10  # a furnished scene in each panel, not a blank

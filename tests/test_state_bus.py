@@ -7,7 +7,6 @@ hear nothing and get no answer; a watcher cannot put anything that reaches anyon
 
 from __future__ import annotations
 
-import io
 import json
 import stat
 import threading
@@ -17,7 +16,6 @@ import httpx
 import pytest
 import zenoh
 from fastapi.testclient import TestClient
-from PIL import Image
 from pydantic import ValidationError  # noqa: E402
 
 from backend.app.bus import (
@@ -36,6 +34,7 @@ from backend.app.schemas import BusAccess, CameraFrameInfo, DepthEstimateInfo, R
 from backend.app.server import create_app
 from backend.config import AppSettings, Settings
 from backend.planner.records import EstimateRecord, LookRecord
+from backend.util.images import JPEG_MAGIC, decode_image
 from robot_adapters.virtual_naoqi.tls_terminator import self_signed_certificate
 from tests.conftest import free_loopback_port
 from tests.support.served import LOOPBACK_URL, serve_app, wait_for
@@ -248,11 +247,10 @@ def test_camera_jpegs_decode_and_match_their_info(rig: Rig):
         _, key, encoding, payload = jpegs.since(0.0)[-1]
         camera = key.split("/")[-2]
         assert camera in ("top", "bottom") and encoding == "image/jpeg"
-        image = Image.open(io.BytesIO(payload))
-        image.load()
-        assert image.format == "JPEG"
+        assert payload[:2] == JPEG_MAGIC
+        image = decode_image(payload)
         info = CameraFrameInfo.model_validate_json(infos.since(0.0)[-1][3])
-        assert info.camera == camera and image.size == (info.width_px, info.height_px)
+        assert info.camera == camera and image.shape[:2] == (info.height_px, info.width_px)
     finally:
         jpegs.close()
         infos.close()

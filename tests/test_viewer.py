@@ -30,7 +30,8 @@ from websockets.sync.client import ClientConnection  # noqa: E402
 from websockets.sync.client import connect as ws_connect  # noqa: E402
 
 from backend.app import viewer_proxy  # noqa: E402
-from backend.app.runtime import FramePacket, encode_jpeg  # noqa: E402
+from backend.app.runtime import FramePacket  # noqa: E402
+from backend.util.images import encode_jpeg  # noqa: E402
 from backend.app.schemas import CameraFrameInfo, DetectionInfo, PlanInfo  # noqa: E402
 from backend.app.server import create_app  # noqa: E402
 from backend.app.viewer import (  # noqa: E402

@@ -23,6 +23,7 @@ from backend.app.server import WEB_DIR, create_app
 from backend.config import Settings
 from backend.planner.records import Phase, PhaseOutcome, PhaseRecord, RunMode, SessionRecord, SessionStatus
 from backend.sessions.store import SessionStore
+from backend.util.images import blank, write_png  # noqa: E402
 from tests.support.served import LOOPBACK_URL  # noqa: E402
 
 TOKEN = "secret"
@@ -97,9 +98,7 @@ def _parse(text: str) -> _Page:
 @pytest.fixture(scope="module")
 def reports_folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = tmp_path_factory.mktemp("reports")
-    from PIL import Image
-
-    Image.new("RGB", (8, 6), (30, 120, 200)).save(folder / "grasp.png")
+    write_png(folder / "grasp.png", blank(8, 6, (30, 120, 200)))
     (folder / "grasp.html").write_text("<html><body><img src='grasp.png' alt='plot'></body></html>")
     (folder / "notes.txt").write_text("not a report")
     return folder

@@ -9,7 +9,6 @@ validated (`backend.app.schemas`) before they get here.
 
 from __future__ import annotations
 
-import io
 import logging
 import threading
 import time
@@ -28,6 +27,7 @@ from backend.perception.factory import build_depth
 from backend.planner.grasp_geometry import choose_hand, planned_base_path, stance_for
 from backend.planner.machine import GraspMachine
 from backend.planner.records import LookRecord, Phase, PhaseRecord, RunMode, SessionEvent, SessionRecord
+from backend.util.images import encode_jpeg
 from robot_adapters.interface import CameraFrame, RobotAdapter
 
 log = logging.getLogger(__name__)
@@ -43,14 +43,6 @@ Listener = Callable[[str, Any], None]
 class FramePacket:
     info: CameraFrameInfo
     jpeg: bytes
-
-
-def encode_jpeg(image_rgb: np.ndarray, quality: int) -> bytes:
-    from PIL import Image
-
-    out = io.BytesIO()
-    Image.fromarray(image_rgb).save(out, format="JPEG", quality=quality)
-    return out.getvalue()
 
 
 def state_message(adapter: RobotAdapter, camera: str | None) -> RobotStateMessage:

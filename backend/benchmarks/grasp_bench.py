@@ -120,17 +120,17 @@ def run_grasp_bench(
 
 def write_report(figures: dict, results: list[TrialResult], out: Path) -> Path:
     """An HTML page (figures, failures, per-trial table) with a PNG of robot times and failure causes."""
-    from PIL import Image, ImageDraw
+    from backend.util.images import blank, draw_box, draw_text, write_png
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     png = out.with_suffix(".png")
     width, height, margin = 900, 420, 50
-    image = Image.new("RGB", (width, height), "white")
-    draw = ImageDraw.Draw(image)
+    image = blank(width, height)
+    black = (0, 0, 0)
     times = [r.robot_time_s for r in results if r.success]
     left = (margin, margin, width // 2 - 20, height - margin)
-    draw.text((left[0], 15), "robot time to lifted (s), successful trials", fill="black")
+    draw_text(image, (left[0], 15), "robot time to lifted (s), successful trials", black)
     if times:
         top = max(60.0, max(times))
         bins = np.linspace(0.0, top, 13)
@@ -139,27 +139,23 @@ def write_report(figures: dict, results: list[TrialResult], out: Path) -> Path:
         peak = max(int(counts.max()), 1)
         for i, c in enumerate(counts):
             h = (left[3] - left[1]) * c / peak
-            draw.rectangle(
-                [left[0] + i * bar_w + 1, left[3] - h, left[0] + (i + 1) * bar_w - 1, left[3]], fill=(31, 119, 180)
-            )
+            bar = (left[0] + i * bar_w + 1, left[3] - h, left[0] + (i + 1) * bar_w - 1, left[3])
+            draw_box(image, bar, (31, 119, 180), -1)
             if i % 3 == 0:
-                draw.text((left[0] + i * bar_w, left[3] + 5), f"{bins[i]:.0f}", fill="black")
+                draw_text(image, (left[0] + i * bar_w, left[3] + 5), f"{bins[i]:.0f}", black)
     causes = figures["failure_causes"]
     right = (width // 2 + 20, margin, width - margin, height - margin)
-    draw.text(
-        (right[0], 15),
-        f"failure causes ({figures['trials'] - figures['successes']} of {figures['trials']})",
-        fill="black",
-    )
+    failed = f"failure causes ({figures['trials'] - figures['successes']} of {figures['trials']})"
+    draw_text(image, (right[0], 15), failed, black)
     if causes:
         peak = max(causes.values())
         row = (right[3] - right[1]) / max(len(causes), 1)
         for i, (cause, count) in enumerate(sorted(causes.items(), key=lambda kv: -kv[1])):
             y = right[1] + i * row
             bar = (right[2] - right[0] - 140) * count / peak
-            draw.rectangle([right[0] + 140, y + 4, right[0] + 140 + bar, y + row - 4], fill=(214, 39, 40))
-            draw.text((right[0], y + row / 2 - 6), f"{cause} ({count})", fill="black")
-    image.save(png)
+            draw_box(image, (right[0] + 140, y + 4, right[0] + 140 + bar, y + row - 4), (214, 39, 40), -1)
+            draw_text(image, (right[0], y + row / 2 - 6), f"{cause} ({count})", black)
+    write_png(png, image)
     rows = "\n".join(
         f"<tr><td>{r.trial}</td><td>{'yes' if r.success else 'no'}</td><td>{r.cause or ''}</td>"
         f"<td>{r.robot_time_s:.1f}</td><td>{r.wall_time_s:.1f}</td><td>{_html(r.message)}</td></tr>"

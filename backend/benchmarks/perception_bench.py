@@ -411,15 +411,14 @@ def _fused(perception, table_height_m: float) -> FusedDepth:
 
 def plot_rmse(report: dict, out: Path) -> Path:
     """RMSE against distance band per depth backend, with the reference's figures (like its Fig. 5.4/5.5)."""
-    from PIL import Image, ImageDraw
+    from backend.util.images import blank, draw_dot, draw_line, draw_text, write_png
 
     bands = [("bottom", band_name(b)) for b in BANDS_M["bottom"]] + [("top", band_name(b)) for b in BANDS_M["top"]]
     series = {"reference (DAv2-L)": [REFERENCE_RMSE_M.get(key) for key in bands]}
     for name, figures in report["depth"].items():
         series[name] = [figures["rmse_m"].get(camera, {}).get(band) for camera, band in bands]
     width, height, margin = 900, 520, 70
-    image = Image.new("RGB", (width, height), "white")
-    draw = ImageDraw.Draw(image)
+    image = blank(width, height)
     top = max([v for values in series.values() for v in values if v is not None] + [0.05])
     scale = math.log10(top * 1.5), math.log10(0.001)
 
@@ -428,13 +427,14 @@ def plot_rmse(report: dict, out: Path) -> Path:
         return margin + (scale[0] - v) / (scale[0] - scale[1]) * (height - 2 * margin)
 
     x_step = (width - 2 * margin - 220) / (len(bands) - 1)
-    draw.line([(margin, margin), (margin, height - margin), (width - margin - 220, height - margin)], fill="black")
+    black = (0, 0, 0)
+    draw_line(image, [(margin, margin), (margin, height - margin), (width - margin - 220, height - margin)], black)
     for tick in (0.001, 0.01, 0.1, 1.0):
         if tick <= top * 1.5:
-            draw.text((8, y_of(tick) - 6), f"{tick:g} m", fill="black")
-            draw.line([(margin, y_of(tick)), (width - margin - 220, y_of(tick))], fill=(225, 225, 225))
+            draw_text(image, (8, y_of(tick) - 6), f"{tick:g} m", black)
+            draw_line(image, [(margin, y_of(tick)), (width - margin - 220, y_of(tick))], (225, 225, 225))
     for i, (camera, band) in enumerate(bands):
-        draw.text((margin + i * x_step - 30, height - margin + 8), f"{camera} {band}", fill="black")
+        draw_text(image, (margin + i * x_step - 30, height - margin + 8), f"{camera} {band}", black)
     palette = [
         (0, 0, 0),
         (31, 119, 180),
@@ -449,11 +449,9 @@ def plot_rmse(report: dict, out: Path) -> Path:
         colour = palette[k % len(palette)]
         points = [(margin + i * x_step, y_of(v)) for i, v in enumerate(values) if v is not None]
         if len(points) > 1:
-            draw.line(points, fill=colour, width=2)
-        for x, y in points:
-            draw.ellipse([x - 3, y - 3, x + 3, y + 3], fill=colour)
-        draw.text((width - margin - 200, margin + 16 * k), name, fill=colour)
-    draw.text((margin, 20), "depth RMSE by camera and distance band (log scale)", fill="black")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    image.save(out)
-    return out
+            draw_line(image, points, colour, 2)
+        for point in points:
+            draw_dot(image, point, 3, colour)
+        draw_text(image, (width - margin - 200, margin + 16 * k), name, colour)
+    draw_text(image, (margin, 20), "depth RMSE by camera and distance band (log scale)", black)
+    return write_png(out, image)

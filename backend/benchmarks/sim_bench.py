@@ -107,7 +107,7 @@ def _episode_figures(results) -> dict:
 
 def snapshot(spec: ScenarioSpec, trial: int, out: Path, settings: Settings | None = None) -> Path:
     """Top and bottom camera after turning to face the bottle, and an overview of the room, side by side."""
-    from PIL import Image, ImageDraw
+    from backend.util.images import draw_text, write_png
 
     settings = settings or Settings()
     with SimSession(generate_world(spec, trial), _stepped(settings)) as sim:
@@ -128,14 +128,9 @@ def snapshot(spec: ScenarioSpec, trial: int, out: Path, settings: Settings | Non
         eye = (-room_x / 2 + 0.4, -room_y / 2 + 0.4, 2.2)
         overview, _ = sim.world.render(PinholeCamera.from_fov(640, 480, 70.0, 55.0), look_at(eye, target))
         panels.append(("overview", overview))
-    width = sum(image.shape[1] for _, image in panels)
-    sheet = Image.new("RGB", (width, 480), "white")
+    sheet = np.concatenate([image for _, image in panels], axis=1)
     x = 0
-    draw = ImageDraw.Draw(sheet)
     for title, image in panels:
-        sheet.paste(Image.fromarray(image), (x, 0))
-        draw.text((x + 8, 8), title, fill=(255, 255, 0))
+        draw_text(sheet, (x + 8, 8), title, (255, 255, 0))
         x += image.shape[1]
-    out.parent.mkdir(parents=True, exist_ok=True)
-    sheet.save(out)
-    return out
+    return write_png(out, sheet)

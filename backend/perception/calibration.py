@@ -2,7 +2,7 @@
 
 A dataset is a folder holding `samples.csv` and the images it names. Columns (header row required):
 
-- `image`: the image file, relative to the folder (any format Pillow reads; decoded as RGB).
+- `image`: the image file, relative to the folder (PNG, JPEG, BMP or TIFF, decoded by OpenCV as RGB).
 - `camera`: `top` or `bottom`.
 - `distance_m`: the tape-measured distance from the camera to the object, in metres (positive).
 - `x_min,y_min,x_max,y_max` (optional, all four or none): the object's box in pixels, corner-based
@@ -43,7 +43,6 @@ import pydantic
 import tomlkit
 import tomlkit.exceptions
 from numpy.typing import ArrayLike
-from PIL import Image
 
 from backend.config import DepthCalibration, PerceptionSettings, Settings, load_settings
 from backend.errors import CalibrationError, PepperGraspError
@@ -53,6 +52,7 @@ from backend.kinematics.urdf_model import RobotModel, load_urdf
 from backend.pepper import URDF_PATH
 from backend.perception.depth import DepthEstimator
 from backend.perception.detection import Detection, check_image
+from backend.util.images import read_image
 from robot_adapters.interface import BasePose, CameraFrame
 from robot_adapters.postures import posture
 
@@ -244,8 +244,7 @@ def fit_scale_offset(estimated: ArrayLike, measured: ArrayLike, fit_offset: bool
 
 
 def _decode(path: Path) -> np.ndarray:
-    with Image.open(path) as image:
-        return check_image(np.asarray(image.convert("RGB"), dtype=np.uint8))
+    return check_image(read_image(path))
 
 
 def sample_frame(sample: CalibrationSample, image: np.ndarray, settings: Settings, model: RobotModel) -> CameraFrame:
@@ -362,7 +361,7 @@ def calibrate(
         for sample in (s for s in samples if s.camera == camera):
             try:
                 image = _decode(sample.path)
-            except (OSError, ValueError, SyntaxError, Image.DecompressionBombError, PepperGraspError) as error:
+            except (OSError, PepperGraspError) as error:
                 skipped.append((sample.image, f"the image does not decode: {error}"))
                 continue
             if sample.box_xyxy_px is not None:

@@ -19,10 +19,11 @@ import numpy as np
 import tomlkit
 
 from backend.config import Settings
-from backend.errors import CalibrationError
+from backend.errors import CalibrationError, InvalidImageError
 from backend.geometry.camera import PinholeCamera
 from backend.geometry.camera_file import CameraCalibration
 from backend.perception.calibration import rewrite_settings
+from backend.util.images import read_image
 
 MIN_VIEWS = 6  # fewer views leave the focal length and the distortion entangled
 MAX_BOARD_CORNERS = 30  # per side: bounds the input, far above any printable board
@@ -166,10 +167,10 @@ def read_board_images(folder: str | Path) -> list[np.ndarray]:
             raise CalibrationError(f"{path.name}: larger than {MAX_IMAGE_BYTES // (1024 * 1024)} MB")
         if len(images) == MAX_IMAGES:
             raise CalibrationError(f"{root}: more than {MAX_IMAGES} images")
-        bgr = cv2.imdecode(np.fromfile(real, dtype=np.uint8), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise CalibrationError(f"{path.name}: not an image OpenCV can decode")
-        images.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+        try:
+            images.append(read_image(real))
+        except InvalidImageError as error:
+            raise CalibrationError(f"{path.name}: {error}") from None
     if not images:
         raise CalibrationError(f"{root}: no images ({', '.join(IMAGE_SUFFIXES)})")
     return images

@@ -24,13 +24,13 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from PIL import Image
 
 from backend.errors import DepthError, GeometryError
 from backend.geometry.mapping import image_to_camera_px
 from backend.geometry.rays import height_on_vertical
 from backend.perception.depth import UP, DepthEstimate, Observation
 from backend.perception.detection import Detection, check_image
+from backend.util.images import resize
 from robot_adapters.interface import CameraFrame
 
 METHOD = "depth-anything-v2"
@@ -270,7 +270,7 @@ class DepthAnythingDepth:
             size = {"height": in_h, "width": in_w}
             batch = self._processor(images=image, size=size, keep_aspect_ratio=False, return_tensors="pt")
             return batch["pixel_values"].to(self.device)
-        resized = np.asarray(Image.fromarray(image).resize((in_w, in_h), Image.Resampling.BICUBIC), dtype=np.float32)
+        resized = resize(image, (in_w, in_h), cubic=True).astype(np.float32)
         x = (resized / 255.0 - np.asarray(IMAGENET_MEAN, np.float32)) / np.asarray(IMAGENET_STD, np.float32)
         return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None].to(self.device)
 

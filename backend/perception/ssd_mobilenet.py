@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
-from PIL import Image
 
 from backend.errors import DetectorConfigError
 from backend.perception.detection import Detection, check_image, nms
+from backend.util.images import resize
 
 MODEL_NAME = "ssd-oidv4"
 INPUT_SIZE_PX = 300
@@ -134,8 +134,8 @@ def tile_windows(width_px: int, height_px: int, tiles: bool = True) -> list[tupl
 
 def preprocess(image_rgb: np.ndarray) -> NDArray[np.float32]:
     """(H, W, 3) uint8 -> (300, 300, 3) float32 in [-1, 1], stretched (no letterbox) as the model was trained."""
-    resized = Image.fromarray(image_rgb).resize((INPUT_SIZE_PX, INPUT_SIZE_PX), Image.Resampling.BILINEAR)
-    return np.asarray(resized, dtype=np.float32) * (2.0 / 255.0) - 1.0
+    resized = resize(image_rgb, (INPUT_SIZE_PX, INPUT_SIZE_PX))
+    return resized.astype(np.float32) * (2.0 / 255.0) - 1.0
 
 
 def _load_interpreter(model_path: Path, num_threads: int):

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -150,10 +151,9 @@ def find_support_edge(
     foot = np.array([object_base_m[0], object_base_m[1], support_height_m], dtype=float)
     best: SupportEdge | None = None
     for inliers in lines:
-        # Least squares through the inliers, as u and v along the line's principal direction.
-        centre = inliers.mean(axis=0)
-        _, _, vt = np.linalg.svd(inliers - centre)
-        along = vt[0]
+        # Least squares through the inliers (orthogonal distances), then the inliers' extent along it.
+        line = cv2.fitLine(inliers.astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel().astype(float)
+        along, centre = line[:2], line[2:]
         t = (inliers - centre) @ along
         ends = (centre + along * t.min(), centre + along * t.max())
         try:

@@ -35,10 +35,10 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from PIL import Image
 
 from backend.errors import DetectorConfigError
 from backend.perception.detection import Detection, check_image, nms
+from backend.util.images import resize
 
 DEFAULT_INPUT_SIZE_PX = 320  # network input side; a multiple of YOLO's 32 px stride
 LETTERBOX_FILL = 114  # grey of the letterbox borders, as in training
@@ -98,7 +98,7 @@ def letterbox(
     box = letterbox_geometry(image_rgb.shape[:2], input_hw_px)
     new_w, new_h = box.resized_wh_px
     if (new_w, new_h) != (image_rgb.shape[1], image_rgb.shape[0]):
-        image_rgb = np.asarray(Image.fromarray(image_rgb).resize((new_w, new_h), Image.Resampling.BILINEAR))
+        image_rgb = resize(image_rgb, (new_w, new_h))
     canvas = np.full((*input_hw_px, 3), fill, dtype=np.uint8)
     canvas[box.pad_y_px : box.pad_y_px + new_h, box.pad_x_px : box.pad_x_px + new_w] = image_rgb
     blob = canvas.transpose(2, 0, 1)[None].astype(np.float32) / np.float32(255.0)

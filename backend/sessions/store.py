@@ -9,7 +9,6 @@ opened.
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import re
@@ -28,11 +27,11 @@ from typing import Any
 
 import numpy as np
 import pydantic
-from PIL import Image
 
 from backend.errors import PhaseNotFoundError, SessionNotFoundError, SessionStoreError
 from backend.paths import PRIVATE_FILE_MODE, cache_dir, private_dir, write_private
 from backend.planner.records import Phase, PhaseRecord, SessionEvent, SessionRecord, SessionStatus, jsonable
+from backend.util.images import encode_jpeg
 
 DB_NAME = "sessions.sqlite3"
 FRAMES_DIR = "frames"
@@ -152,23 +151,6 @@ def _process_alive(pid: int, token: str | None) -> bool:
 def _sanitise_name(name: str) -> str:
     cleaned = re.sub(r"[^A-Za-z0-9_-]+", "_", name).strip("_")[:64]
     return cleaned or "frame"
-
-
-def _encode_jpeg(image_rgb: np.ndarray) -> bytes:
-    image = np.asarray(image_rgb)
-    if image.ndim == 3 and image.shape[2] == 1:
-        image = image[:, :, 0]
-    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3) or image.size == 0:
-        raise ValueError(f"a frame must be an H x W x 3 RGB image (or H x W grey), got shape {image.shape}")
-    if image.dtype != np.uint8:
-        if not np.issubdtype(image.dtype, np.number) or not np.all(np.isfinite(image)):
-            raise ValueError(f"a frame must hold finite numbers, got dtype {image.dtype}")
-        image = np.clip(np.rint(image), 0, 255).astype(np.uint8)
-    buffer = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(image), "RGB" if image.ndim == 3 else "L").save(
-        buffer, "JPEG", quality=JPEG_QUALITY
-    )
-    return buffer.getvalue()
 
 
 class SessionStore:
@@ -396,7 +378,7 @@ class SessionStore:
     ) -> Path:
         """Keep a key frame as a JPEG and log a `frame` event whose data holds its path (relative to the folder)."""
         folder = self.frames_folder(session_id)
-        jpeg = _encode_jpeg(image_rgb)
+        jpeg = encode_jpeg(image_rgb, JPEG_QUALITY)
         height, width = np.asarray(image_rgb).shape[:2]
         relative_dir = f"{FRAMES_DIR}/{session_id}"
         with self._connection(transaction=True) as db:

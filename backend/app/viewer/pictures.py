@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 from typing import Any
 
 import numpy as np
@@ -12,25 +11,22 @@ from backend.app.schemas import (
     PlanInfo,
 )
 from backend.planner.records import PHASE_ORDER, PhaseOutcome, PhaseRecord
+from backend.util.images import decode_image, draw_box, draw_text
 
 
 def annotate(packet: FramePacket) -> np.ndarray:
     """The frame as RGB, with the planner's detections boxed and scored and the target's box highlighted."""
-    from PIL import Image, ImageDraw
-
-    image = Image.open(io.BytesIO(packet.jpeg)).convert("RGB")
+    image = decode_image(packet.jpeg)
     info = packet.info
-    if info.detections or info.target is not None:
-        draw = ImageDraw.Draw(image)
-        for d in info.detections:
-            box = [float(v) for v in d.box_xyxy_px]
-            draw.rectangle(box, outline=(255, 210, 0), width=1)
-            draw.text((box[0] + 2, max(0.0, box[1] - 11)), f"{d.label} {d.score:.2f}", fill=(255, 210, 0))
-        if info.target is not None:
-            box = [float(v) for v in info.target.box_xyxy_px]
-            draw.rectangle(box, outline=(255, 40, 40), width=3)
-            draw.text((box[0] + 2, box[3] + 2), f"target {info.target.score:.2f}", fill=(255, 40, 40))
-    return np.asarray(image)
+    for d in info.detections:
+        box = [float(v) for v in d.box_xyxy_px]
+        draw_box(image, box, (255, 210, 0), 1)
+        draw_text(image, (box[0] + 2, max(0.0, box[1] - 11)), f"{d.label} {d.score:.2f}", (255, 210, 0))
+    if info.target is not None:
+        box = [float(v) for v in info.target.box_xyxy_px]
+        draw_box(image, box, (255, 40, 40), 3)
+        draw_text(image, (box[0] + 2, box[3] + 2), f"target {info.target.score:.2f}", (255, 40, 40))
+    return image
 
 
 # Geometric-shape marks: they render with the fonts every browser has (emoji may not).

@@ -8,7 +8,6 @@ of its content.
 from __future__ import annotations
 
 import hashlib
-import io
 import math
 import os
 import re
@@ -17,8 +16,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
+from backend.util.images import encode_png
 from robot_adapters.sim.meshes.profiles import LatheProfile
 from robot_adapters.sim.meshes.triangles import DEFAULT_SEGMENTS, TriangleMesh, box_mesh, lathe_mesh
 
@@ -71,9 +70,7 @@ def _write_atomic(path: Path, data: bytes) -> None:
 
 
 def _png_bytes(texture: np.ndarray) -> bytes:
-    buffer = io.BytesIO()
-    Image.fromarray(texture, "RGB").save(buffer, format="PNG", compress_level=6)
-    return buffer.getvalue()
+    return encode_png(texture, compress_level=6)
 
 
 # The header is in each file's bytes but not in the hash that names the file, so it is fixed text: a

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
+from backend.util.images import blank, draw_text, write_png
 from robot_adapters.sim.meshes.obj_files import load_textured_body, write_box_obj
 from robot_adapters.sim.meshes.objects import BOOK_DEPTH_PER_WIDTH, write_bottle, write_distractor
 from robot_adapters.sim.meshes.profiles import BOTTLE_DEFAULT_SIZES_M
@@ -87,8 +87,6 @@ def _preview_objects(assets: Path) -> tuple[list[_PreviewObject], list[_PreviewO
 def _preview(output: Path, use_egl: bool) -> None:
     import importlib.util
 
-    from PIL import ImageDraw
-
     from backend.util.quiet_import import import_quietly
 
     pybullet = import_quietly("pybullet")
@@ -104,12 +102,12 @@ def _preview(output: Path, use_egl: bool) -> None:
     def place(item: _PreviewObject, x: float, y: float) -> int:
         return load_textured_body(client, item.obj_path, 0.0, (x, y, table_z + item.lift_m), item.orientation_xyzw)
 
-    def shoot(eye: Sequence[float], target: Sequence[float], vfov_deg: float, label: str) -> Image.Image:
+    def shoot(eye: Sequence[float], target: Sequence[float], vfov_deg: float, label: str) -> np.ndarray:
         view = pybullet.computeViewMatrix(eye, target, (0, 0, 1))
         projection = pybullet.computeProjectionMatrixFOV(vfov_deg, width / height, 0.02, 10.0)
         rgba = pybullet.getCameraImage(width, height, view, projection, renderer=renderer, **_PREVIEW_LIGHT)[2]
-        image = Image.fromarray(np.asarray(rgba, np.uint8).reshape(height, width, 4)[:, :, :3])
-        ImageDraw.Draw(image).text((6, 4), label, fill=(0, 0, 0))
+        image = np.ascontiguousarray(np.asarray(rgba, np.uint8).reshape(height, width, 4)[:, :, :3])
+        draw_text(image, (6, 4), label, (0, 0, 0))
         return image
 
     def furniture(x0: float, x1: float, y: float, top: np.ndarray, wall: np.ndarray) -> None:
@@ -126,7 +124,7 @@ def _preview(output: Path, use_egl: bool) -> None:
         # Rows on a plain background: what the brief for the detector looks like at a glance.
         y = _PREVIEW_GROUP_OFFSET_Y_M
         furniture(-4.0, 8.0, y, plain_texture((196, 194, 188), 2), plain_texture((226, 224, 218), 3))
-        rows: list[Image.Image] = []
+        rows: list[np.ndarray] = []
         for centre_x, row, distance in ((0.0, bottles, 0.55), (_PREVIEW_GROUP_ROW_SPACING_M, distractors[:-1], 0.7)):
             span = sum(item.footprint_x_m for item in row) + _PREVIEW_ROW_GAP_M * (len(row) - 1)
             x = centre_x - span / 2
@@ -140,7 +138,7 @@ def _preview(output: Path, use_egl: bool) -> None:
         # One object per frame, on a wooden table, through the robot camera's own field of view.
         tiles_end = _PREVIEW_TILE_SPACING_M * len(items)
         furniture(-2.0, tiles_end + 2.0, 0.0, wood_texture(3), plain_texture((222, 218, 208), 1))
-        tiles: list[Image.Image] = []
+        tiles: list[np.ndarray] = []
         for i, item in enumerate(items):
             x = i * _PREVIEW_TILE_SPACING_M
             body = place(item, x, 0.0)
@@ -150,13 +148,14 @@ def _preview(output: Path, use_egl: bool) -> None:
     pybullet.disconnect(client)
 
     columns = 4
-    zoomed = [row.resize((2 * width, 2 * height), Image.NEAREST) for row in rows]  # pixels as the detector gets them
-    sheet = Image.new("RGB", (columns * width, 2 * height + -(-len(tiles) // columns) * height), (255, 255, 255))
+    zoomed = [row.repeat(2, axis=0).repeat(2, axis=1) for row in rows]  # pixels as the detector gets them
+    sheet = blank(columns * width, 2 * height + -(-len(tiles) // columns) * height)
     for i, row in enumerate(zoomed):
-        sheet.paste(row, (i * 2 * width, 0))
+        sheet[: 2 * height, i * 2 * width : (i + 1) * 2 * width] = row
     for i, tile in enumerate(tiles):
-        sheet.paste(tile, ((i % columns) * width, 2 * height + (i // columns) * height))
-    sheet.save(output)
+        x, y = (i % columns) * width, 2 * height + (i // columns) * height
+        sheet[y : y + height, x : x + width] = tile
+    write_png(output, sheet)
 
 
 if __name__ == "__main__":

@@ -540,7 +540,8 @@ def test_the_folders_image_processor_and_the_built_in_preprocessing_agree(dav2_d
     with_processor = tiny_depth_anything(tmp_path, processor=True)
     a = dav2.DepthAnythingDepth(with_processor, device="cpu").dense(frame)
     b = dav2.DepthAnythingDepth(dav2_dir, device="cpu").dense(frame)
-    np.testing.assert_allclose(a, b, atol=1e-3)
+    # The processor resizes with Pillow's bicubic kernel, the built-in path with OpenCV's: a hair apart.
+    np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-3)
 
 
 def test_a_relative_depth_model_is_refused(tmp_path, dav2_dir):

@@ -213,6 +213,20 @@ class PerceptionSettings(_Section):
     depth_calibration_bottom: DepthCalibration = DepthCalibration()
 
 
+class MappingSettings(_Section):
+    """How looks update the world map (`backend/mapping/`)."""
+
+    # A detection at most this far from a mapped object of its label (or 3 sigma of both, if wider) is it.
+    gate_m: float = Field(0.15, gt=0, le=5.0)
+    # Looks in a row that should have seen an object (in view, within range) and did not: then it is forgotten.
+    forget_after_misses: int = Field(3, ge=1, le=100)
+    # The detector finds bottle-sized objects out to about this range; a miss further out says nothing.
+    expect_seen_within_m: float = Field(2.5, gt=0, le=20.0)
+    max_objects: int = Field(200, ge=1, le=10_000)
+    max_obstacles: int = Field(500, ge=1, le=100_000)
+    obstacle_merge_m: float = Field(0.05, gt=0, le=1.0)  # an obstacle point this close to a mapped one is that one
+
+
 class GraspSettings(_Section):
     """The grasp phases: search, approach, refine, reach, grasp, verify, lift. Reference values in comments."""
 
@@ -341,6 +355,7 @@ class Settings(_Section):
     robot: RobotSettings = RobotSettings()
     naoqi: NaoqiSettings = NaoqiSettings()
     perception: PerceptionSettings = PerceptionSettings()
+    mapping: MappingSettings = MappingSettings()
     grasp: GraspSettings = GraspSettings()
     app: AppSettings = AppSettings()
 

@@ -107,6 +107,10 @@ class DepthCloudError(PepperGraspError, ValueError):
     """A depth map that does not fit its frame, or an unusable sampling."""
 
 
+class MapError(PepperGraspError, ValueError):
+    """A look, surface, obstacle or correction the world map cannot take: not finite, or of the wrong shape."""
+
+
 class EdgeNotFound(PepperGraspError):
     """No surface edge in the frame (the message says why)."""
 

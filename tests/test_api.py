@@ -75,7 +75,7 @@ def alice(app, client):
 
 def test_nothing_is_served_to_someone_not_logged_in(client):
     assert client.post("/api/login", json={"token": "wrong", "name": "mallory"}).status_code == 401
-    for path in ("/api/state", "/api/plan", "/api/camera", "/api/cameras", "/api/config", "/api/sessions"):
+    for path in ("/api/state", "/api/plan", "/api/camera", "/api/cameras", "/api/config", "/api/sessions", "/api/map"):
         reply = client.get(path)
         assert reply.status_code == 401, path
         assert "log in" in reply.json()["detail"]
@@ -265,6 +265,8 @@ def test_waking_or_resting_while_the_estop_is_pressed_is_409_and_changes_nothing
         ("/api/phases/run", b'{"phase": "dance"}'),
         ("/api/target/pixel", b'{"camera": "top", "u_px": -4, "v_px": 10}'),
         ("/api/target/point", b'{"point_base_m": [1.0, "x", 0.8]}'),
+        ("/api/target/mapped", b'{"object_id": 0}'),
+        ("/api/target/mapped", b'{"object_id": "bottle"}'),
         ("/api/sessions", b'{"mode": "sometimes"}'),
     ],
 )
@@ -294,6 +296,19 @@ def test_an_operator_target_behind_the_robot_is_rejected_with_the_reason(client,
     assert reply.status_code == 422 and "behind" in reply.json()["detail"]
     reply = client.post("/api/target/pixel", json={"camera": "top", "u_px": 4000, "v_px": 10}, headers=alice)
     assert reply.status_code == 422 and "outside" in reply.json()["detail"]
+    assert client.post("/api/session/stop", headers=alice).status_code == 200
+    assert client.post("/api/estop/release", headers=alice).status_code == 200
+
+
+def test_the_map_is_empty_before_a_session_and_an_unknown_mapped_object_is_no_target(client, alice):
+    reply = client.get("/api/map", headers=alice)
+    assert reply.status_code == 200
+    if client.get("/api/plan", headers=alice).json()["session_id"] is None:
+        assert reply.json()["objects"] == []
+    assert client.post("/api/sessions", json={"mode": "step"}, headers=alice).status_code == 200
+    reply = client.post("/api/target/mapped", json={"object_id": 7}, headers=alice)
+    assert reply.status_code == 422 and "no mapped object 7" in reply.json()["detail"]
+    assert client.get("/api/plan", headers=alice).json()["target_base_m"] is None
     assert client.post("/api/session/stop", headers=alice).status_code == 200
     assert client.post("/api/estop/release", headers=alice).status_code == 200
 

@@ -20,7 +20,9 @@ import pytest
 
 from backend import cli
 from backend.config import Settings
+from backend.geometry.transforms import apply, invert, planar_transform
 from backend.kinematics.ik_problem import FullOrientation, IkRequest
+from backend.mapping.world_map import MapSnapshot
 from backend.pepper import ARMS, REPO_ROOT
 from backend.planner.operator_console import step_through
 from backend.planner.records import (
@@ -36,7 +38,7 @@ from backend.planner.records import (
 from backend.planner.sim_runs import run_sim_session, with_perception
 from backend.sessions.store import INTERRUPTED_MESSAGE, SessionStore
 from backend.util.images import JPEG_MAGIC, read_image
-from robot_adapters.sim.scenario import load_scenario
+from robot_adapters.sim.scenario import generate_world, load_scenario
 from tests.support.grasp_sim import (
     DATASHEET_SCENARIO,
     ORACLE,
@@ -134,6 +136,22 @@ def test_the_store_keeps_the_key_frames_as_pictures_beside_it(oracle_session):
 
 
 @pytest.mark.needs_model
+def test_the_world_map_after_each_phase_is_stored_and_has_the_target_where_the_bottle_stood(oracle_session):
+    result, store, _, log = oracle_session
+    maps = store.events(result.session_id, kinds=["map"])
+    assert [e.phase for e in maps] == list(PHASE_ORDER)  # one after every phase
+    assert len(log.of("map")) == len(maps)  # heard by the listeners too
+    snapshot = MapSnapshot.model_validate(maps[-1].data)
+    (target,) = [o for o in snapshot.objects if o.is_target]
+    # Truth in the odometry frame: it starts at the robot's start pose. Taken before the lift moved the bottle.
+    before_reach = MapSnapshot.model_validate(next(e for e in maps if e.phase is Phase.REFINE).data)
+    (mapped,) = [o for o in before_reach.objects if o.is_target]
+    world = generate_world(DATASHEET_SCENARIO, ORACLE_TRIAL)
+    truth = apply(invert(planar_transform(*world.robot_start)), world.bottle.position_m)
+    assert np.linalg.norm(np.array(mapped.point_odom_m[:2]) - truth[:2]) < 0.05
+    assert target.label.lower() == "bottle" and target.looks >= 2
+
+
 def test_an_autonomous_session_with_the_embedded_perception_lifts_the_bottle(tmp_path):
     with SessionStore(tmp_path) as store:
         result = run_sim_session(load_scenario(), EMBEDDED_TRIAL, with_perception(Settings(), "embedded"), store)

@@ -31,7 +31,6 @@ from websockets.sync.client import connect as ws_connect  # noqa: E402
 
 from backend.app import viewer_proxy  # noqa: E402
 from backend.app.runtime import FramePacket  # noqa: E402
-from backend.util.images import encode_jpeg  # noqa: E402
 from backend.app.schemas import CameraFrameInfo, DetectionInfo, PlanInfo  # noqa: E402
 from backend.app.server import create_app  # noqa: E402
 from backend.app.viewer import (  # noqa: E402
@@ -51,10 +50,13 @@ from backend.app.viewer import (  # noqa: E402
     vertical_fov,
 )
 from backend.app.viewer import scene as viewer_module  # noqa: E402
+from backend.app.viewer.layout import MAP_TARGET_RGB  # noqa: E402
 from backend.app.viewer_proxy import SESSION_COOKIE, TICKET_HEADER, ViewerProxy  # noqa: E402
 from backend.config import Settings  # noqa: E402
+from backend.mapping.world_map import MappedObjectRecord, MappedObstacleRecord, MappedSurfaceRecord, MapSnapshot  # noqa: E402
 from backend.perception.depth_cloud import DepthCloud  # noqa: E402
 from backend.planner.records import FailureCause, Phase, PhaseOutcome, PhaseRecord, RunMode  # noqa: E402
+from backend.util.images import encode_jpeg  # noqa: E402
 from tests.support.served import serve_app, wait_for  # noqa: E402
 
 TOKEN = "secret"
@@ -592,6 +594,50 @@ def test_a_depth_cloud_replaces_the_previous_one(served, viewer):
     viewer._listen("cloud", second)
     assert wait_for(lambda: len(viewer._cloud.points) == 4, 2.0)
     assert np.asarray(viewer._cloud.points, dtype=float) == pytest.approx(np.ones((4, 3)))
+
+
+def test_the_world_map_is_drawn_and_each_snapshot_replaces_the_last(served, viewer):
+    snapshot = MapSnapshot(
+        time_s=5.0,
+        objects=[
+            MappedObjectRecord(
+                object_id=1,
+                label="Bottle",
+                point_odom_m=[1.5, 0.1, 0.86],
+                uncertainty_m=0.02,
+                first_seen_s=1.0,
+                last_seen_s=5.0,
+                score=0.7,
+                looks=4,
+                misses=0,
+                is_target=True,
+            ),
+            MappedObjectRecord(
+                object_id=2,
+                label="Mug",
+                point_odom_m=[1.4, -0.3, 0.8],
+                uncertainty_m=0.05,
+                first_seen_s=2.0,
+                last_seen_s=5.0,
+                score=0.4,
+                looks=1,
+                misses=0,
+                is_target=False,
+            ),
+        ],
+        surface=MappedSurfaceRecord(
+            height_m=0.76, uncertainty_m=0.01, seen_min_xy_m=[1.2, -0.5], seen_max_xy_m=[1.8, 0.4]
+        ),
+        obstacles=[MappedObstacleRecord(point_odom_m=[1.1, 0.6], source="security distance", time_s=4.0)],
+    )
+    viewer._listen("map", snapshot)
+    assert wait_for(lambda: len(viewer._map_nodes) == 2 + 1 + 1, 2.0), "the map was not drawn"
+    markers = {n.name: n for n in viewer._map_nodes}
+    assert np.asarray(markers["/map/objects/1"].position) == pytest.approx((1.5, 0.1, 0.86))
+    assert tuple(markers["/map/objects/1"].color) == MAP_TARGET_RGB
+    assert np.asarray(markers["/map/surface"].position)[2] == pytest.approx(0.76 - 0.01)
+    viewer._listen("map", MapSnapshot(time_s=6.0))
+    assert wait_for(lambda: viewer._map_nodes == [], 2.0), "an empty map still shows the old objects"
 
 
 @pytest.mark.slow

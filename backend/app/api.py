@@ -41,6 +41,7 @@ from backend.app.schemas import (
     SessionRecord,
     SessionRequest,
     StopReply,
+    TargetMappedCommand,
     TargetPixelCommand,
     TargetPointCommand,
 )
@@ -49,6 +50,7 @@ from backend.config import AppSettings
 from backend.errors import CalibrationError
 from backend.geometry.camera_file import CAMERA_NAMES as CAMERAS
 from backend.geometry.camera_file import load_camera_file
+from backend.mapping.world_map import MapSnapshot
 from backend.paths import cache_dir, file_inside
 
 # Names a URL may give for a stored file: no separators, no leading dot, at most one dot (the suffix).
@@ -295,6 +297,16 @@ def build_router(runtime_of, desk_of) -> APIRouter:
     def target_pixel(body: TargetPixelCommand, request: Request, _: Controller) -> dict:
         point = runtime_of(request).set_target_pixel(body.camera, (body.u_px, body.v_px))
         return {"point_base_m": point}
+
+    @router.get("/map")
+    def world_map(request: Request, _: Watcher) -> MapSnapshot:
+        """What the session's looks have perceived, in the odometry frame."""
+        return runtime_of(request).world_map()
+
+    @router.post("/target/mapped")
+    def target_mapped(body: TargetMappedCommand, request: Request, _: Controller) -> dict:
+        """Make a mapped object the target (its id from `/api/map`)."""
+        return {"point_base_m": runtime_of(request).set_target_mapped(body.object_id)}
 
     @router.post("/target/point")
     def target_point(body: TargetPointCommand, request: Request, _: Controller) -> dict:

@@ -12,6 +12,7 @@ multicast only when `bus_multicast` is set. Everything lives under `{bus_key_pre
     plan                    PlanInfo (JSON), whenever the planner moves on
     phase / session         PhaseRecord / SessionRecord (JSON), as the session store writes them
     event                   SessionEvent (JSON)
+    map                     MapSnapshot (JSON): the world map, after every phase
     fault                   {"fault": message or null}
     cmd/<name>              a queryable: the operator's commands (below)
 
@@ -71,6 +72,7 @@ from backend.app.schemas import (
     SessionRecord,
     SessionRequest,
     StopReply,
+    TargetMappedCommand,
     TargetPixelCommand,
     TargetPointCommand,
 )
@@ -156,6 +158,7 @@ COMMANDS: dict[str, Command] = {
     "phase": Command(PhaseRequest, lambda r, b: {"running": r.run_phase(b.phase).value}),
     "approve": Command(ApproveCommand, lambda r, b: (r.approve(b.approved), r.plan())[1]),
     "target_point": Command(TargetPointCommand, lambda r, b: {"point_base_m": r.set_target_point(b.point_base_m)}),
+    "target_mapped": Command(TargetMappedCommand, lambda r, b: {"point_base_m": r.set_target_mapped(b.object_id)}),
     "target_pixel": Command(
         TargetPixelCommand, lambda r, b: {"point_base_m": r.set_target_pixel(b.camera, (b.u_px, b.v_px))}
     ),
@@ -425,6 +428,7 @@ class StateBus:
             "phase": (json_, zenoh.Priority.DATA_HIGH),
             "session": (json_, zenoh.Priority.DATA_HIGH),
             "event": (json_, zenoh.Priority.DATA_HIGH),
+            "map": (json_, zenoh.Priority.DATA),
             "fault": (json_, zenoh.Priority.INTERACTIVE_HIGH),
         }
         for camera in CAMERAS:
@@ -446,7 +450,7 @@ class StateBus:
             self._put("state", state.model_dump_json())
         elif topic == "frame":
             self._put_frame(message)
-        elif topic in ("plan", "depth"):
+        elif topic in ("plan", "depth", "map"):
             self._put(topic, message.model_dump_json())
         elif topic == "record":
             if isinstance(message, SessionRecord):

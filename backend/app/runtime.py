@@ -22,6 +22,7 @@ import numpy as np
 from backend.app.schemas import CameraFrameInfo, DepthEstimateInfo, DetectionInfo, PlanInfo, RobotStateMessage
 from backend.config import Settings
 from backend.errors import AppCommandError, PepperGraspError, RobotAsleepError, RobotError, SessionStateError
+from backend.mapping.world_map import MapSnapshot
 from backend.perception.depth_cloud import depth_cloud
 from backend.perception.factory import build_depth
 from backend.planner.grasp_geometry import choose_hand, planned_base_path, stance_for
@@ -183,6 +184,8 @@ class AppRuntime:
             return
         if isinstance(item, SessionEvent):
             self._publish("event", item)
+            if item.kind == "map":
+                self._publish("map", MapSnapshot.model_validate(item.data))
         else:
             self._publish("record", item)
         self._publish("plan", self.plan())
@@ -421,6 +424,13 @@ class AppRuntime:
 
     def set_target_point(self, point: tuple[float, float, float]) -> list[float]:
         return [float(v) for v in self._require_machine().set_target_point(point)]
+
+    def world_map(self) -> MapSnapshot:
+        """The session's world map (empty before the first session)."""
+        return MapSnapshot(time_s=0.0) if self.machine is None else self.machine.map_snapshot()
+
+    def set_target_mapped(self, object_id: int) -> list[float]:
+        return [float(v) for v in self._require_machine().set_target_mapped(object_id)]
 
     def set_target_pixel(self, camera: str, pixel: tuple[float, float]) -> list[float]:
         machine = self._require_machine()

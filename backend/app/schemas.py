@@ -175,6 +175,10 @@ class TargetPixelCommand(_Message):
     v_px: Finite = Field(ge=0, le=4096)
 
 
+class TargetMappedCommand(_Message):
+    object_id: int = Field(ge=1, le=2**31 - 1)
+
+
 class TargetPointCommand(_Message):
     point_base_m: tuple[Finite, Finite, Finite]
 

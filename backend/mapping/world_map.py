@@ -13,8 +13,10 @@ the session store.
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -129,6 +131,17 @@ def _rounded(values: NDArray[np.float64] | None) -> list[float] | None:
     return None if values is None else [round(float(v), 4) for v in values]
 
 
+def _locked(method: Callable) -> Callable:
+    """The planner's thread writes the map while the app's threads read it: one at a time."""
+
+    @functools.wraps(method)
+    def locked(self: WorldMap, *args, **kwargs):
+        with self._lock:
+            return method(self, *args, **kwargs)
+
+    return locked
+
+
 def _gate_m(settings: MappingSettings, a_m: float, b_m: float) -> float:
     return max(settings.gate_m, 3.0 * math.hypot(a_m, b_m))
 
@@ -141,9 +154,11 @@ class WorldMap:
     obstacles: list[MappedObstacle] = field(default_factory=list)
     time_s: float = 0.0
     _next_id: int = 1
+    _lock: threading.RLock = field(default_factory=threading.RLock, repr=False, compare=False)
 
     # -- looks -------------------------------------------------------------------------------------------
 
+    @_locked
     def observe(self, frame: CameraFrame, seen: Sequence[SeenObject], time_s: float | None = None) -> list[int]:
         """One look: each seen object fused into the map or added; objects the look should have seen and did
         not counted missed (and forgotten after enough). Returns the map ids of `seen`, in order."""
@@ -234,8 +249,17 @@ class WorldMap:
 
     @property
     def target(self) -> MappedObject | None:
-        return next((o for o in self.objects.values() if o.is_target), None)
+        with self._lock:
+            return next((o for o in self.objects.values() if o.is_target), None)
 
+    @_locked
+    def position_of(self, object_id: int) -> NDArray[np.float64]:
+        """Where the map has an object, in the odometry frame (a copy)."""
+        if object_id not in self.objects:
+            raise MapError(f"no mapped object {object_id}; the map has {sorted(self.objects)}")
+        return self.objects[object_id].point_odom_m.copy()
+
+    @_locked
     def set_target(self, object_id: int) -> MappedObject:
         """Make one mapped object the target (the operator's click, or the planner's track)."""
         if object_id not in self.objects:
@@ -244,6 +268,7 @@ class WorldMap:
             obj.is_target = obj.object_id == object_id
         return self.objects[object_id]
 
+    @_locked
     def measure_surface(
         self,
         height_m: float,
@@ -284,6 +309,7 @@ class WorldMap:
         self.surface = surface
         return surface
 
+    @_locked
     def add_obstacle(self, point_odom_m: ArrayLike, source: str, time_s: float) -> None:
         """A point of something the base must keep clear of, on the floor (x, y)."""
         point = _finite_point(np.asarray(point_odom_m, dtype=float).reshape(-1)[:2], 2, "an obstacle point")
@@ -298,6 +324,7 @@ class WorldMap:
 
     # -- odometry, snapshots ----------------------------------------------------------------------------
 
+    @_locked
     def reanchor(self, T_new_old: ArrayLike) -> None:
         """Move everything by an odometry correction (a 4x4 transform from the old odometry frame to the new)."""
         T = np.asarray(T_new_old, dtype=float)
@@ -325,6 +352,7 @@ class WorldMap:
                 moved = apply(T, corners)[:, :2]
                 s.seen_min_xy_m, s.seen_max_xy_m = moved.min(axis=0), moved.max(axis=0)
 
+    @_locked
     def snapshot(self) -> MapSnapshot:
         s = self.surface
         return MapSnapshot(

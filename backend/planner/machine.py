@@ -23,9 +23,11 @@ from typing import Any
 import numpy as np
 
 from backend.config import Settings
-from backend.errors import ObjectCutOff, PepperGraspError, PhaseFailure, SessionStateError, TargetRejected
+from backend.errors import MapError, ObjectCutOff, PepperGraspError, PhaseFailure, SessionStateError, TargetRejected
+from backend.geometry.transforms import apply, invert
 from backend.kinematics.ik import Kinematics
 from backend.kinematics.urdf_model import RobotModel, load_urdf
+from backend.mapping.world_map import MapSnapshot, WorldMap
 from backend.pepper import URDF_PATH
 from backend.planner.context import GraspPlan, PhaseContext, ReachPlan, RecordingAdapter, run_guarded
 from backend.planner.grasp_geometry import aim_head
@@ -121,7 +123,7 @@ class GraspMachine:
         depth = {
             camera: build_depth(settings.perception, camera, truth, support=support) for camera in ("top", "bottom")
         }
-        perceiver = Perceiver(adapter, look, depth, settings, support=support)
+        perceiver = Perceiver(adapter, look, depth, settings, support=support, world_map=WorldMap(settings.mapping))
         return cls(adapter, perceiver, Kinematics(settings.ik), load_urdf(URDF_PATH), settings, store, **kwargs)
 
     # -- lifecycle ---------------------------------------------------------------------
@@ -231,6 +233,7 @@ class GraspMachine:
             self.store.end_phase(record)
         self._emit(record)
         self._event("phase_ended", phase, {"outcome": record.outcome.value, "cause": cause, "message": message})
+        self._event("map", phase, self.map_snapshot().model_dump(mode="json"))  # what the phase's looks mapped
         self.next_phase = next_phase
         if cause is None and next_phase is None:
             self._finish(SessionStatus.SUCCEEDED, None, "lifted")
@@ -346,6 +349,22 @@ class GraspMachine:
         self.perceiver.set_operator_point(point)
         self._event("operator", data={"action": "target", "point_base_m": point.round(4).tolist()})
         return point
+
+    def map_snapshot(self) -> MapSnapshot:
+        """The world map now: what this session's looks have seen."""
+        return self.perceiver.world_map.snapshot()
+
+    def set_target_mapped(self, object_id: int) -> np.ndarray:
+        """An operator's pick of a mapped object: the target is where the map has it."""
+        world = self.perceiver.world_map
+        try:
+            point_odom = world.position_of(object_id)
+        except MapError as error:
+            raise TargetRejected(str(error)) from None
+        odometry = self.adapter.state().base_odometry
+        chosen = self.set_target_point(apply(invert(odometry.T_odom_base()), point_odom))
+        world.set_target(object_id)
+        return chosen
 
     def set_target_pixel(self, camera: str, pixel: tuple[float, float]) -> np.ndarray:
         """An operator's click on a fresh frame of `camera`: the object under it, placed in 3D."""

@@ -19,6 +19,8 @@ from backend.config import Settings
 from backend.errors import DepthError, GeometryError, ObjectCutOff, TargetRejected
 from backend.geometry.rays import intersect_plane
 from backend.geometry.transforms import apply, invert
+from backend.mapping.looks import seen_in_look
+from backend.mapping.world_map import WorldMap
 from backend.perception.depth import DepthEstimate, DepthEstimator, Observation, SupportPlaneDepth
 from backend.perception.detection import Detection
 from backend.perception.look import LookResult, TargetLook
@@ -81,6 +83,7 @@ class Perceiver:
     operator_point_odom: NDArray[np.float64] | None = None
     # The plane the target stands on: the looks measure it here, the depth estimators read it.
     support: SupportPlane = field(default_factory=SupportPlane)
+    world_map: WorldMap = field(default_factory=WorldMap)  # what the looks saw, kept for the session
     _history: dict[str, deque[Observation]] = field(default_factory=dict)
     _track_has_bottom: bool = False  # whether the track holds a bottom-camera look yet
     _held_handover: NDArray[np.float64] | None = None  # a first bottom look far from the track (odometry frame)
@@ -103,6 +106,7 @@ class Perceiver:
         result = self.look.look(frame.image_rgb)
         boxes = self._by_expected_pixel(frame, result)
         if not boxes or not measure:
+            self._map(frame, result, None, None, False, [])
             return Sighting(frame, result, boxes[0] if boxes else None)
         history = list(self._history.get(camera, ()))
         handover = camera == "bottom" and not self._track_has_bottom
@@ -134,7 +138,29 @@ class Perceiver:
         if not refused:  # a later two-view estimate pairs its box with this one: never with another object's
             self._history.setdefault(camera, deque(maxlen=HISTORY_LOOKS)).append(Observation(frame, target))
         gap = None if gap_m is None or math.isinf(gap_m) else gap_m
+        self._map(frame, result, target, estimate, refused, [(box, e) for box, e, _ in measured])
         return Sighting(frame, result, target, estimate, error, gap, refused)
+
+    def _map(
+        self,
+        frame: CameraFrame,
+        result: LookResult,
+        target: Detection | None,
+        estimate: DepthEstimate | None,
+        refused: bool,
+        measured: list[tuple[Detection, DepthEstimate | None]],
+    ) -> None:
+        seen = seen_in_look(
+            frame,
+            result.detections,
+            target,
+            estimate,
+            refused,
+            measured,
+            self.support,
+            self.settings.perception.search_score_min,
+        )
+        self.world_map.observe(frame, seen)
 
     def _agrees(self, estimate: DepthEstimate, pose: BasePose, handover: bool) -> bool:
         if not handover:

@@ -139,7 +139,7 @@ class SessionEvent(_Record):
     session_id: str
     wall_time_s: float
     robot_time_s: float | None = None
-    kind: str  # session_started, phase_started, phase_ended, frame, operator, note, session_ended
+    kind: str  # session_started, phase_started, phase_ended, map, frame, operator, note, session_ended
     phase: Phase | None = None
     data: dict[str, Any] = Field(default_factory=dict)
 

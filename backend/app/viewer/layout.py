@@ -18,6 +18,14 @@ COM_MARK_RADIUS_M = 0.015
 PATH_HEIGHT_M = 0.01  # just above the floor grid
 PATH_THICKNESS_M = 0.02
 CLOUD_POINT_M = 0.012
+# The world map: objects as cylinders (the target red, others blue) in a translucent 2-sigma sphere, the
+# target's surface as a slab over the extent seen on it, obstacles as posts.
+MAP_TARGET_RGB = (230, 40, 40)
+MAP_OBJECT_RGB = (60, 120, 230)
+MAP_SURFACE_RGB = (200, 170, 120)
+MAP_OBSTACLE_RGB = (90, 90, 90)
+MAP_SURFACE_THICKNESS_M = 0.02
+MAP_OBSTACLE_SIZE_M = (0.04, 0.04, 0.3)
 JOG_HOLD_HZ = 5.0  # a held jog button renews the jog this often; the runtime's deadman ends it after release
 HEAD_MOVE_S = 0.4
 SLIDER_STEP_RAD = 0.01  # the head sliders' step

@@ -37,6 +37,12 @@ from backend.app.viewer.layout import (
     DEFAULT_SUPPORT_HEIGHT_M,
     FRUSTUM_SCALE,
     GHOST_RGBA,
+    MAP_OBJECT_RGB,
+    MAP_OBSTACLE_RGB,
+    MAP_OBSTACLE_SIZE_M,
+    MAP_SURFACE_RGB,
+    MAP_SURFACE_THICKNESS_M,
+    MAP_TARGET_RGB,
     OBJECT_HEIGHT_M,
     OBJECT_RADIUS_M,
     PATH_HEIGHT_M,
@@ -54,6 +60,7 @@ from backend.config import Settings
 from backend.errors import ViewerCommandError, ViewerGateError
 from backend.geometry.transforms import apply, invert, planar_transform
 from backend.kinematics.balance import shrunk_polygon
+from backend.mapping.world_map import MapSnapshot
 from backend.pepper import BASE_JOINTS, URDF_PATH
 from backend.perception.depth_cloud import DepthCloud
 from backend.planner.records import PhaseRecord, SessionRecord, SessionStatus
@@ -112,6 +119,7 @@ class Viewer:
             self._pick = scene.add_icosphere("/pick", radius=0.015, color=(255, 220, 0), visible=False)
             self._path: Any = None  # the planned base path, redrawn as the plan changes
             self._cloud: Any = None  # the dense depth's point cloud, when the depth estimator makes one
+            self._map_nodes: list[Any] = []  # the world map's drawing (top-level nodes), redrawn with each snapshot
             self._state: RobotStateMessage | None = None
             self._plan: PlanInfo | None = None
             self._frame: FramePacket | None = None
@@ -126,6 +134,7 @@ class Viewer:
             scene.on_click()(self._on_scene_click)
             self._unsubscribe = runtime.subscribe(self._listen)
             self._pending["plan"] = runtime.plan()
+            self._pending["map"] = runtime.world_map()
             self._worker = threading.Thread(target=self._work, name="viewer", daemon=True)
             self._worker.start()
             self.proxy = ViewerProxy(
@@ -176,7 +185,7 @@ class Viewer:
 
     def _listen(self, topic: str, message: Any) -> None:
         with self._cond:
-            if topic in ("state", "frame", "plan", "cloud"):
+            if topic in ("state", "frame", "plan", "cloud", "map"):
                 self._pending[topic] = message  # only the newest counts
             elif topic in ("record", "fault"):
                 self._notes.append((topic, message))
@@ -203,7 +212,7 @@ class Viewer:
                 next_refresh = time.monotonic() + PLAN_REFRESH_S
                 if "plan" not in pending and self.runtime.machine is not None:
                     pending["plan"] = self._guarded_plan()  # the machine does not publish every change
-            for topic in ("state", "plan", "frame", "cloud"):  # the plan's target needs the base pose
+            for topic in ("state", "plan", "frame", "cloud", "map"):  # the plan's target needs the base pose
                 if topic in pending:
                     self._guard(getattr(self, f"_show_{topic}"), pending[topic])
             for topic, message in notes:
@@ -339,6 +348,54 @@ class Viewer:
         self._cloud = self.server.scene.add_point_cloud(
             f"/depth/{cloud.camera}", points=cloud.points_odom_m, colors=cloud.colors_rgb, point_size=CLOUD_POINT_M
         )
+
+    def _show_map(self, snapshot: MapSnapshot) -> None:
+        """The world map, in the odometry frame the scene is drawn in; a click on an object makes it the target."""
+        for node in self._map_nodes:
+            node.remove()
+        scene = self.server.scene
+        nodes: list[Any] = []
+        for obj in snapshot.objects:
+            x, y, z = obj.point_odom_m
+            path = f"/map/objects/{obj.object_id}"
+            colour = MAP_TARGET_RGB if obj.is_target else MAP_OBJECT_RGB
+            marker = scene.add_cylinder(
+                path, radius=OBJECT_RADIUS_M, height=OBJECT_HEIGHT_M, color=colour, position=(x, y, z)
+            )
+            marker.on_click(self._map_clicked(obj.object_id))
+            nodes.append(marker)
+            # Children of the marker: they go when it is removed.
+            sigma_m = max(2.0 * obj.uncertainty_m, 0.01)
+            scene.add_icosphere(f"{path}/sigma", radius=sigma_m, color=colour, opacity=0.2)
+            scene.add_label(f"{path}/label", f"{obj.label} #{obj.object_id}", position=(0, 0, 0.14))
+        surface = snapshot.surface
+        if surface is not None and surface.seen_min_xy_m is not None and surface.seen_max_xy_m is not None:
+            (x0, y0), (x1, y1) = surface.seen_min_xy_m, surface.seen_max_xy_m
+            size = (max(x1 - x0, 0.05), max(y1 - y0, 0.05), MAP_SURFACE_THICKNESS_M)
+            centre = ((x0 + x1) / 2, (y0 + y1) / 2, surface.height_m - MAP_SURFACE_THICKNESS_M / 2)
+            nodes.append(
+                scene.add_box("/map/surface", color=MAP_SURFACE_RGB, dimensions=size, position=centre, opacity=0.6)
+            )
+        for i, obstacle in enumerate(snapshot.obstacles):
+            x, y = obstacle.point_odom_m
+            post = (x, y, MAP_OBSTACLE_SIZE_M[2] / 2)
+            size = MAP_OBSTACLE_SIZE_M
+            nodes.append(scene.add_box(f"/map/obstacles/{i}", color=MAP_OBSTACLE_RGB, dimensions=size, position=post))
+        self._map_nodes = nodes
+
+    def _map_clicked(self, object_id: int) -> Callable[[Any], None]:
+        def clicked(event: Any) -> None:
+            panel = self.panel(event.client_id)
+            if panel is not None:
+                panel.run("pick target", "control", lambda: self.pick_mapped(object_id))
+
+        return clicked
+
+    def pick_mapped(self, object_id: int) -> str:
+        """Make a mapped object the target."""
+        result = self.runtime.set_target_mapped(object_id)
+        self._mark_pick(result)
+        return f"mapped object #{object_id} → {fmt_point(result)} m (base frame)"
 
     def _show_preview(self, plan: PlanInfo) -> None:
         ghost = self.ghost

@@ -44,6 +44,9 @@ def test_the_grasp_benchmark_prints_its_figures_and_writes_its_report(tmp_path):
         assert key in figures
     assert figures["trials"] == 1 and figures["perception"] == "oracle"
     assert figures["tipped"] == 0
+    # The world map against the truth: one trial, one target mapped, to well within a bottle's width.
+    assert figures["map_trials_with_target"] == 1 and figures["map_target_error_median_m"] < 0.05
+    assert 0 <= figures["distractors_mapped_within_10cm"] <= figures["distractors"]
     assert set(figures["phase_median_s"]) == {"search", "approach", "refine", "reach", "grasp", "verify", "lift"}
     assert report.exists() and report.with_suffix(".png").stat().st_size > 1000
     assert "Grasp benchmark" in report.read_text()

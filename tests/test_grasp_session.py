@@ -160,6 +160,11 @@ def test_an_autonomous_session_with_the_embedded_perception_lifts_the_bottle(tmp
         session = store.get_session(result.session_id)
         assert session.status is SessionStatus.SUCCEEDED
         assert phase_names(store.phases(result.session_id))[-1] == "lift"
+        # The map's surface is the table the looks measured, its front edge and the extent seen on it.
+        last = MapSnapshot.model_validate(store.events(result.session_id, kinds=["map"])[-1].data)
+        table = generate_world(load_scenario(), EMBEDDED_TRIAL).table
+        assert last.surface is not None and abs(last.surface.height_m - table.height_m) < 0.03
+        assert last.surface.edge_point_odom_m is not None and last.surface.seen_min_xy_m is not None
 
 
 # -- step-through ------------------------------------------------------------------------------------------

@@ -37,13 +37,14 @@ ROBOTS = ("sim", "virtual")
 CAMERA_MODES = ("uncalibrated", "calibrated")
 
 
-def _quantile(values: list[float], q: float) -> float | None:
-    return round(float(np.quantile(values, q)), 2) if values else None
+def _quantile(values: list[float], q: float, decimals: int = 2) -> float | None:
+    return round(float(np.quantile(values, q)), decimals) if values else None
 
 
 def summarize(results: list[TrialResult], perception: str, spec: ScenarioSpec, robot: str = "sim") -> dict:
     successes = [r for r in results if r.success]
     times = [r.robot_time_s for r in successes]
+    target_errors = [r.map_target_error_m for r in results if r.map_target_error_m is not None]
     phase_medians = {}
     for phase in PHASE_ORDER:
         spent = [r.phase_times_s[phase.value] for r in results if phase.value in r.phase_times_s]
@@ -60,6 +61,13 @@ def summarize(results: list[TrialResult], perception: str, spec: ScenarioSpec, r
         "wall_s_per_trial": round(float(np.mean([r.wall_time_s for r in results])), 2) if results else None,
         "refine_moves_median": _quantile([float(r.refine_moves) for r in results], 0.5),
         "refine_moves_per_trial": [r.refine_moves for r in results],
+        # The world map: the target's horizontal error where the refine left it, over the trials that mapped
+        # one; and the distractors with a mapped object within 10 cm, of all the trials' distractors.
+        "map_target_error_median_m": _quantile(target_errors, 0.5, 4),
+        "map_target_error_p95_m": _quantile(target_errors, 0.95, 4),
+        "map_trials_with_target": len(target_errors),
+        "distractors_mapped_within_10cm": sum(r.distractors_mapped for r in results),
+        "distractors": sum(r.distractors for r in results),
         "robot": robot,
         "links": dict(Counter(r.robot for r in results)),
         "perception": perception,

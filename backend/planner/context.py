@@ -66,9 +66,15 @@ def cause_of(error: BaseException) -> FailureCause:
 class RecordingAdapter:
     """The robot adapter, with every command's returned record (what was actually sent) logged."""
 
-    def __init__(self, adapter: RobotAdapter, log: Callable[[dict[str, Any]], None]) -> None:
+    def __init__(
+        self,
+        adapter: RobotAdapter,
+        log: Callable[[dict[str, Any]], None],
+        on_reflexes: Callable[[list[ReflexEvent]], None] | None = None,
+    ) -> None:
         self._adapter = adapter
         self._log = log
+        self._on_reflexes = on_reflexes
         self.last_reflexes: list[ReflexEvent] = []  # what the robot's safety reflexes did during the last command
 
     def __getattr__(self, name: str) -> Any:
@@ -86,6 +92,8 @@ class RecordingAdapter:
             self.last_reflexes = self._adapter.reflex_events() if name in REFLEX_PRONE_COMMANDS else []
             reflexes = {"reflexes": jsonable(self.last_reflexes)} if self.last_reflexes else {}
             self._log({**entry, "sent": jsonable(result), **reflexes})
+            if self.last_reflexes and self._on_reflexes is not None:
+                self._on_reflexes(self.last_reflexes)
             return result
 
         return recorded

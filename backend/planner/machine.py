@@ -46,7 +46,7 @@ from backend.planner.records import (
     SessionStatus,
     jsonable,
 )
-from robot_adapters.interface import RobotAdapter
+from robot_adapters.interface import ReflexEvent, RobotAdapter
 
 Listener = Callable[[SessionRecord | PhaseRecord | SessionEvent | LookRecord], None]
 APPROVAL_POLL_S = 0.05
@@ -80,6 +80,7 @@ class GraspMachine:
     ) -> None:
         self.adapter = adapter
         self.perceiver = perceiver
+        self.maps_after: dict[Phase, MapSnapshot] = {}  # the world map as each phase (its last run) left it
         self.kinematics = kinematics
         self.model = model
         self.settings = settings
@@ -205,7 +206,7 @@ class GraspMachine:
             self._event("command", phase, item)
 
         ctx = PhaseContext(
-            adapter=RecordingAdapter(self.adapter, command),  # type: ignore[arg-type]
+            adapter=RecordingAdapter(self.adapter, command, self._map_reflexes),  # type: ignore[arg-type]
             perceiver=self.perceiver,
             kinematics=self.kinematics,
             model=self.model,
@@ -233,7 +234,9 @@ class GraspMachine:
             self.store.end_phase(record)
         self._emit(record)
         self._event("phase_ended", phase, {"outcome": record.outcome.value, "cause": cause, "message": message})
-        self._event("map", phase, self.map_snapshot().model_dump(mode="json"))  # what the phase's looks mapped
+        snapshot = self.map_snapshot()  # what the phase's looks mapped
+        self.maps_after[phase] = snapshot
+        self._event("map", phase, snapshot.model_dump(mode="json"))
         self.next_phase = next_phase
         if cause is None and next_phase is None:
             self._finish(SessionStatus.SUCCEEDED, None, "lifted")
@@ -349,6 +352,15 @@ class GraspMachine:
         self.perceiver.set_operator_point(point)
         self._event("operator", data={"action": "target", "point_base_m": point.round(4).tolist()})
         return point
+
+    def _map_reflexes(self, events: list[ReflexEvent]) -> None:
+        """What the robot's reflexes stopped for is an obstacle: on the map, where the robot now stands."""
+        T_odom_base = self.adapter.state().base_odometry.T_odom_base()
+        for event in events:
+            point = np.asarray(event.obstacle_xyz, dtype=float)
+            if np.all(np.isfinite(point)) and np.any(point != 0.0):  # (0, 0, 0): the event named no point
+                source = "security distance" if event.kind == "MoveFailed" else "arm protection"
+                self.perceiver.world_map.add_obstacle(apply(T_odom_base, point)[:2], source, event.time_s)
 
     def map_snapshot(self) -> MapSnapshot:
         """The world map now: what this session's looks have seen."""

@@ -8,6 +8,7 @@ An operator can override the target with a 3D point or a pixel.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -16,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from backend.config import Settings
-from backend.errors import DepthError, GeometryError, ObjectCutOff, TargetRejected
+from backend.errors import DepthError, GeometryError, MapError, ObjectCutOff, TargetRejected
 from backend.geometry.rays import intersect_plane
 from backend.geometry.transforms import apply, invert
 from backend.mapping.looks import seen_in_look
@@ -28,6 +29,8 @@ from backend.perception.support_plane import SupportPlane
 from backend.perception.tracking import TargetTrack
 from backend.planner.records import BoxRecord, EstimateRecord, LookRecord
 from robot_adapters.interface import BasePose, CameraFrame, RobotAdapter
+
+log = logging.getLogger(__name__)
 
 HISTORY_LOOKS = 6  # per camera: enough for a baseline, few enough that the odometry between them is fresh
 OPERATOR_POINT_UNCERTAINTY_M = 0.01
@@ -160,7 +163,10 @@ class Perceiver:
             self.support,
             self.settings.perception.search_score_min,
         )
-        self.world_map.observe(frame, seen)
+        try:
+            self.world_map.observe(frame, seen)
+        except MapError:  # the map loses this look; the grasp goes on
+            log.exception("the world map refused a look")
 
     def _agrees(self, estimate: DepthEstimate, pose: BasePose, handover: bool) -> bool:
         if not handover:

@@ -30,7 +30,7 @@ from backend.kinematics.balance import com_with_load, quasi_static_duration_s
 from backend.kinematics.ik_problem import SIDE_GRASP, FullOrientation, IkRequest, IkResult, preliminary_posture
 from backend.pepper import ARMS, LEG_JOINTS
 from backend.perception.detection import Detection
-from backend.perception.support_edge import find_support_edge
+from backend.perception.support_edge import SupportEdge, find_support_edge
 from backend.planner.context import GraspPlan, PhaseContext, ReachPlan
 from backend.planner.convergence import ConvergenceWatch, RefineGoal
 from backend.planner.grasp_geometry import (
@@ -43,6 +43,7 @@ from backend.planner.grasp_geometry import (
 )
 from backend.planner.perceiver import Sighting
 from backend.planner.records import FailureCause, Phase
+from robot_adapters.interface import CameraFrame
 
 HEAD_MOVE_S = 0.35
 MEASURED_BOTTLE = "measured bottle"  # a search lead: a bottle seen once with its distance, not confirmed again
@@ -512,7 +513,26 @@ def update_edge(ctx: PhaseContext, seen: Sighting) -> None:
     ctx.plan.edge_point_odom = apply(T, edge.point_base_m)
     ctx.plan.edge_normal_odom = T[:3, :3] @ edge.normal_base
     ctx.plan.edge_inside_m = edge.inside_m
+    if math.isfinite(ctx.perceiver.support.uncertainty_m):  # measured: the map's surface, with this edge
+        map_surface(ctx, seen.frame, edge, seen.estimate.point_base_m, height)
     ctx.observe({"edge": {"inside_m": round(edge.inside_m, 4), "inliers": edge.inliers, "line_px": edge.line_px}})
+
+
+def map_surface(
+    ctx: PhaseContext, frame: CameraFrame, edge: SupportEdge, target_base_m: np.ndarray, height: float
+) -> None:
+    """The map's surface: its height, this edge, and the extent seen on it (the edge's ends, the target)."""
+    T = frame.base_odometry.T_odom_base()
+    on_plane = [apply(T, edge.point_base_m), apply(T, target_base_m)]
+    for end in edge.line_px:
+        try:
+            on_plane.append(apply(T, intersect_plane(frame.ray_base(end), (0.0, 0.0, height), (0.0, 0.0, 1.0))[0]))
+        except GeometryError:
+            pass  # an end above the horizon: the extent is what the rest shows
+    edge_odom = apply(T, edge.point_base_m)
+    ctx.perceiver.world_map.measure_surface(
+        height, ctx.perceiver.support.uncertainty_m, edge_odom, T[:3, :3] @ edge.direction_base, on_plane
+    )
 
 
 def grasp_stance(ctx: PhaseContext, target: np.ndarray) -> tuple[np.ndarray, float | None, np.ndarray | None]:

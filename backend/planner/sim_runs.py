@@ -16,13 +16,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+from numpy.typing import NDArray
+
 from backend.config import Settings
+from backend.geometry.transforms import apply, invert, planar_transform
+from backend.mapping.world_map import MapSnapshot
 from backend.planner.machine import GraspMachine, Listener
 from backend.planner.records import Phase, RunMode, SessionStatus
 from robot_adapters.factory import RobotSpec, open_robot
-from robot_adapters.sim.scenario import ScenarioSpec
+from robot_adapters.sim.scenario import ScenarioSpec, WorldSpec, generate_world
 
 LIFTED_SUCCESS_M = 0.05  # the object this far above the table, in a hand, is a grasp
+DISTRACTOR_MAPPED_M = 0.10
 PerceptionPreset = Literal["embedded", "oracle", "oracle-boxes", "oracle-depth"]
 PERCEPTION_PRESETS: dict[str, dict[str, str]] = {
     "embedded": {},  # whatever [perception] configures: the embedded SSD and geometric depth by default
@@ -48,6 +54,11 @@ class TrialResult:
     session_id: str = ""
     refine_moves: int = 0  # base moves the refine made (its looks' side steps included)
     robot: str = "sim"
+    # The world map against the truth: the target's horizontal error as the refine left it (the grasp's
+    # aim), and how many of the world's distractors a mapped object stands within DISTRACTOR_MAPPED_M of.
+    map_target_error_m: float | None = None
+    distractors_mapped: int = 0
+    distractors: int = 0
 
 
 def with_perception(settings: Settings, preset: str) -> Settings:
@@ -91,8 +102,14 @@ def run_sim_session(
             drive(machine)
         else:
             machine.run()
-        verdict = Verdict(sim.truth.bottle_height_above_table_m(), sim.truth.held_by())
-    return trial_result(machine, trial, verdict, wall0)
+        odometry = sim.adapter.state().base_odometry
+        verdict = Verdict(
+            sim.truth.bottle_height_above_table_m(),
+            sim.truth.held_by(),
+            sim.truth.robot_pose(),
+            (odometry.x_m, odometry.y_m, odometry.theta_rad),
+        )
+    return trial_result(machine, trial, verdict, wall0, world=sim.truth.world_spec)
 
 
 def run_virtual_session(
@@ -132,16 +149,51 @@ def run_virtual_session(
                 verdict = Verdict(**judge(process))
             finally:
                 adapter.close()
-    return trial_result(machine, trial, verdict, wall0, robot=f"virtual-{scheme}")
+    return trial_result(machine, trial, verdict, wall0, robot=f"virtual-{scheme}", world=generate_world(spec, trial))
 
 
 @dataclass(frozen=True)
 class Verdict:
     lifted_m: float
     held_by: str | None
+    # Where the robot truly stands in the world and where its odometry says it is, when judged: together
+    # they place the odometry frame (and the map) in the world.
+    robot_pose_world: tuple[float, float, float] | None = None
+    odometry: tuple[float, float, float] | None = None
+
+    def T_world_odom(self) -> NDArray[np.float64] | None:
+        if self.robot_pose_world is None or self.odometry is None:
+            return None
+        return planar_transform(*self.robot_pose_world) @ invert(planar_transform(*self.odometry))
 
 
-def trial_result(machine: GraspMachine, trial: int, verdict: Verdict, wall0: float, robot: str = "sim") -> TrialResult:
+def map_figures(
+    snapshot: MapSnapshot | None, T_world_odom: NDArray[np.float64] | None, world: WorldSpec | None
+) -> tuple[float | None, int]:
+    """The mapped target's horizontal error from the bottle, and the distractors with a mapped object beside them."""
+    if snapshot is None or T_world_odom is None or world is None:
+        return None, 0
+    placed = [(o, apply(T_world_odom, np.asarray(o.point_odom_m, dtype=float))[:2]) for o in snapshot.objects]
+    bottle = np.asarray(world.bottle.position_m[:2], dtype=float)
+    target = next((xy for o, xy in placed if o.is_target), None)
+    error = None if target is None else round(float(np.linalg.norm(target - bottle)), 4)
+    others = [xy for o, xy in placed if not o.is_target]
+    mapped = sum(
+        1
+        for d in world.distractors
+        if any(float(np.linalg.norm(xy - np.asarray(d.position_m[:2]))) <= DISTRACTOR_MAPPED_M for xy in others)
+    )
+    return error, mapped
+
+
+def trial_result(
+    machine: GraspMachine,
+    trial: int,
+    verdict: Verdict,
+    wall0: float,
+    robot: str = "sim",
+    world: WorldSpec | None = None,
+) -> TrialResult:
     session = machine.session
     said_success = session.status == SessionStatus.SUCCEEDED
     success = said_success and verdict.held_by is not None and verdict.lifted_m >= LIFTED_SUCCESS_M
@@ -159,6 +211,8 @@ def trial_result(machine: GraspMachine, trial: int, verdict: Verdict, wall0: flo
         for command in record.commands
         if command.get("command") == "move_to"
     )
+    refined = machine.maps_after.get(Phase.REFINE)
+    target_error, mapped = map_figures(refined or machine.map_snapshot(), verdict.T_world_odom(), world)
     return TrialResult(
         trial=trial,
         success=success,
@@ -173,4 +227,7 @@ def trial_result(machine: GraspMachine, trial: int, verdict: Verdict, wall0: flo
         session_id=session.id,
         refine_moves=refine_moves,
         robot=robot,
+        map_target_error_m=target_error,
+        distractors_mapped=mapped,
+        distractors=len(world.distractors) if world else 0,
     )

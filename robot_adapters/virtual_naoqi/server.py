@@ -80,7 +80,13 @@ class VirtualPepper:
         for line in sys.stdin:
             if line.strip() == "judge":
                 truth = self.sim.truth
-                verdict = {"lifted_m": truth.bottle_height_above_table_m(), "held_by": truth.held_by()}
+                odometry = self.sim.adapter.state().base_odometry
+                verdict = {
+                    "lifted_m": truth.bottle_height_above_table_m(),
+                    "held_by": truth.held_by(),
+                    "robot_pose_world": truth.robot_pose(),
+                    "odometry": (odometry.x_m, odometry.y_m, odometry.theta_rad),
+                }
                 print(JUDGE_PREFIX + json.dumps(verdict), flush=True)
         self._stopped.set()
 

@@ -91,6 +91,9 @@ def test_a_wrong_token_shows_an_error_and_the_right_one_shows_the_panel(server: 
     page.open()
     page.wait_shown("login")
     assert not page.el("panel").is_displayed() and not page.el("estop").is_displayed()
+    # The name field starts empty ("operator" only as its placeholder): a name typed in is the whole name.
+    name = page.el("login-name")
+    assert name.get_attribute("value") == "" and name.get_attribute("placeholder") == "operator"
 
     page.log_in(OPERATOR, token="not-the-token")
     page.wait_text("login-error", "wrong token")

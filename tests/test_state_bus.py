@@ -7,6 +7,7 @@ hear nothing and get no answer; a watcher cannot put anything that reaches anyon
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import stat
 import threading
@@ -33,7 +34,8 @@ from backend.app.runtime import AppRuntime
 from backend.app.schemas import BusAccess, CameraFrameInfo, DepthEstimateInfo, RobotStateMessage
 from backend.app.server import create_app
 from backend.config import AppSettings, Settings
-from backend.planner.records import EstimateRecord, LookRecord
+from backend.mapping.world_map import MapSnapshot
+from backend.planner.records import BoxRecord, EstimateRecord, LookRecord, SessionEvent
 from backend.util.images import JPEG_MAGIC, decode_image
 from robot_adapters.virtual_naoqi.tls_terminator import self_signed_certificate
 from tests.conftest import free_loopback_port
@@ -276,6 +278,31 @@ def test_each_look_that_measured_the_target_puts_its_depth_estimate_on_the_bus(r
         assert info.point_base_m == (0.9, -0.1, 0.8) and info.support_height_m is None
     finally:
         depths.close()
+
+
+def test_the_world_map_after_a_phase_goes_on_the_bus(rig: Rig):
+    maps = Collector(rig.peer, f"{rig.bus.prefix}/map")
+    snapshot = MapSnapshot(time_s=3.0)
+    event = SessionEvent(session_id="s1", wall_time_s=1.0, kind="map", data=snapshot.model_dump(mode="json"))
+    time.sleep(0.5)  # the new subscriber's interest reaches the bus's peer first
+    try:
+        rig.runtime._on_machine(event)  # as the machine hands its map event to its listeners
+        assert wait_for(lambda: maps.since(0.0), 5.0), "no map on the bus"
+        _, key, encoding, payload = maps.since(0.0)[0]
+        assert key.endswith("/map") and encoding.startswith("application/json")
+        assert MapSnapshot.model_validate_json(payload) == snapshot
+    finally:
+        maps.close()
+
+
+def test_a_frame_carries_the_planners_boxes_with_the_age_of_the_look_they_come_from(rig: Rig):
+    box = BoxRecord(label="Bottle", score=0.8, box_xyxy_px=[10.0, 20.0, 40.0, 90.0])
+    rig.runtime._on_machine(LookRecord(camera="top", capture_time_s=12.5, detections=[box], target=box))
+    frame = rig.runtime.adapter.camera_frame()
+    looked = rig.runtime._packet(dataclasses.replace(frame, camera="top", capture_time_s=13.25)).info
+    assert looked.look_age_s == pytest.approx(0.75) and len(looked.detections) == 1
+    stale = rig.runtime._packet(dataclasses.replace(frame, camera="top", capture_time_s=20.0)).info
+    assert stale.look_age_s is None and stale.detections == []  # boxes from a look long ago are not drawn
 
 
 def test_a_look_whose_estimate_does_not_fit_is_refused_where_it_is_made_not_in_the_feed():

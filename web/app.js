@@ -556,7 +556,10 @@
       cameraNote("");
       $("camera-info").textContent =
         `${info.camera} · ${info.width_px}×${info.height_px} px · ${seconds(info.capture_time_s)}` +
-        ` · ${info.detections.length} detection${info.detections.length === 1 ? "" : "s"}`;
+        (info.look_age_s === null || info.look_age_s === undefined
+          ? " · no planner look"
+          : ` · ${info.detections.length} detection${info.detections.length === 1 ? "" : "s"}` +
+            ` (the planner's look ${fixed(info.look_age_s, 1)} s ago)`);
       drawOverlay();
     }
 

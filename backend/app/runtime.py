@@ -265,7 +265,7 @@ class AppRuntime:
     def _packet(self, frame: CameraFrame) -> FramePacket:
         self.camera = frame.camera
         k = frame.intrinsics
-        detections, target = [], None
+        detections, target, age = [], None, None
         seen = self._last_sighting
         if (
             seen is not None
@@ -273,6 +273,7 @@ class AppRuntime:
             and abs(frame.capture_time_s - seen.capture_time_s) < SIGHTING_FRESH_S
         ):
             detections = [DetectionInfo.of_box(box) for box in seen.detections]
+            age = round(max(frame.capture_time_s - seen.capture_time_s, 0.0), 2)
             if seen.target is not None:
                 target = DetectionInfo.of_box(seen.target, label="target")
         height, width = frame.image_rgb.shape[:2]
@@ -288,6 +289,7 @@ class AppRuntime:
             cy_px=k.cy_px,
             detections=detections,
             target=target,
+            look_age_s=age,
         )
         return FramePacket(info, encode_jpeg(frame.image_rgb, self.settings.app.jpeg_quality))
 

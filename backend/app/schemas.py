@@ -112,6 +112,7 @@ class CameraFrameInfo(_Message):
     cy_px: float
     detections: list[DetectionInfo] = Field(default_factory=list)  # from the planner's latest look, if recent
     target: DetectionInfo | None = None
+    look_age_s: float | None = None  # how long before this frame the look the boxes come from was taken
 
 
 class PlanInfo(_Message):

@@ -9,6 +9,7 @@ start a grasp session with the default perception run the embedded SSD detector 
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import time
 from collections.abc import Iterator
@@ -338,6 +339,20 @@ def test_run_next_steps_the_search_phase_on_the_robot(server: Served, operator: 
         assert math.dist(path[-1], target_xy) < 0.6, "the stance is not beside the target"
         page.wait_phase("approach", ("next",), 3.0)
         page.wait_toast("success", "search: succeeded")
+        # The map shows what the search saw: the bottle, as the target; a click on it makes it the target.
+        page.wait(lambda _: "target #" in page.el("map-info").text, 5.0, "the map panel shows no target")
+        drawn = json.loads(page.el("map").get_attribute("data-objects"))
+        (target,) = [o for o in server.watcher.get("/api/map")["objects"] if o["is_target"]]
+        (spot,) = [o for o in drawn if o["id"] == target["object_id"]]
+        canvas = page.el("map")
+        width_px, height_px = int(canvas.get_attribute("width")), int(canvas.get_attribute("height"))
+        scale = canvas.size["width"] / width_px  # CSS pixels per canvas pixel; offsets are from the centre
+        offset = (round((spot["u"] - width_px / 2) * scale), round((spot["v"] - height_px / 2) * scale))
+        page.clear_toasts()
+        ActionChains(page.driver).move_to_element_with_offset(canvas, *offset).click().perform()
+        page.wait_toast("success", f"mapped object #{target['object_id']}")
+        picked = server.watcher.plan()["target_base_m"]
+        assert math.dist(picked[:2], target_xy) < 0.05  # where the map had it, in the robot frame
     turned = wrap_angle(theta(server) - theta_before)
     assert abs(turned) > 0.05, f"the base did not turn ({turned:.3f} rad)"
 
@@ -439,6 +454,11 @@ def test_an_autonomous_session_started_from_the_page_lifts_the_bottle(server: Se
         )
         page.wait_toast("success", "Session succeeded")
         assert not page.el("run-next").is_enabled() and page.el("start-autonomous").is_enabled()
+        # The replay draws the map the session's phases left, beside the key frames.
+        page.driver.get(f"{page.base}/session.html?id={session_id}")
+        page.wait(lambda _: "target #" in page.el("replay-map-info").text, 10.0, "the replay shows no map")
+        assert json.loads(page.el("replay-map").get_attribute("data-objects"))  # the bottle, drawn
+        page.open()  # back on the control page for the tests after this one
     finally:
         restored = page.fetch("PATCH", "/api/config", {"section": "perception", "values": before})
         assert restored["status"] == 200, restored

@@ -35,7 +35,7 @@ LOGIN_IDS = (
 PAGE_IDS: dict[str, set[str]] = {
     "index.html": set(
         f"""{LOGIN_IDS} release status fault stopped-banner control-status take-control release-control take-over
-        camera camera-overlay camera-select camera-note camera-info session-info phase-list phase-history
+        camera camera-overlay camera-select camera-note camera-info map map-info session-info phase-list phase-history
         start-step start-autonomous run-next retry pause resume session-step session-autonomous
         preview preview-summary approve reject jog-pad jog-forward jog-back jog-left jog-right jog-turn-left
         jog-turn-right jog-speed head-yaw head-pitch head-center hand-side hand-open hand-close""".split()
@@ -43,7 +43,7 @@ PAGE_IDS: dict[str, set[str]] = {
     "sessions.html": set(f"{LOGIN_IDS} session-list sessions-empty refresh".split()),
     "session.html": set(
         f"""{LOGIN_IDS} session-title session-summary session-error phase-rows replay-image replay-slider
-        replay-prev replay-next replay-play replay-caption timeline event-list""".split()
+        replay-prev replay-next replay-play replay-caption replay-map replay-map-info timeline event-list""".split()
     ),
     "reports.html": set(f"{LOGIN_IDS} report-list reports-empty reports-help refresh".split()),
 }

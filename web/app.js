@@ -291,6 +291,74 @@
 
   // == the control page ==================================================================================
 
+  // == the world map, top down (the control page's panel and the replay's) ================================
+
+  const MAP_PX_PER_M = 60;
+
+  /** Draw a MapSnapshot with `view` ({x_m, y_m, theta_rad} in the odometry frame) at the canvas centre,
+   * its heading up; `robot` draws the robot there. Returns where each object was drawn (canvas pixels). */
+  function drawWorldMap(canvas, map, view, robot) {
+    const g = canvas.getContext("2d");
+    const c = Math.cos(-view.theta_rad), s = Math.sin(-view.theta_rad);
+    const pixel = (x, y) => {
+      const dx = x - view.x_m, dy = y - view.y_m;
+      const ahead = c * dx - s * dy, left = s * dx + c * dy; // x ahead, y left of the view
+      return [canvas.width / 2 - left * MAP_PX_PER_M, canvas.height / 2 - ahead * MAP_PX_PER_M];
+    };
+    g.fillStyle = "#fafaf7";
+    g.fillRect(0, 0, canvas.width, canvas.height);
+    g.strokeStyle = "#e2e2dc";
+    g.lineWidth = 1;
+    for (let i = -4; i <= 4; i++) { // a metre grid about the view's centre
+      const w = canvas.width / 2 + i * MAP_PX_PER_M, h = canvas.height / 2 + i * MAP_PX_PER_M;
+      g.beginPath(); g.moveTo(w, 0); g.lineTo(w, canvas.height); g.stroke();
+      g.beginPath(); g.moveTo(0, h); g.lineTo(canvas.width, h); g.stroke();
+    }
+    const surface = map.surface;
+    if (surface && surface.seen_min_xy_m && surface.seen_max_xy_m) {
+      const [x0, y0] = surface.seen_min_xy_m, [x1, y1] = surface.seen_max_xy_m;
+      g.fillStyle = "rgba(200, 170, 120, 0.55)";
+      g.beginPath();
+      [[x0, y0], [x1, y0], [x1, y1], [x0, y1]].map(([x, y]) => pixel(x, y)).forEach(([u, v], i) => (i ? g.lineTo(u, v) : g.moveTo(u, v)));
+      g.closePath();
+      g.fill();
+    }
+    g.fillStyle = "#5a5a5a";
+    for (const o of map.obstacles || []) {
+      const [u, v] = pixel(o.point_odom_m[0], o.point_odom_m[1]);
+      g.fillRect(u - 3, v - 3, 6, 6);
+    }
+    const hits = [];
+    for (const o of map.objects || []) {
+      const [u, v] = pixel(o.point_odom_m[0], o.point_odom_m[1]);
+      g.fillStyle = o.is_target ? "#e02828" : "#3c78e6";
+      g.beginPath();
+      g.arc(u, v, Math.max(4, 2 * o.uncertainty_m * MAP_PX_PER_M), 0, 2 * Math.PI);
+      g.fill();
+      g.fillStyle = "#222";
+      g.font = "11px sans-serif";
+      g.fillText(`${o.label} #${o.object_id}`, u + 7, v - 5);
+      hits.push({ id: o.object_id, u, v });
+    }
+    if (robot) { // a triangle pointing ahead
+      const cx = canvas.width / 2, cy = canvas.height / 2;
+      g.fillStyle = "#2a9d5c";
+      g.beginPath(); g.moveTo(cx, cy - 10); g.lineTo(cx - 7, cy + 7); g.lineTo(cx + 7, cy + 7); g.closePath(); g.fill();
+    }
+    canvas.dataset.objects = JSON.stringify(hits); // where each object is drawn, in canvas pixels
+    return hits;
+  }
+
+  function mapSummary(map) {
+    const objects = map.objects || [], obstacles = map.obstacles || [];
+    if (!objects.length && !map.surface) return "nothing mapped yet";
+    const target = objects.find((o) => o.is_target);
+    return `${objects.length} object${objects.length === 1 ? "" : "s"}` +
+      (target ? ` · target #${target.object_id}` : "") +
+      (map.surface ? ` · table ${fixed(map.surface.height_m)} m` : "") +
+      (obstacles.length ? ` · ${obstacles.length} obstacle points` : "");
+  }
+
   function controlPage() {
     const ui = {
       control: null,
@@ -856,6 +924,41 @@
       return "moments";
     }
 
+    // -- the top-down map: robot-centred, heading up ---------------------------------------------------
+
+    async function loadMap() {
+      try {
+        ui.map = await api.get("/api/map", { quiet: true });
+      } catch (_) {
+        return;
+      }
+      drawMap();
+    }
+
+    function drawMap() {
+      const map = ui.map || { objects: [], obstacles: [], surface: null };
+      const odo = (ui.state && ui.state.base_odometry) || { x_m: 0, y_m: 0, theta_rad: 0 };
+      ui.mapHits = drawWorldMap($("map"), map, odo, true);
+      $("map-info").textContent = mapSummary(map);
+    }
+
+    async function pickMapped(event) {
+      const canvas = $("map");
+      const rect = canvas.getBoundingClientRect();
+      const u = ((event.clientX - rect.left) * canvas.width) / rect.width;
+      const v = ((event.clientY - rect.top) * canvas.height) / rect.height;
+      const near = (ui.mapHits || [])
+        .map((h) => ({ ...h, d: Math.hypot(h.u - u, h.v - v) }))
+        .filter((h) => h.d <= 12)
+        .sort((a, b) => a.d - b.d)[0];
+      if (!near) return;
+      command(null, () => api.post("/api/target/mapped", { object_id: near.id }), (reply) => {
+        toast(`Target: mapped object #${near.id} at ${vector(reply.point_base_m)} m (robot frame)`, "success");
+        loadMap();
+      });
+    }
+    $("map").addEventListener("click", pickMapped);
+
     async function loadCalibration() {
       const line = $("calibration-info");
       try {
@@ -894,6 +997,7 @@
         poll(generation, 700, loadPlan);
         poll(generation, 500, loadState);
         poll(generation, 200, loadCamera); // about 5 frames a second
+        poll(generation, 1000, loadMap);
       },
       stop() {
         stopJog(false);
@@ -1110,6 +1214,7 @@
       show("replay-image", count > 0);
       if (count === 0) {
         $("replay-caption").textContent = "";
+        showMap(null);
         return;
       }
       view.index = Math.min(Math.max(0, index), count - 1);
@@ -1128,6 +1233,26 @@
         marker.style.left = percent(frame.robot_time_s);
         marker.hidden = false;
       }
+      showMap(frame.robot_time_s);
+    }
+
+    /** The map as the phases up to `t` left it (the first map after the session's start if none), centred
+     * on its target, or on what it holds; the odometry frame's x up. */
+    function showMap(t) {
+      const maps = view.events.filter((e) => e.kind === "map" && e.data);
+      const upTo = maps.filter((e) => !isNumber(t) || !isNumber(e.robot_time_s) || e.robot_time_s <= t + 1e-6);
+      const chosen = upTo.length ? upTo[upTo.length - 1] : maps[0];
+      const map = chosen ? chosen.data : { objects: [], obstacles: [], surface: null };
+      const objects = map.objects || [];
+      const centre = objects.find((o) => o.is_target) || null;
+      const xs = objects.map((o) => o.point_odom_m[0]), ys = objects.map((o) => o.point_odom_m[1]);
+      const mean = (v) => (v.length ? v.reduce((a, b) => a + b, 0) / v.length : 0);
+      const view_ = centre
+        ? { x_m: centre.point_odom_m[0], y_m: centre.point_odom_m[1], theta_rad: 0 }
+        : { x_m: mean(xs), y_m: mean(ys), theta_rad: 0 };
+      drawWorldMap($("replay-map"), map, view_, false);
+      $("replay-map-info").textContent =
+        (chosen ? `after ${chosen.phase || "the start"} · ` : "no map kept · ") + mapSummary(map);
     }
 
     function stopPlaying() {

@@ -319,6 +319,10 @@ class AppSettings(_Section):
     state_rate_hz: float = Field(10.0, gt=0, le=50)
     camera_rate_hz: float = Field(5.0, gt=0, le=30)
     jpeg_quality: int = Field(80, ge=10, le=95)
+    # While a session runs, the live camera is also kept with it at this rate (0: key frames only), until
+    # the session's recorded frames reach the budget: enough to review a failure frame by frame.
+    record_frames_hz: float = Field(2.0, ge=0, le=30)
+    record_budget_mb: float = Field(200.0, ge=0, le=100_000)
     # The 3D view's depth point cloud, when the camera's depth estimator is dense (depth-anything-v2); 0: off.
     depth_cloud_rate_hz: float = Field(1.0, ge=0, le=10)
     depth_cloud_stride_px: int = Field(4, ge=1, le=32)  # every n-th pixel of each row and column

@@ -313,6 +313,26 @@ def test_the_map_is_empty_before_a_session_and_an_unknown_mapped_object_is_no_ta
     assert client.post("/api/estop/release", headers=alice).status_code == 200
 
 
+def test_a_running_session_keeps_the_live_camera_at_the_recording_rate(app, client, alice):
+    rate_hz = app.state.runtime.settings.app.record_frames_hz
+    started = client.post("/api/sessions", json={"mode": "step"}, headers=alice)
+    assert started.status_code == 200, started.text
+    session_id = started.json()["id"]
+    try:
+        time.sleep(2.5)  # robot time runs three times faster here: several recording periods
+        events = client.get(f"/api/sessions/{session_id}/events", params={"kind": "frame"}, headers=alice).json()
+        live = [e for e in events if e["data"].get("live")]
+        assert len(live) >= 2, events
+        times = [e["robot_time_s"] for e in live]
+        assert min(b - a for a, b in zip(times, times[1:], strict=False)) >= 1.0 / rate_hz - 1e-6
+        name = live[0]["data"]["path"].split("/")[-1]
+        first = client.get(f"/api/sessions/{session_id}/frames/{name}", headers=alice)
+        assert first.status_code == 200 and first.content[:2] == b"\xff\xd8"
+    finally:
+        assert client.post("/api/session/stop", headers=alice).status_code == 200
+        assert client.post("/api/estop/release", headers=alice).status_code == 200
+
+
 def test_the_config_is_readable_without_the_token_and_updates_are_validated(client, alice):
     config = client.get("/api/config", headers=alice).json()
     assert config["app"]["token"] == "********" and TOKEN not in str(config)

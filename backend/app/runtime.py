@@ -10,6 +10,7 @@ validated (`backend.app.schemas`) before they get here.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -94,6 +95,7 @@ class AppRuntime:
         self._jog_until = 0.0
         self._jogging = False
         self._latest_frame: FramePacket | None = None
+        self._recorded: tuple[str | None, float, int] = (None, -math.inf, 0)  # session, last frame's time, bytes
         self._latest_raw_frame: CameraFrame | None = None
         self._latest_state: RobotStateMessage | None = None
         self._last_sighting: LookRecord | None = None
@@ -233,6 +235,34 @@ class AppRuntime:
             self._latest_frame = self._packet(frame)
             self.frames_published += 1
             self._publish("frame", self._latest_frame)
+            self._record(self._latest_frame)
+
+    def _record(self, packet: FramePacket) -> None:
+        """Keep the live frame with the running session, at `record_frames_hz`, within `record_budget_mb`."""
+        app, machine = self.settings.app, self.machine
+        if app.record_frames_hz <= 0 or self.store is None or machine is None or machine.finished:
+            return
+        session_id = machine.session.id
+        if self._recorded[0] != session_id:
+            self._recorded = (session_id, -math.inf, 0)
+        _, last_s, spent = self._recorded
+        now = packet.info.capture_time_s
+        if now - last_s < 1.0 / app.record_frames_hz or spent + len(packet.jpeg) > app.record_budget_mb * 1e6:
+            return
+        try:
+            self.store.save_jpeg(
+                session_id,
+                f"live-{packet.info.camera}",
+                packet.jpeg,
+                (packet.info.width_px, packet.info.height_px),
+                now,
+                {"camera": packet.info.camera, "live": True},
+                phase=machine.running_phase,
+            )
+        except PepperGraspError:
+            log.exception("a live frame could not be kept")
+            return
+        self._recorded = (session_id, now, spent + len(packet.jpeg))
 
     def _dense_cameras(self) -> set[str]:
         p = self.settings.perception

@@ -31,7 +31,7 @@ import pydantic
 from backend.errors import PhaseNotFoundError, SessionNotFoundError, SessionStoreError
 from backend.paths import PRIVATE_FILE_MODE, cache_dir, private_dir, write_private
 from backend.planner.records import Phase, PhaseRecord, SessionEvent, SessionRecord, SessionStatus, jsonable
-from backend.util.images import encode_jpeg
+from backend.util.images import JPEG_MAGIC, encode_jpeg
 
 DB_NAME = "sessions.sqlite3"
 FRAMES_DIR = "frames"
@@ -377,9 +377,26 @@ class SessionStore:
         phase: Phase | None = None,
     ) -> Path:
         """Keep a key frame as a JPEG and log a `frame` event whose data holds its path (relative to the folder)."""
-        folder = self.frames_folder(session_id)
-        jpeg = encode_jpeg(image_rgb, JPEG_QUALITY)
         height, width = np.asarray(image_rgb).shape[:2]
+        jpeg = encode_jpeg(image_rgb, JPEG_QUALITY)
+        return self.save_jpeg(session_id, name, jpeg, (int(width), int(height)), robot_time_s, data, phase=phase)
+
+    def save_jpeg(
+        self,
+        session_id: str,
+        name: str,
+        jpeg: bytes,
+        size_px: tuple[int, int],
+        robot_time_s: float | None,
+        data: dict | None = None,
+        *,
+        phase: Phase | None = None,
+    ) -> Path:
+        """Keep a frame already coded as JPEG (the live feed's), as `save_frame` does."""
+        if jpeg[:2] != JPEG_MAGIC:
+            raise SessionStoreError("a frame to keep must be JPEG bytes")
+        width, height = size_px
+        folder = self.frames_folder(session_id)
         relative_dir = f"{FRAMES_DIR}/{session_id}"
         with self._connection(transaction=True) as db:
             self._require_session(db, session_id)

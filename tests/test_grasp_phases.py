@@ -50,6 +50,23 @@ def test_search_finds_the_bottle_behind_the_robot_and_faces_it_with_a_target_wit
         assert record.inputs["target_base_m"] is None  # it had no target to start from
 
 
+def test_a_search_after_the_target_was_lost_looks_first_where_the_map_last_saw_it():
+    with grasp_sim(world_before_bottle(trial=0, distance_m=1.5)) as (sim, machine):
+        assert_succeeded(machine.run_phase(Phase.SEARCH))
+        assert machine.perceiver.world_map.target is not None
+        sim.adapter.move_to(0.0, 0.0, 2.5)  # turned away, as a lost target may leave the robot
+
+        record = machine.run_phase(Phase.SEARCH)
+
+        assert_succeeded(record)
+        notes = [o["note"] for o in record.observations if "note" in o]
+        assert any("where the map last saw the target" in n for n in notes)
+        looks = [o["look"] for o in record.observations if "look" in o]
+        assert looks[0]["target"] is not None  # the first look, at the mapped place, saw it: no scan around
+        truth = sim.truth.bottle_point_in_base(MID_HEIGHT)
+        assert abs(bearing_deg(truth)) < 5
+
+
 def test_approach_from_a_metre_and_a_half_ends_at_the_stand_off_facing_the_bottle():
     with grasp_sim(world_before_bottle(trial=0, distance_m=1.5)) as (sim, machine):
         assert_succeeded(machine.run_phase(Phase.SEARCH))

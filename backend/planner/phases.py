@@ -190,8 +190,12 @@ def run_search(ctx: PhaseContext) -> None:
     plan.hand = None
     plan.edge_normal_odom = plan.edge_point_odom = None
     drives = lost = 0
+    first = look_where_last_mapped(ctx)
     while True:
-        found, lead = scan_around(ctx, near=drives > 0)
+        if first is not None:
+            found, lead, first = first, None, None
+        else:
+            found, lead = scan_around(ctx, near=drives > 0)
         if found is not None:
             measured, latest = face_and_measure(ctx, found)
             if measured:
@@ -220,6 +224,20 @@ def run_search(ctx: PhaseContext) -> None:
     point = ctx.target()
     turn(ctx, math.atan2(point[1], point[0]))
     ctx.observe({"target_base_m": [round(float(v), 4) for v in ctx.target()]})
+
+
+def look_where_last_mapped(ctx: PhaseContext) -> Sighting | None:
+    """Where the map last had the target (a search after the target was lost): turn and look there first."""
+    mapped = ctx.perceiver.world_map.target
+    if mapped is None:
+        return None
+    point_odom = mapped.point_odom_m
+    here = apply(invert(ctx.adapter.state().base_odometry.T_odom_base()), point_odom)
+    ctx.observe({"note": f"looking first where the map last saw the target: {np.round(here, 2).tolist()} m"})
+    turn(ctx, math.atan2(here[1], here[0]))
+    look_at(ctx, "top", apply(invert(ctx.adapter.state().base_odometry.T_odom_base()), point_odom))
+    seen = sight(ctx, "top")
+    return seen if seen.target is not None else None
 
 
 def face_and_measure(ctx: PhaseContext, found: Sighting) -> tuple[bool, Sighting]:

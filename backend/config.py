@@ -317,7 +317,7 @@ class AppSettings(_Section):
     # A login not used for this long ends (the browser must log in again).
     login_idle_timeout_s: float = Field(1800.0, ge=10.0, le=7 * 86_400.0)
     state_rate_hz: float = Field(10.0, gt=0, le=50)
-    camera_rate_hz: float = Field(5.0, gt=0, le=30)
+    camera_rate_hz: float = Field(15.0, gt=0, le=30)  # the cameras' own rate: the page shows every frame
     jpeg_quality: int = Field(80, ge=10, le=95)
     # While a session runs, the live camera is also kept with it at this rate (0: key frames only), until
     # the session's recorded frames reach the budget: enough to review a failure frame by frame.

@@ -593,7 +593,7 @@
     }
 
     async function loadCamera() {
-      if (document.hidden) return;
+      if (document.hidden || ui.streaming) return;
       let info;
       let response;
       try {
@@ -605,7 +605,12 @@
         cameraNote(error.status === 503 ? "no camera frame yet" : error.detail);
         return;
       }
-      const url = URL.createObjectURL(await response.blob());
+      await showCamera(info, await response.blob());
+    }
+
+    /** A frame on the page: swapped in once decoded (no flicker), its boxes drawn over it. */
+    async function showCamera(info, blob) {
+      const url = URL.createObjectURL(blob);
       const next = new Image();
       next.src = url;
       try {
@@ -759,7 +764,11 @@
     // -- plan ------------------------------------------------------------------------------------------
 
     async function loadPlan() {
-      const plan = await api.get("/api/plan", { quiet: true });
+      if (ui.streaming) return;
+      showPlan(await api.get("/api/plan", { quiet: true }));
+    }
+
+    function showPlan(plan) {
       noteOutcomes(plan);
       ui.plan = plan;
       renderPlan(plan);
@@ -867,6 +876,7 @@
     // -- robot state -----------------------------------------------------------------------------------
 
     async function loadState() {
+      if (ui.streaming) return;
       let s;
       try {
         s = await api.get("/api/state", { quiet: true });
@@ -927,6 +937,7 @@
     // -- the top-down map: robot-centred, heading up ---------------------------------------------------
 
     async function loadMap() {
+      if (ui.streaming) return;
       try {
         ui.map = await api.get("/api/map", { quiet: true });
       } catch (_) {
@@ -958,6 +969,61 @@
       });
     }
     $("map").addEventListener("click", pickMapped);
+
+    // -- the live stream: state, frames, plan and map pushed as the robot makes them ---------------------
+
+    /** One websocket for this login; while it is open the pollers above stand aside. It reopens after a
+     * drop (the pollers carry on meanwhile) and ends with the login. */
+    function openStream(generation) {
+      if (generation !== auth.generation || !window.WebSocket) return;
+      const scheme = location.protocol === "https:" ? "wss" : "ws";
+      const socket = new WebSocket(`${scheme}://${location.host}/api/stream`);
+      socket.binaryType = "arraybuffer";
+      let painting = false;
+      ui.stream = { frames: 0, states: 0, glassMs: [], open: false };
+      window.__pepperGraspStream = ui.stream; // what the serve bench reads: frames painted, states, delays
+      socket.onopen = () => {
+        if (generation !== auth.generation) return socket.close();
+        ui.streaming = ui.stream.open = true;
+      };
+      socket.onmessage = async (message) => {
+        if (generation !== auth.generation) return socket.close();
+        if (typeof message.data === "string") {
+          const { topic, data } = JSON.parse(message.data);
+          if (topic === "state") {
+            ui.stream.states += 1;
+            renderState(data);
+            drawMap();
+          } else if (topic === "plan") {
+            showPlan(data);
+          } else if (topic === "map") {
+            ui.map = data;
+            drawMap();
+          } else if (topic === "fault" && data.fault) {
+            $("fault").textContent = `Robot fault: ${data.fault}`;
+            show("fault", true);
+          }
+          return;
+        }
+        if (painting || document.hidden) return; // still painting the last one: this one is stale already
+        const bytes = new DataView(message.data);
+        const length = bytes.getUint32(0);
+        const info = JSON.parse(new TextDecoder().decode(new Uint8Array(message.data, 4, length)));
+        painting = true;
+        try {
+          await showCamera(info, new Blob([new Uint8Array(message.data, 4 + length)], { type: "image/jpeg" }));
+          ui.stream.frames += 1;
+          if (info.captured_wall_s) ui.stream.glassMs.push(Date.now() - info.captured_wall_s * 1000);
+          if (ui.stream.glassMs.length > 200) ui.stream.glassMs.shift();
+        } finally {
+          painting = false;
+        }
+      };
+      socket.onclose = () => {
+        ui.streaming = ui.stream.open = false;
+        if (generation === auth.generation) setTimeout(() => openStream(generation), 2000);
+      };
+    }
 
     async function loadCalibration() {
       const line = $("calibration-info");
@@ -998,6 +1064,7 @@
         poll(generation, 500, loadState);
         poll(generation, 200, loadCamera); // about 5 frames a second
         poll(generation, 1000, loadMap);
+        openStream(generation);
       },
       stop() {
         stopJog(false);

@@ -96,6 +96,7 @@ class AppRuntime:
         self._jogging = False
         self._latest_frame: FramePacket | None = None
         self._recorded: tuple[str | None, float, int] = (None, -math.inf, 0)  # session, last frame's time, bytes
+        self._robot_to_wall_s: float | None = None  # wall clock minus robot clock, from the state feed
         self._latest_raw_frame: CameraFrame | None = None
         self._latest_state: RobotStateMessage | None = None
         self._last_sighting: LookRecord | None = None
@@ -198,7 +199,10 @@ class AppRuntime:
         period = 1.0 / self.settings.app.state_rate_hz
         while not self._stop_feeds.wait(period):
             try:
+                asked_wall_s = time.time()
                 state = state_message(self.adapter, self.camera)
+                # The robot's clock against this one (the state's time is taken during the call).
+                self._robot_to_wall_s = (asked_wall_s + time.time()) / 2 - state.time_s
                 if self.fault is not None:
                     self.fault = None
                     self._publish("fault", None)
@@ -320,6 +324,7 @@ class AppRuntime:
             detections=detections,
             target=target,
             look_age_s=age,
+            captured_wall_s=None if self._robot_to_wall_s is None else frame.capture_time_s + self._robot_to_wall_s,
         )
         return FramePacket(info, encode_jpeg(frame.image_rgb, self.settings.app.jpeg_quality))
 

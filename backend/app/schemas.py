@@ -113,6 +113,7 @@ class CameraFrameInfo(_Message):
     detections: list[DetectionInfo] = Field(default_factory=list)  # from the planner's latest look, if recent
     target: DetectionInfo | None = None
     look_age_s: float | None = None  # how long before this frame the look the boxes come from was taken
+    captured_wall_s: float | None = None  # the capture on the server's wall clock (for glass-to-page delays)
 
 
 class PlanInfo(_Message):

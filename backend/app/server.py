@@ -19,6 +19,7 @@ from fastapi.security import HTTPAuthorizationCredentials
 from backend.app.api import BEARER, SESSION_COOKIE, build_router, install_error_handlers
 from backend.app.control import ControlDesk
 from backend.app.guard import RequestGuard
+from backend.app.live_stream import install_stream
 from backend.app.pages import WebFiles
 from backend.app.runtime import AppRuntime
 from backend.app.schemas import BusAccess
@@ -90,6 +91,7 @@ def create_app(
         RequestGuard, allowed_hosts=trusted_hosts(settings.app), max_body_bytes=settings.app.max_body_bytes
     )
     app.include_router(build_router(lambda request: request.app.state.runtime, lambda request: request.app.state.desk))
+    install_stream(app)
 
     def require_login(request: Request, bearer: HTTPAuthorizationCredentials | None) -> None:
         """An AuthError (401) unless the bearer token or the session cookie is a live login."""

@@ -39,6 +39,13 @@ img.addEventListener('load', () => {
 """
 
 
+STREAM_READY_JS = "return !!(window.__pepperGraspStream && window.__pepperGraspStream.frames > 0)"
+STREAM_STATS_JS = """
+const s = window.__pepperGraspStream;
+return {frames: s.frames, states: s.states, glass_ms: s.glassMs.slice(), streaming: s.open};
+"""
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -186,8 +193,9 @@ def bus_throughput(base: str, duration_s: float = 5.0) -> dict | None:
     }
 
 
-def browser_frame_rate(base: str, duration_s: float = 10.0) -> dict | None:
-    """Frames the app's page shows per second in headless Chromium, and the distinct ones among them."""
+def browser_frame_rate(base: str, duration_s: float = 10.0, started: threading.Event | None = None) -> dict | None:
+    """Frames the app's page shows per second in headless Chromium, the distinct ones among them, the state
+    updates it gets, and how old each frame is when painted. `started` is set when the counting begins."""
     if not (CHROMIUM.exists() and CHROMEDRIVER.exists()):
         return None
     from selenium import webdriver
@@ -207,22 +215,45 @@ def browser_frame_rate(base: str, duration_s: float = 10.0) -> dict | None:
         driver.find_element(By.ID, "login-token").send_keys(TOKEN)
         driver.find_element(By.ID, "login-button").click()
         WebDriverWait(driver, 20).until(lambda d: d.execute_script(COUNTER_READY_JS))
+        WebDriverWait(driver, 20).until(lambda d: d.execute_script(STREAM_READY_JS))
         driver.execute_script(COUNT_FRAMES_JS)
+        before = driver.execute_script(STREAM_STATS_JS)
+        if started is not None:
+            started.set()
         time.sleep(duration_s)
         shown, distinct = driver.execute_script("return [window.__shown, window.__distinct.size]")
+        after = driver.execute_script(STREAM_STATS_JS)
     finally:
         driver.quit()
-    return {"shown_per_s": round(shown / duration_s, 2), "new_frames_per_s": round(distinct / duration_s, 2)}
+    glass = np.array(after["glass_ms"][-int(min(len(after["glass_ms"]), after["frames"] - before["frames"])) :])
+    return {
+        "shown_per_s": round(shown / duration_s, 2),
+        "new_frames_per_s": round(distinct / duration_s, 2),
+        "state_updates_per_s": round((after["states"] - before["states"]) / duration_s, 2),
+        # The frame's capture (the robot's clock, tied to the server's by the state feed) to its painting.
+        "glass_to_page_ms": None
+        if glass.size == 0
+        else {"median": round(float(np.median(glass)), 1), "p95": round(float(np.percentile(glass, 95)), 1)},
+        "pushed": bool(after["streaming"]),
+    }
 
 
 def run_serve_bench(settings: Settings | None = None) -> dict:
     settings = settings or Settings()
     with running_app(settings) as (base, app):
         time.sleep(2.0)  # the feeds are running
+        # The watchers read the API while the browser watches the live page: all of it on this machine at once.
+        counting, browser = threading.Event(), {}
+        watching = threading.Thread(target=lambda: browser.update(figures=browser_frame_rate(base, 10.0, counting)))
+        watching.start()
+        counting.wait(timeout=90.0)
+        api = api_latency(base)
+        watching.join()
         report = {
             "camera_rate_hz": settings.app.camera_rate_hz,
-            "browser": browser_frame_rate(base),
-            "api": api_latency(base),
+            "state_rate_hz": settings.app.state_rate_hz,
+            "browser": browser.get("figures"),
+            "api": api,
             "bus": bus_throughput(base),
             "estop": estop_latency(base, app),
         }

@@ -23,7 +23,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from backend.errors import EdgeNotFound, GeometryError, PhaseFailure
+from backend.errors import EdgeNotFound, GeometryError, MapError, PhaseFailure
 from backend.geometry.rays import intersect_plane
 from backend.geometry.transforms import apply, invert, planar_between, wrap_angle
 from backend.kinematics.balance import com_with_load, quasi_static_duration_s
@@ -46,6 +46,7 @@ from backend.planner.records import FailureCause, Phase
 from robot_adapters.interface import CameraFrame
 
 HEAD_MOVE_S = 0.35
+MAP_SURFACE_REACH_M = 1.5  # edge ends further than this from the target are not the table's seen extent
 MEASURED_BOTTLE = "measured bottle"  # a search lead: a bottle seen once with its distance, not confirmed again
 LEAD_TRUST_M = 0.2  # a lead's measured distance counts when this certain (one look on an assumed plane is not)
 MAX_STANCE_CLOSER_M = 0.12  # a balance-limited reach brings the stance at most this much closer, over attempts
@@ -541,16 +542,24 @@ def map_surface(
 ) -> None:
     """The map's surface: its height, this edge, and the extent seen on it (the edge's ends, the target)."""
     T = frame.base_odometry.T_odom_base()
-    on_plane = [apply(T, edge.point_base_m), apply(T, target_base_m)]
+    on_plane = [edge.point_base_m, target_base_m]
     for end in edge.line_px:
         try:
-            on_plane.append(apply(T, intersect_plane(frame.ray_base(end), (0.0, 0.0, height), (0.0, 0.0, 1.0))[0]))
+            point, _ = intersect_plane(frame.ray_base(end), (0.0, 0.0, height), (0.0, 0.0, 1.0))
         except GeometryError:
-            pass  # an end above the horizon: the extent is what the rest shows
-    edge_odom = apply(T, edge.point_base_m)
-    ctx.perceiver.world_map.measure_surface(
-        height, ctx.perceiver.support.uncertainty_m, edge_odom, T[:3, :3] @ edge.direction_base, on_plane
-    )
+            continue  # an end above the horizon: the extent is what the rest shows
+        if np.linalg.norm(point[:2] - target_base_m[:2]) <= MAP_SURFACE_REACH_M:  # a grazing ray lands far out
+            on_plane.append(point)
+    try:
+        ctx.perceiver.world_map.measure_surface(
+            height,
+            ctx.perceiver.support.uncertainty_m,
+            apply(T, edge.point_base_m),
+            T[:3, :3] @ edge.direction_base,
+            [apply(T, p) for p in on_plane],
+        )
+    except MapError as error:  # the map goes without this edge; the refine goes on
+        ctx.observe({"note": f"the map did not take the edge: {error}"})
 
 
 def grasp_stance(ctx: PhaseContext, target: np.ndarray) -> tuple[np.ndarray, float | None, np.ndarray | None]:

@@ -15,6 +15,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("backend.geometry", "backend.kinematics"),
     ("robot_adapters", "models"),
     ("backend.perception",),
+    ("backend.mapping",),
     ("backend.planner", "backend.sessions"),
     ("backend.app", "backend.cli", "backend.benchmarks"),
 ]
@@ -68,5 +69,6 @@ def test_no_module_imports_a_layer_above_its_own():
 
 def test_the_layer_check_catches_an_upward_import():
     tree = ast.parse("def f():\n    from backend.planner.machine import GraspMachine\n")
-    assert [layer_of(m) for m, _ in imports_of(tree)] == [4]
-    assert layer_of("robot_adapters.sim.session") == 2 < 4
+    planner = layer_of("backend.planner")
+    assert [layer_of(m) for m, _ in imports_of(tree)] == [planner]
+    assert layer_of("robot_adapters.sim.session") == 2 < layer_of("backend.mapping") < planner

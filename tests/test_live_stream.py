@@ -70,13 +70,17 @@ def test_a_login_gets_the_state_the_plan_the_map_and_camera_frames_pushed_at_the
             assert MapSnapshot.model_validate(got["map"]).objects == []
             header, jpeg = got["frame"]
             assert jpeg[:2] == b"\xff\xd8" and header["camera"] in ("top", "bottom")
-            assert header["captured_wall_s"] is not None and abs(header["captured_wall_s"] - time.time()) < 2.0
             counts = {"state": 0, "frame": 0}
             t0 = time.monotonic()
             while time.monotonic() - t0 < 2.0:
                 message = socket.recv(timeout=5)
                 topic = "frame" if isinstance(message, bytes) else json.loads(message)["topic"]
                 counts[topic] = counts.get(topic, 0) + 1
+                if topic == "frame":
+                    (length,) = struct.unpack(">I", message[:4])
+                    header = json.loads(message[4 : 4 + length])
+            # Once the state feed has tied the robot's clock to the server's, frames carry their capture on it.
+            assert header["captured_wall_s"] is not None and abs(header["captured_wall_s"] - time.time()) < 2.0
             settings = Settings().app
             assert counts["state"] >= 0.7 * 2.0 * settings.state_rate_hz, counts
             assert counts["frame"] >= 0.5 * 2.0 * settings.camera_rate_hz, counts

@@ -64,12 +64,14 @@ def browser_test_marks() -> list:
 
 
 def browser_settings(**sections: Any) -> Settings:
-    """The app's settings for the browser tests: the simulator 3x faster than the clock, no state bus,
-    the grasp and perception defaults unless a section is given (a dict of changes per section)."""
+    """The app's settings for the browser tests: the simulator 3x faster than the clock, no state bus, the
+    live camera at 5 frames/s (Chromium, the simulator at 3x, the planner and the app share 2 cores here; the
+    15 frames/s default is measured by `bench serve`), the grasp and perception defaults unless a section is
+    given (a dict of changes per section)."""
     settings = Settings()
     changes: dict[str, Any] = {
         "sim": settings.sim.model_copy(update={"realtime_factor": 3.0}),
-        "app": settings.app.model_copy(update={"bus_enabled": False}),
+        "app": settings.app.model_copy(update={"bus_enabled": False, "camera_rate_hz": 5.0}),
     }
     for name, values in sections.items():
         changes[name] = getattr(settings, name).model_copy(update=values)

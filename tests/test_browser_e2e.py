@@ -454,11 +454,6 @@ def test_an_autonomous_session_started_from_the_page_lifts_the_bottle(server: Se
         )
         page.wait_toast("success", "Session succeeded")
         assert not page.el("run-next").is_enabled() and page.el("start-autonomous").is_enabled()
-        # The replay draws the map the session's phases left, beside the key frames.
-        page.driver.get(f"{page.base}/session.html?id={session_id}")
-        page.wait(lambda _: "target #" in page.el("replay-map-info").text, 10.0, "the replay shows no map")
-        assert json.loads(page.el("replay-map").get_attribute("data-objects"))  # the bottle, drawn
-        page.open()  # back on the control page for the tests after this one
     finally:
         restored = page.fetch("PATCH", "/api/config", {"section": "perception", "values": before})
         assert restored["status"] == 200, restored

@@ -11,7 +11,11 @@ from backend.config import MappingSettings
 from backend.errors import MapError
 from backend.geometry.camera import PinholeCamera
 from backend.geometry.transforms import planar_transform
+from backend.mapping.looks import seen_in_look
 from backend.mapping.world_map import MapSnapshot, SeenObject, WorldMap
+from backend.perception.depth import DepthEstimate
+from backend.perception.detection import Detection
+from backend.perception.support_plane import SupportPlane
 from robot_adapters.interface import BasePose, CameraFrame
 
 # The camera's optical axes in the base frame: looking along +x (z), right is -y (x), down is -z (y).
@@ -173,3 +177,28 @@ def test_a_snapshot_is_json_that_reads_back_the_same():
     snap = world.snapshot()
     assert MapSnapshot.model_validate_json(snap.model_dump_json()) == snap
     assert snap.objects[0].is_target and snap.surface is not None and snap.time_s == 3.0
+
+
+# -- what one planner look adds ---------------------------------------------------------------------------
+
+
+def test_a_look_maps_its_target_once_its_look_alikes_and_with_a_measured_table_the_other_objects():
+    frame = frame_at(x_m=1.0, theta_rad=math.pi / 2)  # odometry (1, 0), facing +y
+    target = Detection("Bottle", 0.8, (150.0, 100.0, 170.0, 160.0))
+    rescored = Detection("Bottle", 0.6, (150.5, 100.0, 170.0, 160.5))  # the detector's own copy of the target
+    alike = Detection("Bottle", 0.5, (40.0, 100.0, 60.0, 160.0))
+    mug = Detection("Mug", 0.5, (250.0, 140.0, 280.0, 170.0))  # below the horizon: its foot meets the table
+    at = DepthEstimate(np.array([1.5, 0.0, 0.85]), 1.5, 0.02, "fused")
+    other = DepthEstimate(np.array([1.5, 0.6, 0.85]), 1.6, 0.03, "fused")
+    table = SupportPlane(0.0)
+
+    seen = seen_in_look(
+        frame, [target, rescored, alike, mug], target, at, False, [(target, at), (alike, other)], table, 0.3
+    )
+    assert [(s.label, s.is_target) for s in seen] == [("Bottle", True), ("Bottle", False)]  # no plane yet: no mug
+    assert seen[0].point_odom_m == pytest.approx([1.0, 1.5, 0.85])  # base (1.5, 0) -> odometry, turned a quarter
+
+    table.measure(0.76, 0.005)
+    seen = seen_in_look(frame, [target, rescored, mug], target, at, True, [(target, at)], table, 0.3)
+    assert [(s.label, s.is_target) for s in seen] == [("Bottle", False), ("Mug", False)]  # refused: not the target
+    assert seen[1].point_odom_m[2] > 0.76  # on the table, half its height up

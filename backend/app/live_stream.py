@@ -41,6 +41,7 @@ log = logging.getLogger(__name__)
 
 STREAM_PATH = "/api/stream"
 STREAM_LOGIN_WATCH_S = 0.5
+PLAN_REFRESH_TICKS = 2  # the plan is also sent every this many login checks
 EVENT_BACKLOG = 200
 LATEST_ONLY = ("state", "frame", "plan", "map", "fault")  # a newer one makes the older worthless
 
@@ -139,10 +140,15 @@ async def stream(socket: WebSocket) -> None:
                 return 1009, "message too big"
 
     async def login_watch() -> tuple[int, str]:
+        ticks = 0
         while True:
             await asyncio.sleep(STREAM_LOGIN_WATCH_S)
             if desk.peek(credentials.session_token) is None:
                 return 1008, "the login ended"
+            ticks += 1
+            if ticks % PLAN_REFRESH_TICKS == 0:  # what changes without an event (a target set between phases)
+                with contextlib.suppress(Exception):
+                    mailbox.put("plan", await asyncio.to_thread(runtime.plan))
 
     tasks = [asyncio.ensure_future(t()) for t in (send, receive, login_watch)]
     close = (1000, "")

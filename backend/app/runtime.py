@@ -9,6 +9,7 @@ validated (`backend.app.schemas`) before they get here.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
@@ -425,6 +426,9 @@ class AppRuntime:
             except Exception as error:  # the page hears of it; the server keeps serving
                 log.exception("session worker failed")
                 self._publish("fault", f"{type(error).__name__}: {error}")
+            finally:  # the phase is over: the plan says so (no machine event follows its end)
+                with contextlib.suppress(Exception):
+                    self._publish("plan", self.plan())
 
         self._worker = threading.Thread(target=guarded, name="grasp-session", daemon=True)
         self._worker.start()

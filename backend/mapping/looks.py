@@ -18,8 +18,11 @@ from backend.geometry.transforms import apply
 from backend.mapping.world_map import SeenObject
 from backend.perception.depth import DepthEstimate, SupportPlaneDepth
 from backend.perception.detection import Detection
+from backend.perception.look import iou
 from backend.perception.support_plane import SupportPlane
 from robot_adapters.interface import CameraFrame
+
+SAME_BOX_IOU = 0.5
 
 
 def seen_in_look(
@@ -53,7 +56,8 @@ def seen_in_look(
         return out
     plane = SupportPlaneDepth(support)
     for box in detections:
-        if box.score < min_score or any(box is p for p in placed):
+        # The look's confirmed boxes are rescored copies of the detector's: the same object, not another.
+        if box.score < min_score or any(iou(box.box_xyxy_px, p.box_xyxy_px) >= SAME_BOX_IOU for p in placed):
             continue
         try:
             out.append(seen(box, plane.estimate(frame, box), False))

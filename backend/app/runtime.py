@@ -196,9 +196,17 @@ class AppRuntime:
 
     # -- feeds -------------------------------------------------------------------------------
 
+    def _ticks(self, rate_hz: float) -> Iterator[None]:
+        """At a fixed rate, whatever each turn takes (a turn longer than the period starts the next at once),
+        until the feeds stop."""
+        period = 1.0 / rate_hz
+        due = time.monotonic() + period
+        while not self._stop_feeds.wait(max(0.0, due - time.monotonic())):
+            yield
+            due = max(due + period, time.monotonic())
+
     def _state_loop(self) -> None:
-        period = 1.0 / self.settings.app.state_rate_hz
-        while not self._stop_feeds.wait(period):
+        for _ in self._ticks(self.settings.app.state_rate_hz):
             try:
                 asked_wall_s = time.time()
                 state = state_message(self.adapter, self.camera)
@@ -230,8 +238,7 @@ class AppRuntime:
             self._safe(lambda: self.adapter.move_toward(0.0, 0.0, 0.0))
 
     def _camera_loop(self) -> None:
-        period = 1.0 / self.settings.app.camera_rate_hz
-        while not self._stop_feeds.wait(period):
+        for _ in self._ticks(self.settings.app.camera_rate_hz):
             try:
                 frame = self.adapter.camera_frame()
             except RobotError:

@@ -225,7 +225,9 @@ def browser_frame_rate(base: str, duration_s: float = 10.0, started: threading.E
         after = driver.execute_script(STREAM_STATS_JS)
     finally:
         driver.quit()
-    glass = np.array(after["glass_ms"][-int(min(len(after["glass_ms"]), after["frames"] - before["frames"])) :])
+    delays = after["glass_ms"]
+    counted = int(min(len(delays), after["frames"] - before["frames"]))  # the frames painted while counting
+    glass = np.array(delays[len(delays) - counted :])
     return {
         "shown_per_s": round(shown / duration_s, 2),
         "new_frames_per_s": round(distinct / duration_s, 2),

@@ -596,34 +596,27 @@ def test_a_depth_cloud_replaces_the_previous_one(served, viewer):
     assert np.asarray(viewer._cloud.points, dtype=float) == pytest.approx(np.ones((4, 3)))
 
 
+def mapped_object(object_id: int, label: str, point: list[float], is_target: bool = False) -> MappedObjectRecord:
+    return MappedObjectRecord(
+        object_id=object_id,
+        label=label,
+        point_odom_m=point,
+        uncertainty_m=0.02,
+        first_seen_s=1.0,
+        last_seen_s=5.0,
+        score=0.6,
+        looks=2,
+        misses=0,
+        is_target=is_target,
+    )
+
+
 def test_the_world_map_is_drawn_and_each_snapshot_replaces_the_last(served, viewer):
     snapshot = MapSnapshot(
         time_s=5.0,
         objects=[
-            MappedObjectRecord(
-                object_id=1,
-                label="Bottle",
-                point_odom_m=[1.5, 0.1, 0.86],
-                uncertainty_m=0.02,
-                first_seen_s=1.0,
-                last_seen_s=5.0,
-                score=0.7,
-                looks=4,
-                misses=0,
-                is_target=True,
-            ),
-            MappedObjectRecord(
-                object_id=2,
-                label="Mug",
-                point_odom_m=[1.4, -0.3, 0.8],
-                uncertainty_m=0.05,
-                first_seen_s=2.0,
-                last_seen_s=5.0,
-                score=0.4,
-                looks=1,
-                misses=0,
-                is_target=False,
-            ),
+            mapped_object(1, "Bottle", [1.5, 0.1, 0.86], is_target=True),
+            mapped_object(2, "Mug", [1.4, -0.3, 0.8]),
         ],
         surface=MappedSurfaceRecord(
             height_m=0.76, uncertainty_m=0.01, seen_min_xy_m=[1.2, -0.5], seen_max_xy_m=[1.8, 0.4]

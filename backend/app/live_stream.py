@@ -34,6 +34,7 @@ from pydantic import BaseModel
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from backend.app.runtime import FramePacket
+from backend.app.socket_race import CloseReason, first_to_end
 from backend.app.viewer_proxy import credentials_of, message_size, origin_allowed
 from backend.errors import PepperGraspError
 
@@ -150,21 +151,9 @@ async def stream(socket: WebSocket) -> None:
                 with contextlib.suppress(Exception):
                     mailbox.put("plan", await asyncio.to_thread(runtime.plan))
 
-    tasks = [asyncio.ensure_future(t()) for t in (send, receive, login_watch)]
-    close = (1000, "")
+    close: CloseReason = (1000, "")
     try:
-        done, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
-        for task in pending:
-            task.cancel()
-        for task in pending:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await task
-        for task in done:
-            error = task.exception()
-            if error is None:
-                close = task.result()
-            elif not isinstance(error, WebSocketDisconnect | RuntimeError):
-                log.warning("stream ended: %r", error)
+        close = await first_to_end((send, receive, login_watch), (WebSocketDisconnect, RuntimeError), "stream")
     finally:
         unsubscribe()
         with contextlib.suppress(Exception):

@@ -42,6 +42,7 @@ from starlette.websockets import WebSocket, WebSocketDisconnect
 from websockets.asyncio.client import connect
 
 from backend.app.control import SESSION_COOKIE, ControlDesk, Operator
+from backend.app.socket_race import CloseReason, first_to_end
 from backend.errors import PepperGraspError
 
 log = logging.getLogger(__name__)
@@ -268,21 +269,10 @@ class ViewerProxy:
                 if desk.peek(session_token) is None:
                     return 1008, "the login ended"
 
-        pipes = [asyncio.ensure_future(p()) for p in (downstream, upstream_pipe, login_watch)]
-        close: tuple[int, str] = (1000, "")
+        close: CloseReason = (1000, "")
         try:
-            done, pending = await asyncio.wait(pipes, return_when=asyncio.FIRST_COMPLETED)
-            for pipe in pending:
-                pipe.cancel()
-            for pipe in pending:
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await pipe
-            for pipe in done:
-                error = pipe.exception()
-                if error is None:
-                    close = pipe.result()
-                elif not isinstance(error, WebSocketDisconnect | websockets.exceptions.ConnectionClosed | RuntimeError):
-                    log.warning("3D view websocket ended: %r", error)
+            quiet = (WebSocketDisconnect, websockets.exceptions.ConnectionClosed, RuntimeError)
+            close = await first_to_end((downstream, upstream_pipe, login_watch), quiet, "3D view websocket")
         finally:
             with contextlib.suppress(Exception):
                 await upstream.close()

@@ -83,6 +83,17 @@ def test_an_object_in_view_that_is_not_seen_again_is_forgotten_after_enough_look
     assert oid not in world.objects
 
 
+def test_an_object_the_look_detected_but_did_not_measure_is_not_missed():
+    world = WorldMap(MappingSettings(forget_after_misses=1))
+    (oid,) = world.observe(frame_at(), [bottle(1.5, 0.0, z=1.0)])
+    u, v = frame_at().image_px(np.array([1.5, 0.0, 1.0]))
+    around = (u - 10, v - 20, u + 10, v + 20)
+    world.observe(frame_at(), [], boxes=[Detection("bottle", 0.5, around)])  # labels match case-blind
+    assert world.objects[oid].misses == 0
+    world.observe(frame_at(), [], boxes=[Detection("Mug", 0.5, around)])  # a mug there is not the bottle
+    assert oid not in world.objects
+
+
 def test_a_look_elsewhere_or_from_too_far_says_nothing_about_an_object():
     world = WorldMap(MappingSettings(forget_after_misses=1, expect_seen_within_m=2.5))
     (behind,) = world.observe(frame_at(), [bottle(-1.5, 0.0)])  # behind the camera

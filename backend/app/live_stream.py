@@ -68,13 +68,10 @@ class _Mailbox:
         self._latest: dict[str, Any] = {}
         self._events: deque[tuple[str, Any]] = deque(maxlen=EVENT_BACKLOG)
         self._ready = asyncio.Event()
-        self.dropped = 0
 
     def put(self, topic: str, message: Any) -> None:  # any thread
         def store() -> None:
             if topic in LATEST_ONLY:
-                if topic in self._latest:
-                    self.dropped += 1
                 self._latest[topic] = message
             elif topic in ("event", "record"):
                 self._events.append((topic, message))
@@ -110,13 +107,14 @@ async def stream(socket: WebSocket) -> None:
     runtime = app.state.runtime
     mailbox = _Mailbox(asyncio.get_running_loop())
     unsubscribe = runtime.subscribe(mailbox.put)
-    # What the page needs before the first change: the state, the plan, the map, the newest frame.
+    # What the page needs before the first change: the plan, the map, the newest frame (the state comes
+    # within a feed period).
     for topic, current in (("plan", runtime.plan), ("map", runtime.world_map)):
         with contextlib.suppress(Exception):
             mailbox.put(topic, current())
     if runtime.latest_frame() is not None:
         mailbox.put("frame", runtime.latest_frame())
-    limit = app.state.runtime.settings.app.max_websocket_message_bytes
+    limit = runtime.settings.app.max_websocket_message_bytes
 
     async def send() -> tuple[int, str]:
         while True:

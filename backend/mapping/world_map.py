@@ -26,6 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from backend.config import MappingSettings
 from backend.errors import GeometryError, MapError
 from backend.geometry.transforms import apply, invert
+from backend.perception.detection import Detection
 from robot_adapters.interface import CameraFrame
 
 IMAGE_MARGIN_PX = 8  # an object this close to the image border may be cut off: not expected to be detected
@@ -142,6 +143,11 @@ def _locked(method: Callable) -> Callable:
     return locked
 
 
+def _contains(box_xyxy: Sequence[float], u: float, v: float) -> bool:
+    x0, y0, x1, y1 = box_xyxy
+    return x0 <= u <= x1 and y0 <= v <= y1
+
+
 def _gate_m(settings: MappingSettings, a_m: float, b_m: float) -> float:
     return max(settings.gate_m, 3.0 * math.hypot(a_m, b_m))
 
@@ -159,9 +165,17 @@ class WorldMap:
     # -- looks -------------------------------------------------------------------------------------------
 
     @_locked
-    def observe(self, frame: CameraFrame, seen: Sequence[SeenObject], time_s: float | None = None) -> list[int]:
+    def observe(
+        self,
+        frame: CameraFrame,
+        seen: Sequence[SeenObject],
+        time_s: float | None = None,
+        boxes: Sequence[Detection] = (),
+    ) -> list[int]:
         """One look: each seen object fused into the map or added; objects the look should have seen and did
-        not counted missed (and forgotten after enough). Returns the map ids of `seen`, in order."""
+        not counted missed (and forgotten after enough). `boxes` are all the look's detections, placed or
+        not: an object inside a box of its label was seen, though not measured. Returns the map ids of
+        `seen`, in order."""
         now = frame.capture_time_s if time_s is None else float(time_s)
         if not math.isfinite(now):
             raise MapError(f"a look's time must be finite, got {now}")
@@ -182,7 +196,7 @@ class WorldMap:
             ids.append(found.object_id)
             if s.is_target:
                 self.set_target(found.object_id)
-        self._count_misses(frame, matched)
+        self._count_misses(frame, matched, boxes)
         return ids
 
     def _associate(self, s: SeenObject, taken: set[int]) -> MappedObject | None:
@@ -222,7 +236,7 @@ class WorldMap:
         obj.looks += 1
         obj.misses = 0
 
-    def _count_misses(self, frame: CameraFrame, matched: set[int]) -> None:
+    def _count_misses(self, frame: CameraFrame, matched: set[int], boxes: Sequence[Detection]) -> None:
         T_base_odom = invert(frame.base_odometry.T_odom_base())
         camera_base = frame.T_base_camera[:3, 3]
         width, height = frame.intrinsics.width_px, frame.intrinsics.height_px
@@ -241,6 +255,9 @@ class WorldMap:
             )
             if not inside:
                 continue
+            label = obj.label.casefold()
+            if any(b.label.casefold() == label and _contains(b.box_xyxy_px, u, v) for b in boxes):
+                continue  # seen where the map has it, only not measured this time
             obj.misses += 1
             if obj.misses >= self.settings.forget_after_misses:
                 del self.objects[obj.object_id]

@@ -108,7 +108,7 @@ class Perceiver:
         frame = self.capture(camera)
         result = self.look.look(frame.image_rgb)
         boxes = self._by_expected_pixel(frame, result)
-        if not boxes or not measure:
+        if not boxes or not measure:  # nothing measured: the map learns only what this look did not see
             self._map(frame, result, None, None, False, [])
             return Sighting(frame, result, boxes[0] if boxes else None)
         history = list(self._history.get(camera, ()))
@@ -164,7 +164,7 @@ class Perceiver:
             self.settings.perception.search_score_min,
         )
         try:
-            self.world_map.observe(frame, seen)
+            self.world_map.observe(frame, seen, boxes=result.detections)
         except MapError:  # the map loses this look; the grasp goes on
             log.exception("the world map refused a look")
 

@@ -12,6 +12,7 @@ import json
 import stat
 import threading
 import time
+from collections import Counter
 
 import httpx
 import pytest
@@ -210,27 +211,35 @@ def test_the_zenoh_config_is_a_loopback_peer_without_multicast_that_authenticate
     assert start_bus(None, None, with_app(Settings(), bus_enabled=False)) is None
 
 
+def state_time(sample: tuple[float, str, str, bytes]) -> float:
+    return RobotStateMessage.model_validate_json(sample[3]).time_s
+
+
 def test_state_arrives_at_about_its_rate(rig: Rig):
     described = rig.bus.describe()
     assert described["key_prefix"] == "pepper-grasp/pepper"
     assert described["locators"] and all(loc.startswith("tcp/127.0.0.1:") for loc in described["locators"])
     assert not any(loc.endswith(":0") for loc in described["locators"])
-    published: list[float] = []
-    unsubscribe = rig.runtime.subscribe(
-        lambda topic, _: published.append(time.monotonic()) if topic == "state" else None
-    )
+    fed: list[float] = []  # the robot times of the states the runtime fed the bus while counting
+    unsubscribe = rig.runtime.subscribe(lambda topic, state: fed.append(state.time_s) if topic == "state" else None)
     try:
         t0 = time.monotonic()
         time.sleep(3.0)
-        t1 = time.monotonic()
     finally:
         unsubscribe()
-    time.sleep(0.2)  # the last ones in flight
-    fed = [t for t in published if t0 <= t < t1]
-    samples = [s for s in rig.states.since(t0) if s[0] < t1 + 0.2]
+    # Each state is known by its robot time, so a state fed just before counting began and delivered just
+    # after it counts on neither side.
+    fed_times = Counter(fed)
+
+    def delivered() -> list[tuple[float, str, str, bytes]]:
+        return [s for s in rig.states.since(t0 - 1.0) if state_time(s) in fed_times]
+
+    # The bus passes on every state the runtime feeds it, once; the feed keeps its rate unless the host is swamped.
+    assert wait_for(lambda: Counter(map(state_time, delivered())) == fed_times, 2.0), (
+        f"the runtime fed {len(fed)} states, the bus delivered {len(delivered())}"
+    )
+    samples = delivered()
     rate, expected = rig.runtime.settings.app.state_rate_hz, rig.runtime.settings.app.state_rate_hz * 3.0
-    # The bus passes on every state the runtime feeds it; the feed keeps its rate unless the host is swamped.
-    assert abs(len(samples) - len(fed)) <= 2, f"the runtime fed {len(fed)} states, the bus delivered {len(samples)}"
     assert 0.25 * expected <= len(samples) <= 1.3 * expected + 1, f"{len(samples)} states in 3 s at {rate} Hz"
     gaps = sorted(b[0] - a[0] for a, b in zip(samples, samples[1:], strict=False))
     assert gaps[len(gaps) // 2] >= 0.7 / rate, f"median gap {gaps[len(gaps) // 2]:.3f} s: faster than configured"

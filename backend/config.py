@@ -117,6 +117,9 @@ class SimSettings(_Section):
     # 1.0 runs in step with the wall clock (the app); 0 steps only while a call waits (tests, benchmarks).
     realtime_factor: float = Field(1.0, ge=0, le=100)
     renderer: Literal["auto", "tiny", "egl"] = "auto"
+    # Cameras drawn by a copy of the world in a process of its own (robot_adapters/sim/render_twin.py), so
+    # that drawing, which holds the GIL, stalls neither the physics nor the app.
+    render_process: bool = True
     camera_fps: float = Field(15.0, gt=0, le=60)
     camera_switch_s: float = Field(0.2, ge=0, le=5.0)  # top and bottom cannot stream together; switching takes time
     # The virtual Pepper hands an image out this long after its capture stamp (the camera pipeline's delay;
@@ -316,7 +319,7 @@ class AppSettings(_Section):
     max_websocket_message_bytes: int = Field(1024 * 1024, ge=1024, le=64 * 1024 * 1024)
     # A login not used for this long ends (the browser must log in again).
     login_idle_timeout_s: float = Field(1800.0, ge=10.0, le=7 * 86_400.0)
-    state_rate_hz: float = Field(10.0, gt=0, le=50)
+    state_rate_hz: float = Field(15.0, gt=0, le=50)
     camera_rate_hz: float = Field(15.0, gt=0, le=30)  # the cameras' own rate: the page shows every frame
     jpeg_quality: int = Field(80, ge=10, le=95)
     # While a session runs, the live camera is also kept with it at this rate (0: key frames only), until

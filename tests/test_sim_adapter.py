@@ -204,3 +204,12 @@ def test_frames_can_be_taken_from_any_thread(sim):
     thread.join(timeout=30)
     assert frames and frames[0].image_rgb.std() > 5
     assert np.abs(frames[0].image_rgb.astype(float) - here).mean() < 1.0  # the same view, not a blank one
+
+
+def test_the_camera_keeps_its_own_frame_rate_not_the_control_steps(sim):
+    # 15 fps is not a whole number of 20 ms control steps: the frames still come 15 a second, each at the
+    # first step on or after its slot, not one every 4 steps (12.5 fps).
+    times = [sim.adapter.camera_frame().capture_time_s for _ in range(31)]
+    assert times[-1] - times[0] == pytest.approx(2.0, abs=0.03)
+    gaps = np.diff(times)
+    assert gaps.min() >= 0.06 - 1e-9 and gaps.max() <= 0.08 + 1e-9

@@ -624,6 +624,7 @@
       ui.frameUrl = url;
       ui.frame = info;
       image.dataset.camera = info.camera;
+      image.dataset.captureTimeS = info.capture_time_s; // which frame this is (the caption rounds it)
       image.dataset.widthPx = info.width_px;
       image.dataset.heightPx = info.height_px;
       cameraNote("");
@@ -980,6 +981,7 @@
       const socket = new WebSocket(`${scheme}://${location.host}/api/stream`);
       socket.binaryType = "arraybuffer";
       let painting = false;
+      let latest = null; // the newest frame not painted yet: stale frames are dropped, never queued
       ui.stream = { frames: 0, states: 0, glassMs: [], open: false };
       window.__pepperGraspStream = ui.stream; // what the serve bench reads: frames painted, states, delays
       socket.onopen = () => {
@@ -1005,16 +1007,22 @@
           }
           return;
         }
-        if (painting || document.hidden) return; // still painting the last one: this one is stale already
-        const bytes = new DataView(message.data);
-        const length = bytes.getUint32(0);
-        const info = JSON.parse(new TextDecoder().decode(new Uint8Array(message.data, 4, length)));
+        if (document.hidden) return;
+        latest = message.data; // a frame that comes while the last is painted replaces any waiting one
+        if (painting) return;
         painting = true;
         try {
-          await showCamera(info, new Blob([new Uint8Array(message.data, 4 + length)], { type: "image/jpeg" }));
-          ui.stream.frames += 1;
-          if (info.captured_wall_s) ui.stream.glassMs.push(Date.now() - info.captured_wall_s * 1000);
-          if (ui.stream.glassMs.length > 200) ui.stream.glassMs.shift();
+          while (latest) {
+            const data = latest;
+            latest = null;
+            const bytes = new DataView(data);
+            const length = bytes.getUint32(0);
+            const info = JSON.parse(new TextDecoder().decode(new Uint8Array(data, 4, length)));
+            await showCamera(info, new Blob([new Uint8Array(data, 4 + length)], { type: "image/jpeg" }));
+            ui.stream.frames += 1;
+            if (info.captured_wall_s) ui.stream.glassMs.push(Date.now() - info.captured_wall_s * 1000);
+            if (ui.stream.glassMs.length > 200) ui.stream.glassMs.shift();
+          }
         } finally {
           painting = false;
         }

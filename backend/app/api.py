@@ -9,6 +9,7 @@ answering. A rejected command changes nothing.
 """
 
 # No `from __future__ import annotations` here: FastAPI reads these annotations at run time.
+import asyncio
 import re
 import time
 from pathlib import Path
@@ -97,7 +98,9 @@ class SessionDetail(BaseModel):
 BEARER = HTTPBearer(auto_error=False, description="the session token from POST /api/login")
 
 
-def _bearer(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]) -> str | None:
+# The login checks are async: they only look up memory, and a sync dependency costs every request a hop
+# to the thread pool and back, which on a busy 2-core host is most of a cheap request's latency.
+async def _bearer(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]) -> str | None:
     return credentials.credentials if credentials is not None else None
 
 
@@ -105,10 +108,10 @@ def build_router(runtime_of, desk_of) -> APIRouter:
     """Routes over the app's runtime and control desk (looked up per request: they live in app.state)."""
     router = APIRouter(prefix="/api")
 
-    def watcher(request: Request, token: Annotated[str | None, Depends(_bearer)]) -> Operator:
+    async def watcher(request: Request, token: Annotated[str | None, Depends(_bearer)]) -> Operator:
         return desk_of(request).who(token or request.cookies.get(SESSION_COOKIE))
 
-    def controller(request: Request, token: Annotated[str | None, Depends(_bearer)]) -> Operator:
+    async def controller(request: Request, token: Annotated[str | None, Depends(_bearer)]) -> Operator:
         return desk_of(request).require_control(token or request.cookies.get(SESSION_COOKIE))
 
     Watcher = Annotated[Operator, Depends(watcher)]
@@ -167,8 +170,14 @@ def build_router(runtime_of, desk_of) -> APIRouter:
         return runtime.latest_state().model_copy(update={"fault": runtime.fault, "connected": runtime.fault is None})
 
     @router.get("/state")
-    def state(request: Request, _: Watcher) -> RobotStateMessage:
-        return current_state(request)
+    async def state(request: Request, _: Watcher) -> RobotStateMessage:
+        """The robot's state: the state feed's last (at most two feed periods old, and taken after the last
+        command ended), else asked of the robot now."""
+        runtime: AppRuntime = runtime_of(request)
+        fed = runtime.fed_state()  # the state feed's last, when it is fresh: no call to the robot at all
+        if fed is not None:
+            return fed.model_copy(update={"fault": runtime.fault, "connected": runtime.fault is None})
+        return await asyncio.to_thread(current_state, request)
 
     @router.get("/camera")
     def camera_info(request: Request, _: Watcher) -> CameraFrameInfo:

@@ -10,6 +10,7 @@ validated (`backend.app.schemas`) before they get here.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import math
 import threading
@@ -17,7 +18,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -34,6 +35,7 @@ from backend.util.images import encode_jpeg
 from robot_adapters.interface import CameraFrame, RobotAdapter
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 SIGHTING_FRESH_S = 2.0  # the planner's boxes are drawn on frames this close to their look
 DENSE_DEPTH = {"depth-anything-v2"}  # depth backends that give a whole map, shown as a cloud in the 3D view
 # What a command that would move a resting robot is told: the way out, and what it will do.
@@ -61,6 +63,19 @@ def state_message(adapter: RobotAdapter, camera: str | None) -> RobotStateMessag
         joints_moving=s.joints_moving,
         camera=camera,
     )
+
+
+def _changes_the_robot(method: Callable[..., T]) -> Callable[..., T]:
+    """A command whose effect a state taken before it ended may not show (see `fed_state`)."""
+
+    @functools.wraps(method)
+    def wrapper(self: AppRuntime, *args: Any, **kwargs: Any) -> T:
+        try:
+            return method(self, *args, **kwargs)
+        finally:
+            self._changed_at = time.monotonic()
+
+    return wrapper
 
 
 class AppRuntime:
@@ -100,6 +115,8 @@ class AppRuntime:
         self._robot_to_wall_s: float | None = None  # wall clock minus robot clock, from the state feed
         self._latest_raw_frame: CameraFrame | None = None
         self._latest_state: RobotStateMessage | None = None
+        self._fed: tuple[float, RobotStateMessage] | None = None  # (monotonic time, state) of the feed's last
+        self._changed_at = -math.inf  # monotonic time the last command that changes the robot ended
         self._last_sighting: LookRecord | None = None
         self.frames_published = 0
         self.virtual_process = None  # the virtual Pepper's process, for --robot virtual
@@ -221,6 +238,7 @@ class AppRuntime:
                     self._publish("fault", self.fault)
                 continue
             self._latest_state = state
+            self._fed = (time.monotonic(), state)
             self._publish("state", state)
 
     def _jog_deadman(self) -> None:
@@ -335,6 +353,16 @@ class AppRuntime:
             captured_wall_s=None if self._robot_to_wall_s is None else frame.capture_time_s + self._robot_to_wall_s,
         )
         return FramePacket(info, encode_jpeg(frame.image_rgb, self.settings.app.jpeg_quality))
+
+    def fed_state(self) -> RobotStateMessage | None:
+        """The state feed's last state while it is fresh (younger than two feed periods, and taken after the
+        last command from the API ended), else None."""
+        fed = self._fed
+        if fed is None or time.monotonic() - fed[0] > 2.0 / self.settings.app.state_rate_hz:
+            return None
+        if fed[0] <= self._changed_at:  # taken before a command ended: it may not show the command's effect
+            return None
+        return fed[1]
 
     def latest_state(self) -> RobotStateMessage:
         """The robot's state now; the last one known (with the fault) when it does not answer."""
@@ -505,6 +533,7 @@ class AppRuntime:
         except RobotAsleepError:
             raise AppCommandError(RESTING) from None
 
+    @_changes_the_robot
     def jog(self, vx: float, vy: float, wz: float) -> dict:
         self._require_idle("teleop")
         a = self.settings.app
@@ -523,12 +552,14 @@ class AppRuntime:
             "expires_in_s": a.jog_deadman_s,
         }
 
+    @_changes_the_robot
     def head(self, yaw: float, pitch: float, duration_s: float) -> dict:
         self._require_idle("teleop")
         with self._motion():
             sent = self.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [yaw, pitch], duration_s)
         return {"names": list(sent.names), "angles_rad": list(sent.angles_rad), "clamped": list(sent.clamped)}
 
+    @_changes_the_robot
     def arm(self, names: list[str], angles: list[float], duration_s: float) -> dict:
         self._require_idle("teleop")
         limits = self.adapter.joint_limits()
@@ -539,17 +570,20 @@ class AppRuntime:
             sent = self.adapter.interpolate_angles(names, angles, duration_s)
         return {"names": list(sent.names), "angles_rad": list(sent.angles_rad), "clamped": list(sent.clamped)}
 
+    @_changes_the_robot
     def hand(self, side: str, action: str) -> dict:
         self._require_idle("teleop")
         with self._motion():
             sent = self.adapter.open_hand(side) if action == "open" else self.adapter.close_hand(side)
         return {"side": sent.side, "opening": sent.achieved_opening}
 
+    @_changes_the_robot
     def select_camera(self, camera: str) -> None:
         self._require_idle("switching cameras")
         self.adapter.select_camera(camera)  # type: ignore[arg-type]
         self.camera = camera
 
+    @_changes_the_robot
     def estop(self) -> float:
         """Stop everything now; the seconds from here to the adapter's stop returning."""
         t0 = time.perf_counter()
@@ -562,6 +596,7 @@ class AppRuntime:
         self._publish("plan", self.plan())
         return latency
 
+    @_changes_the_robot
     def release_stop(self) -> None:
         self._require_idle("releasing the stop")
         self.adapter.resume()
@@ -573,6 +608,7 @@ class AppRuntime:
 
     # -- power: waking moves the whole body, so it happens only when the operator asks ---------------------
 
+    @_changes_the_robot
     def wake_up(self, operator: str) -> None:
         """Motors on, and a resting robot stands up (StandInit, as NAOqi's wakeUp does). Refused while
         stopped: it is a motion."""
@@ -583,6 +619,7 @@ class AppRuntime:
         log.info("%s wakes the robot up", operator)
         self.adapter.wake_up()
 
+    @_changes_the_robot
     def rest(self, operator: str) -> None:
         """Rest posture, motors off: nothing moves until the operator wakes the robot. Refused while stopped,
         since going to the rest posture moves the whole body."""

@@ -2,7 +2,8 @@
 
 - camera to browser: headless Chromium (Debian's, never a downloaded one) logs in on the app's page and
   counts the camera images it shows per second, and how many of them were new frames;
-- API latency: 20 watchers, each logged in, reading /api/state as fast as they can: p50 and p99;
+- API latency: 20 watchers, each logged in, reading /api/state as fast as they can (from a process of
+  their own): p50 and p99;
 - bus throughput: a zenoh client, joined with the credentials of GET /api/bus, counts messages and bytes
   per second on the app's keys;
 - e-stop latency: from sending POST /api/estop to the robot adapter's stop() returning.
@@ -14,6 +15,8 @@ import contextlib
 import json
 import platform
 import socket
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -27,14 +30,13 @@ CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
 TOKEN = "bench-token"
 COUNTER_READY_JS = "return !!document.getElementById('camera').naturalWidth"
-# Counts the camera images the page shows, and the distinct frames among them (by the caption's capture time).
+# Counts the camera images the page shows, and the distinct frames among them (by their capture time).
 COUNT_FRAMES_JS = """
 window.__shown = 0; window.__distinct = new Set();
 const img = document.getElementById('camera');
 img.addEventListener('load', () => {
   window.__shown += 1;
-  const info = document.getElementById('camera-info');
-  window.__distinct.add(info ? info.textContent : img.src);
+  window.__distinct.add(img.dataset.captureTimeS || img.src);
 });
 """
 
@@ -85,9 +87,25 @@ def _login(base: str, name: str) -> str:
 
 
 def api_latency(base: str, watchers: int = 20, duration_s: float = 5.0) -> dict:
+    """The watchers run in a process of their own, as other operators' machines would: their HTTP clients
+    then compete with the app for the cores, not for its interpreter."""
+    tokens = [_login(base, f"watcher{i}") for i in range(watchers)]
+    reply = subprocess.run(
+        [sys.executable, "-m", __name__, "--watch", base, str(duration_s)],
+        input=json.dumps(tokens),
+        capture_output=True,
+        text=True,
+        timeout=duration_s + 120,
+        check=True,
+    )
+    return json.loads(reply.stdout)
+
+
+def _watch(base: str, tokens: list[str], duration_s: float) -> dict:
+    """Each watcher, logged in, reads /api/state as fast as it can."""
     import httpx
 
-    tokens = [_login(base, f"watcher{i}") for i in range(watchers)]
+    watchers = len(tokens)
     samples: list[list[float]] = [[] for _ in range(watchers)]
     errors = [0] * watchers
     stop = time.monotonic() + duration_s
@@ -249,8 +267,13 @@ def run_serve_bench(settings: Settings | None = None) -> dict:
         watching = threading.Thread(target=lambda: browser.update(figures=browser_frame_rate(base, 10.0, counting)))
         watching.start()
         counting.wait(timeout=90.0)
+        runtime = app.state.runtime
+        published, t0 = runtime.frames_published, time.monotonic()
         api = api_latency(base)
+        produced_per_s = (runtime.frames_published - published) / (time.monotonic() - t0)
         watching.join()
+        if browser.get("figures"):  # what the camera feed made meanwhile: the frames the page could have shown
+            browser["figures"]["produced_frames_per_s"] = round(produced_per_s, 2)
         report = {
             "camera_rate_hz": settings.app.camera_rate_hz,
             "state_rate_hz": settings.app.state_rate_hz,
@@ -261,3 +284,7 @@ def run_serve_bench(settings: Settings | None = None) -> dict:
         }
     report["machine"] = f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}"
     return report
+
+
+if __name__ == "__main__" and sys.argv[1:2] == ["--watch"]:  # the watchers' process (api_latency)
+    print(json.dumps(_watch(sys.argv[2], json.loads(sys.stdin.read()), float(sys.argv[3]))))

@@ -96,7 +96,7 @@ class SimRobotAdapter(RobotAdapter):
         self._camera = "top"
         self._resolution = (320, 240)
         self._camera_ready_s = 0.0
-        self._last_frame_s = -math.inf
+        self._frame_slot_s = -math.inf  # the camera's clock: the slot of its last frame, on a grid of 1/fps
         self.last_capture_epoch_s: float | None = None  # wall clock at the last frame's exposure
         self._thread: threading.Thread | None = None
         start = posture("StandInit")
@@ -412,7 +412,7 @@ class SimRobotAdapter(RobotAdapter):
         period = 1.0 / self._settings.camera_fps
         with self._lock:
             # Frames come at the camera's rate, after any camera switch has settled.
-            next_slot = max(self._camera_ready_s, self._last_frame_s + period)
+            next_slot = max(self._camera_ready_s, self._frame_slot_s + period)
         if not self._advance_until(lambda: self._time_s >= next_slot - 1e-9, timeout_s):
             raise RobotTimeoutError(f"no camera frame within {timeout_s} s")
         with self._lock:
@@ -422,21 +422,33 @@ class SimRobotAdapter(RobotAdapter):
             # Rendered as the camera really is; reported as the software believes it (nominal, or calibrated).
             true = self._world.spec.cameras[self._camera]
             T_world_camera = self._world.T_world_base() @ T_base_camera @ true_mounting(true)
+            lens = true_intrinsics(nominal, true)
+            # The scene at the shutter, drawn after the lock is let go (by the render twin), or drawn now.
+            poses = self._world.poses_for_twin()
+            if poses is None:
+                image, segmentation = through_lens(lens, lambda pinhole: self._world.render(pinhole, T_world_camera))
+            camera, capture_time_s = self._camera, self._time_s
+            believed = self._believed_intrinsics(camera, nominal)
+            joints, odometry = self._public_joints(), BasePose(*self._odometry)
+            # The camera runs on its own clock, not the 50 Hz control step: the next frame is due a period after
+            # this one's slot (the latest slot passed: a frame not fetched is gone), whenever the step lands.
+            missed = max(0, math.floor((capture_time_s - next_slot) / period + 1e-9))
+            self._frame_slot_s = next_slot + missed * period
+        if poses is not None:
             image, segmentation = through_lens(
-                true_intrinsics(nominal, true), lambda pinhole: self._world.render(pinhole, T_world_camera)
+                lens, lambda pinhole: self._world.render_posed(poses, pinhole, T_world_camera)
             )
-            camera = self._believed_intrinsics(self._camera, nominal)
-            self._last_frame_s = self._time_s
-            self._world.last_segmentation = (self._time_s, self._camera, segmentation)
-            return CameraFrame(
-                camera=self._camera,
-                image_rgb=image,
-                intrinsics=camera,
-                capture_time_s=self._time_s,
-                joints_rad=self._public_joints(),
-                base_odometry=BasePose(*self._odometry),
-                T_base_camera=T_base_camera,
-            )
+        with self._lock:
+            self._world.last_segmentation = (capture_time_s, camera, segmentation)
+        return CameraFrame(
+            camera=camera,
+            image_rgb=image,
+            intrinsics=believed,
+            capture_time_s=capture_time_s,
+            joints_rad=joints,
+            base_odometry=odometry,
+            T_base_camera=T_base_camera,
+        )
 
     def _believed_intrinsics(self, camera: str, nominal: PinholeCamera) -> PinholeCamera:
         """What the robot's software holds for this camera: its calibration where one was loaded."""

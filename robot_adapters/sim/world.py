@@ -10,6 +10,7 @@ position-controlled motors with Pepper's speed caps applied upstream.
 from __future__ import annotations
 
 import functools
+import logging
 import math
 import threading
 from collections.abc import Callable
@@ -26,10 +27,12 @@ from backend.geometry.transforms import Matrix, make_transform, quaternion_xyzw_
 from backend.pepper import LEG_JOINTS, URDF_PATH
 from backend.util.quiet_import import import_quietly, silenced_stdio
 from robot_adapters.sim import props, reflexes
+from robot_adapters.sim.render_twin import TWIN_START_TIMEOUT_S, RenderTwin, ScenePoses, body_ids, scene_poses
 from robot_adapters.sim.rendering import Lights, load_egl, render
 from robot_adapters.sim.scenario import WorldSpec
 
 pybullet = import_quietly("pybullet")
+log = logging.getLogger(__name__)
 T = TypeVar("T")
 
 # Collision protection watches these: the skirt and wheels, and the body above them, which a table top
@@ -50,6 +53,35 @@ CONSTRAINT_MAX_FORCE_N = 60.0
 class Attachment:
     body: int
     constraint: int
+
+
+@dataclass(frozen=True)
+class SceneBodies:
+    floor: int
+    walls: list[int]
+    table_bodies: list[int]
+    bottle: props.Prop
+    distractors: list[props.Prop]
+    robot: int
+
+
+def spawn_scene(client: int, spec: WorldSpec, asset_dir: Path) -> SceneBodies:
+    """Every body of a trial's world, always in the same order: pybullet numbers bodies as they are made, so
+    two clients built from one spec give each body the same id (a render twin's segmentation relies on it)."""
+    floor, walls = props.spawn_room(client, spec.room_size_m, spec.furniture, asset_dir, spec.seed)
+    table_bodies = props.spawn_table(client, spec.table, asset_dir)
+    bottle = props.spawn_bottle(client, spec.bottle, asset_dir)
+    distractors = [props.spawn_distractor(client, d, asset_dir) for d in spec.distractors]
+    x, y, yaw = spec.robot_start
+    robot = pybullet.loadURDF(
+        str(URDF_PATH),
+        [x, y, 0.0],
+        pybullet.getQuaternionFromEuler([0, 0, yaw]),
+        useFixedBase=True,
+        flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
+        physicsClientId=client,
+    )
+    return SceneBodies(floor, walls, table_bodies, bottle, distractors, robot)
 
 
 def in_world_thread(method: Callable[..., T]) -> Callable[..., T]:
@@ -73,6 +105,10 @@ class SimWorld:
     def __init__(self, spec: WorldSpec, settings: SimSettings, asset_dir: Path) -> None:
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-world")
         self._thread = self._executor.submit(threading.current_thread).result()
+        self._asset_dir = asset_dir
+        self._twin: RenderTwin | None = None
+        self._twin_starting: threading.Thread | None = None
+        self._closed = False
         self.run(self._build, spec, settings, asset_dir)
 
     def run(self, function: Callable[..., T], *args, **kwargs) -> T:
@@ -94,21 +130,11 @@ class SimWorld:
             spec.lighting.direction, spec.lighting.ambient, spec.lighting.diffuse, spec.lighting.specular
         )
 
-        self.floor, self.walls = props.spawn_room(c, spec.room_size_m, spec.furniture, asset_dir, spec.seed)
-        self.table_bodies = props.spawn_table(c, spec.table, asset_dir)
-        self.bottle = props.spawn_bottle(c, spec.bottle, asset_dir)
-        self.distractors = [props.spawn_distractor(c, d, asset_dir) for d in spec.distractors]
+        scene = spawn_scene(c, spec, asset_dir)
+        self.floor, self.walls, self.table_bodies = scene.floor, scene.walls, scene.table_bodies
+        self.bottle, self.distractors, self.robot = scene.bottle, scene.distractors, scene.robot
         self.objects = [self.bottle.body, *(d.body for d in self.distractors)]  # what a hand can pick up
-
         x, y, yaw = spec.robot_start
-        self.robot = pybullet.loadURDF(
-            str(URDF_PATH),
-            [x, y, 0.0],
-            pybullet.getQuaternionFromEuler([0, 0, yaw]),
-            useFixedBase=True,
-            flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
-            physicsClientId=c,
-        )
         self.joint_index: dict[str, int] = {}
         self.link_index: dict[str, int] = {}
         self.limits: dict[str, tuple[float, float]] = {}
@@ -137,6 +163,7 @@ class SimWorld:
         self._link_masses: np.ndarray | None = None
         self.last_segmentation: tuple[float, str, np.ndarray] | None = None  # for the ground-truth handle
         self.true_pose = (x, y, yaw)
+        self._moving_joints = tuple(self.joint_index.values())
 
     # ------------------------------------------------------------ robot --
 
@@ -371,10 +398,51 @@ class SimWorld:
 
     @in_world_thread
     def render(self, camera: PinholeCamera, T_world_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Draw the world as it is now, in this process (holding the GIL throughout)."""
         if self.use_egl:
             with silenced_stdio():  # the EGL plugin names its GL vendor on stdout now and then
                 return render(self.client, camera, T_world_camera, self.lights, use_egl=True)
         return render(self.client, camera, T_world_camera, self.lights, use_egl=False)
+
+    @in_world_thread
+    def poses_for_twin(self) -> ScenePoses | None:
+        """The scene's poses now, for the render twin to draw; None when this world must draw the frame
+        itself: `[sim] render_process` is off, the twin is still starting or has died, or the world holds a
+        body the twin lacks. The first call starts the twin (in the background: frames go on meanwhile)."""
+        if not self.settings.render_process or self._closed:
+            return None
+        twin = self._twin
+        if twin is None or not twin.alive:
+            if twin is None and self._twin_starting is None:
+                self._twin_starting = threading.Thread(target=self._start_twin, name="sim-twin-start", daemon=True)
+                self._twin_starting.start()
+            return None
+        if body_ids(self.client) != twin.bodies:
+            return None
+        return scene_poses(self.client, self.robot, self._moving_joints)
+
+    def _start_twin(self) -> None:
+        try:
+            twin = RenderTwin(self.spec, self.settings.renderer, self._asset_dir)
+        except (RuntimeError, OSError) as error:
+            log.warning("no render twin (%s); the world draws its own frames", error)
+            return
+        if twin.bodies != self.run(body_ids, self.client) or twin.use_egl != self.use_egl:
+            log.warning("the render twin's scene differs from the world's; the world draws its own frames")
+            twin.close()
+            return
+        self._twin = twin
+        if self._closed:
+            twin.close()
+
+    def render_posed(
+        self, poses: ScenePoses, camera: PinholeCamera, T_world_camera: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Draw the scene as `poses` has it, in the twin (no lock, no GIL held while it draws); should the twin
+        fail, as the world is now."""
+        twin = self._twin
+        drawn = None if twin is None else twin.draw(poses, camera, T_world_camera, self.lights)
+        return drawn if drawn is not None else self.render(camera, T_world_camera)
 
     # ------------------------------------------------------------ truth --
 
@@ -386,6 +454,11 @@ class SimWorld:
         return T_world_com @ make_transform(translation=-np.asarray(prop.com_offset_m))
 
     def close(self) -> None:
+        self._closed = True
+        if self._twin_starting is not None:
+            self._twin_starting.join(timeout=TWIN_START_TIMEOUT_S)
+        if self._twin is not None:
+            self._twin.close()
         self.run(self._disconnect)
         self._executor.shutdown(wait=True)
 

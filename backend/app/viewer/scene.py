@@ -49,6 +49,8 @@ from backend.app.viewer.layout import (
     PATH_RGB,
     PATH_THICKNESS_M,
     PLAN_REFRESH_S,
+    STILL_BASE_M,
+    STILL_JOINT_RAD,
     SUPPORT_RGB,
     VIEW_PATH,
 )
@@ -96,6 +98,7 @@ class Viewer:
             self.robot = ViserUrdf(self.server, URDF_PATH, root_node_name="/robot")
             self._names = tuple(self.robot.get_actuated_joint_names())
             self._cfg = np.zeros(len(self._names))
+            self._shown_T: np.ndarray | None = None  # the base pose drawn last
             self._model = load_urdf(URDF_PATH)  # the cameras' poses when they are not streaming
             self._ghost_base = scene.add_frame("/preview", show_axes=False, visible=False)
             self.ghost: Any = None  # the preview's Pepper, loaded by the worker
@@ -243,6 +246,13 @@ class Viewer:
         joints = state.joints_rad
         cfg = np.array([joints.get(name, self._cfg[i]) for i, name in enumerate(self._names)], dtype=float)
         T = base_pose_matrix(state)
+        if (
+            self._shown_T is not None
+            and np.abs(cfg - self._cfg).max(initial=0.0) < STILL_JOINT_RAD
+            and np.abs(T - self._shown_T).max() < STILL_BASE_M
+        ):
+            return  # standing still: re-posing every link at each state costs a tenth of a core
+        self._shown_T = T
         with self.server.atomic():
             self.robot.update_cfg(cfg)
             self._cfg = cfg

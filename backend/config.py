@@ -118,8 +118,10 @@ class SimSettings(_Section):
     realtime_factor: float = Field(1.0, ge=0, le=100)
     renderer: Literal["auto", "tiny", "egl"] = "auto"
     # Cameras drawn by a copy of the world in a process of its own (robot_adapters/sim/render_twin.py), so
-    # that drawing, which holds the GIL, stalls neither the physics nor the app.
-    render_process: bool = True
+    # that drawing, which holds the GIL, stalls neither the physics nor the app. "realtime": when the robot
+    # runs with the wall clock (the app, the virtual Pepper); a stepped run (tests, benchmarks) waits for each
+    # frame anyway and draws it itself, sparing the copy's start.
+    render_process: Literal["realtime", "always", "never"] = "realtime"
     camera_fps: float = Field(15.0, gt=0, le=60)
     camera_switch_s: float = Field(0.2, ge=0, le=5.0)  # top and bottom cannot stream together; switching takes time
     # The virtual Pepper hands an image out this long after its capture stamp (the camera pipeline's delay;
@@ -248,6 +250,9 @@ class GraspSettings(_Section):
     approach_step_m: float = Field(0.8, gt=0.1, le=5.0)
     # Stand-off: the grasp point this far ahead of the base centre before refining (reference: proximity 0.5 m).
     approach_standoff_m: float = Field(0.6, gt=0.3, le=2.0)
+    # A leg passes every obstacle the floor sensors mapped at least this far from the base centre (Pepper's
+    # skirt is about 0.25 m in radius, NAOqi's tangential security distance 0.1 m), else goes round it.
+    route_clearance_m: float = Field(0.4, ge=0.2, le=1.5)
     # refine: the bottom camera; small moves until the grasp point is within max_error_m of the ideal one.
     hand: Literal["right", "left", "auto"] = "right"  # auto: the hand on the target's side
     switch_hand_when_blocked: bool = True  # an arm stopped by clutter: retry with the other hand

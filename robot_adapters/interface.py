@@ -23,6 +23,7 @@ from backend.geometry.mapping import base_to_image_px, image_point_at_range, ima
 from backend.geometry.rays import Ray
 from backend.geometry.transforms import planar_transform
 from backend.pepper import CAMERA_OPTICAL_FRAMES, CAMERA_RESOLUTIONS, CameraName
+from robot_adapters.floor_sensors import FloorScan
 
 Resolution = Literal["qvga", "vga"]
 PostureName = Literal["Stand", "StandInit"]
@@ -238,6 +239,10 @@ class RobotAdapter(ABC):
 
     @abstractmethod
     def heartbeat(self) -> Health: ...
+
+    @abstractmethod
+    def floor_scan(self) -> FloorScan:
+        """What the base's lasers and sonars see now, in base_footprint (`robot_adapters/floor_sensors.py`)."""
 
     @abstractmethod
     def wait(self, duration_s: float) -> None:

@@ -24,7 +24,7 @@ from tests.support.served import wait_for
 TRIAL = 5
 
 
-def session(render_process: bool) -> SimSession:
+def session(render_process: str) -> SimSession:
     settings = SimSettings(render_process=render_process, realtime_factor=0.0)
     sim = SimSession(generate_world(ScenarioSpec(), TRIAL), settings)
     sim.adapter.connect()
@@ -39,7 +39,7 @@ def twin_up(sim: SimSession) -> bool:
 
 @pytest.fixture
 def twinned():
-    sim = session(render_process=True)
+    sim = session(render_process="always")
     try:
         assert twin_up(sim), "the render twin did not come up"
         yield sim
@@ -58,7 +58,7 @@ def frames(sim: SimSession, count: int) -> list[tuple[float, np.ndarray, np.ndar
 
 
 def test_the_twin_draws_what_the_world_would_draw_itself(twinned: SimSession):
-    here = session(render_process=False)
+    here = session(render_process="never")
     try:
         here.adapter.camera_frame()  # both worlds at the same step before counting
         theirs, ours = frames(twinned, 5), frames(here, 5)
@@ -94,15 +94,16 @@ def test_frames_go_on_when_the_twin_dies(twinned: SimSession):
 
 
 def test_closing_the_world_ends_the_twin():
-    sim = session(render_process=True)
+    sim = session(render_process="always")
     assert twin_up(sim)
     process = sim.world._twin._process
     sim.close()
     assert process.poll() is not None, "the twin's process outlived its world"
 
 
-def test_without_render_process_no_twin_is_started():
-    sim = session(render_process=False)
+@pytest.mark.parametrize("mode", ["never", "realtime"])
+def test_a_stepped_world_or_one_told_never_starts_no_twin(mode):
+    sim = session(render_process=mode)  # stepped: realtime_factor 0
     try:
         sim.adapter.camera_frame()
         assert sim.world.poses_for_twin() is None and sim.world._twin is None

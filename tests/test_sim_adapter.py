@@ -47,8 +47,9 @@ def test_ground_truth_is_not_reachable_through_the_adapter(sim):
     interface = {name for name in dir(RobotAdapter) if not name.startswith("_")}
     public = {name for name in dir(sim.adapter) if not name.startswith("_")}
     # NAOqi's non-latching stops, its commanded angles (getAngles without sensors), setStiffnesses' motors
-    # on without a posture and the wall clock at the last exposure (ALImage's stamp), nothing more.
-    extra = {"halt_base", "halt_joints", "commanded_angles", "motors_on", "last_capture_epoch_s"}
+    # on without a posture, the wall clock at the last exposure (ALImage's stamp) and the floor sensors' raw
+    # ALMemory values, nothing more.
+    extra = {"halt_base", "halt_joints", "commanded_angles", "motors_on", "last_capture_epoch_s", "floor_memory_values"}
     assert public - interface == extra
     for value in vars(sim.adapter).values():
         assert not isinstance(value, GroundTruth)

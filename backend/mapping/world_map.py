@@ -27,6 +27,7 @@ from backend.config import MappingSettings
 from backend.errors import GeometryError, MapError
 from backend.geometry.transforms import apply, invert
 from backend.perception.detection import Detection
+from robot_adapters.floor_sensors import LASER_RANGE_M, SEGMENT_WIDTH_RAD, FloorScan
 from robot_adapters.interface import CameraFrame
 
 IMAGE_MARGIN_PX = 8  # an object this close to the image border may be cut off: not expected to be detected
@@ -67,6 +68,12 @@ class MappedSurface:
     edge_direction_odom: NDArray[np.float64] | None = None
     seen_min_xy_m: NDArray[np.float64] | None = None
     seen_max_xy_m: NDArray[np.float64] | None = None
+
+
+# Obstacles found by the floor-level sensors (the lasers, and the base's security distance, which watches
+# them): a laser that now sees past one clears it. What the arm protection stopped for (a table top, at
+# arm height) the lasers cannot see, and it stays.
+FLOOR_SENSED = frozenset({"lasers", "security distance"})
 
 
 @dataclass(frozen=True)
@@ -130,6 +137,22 @@ def _finite_point(values: ArrayLike, size: int, what: str) -> NDArray[np.float64
 
 def _rounded(values: NDArray[np.float64] | None) -> list[float] | None:
     return None if values is None else [round(float(v), 4) for v in values]
+
+
+def _seen_through(
+    point_xy: NDArray[np.float64],
+    origins: NDArray[np.float64],
+    bearings: NDArray[np.float64],
+    ranges: NDArray[np.float64],
+    margin_m: float,
+) -> bool:
+    """Does some laser segment see past this point (in the base frame), its return further than the point
+    by more than `margin_m`? Then the floor there is free."""
+    offsets = point_xy - origins
+    along = offsets[:, 0] * np.cos(bearings) + offsets[:, 1] * np.sin(bearings)
+    across = -offsets[:, 0] * np.sin(bearings) + offsets[:, 1] * np.cos(bearings)
+    inside = np.abs(across) <= np.maximum(along, 0.0) * math.tan(SEGMENT_WIDTH_RAD / 2)
+    return bool(np.any(inside & (along > 0.0) & (along < ranges - margin_m)))
 
 
 def _locked(method: Callable) -> Callable:
@@ -338,6 +361,38 @@ class WorldMap:
                 return
         self.obstacles.append(MappedObstacle(point, source, float(time_s)))
         del self.obstacles[: max(0, len(self.obstacles) - self.settings.max_obstacles)]  # the oldest go first
+
+    @_locked
+    def observe_floor(self, scan: FloorScan, T_odom_base: ArrayLike) -> int:
+        """A floor scan, taken with the base at `T_odom_base`: the floor a laser saw free up to its return
+        clears the obstacles mapped there from the floor sensors (what moved away), then each return is an
+        obstacle. The number of returns mapped."""
+        T = np.asarray(T_odom_base, dtype=float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise MapError("a floor scan's base pose must be a finite 4x4 transform")
+        if not scan.rays:
+            return 0
+        origins = np.array([r.origin_xy_m for r in scan.rays], dtype=float)
+        bearings = np.array([r.bearing_rad for r in scan.rays], dtype=float)
+        ranges = np.array([min(r.range_m, LASER_RANGE_M) for r in scan.rays], dtype=float)
+        if not (np.all(np.isfinite(origins)) and np.all(np.isfinite(bearings))):
+            raise MapError("a floor scan's rays must be finite")
+        T_base_odom = invert(T)
+        kept = []
+        for obstacle in self.obstacles:
+            if obstacle.source not in FLOOR_SENSED or not _seen_through(
+                apply(T_base_odom, np.array([*obstacle.point_odom_m, 0.0]))[:2],
+                origins,
+                bearings,
+                ranges,
+                self.settings.obstacle_merge_m,
+            ):
+                kept.append(obstacle)
+        self.obstacles = kept
+        returns = scan.points_base_xy()
+        for point in returns:
+            self.add_obstacle(apply(T, np.array([*point, 0.0]))[:2], "lasers", scan.time_s)
+        return len(returns)
 
     # -- odometry, snapshots ----------------------------------------------------------------------------
 

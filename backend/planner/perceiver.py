@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from backend.config import Settings
-from backend.errors import DepthError, GeometryError, MapError, ObjectCutOff, TargetRejected
+from backend.errors import DepthError, GeometryError, MapError, ObjectCutOff, RobotError, TargetRejected
 from backend.geometry.rays import intersect_plane
 from backend.geometry.transforms import apply, invert
 from backend.mapping.looks import seen_in_look
@@ -167,6 +167,18 @@ class Perceiver:
             self.world_map.observe(frame, seen, boxes=result.detections)
         except MapError:  # the map loses this look; the grasp goes on
             log.exception("the world map refused a look")
+        self.scan_floor()
+
+    def scan_floor(self) -> int:
+        """What the base's lasers see now, onto the map; the number of returns (0 when the scan failed: the
+        map then keeps what it had)."""
+        try:
+            scan = self.adapter.floor_scan()
+            T_odom_base = self.adapter.state().base_odometry.T_odom_base()
+            return self.world_map.observe_floor(scan, T_odom_base)
+        except (RobotError, MapError) as error:
+            log.warning("no floor scan on the map: %s", error)
+            return 0
 
     def _agrees(self, estimate: DepthEstimate, pose: BasePose, handover: bool) -> bool:
         if not handover:

@@ -28,6 +28,8 @@ from backend.geometry.rays import intersect_plane
 from backend.geometry.transforms import apply, invert, planar_between, wrap_angle
 from backend.kinematics.balance import com_with_load, quasi_static_duration_s
 from backend.kinematics.ik_problem import SIDE_GRASP, FullOrientation, IkRequest, IkResult, preliminary_posture
+from backend.mapping.routes import route_around
+from backend.mapping.world_map import FLOOR_SENSED
 from backend.pepper import ARMS, LEG_JOINTS
 from backend.perception.detection import Detection
 from backend.perception.support_edge import SupportEdge, find_support_edge
@@ -364,7 +366,18 @@ def approach_legs(ctx: PhaseContext, max_detours: int = MAX_APPROACH_DETOURS) ->
         if distance <= g.approach_standoff_m + STANDOFF_REACHED_M:
             break
         move = move_towards(target, g.approach_standoff_m, g.approach_step_m)
-        sent = careful_move(ctx, move.x_m, move.y_m, move.theta_rad)
+        route = planned_route(ctx, (move.x_m, move.y_m))
+        if len(route) > 1:  # a mapped obstacle on the straight way: a leg to the side of it, facing the target
+            wx, wy = route[0]
+            ctx.observe(
+                {
+                    "note": "an obstacle on the map lies on the way in: round it",
+                    "waypoint_base_m": [round(wx, 3), round(wy, 3)],
+                }
+            )
+            sent = careful_move(ctx, wx, wy, math.atan2(target[1] - wy, target[0] - wx))
+        else:
+            sent = careful_move(ctx, move.x_m, move.y_m, move.theta_rad)
         if sent.blocked_by_obstacle:
             ctx.plan.blocked_at_table = True
             ctx.observe({"note": "the base stopped at an obstacle on the way in"})
@@ -391,6 +404,16 @@ def approach_legs(ctx: PhaseContext, max_detours: int = MAX_APPROACH_DETOURS) ->
     target = ctx.target()
     turn(ctx, math.atan2(target[1], target[0]))
     ctx.observe({"target_base_m": [round(float(v), 4) for v in ctx.target()]})
+
+
+def planned_route(ctx: PhaseContext, goal_base_xy: tuple[float, float]) -> list[tuple[float, float]]:
+    """The way to a goal in the base frame around what the floor sensors put on the map (`mapping/routes`)."""
+    floor = [o.point_odom_m for o in ctx.perceiver.world_map.snapshot().obstacles if o.source in FLOOR_SENSED]
+    if not floor:
+        return [goal_base_xy]
+    T_base_odom = invert(ctx.adapter.state().base_odometry.T_odom_base())
+    points = apply(T_base_odom, np.array([[x, y, 0.0] for x, y in floor]))[:, :2]
+    return route_around(goal_base_xy, points, ctx.settings.grasp.route_clearance_m)
 
 
 def run_refine(ctx: PhaseContext) -> None:

@@ -38,6 +38,7 @@ from backend.geometry.transforms import planar_between, planar_compose
 from backend.kinematics.cameras import optical_frame
 from backend.kinematics.urdf_model import load_urdf
 from backend.pepper import CAMERA_HFOV_DEG, CAMERA_VFOV_DEG, HAND_JOINTS, URDF_PATH
+from robot_adapters.floor_sensors import FLOOR_KEYS, FloorScan, floor_scan_from_memory
 from robot_adapters.interface import (
     BasePose,
     CameraFrame,
@@ -724,6 +725,17 @@ class NaoqiRobotAdapter(RobotAdapter):
 
     def close_hand(self, side: str, timeout_s: float = 3.0) -> HandCommand:
         return self._hand(side, "closeHand", timeout_s)
+
+    # -------------------------------------------------------- floor sensors --
+
+    def floor_scan(self) -> FloorScan:
+        """The lasers' and sonars' ALMemory values, read in one getListData."""
+        values = self._call("ALMemory", "getListData", list(FLOOR_KEYS))
+        now = self._now()
+        try:
+            return floor_scan_from_memory(now, list(values))
+        except (TypeError, ValueError) as error:
+            raise RobotReplyError(f"malformed floor sensor values: {error}") from None
 
     # ------------------------------------------------------------- reflexes --
 

@@ -31,6 +31,7 @@ from backend.geometry.transforms import wrap_angle
 from backend.kinematics.cameras import optical_frame
 from backend.kinematics.urdf_model import RobotModel, load_urdf
 from backend.pepper import ARMS, CAMERA_HFOV_DEG, CAMERA_VFOV_DEG, HAND_JOINTS, URDF_PATH
+from robot_adapters import floor_sensors
 from robot_adapters.interface import (
     MAX_BASE_SPEED_MPS,
     BasePose,
@@ -96,6 +97,7 @@ class SimRobotAdapter(RobotAdapter):
         self._camera = "top"
         self._resolution = (320, 240)
         self._camera_ready_s = 0.0
+        self._floor_values: tuple[float, list[float]] | None = None  # (robot time, FLOOR_KEYS values)
         self._frame_slot_s = -math.inf  # the camera's clock: the slot of its last frame, on a grid of 1/fps
         self.last_capture_epoch_s: float | None = None  # wall clock at the last frame's exposure
         self._thread: threading.Thread | None = None
@@ -396,6 +398,60 @@ class SimRobotAdapter(RobotAdapter):
         self._renew()
         with self._lock:
             return Health(self._connected, self._time_s, self._awake, self._stopped, self._tipped or self._fault)
+
+    # ------------------------------------------------------ floor sensors --
+
+    def floor_memory_values(self) -> list[float]:
+        """The lasers' and sonars' ALMemory values (`floor_sensors.FLOOR_KEYS`, in order) as the robot's body
+        sees its surroundings now; a new set every LASER_PERIOD_S of robot time, as the lasers refresh."""
+        self._require_connected()
+        with self._lock:
+            cached = self._floor_values
+            if cached is not None and self._time_s - cached[0] < floor_sensors.LASER_PERIOD_S - 1e-9:
+                return list(cached[1])
+            values = self._world.run(self._read_floor_sensors)
+            self._floor_values = (self._time_s, values)
+            return list(values)
+
+    def _read_floor_sensors(self) -> list[float]:
+        fs = floor_sensors
+        origins, directions, sonar_rays = [], [], []
+        for mount in fs.LASER_MOUNTS.values():
+            for segment in range(1, fs.LASER_SEGMENTS + 1):
+                angle = mount.yaw_rad + fs.segment_angle_rad(segment)
+                origins.append((mount.x_m, mount.y_m, mount.z_m))
+                directions.append((math.cos(angle), math.sin(angle), 0.0))
+        half_cone = fs.SONAR_CONE_RAD / 2 * 0.8  # rays just inside the cone's edge
+        for mount in fs.SONAR_MOUNTS.values():
+            # The cone sampled by a fan of rays, level and along the sonar's upward tilt (the lower half of
+            # the cone, which would meet the floor, is left out: the echo of the floor is filtered on the
+            # robot); the sonar reports the nearest echo.
+            for yaw in (-half_cone, 0.0, half_cone):
+                for pitch in (0.0, mount.pitch_up_rad):
+                    sonar_rays.append(len(origins))
+                    a, c = mount.yaw_rad + yaw, math.cos(pitch)
+                    origins.append((mount.x_m, mount.y_m, mount.z_m))
+                    directions.append((c * math.cos(a), c * math.sin(a), math.sin(pitch)))
+        distances = self._world.ray_distances(np.array(origins), np.array(directions), fs.LASER_NO_RETURN_M)
+        values: list[float] = []
+        for i in range(len(fs.LASER_MOUNTS)):
+            for segment in range(1, fs.LASER_SEGMENTS + 1):
+                d = distances[i * fs.LASER_SEGMENTS + segment - 1]
+                d = fs.LASER_NO_RETURN_M if not math.isfinite(d) else float(d)
+                angle = fs.segment_angle_rad(segment)
+                values += [d * math.cos(angle), d * math.sin(angle)]  # in the laser's own frame
+        for k in range(len(fs.SONAR_MOUNTS)):
+            echo = float(np.min(distances[sonar_rays[6 * k : 6 * k + 6]]))
+            if not math.isfinite(echo) or echo >= fs.SONAR_MAX_M:
+                values.append(fs.SONAR_MAX_M)  # nothing within range
+            else:
+                values.append(max(fs.SONAR_MIN_M, round(echo / fs.SONAR_RESOLUTION_M) * fs.SONAR_RESOLUTION_M))
+        return values
+
+    def floor_scan(self) -> floor_sensors.FloorScan:
+        with self._lock:
+            values = self.floor_memory_values()
+            return floor_sensors.floor_scan_from_memory(self._floor_values[0], values)
 
     # ------------------------------------------------------------ cameras --
 

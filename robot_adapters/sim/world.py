@@ -394,6 +394,37 @@ class SimWorld:
     def mass_of(self, body: int) -> float:
         return pybullet.getDynamicsInfo(body, -1, physicsClientId=self.client)[0]
 
+    # ----------------------------------------------------- floor sensors --
+
+    @in_world_thread
+    def ray_distances(self, origins_base: np.ndarray, directions_base: np.ndarray, max_m: float) -> np.ndarray:
+        """Distance along each ray (base frame origins and unit directions) to the first thing it meets that is
+        not the robot itself, or inf within `max_m`."""
+        T = self.T_world_base()
+        origins = origins_base @ T[:3, :3].T + T[:3, 3]
+        directions = directions_base @ T[:3, :3].T
+        travelled = np.zeros(len(origins))
+        distances = np.full(len(origins), np.inf)
+        pending = np.arange(len(origins))
+        for _ in range(4):  # a ray that starts inside the skirt meets the robot first: go on from there
+            if not len(pending):
+                break
+            starts = origins[pending] + directions[pending] * travelled[pending, None]
+            ends = origins[pending] + directions[pending] * max_m
+            hits = pybullet.rayTestBatch(starts.tolist(), ends.tolist(), physicsClientId=self.client)
+            again = []
+            for i, hit in zip(pending, hits, strict=True):
+                if hit[0] < 0:
+                    continue
+                along = travelled[i] + hit[2] * (max_m - travelled[i])
+                if hit[0] == self.robot:
+                    travelled[i] = along + 1e-3
+                    again.append(i)
+                else:
+                    distances[i] = along
+            pending = np.array(again, dtype=int)
+        return distances
+
     # ---------------------------------------------------------- cameras --
 
     @in_world_thread
@@ -407,9 +438,10 @@ class SimWorld:
     @in_world_thread
     def poses_for_twin(self) -> ScenePoses | None:
         """The scene's poses now, for the render twin to draw; None when this world must draw the frame
-        itself: `[sim] render_process` is off, the twin is still starting or has died, or the world holds a
+        itself: `[sim] render_process` rules the twin out, it is still starting or has died, or the world holds a
         body the twin lacks. The first call starts the twin (in the background: frames go on meanwhile)."""
-        if not self.settings.render_process or self._closed:
+        mode = self.settings.render_process
+        if self._closed or mode == "never" or (mode == "realtime" and self.settings.realtime_factor == 0):
             return None
         twin = self._twin
         if twin is None or not twin.alive:

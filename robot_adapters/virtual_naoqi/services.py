@@ -21,6 +21,7 @@ from backend.errors import NaoqiCallError, PepperGraspError
 from backend.geometry.transforms import invert, matrix_to_rpy
 from backend.kinematics.urdf_model import load_urdf
 from backend.pepper import LEG_JOINTS, URDF_PATH
+from robot_adapters.floor_sensors import FLOOR_KEYS
 from robot_adapters.interface import MAX_BASE_SPEED_MPS, MAX_BASE_YAW_RATE_RAD_S, ReflexEvent, RobotAdapter
 from robot_adapters.postures import POSTURES
 from robot_adapters.qi_runtime import load_qi
@@ -586,6 +587,10 @@ class ALAutonomousLife:
         return self._state
 
 
+FLOOR_KEY_INDEX = {key: i for i, key in enumerate(FLOOR_KEYS)}
+MAX_LIST_KEYS = 1000
+
+
 @qi.multiThreaded()
 class ALMemory:
     """The reflexes' events, as ALMemory keeps them: getData answers an event's last value.
@@ -594,6 +599,7 @@ class ALMemory:
     ALMotion/MoveFailed = [cause, status (0 not started, 1 stopped), [x, y, z] obstacle in FRAME_ROBOT];
     ALMotion/Safety/ChainVelocityClipped = [[chain name, [x, y, z] obstacle in FRAME_ROBOT], ...];
     robotHasFallen = True once the robot has tipped over (ALMotion's fall manager).
+    The lasers' and sonars' keys (`robot_adapters/floor_sensors.py`) answer what the body sees now.
     """
 
     def __init__(self, robot: RobotAdapter) -> None:
@@ -608,14 +614,33 @@ class ALMemory:
         if fault is not None and fault.startswith("tipped"):
             self._values[FALLEN_KEY] = True  # the fall manager's event
 
+    def _value(self, method: str, name: str) -> Any:
+        if name in FLOOR_KEY_INDEX:  # the lasers and sonars, as the body sees its surroundings now
+            return self._robot.floor_memory_values()[FLOOR_KEY_INDEX[name]]
+        self._collect()
+        if name not in self._values:
+            raise NaoqiCallError(f"{method}: there is no data for {name!r}")
+        return self._values[name]
+
     @qi.bind(qi.Dynamic, (qi.String,))
     def getData(self, key: Any) -> Any:
         name = _string("ALMemory.getData", "key", key)
         with self._lock:
-            self._collect()
-            if name not in self._values:
-                raise NaoqiCallError(f"ALMemory.getData: there is no data for {name!r}")
-            return self._values[name]
+            return self._value("ALMemory.getData", name)
+
+    @qi.bind(qi.List(qi.Dynamic), (qi.Dynamic,))
+    def getListData(self, keys: Any) -> list:
+        """Several keys' values at once, in order (one sensor reading for all the floor keys)."""
+        if not isinstance(keys, (list, tuple)) or len(keys) > MAX_LIST_KEYS:
+            raise NaoqiCallError(f"ALMemory.getListData: keys must be a list of at most {MAX_LIST_KEYS} strings")
+        names = [_string("ALMemory.getListData", "key", k) for k in keys]
+        with self._lock:
+            if any(n in FLOOR_KEY_INDEX for n in names):
+                floor = self._robot.floor_memory_values()
+            return [
+                floor[FLOOR_KEY_INDEX[n]] if n in FLOOR_KEY_INDEX else self._value("ALMemory.getListData", n)
+                for n in names
+            ]
 
 
 def _event_key(event: ReflexEvent) -> str:

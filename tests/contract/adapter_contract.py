@@ -180,6 +180,30 @@ class AdapterContract:
         assert 0.2 < y < 0.7 and abs(x) < 0.4  # to the left of the robot, past its skirt
         assert adapter.move_to(0.0, -0.3, 0.0).completed  # moving away is allowed
 
+    def test_the_lasers_see_the_free_floor_ahead_and_the_wall_to_the_left_come_closer(self, adapter):
+        """Pepper's lasers (ALMemory's LaserSensor keys) in base_footprint: the 2.5 m of free floor ahead, and
+        the wall to the left (2-3.3 m away) nearer by what the base moved towards it."""
+
+        def wall_left_m() -> float:
+            scan = adapter.floor_scan()
+            left = [r.point_xy_m()[1] for r in scan.rays if abs(r.bearing_rad - math.pi / 2) < 0.3]
+            left = [y for y in left if math.isfinite(y)]
+            assert left, "the left laser sees no wall"
+            return min(left)
+
+        scan = adapter.floor_scan()
+        assert len(scan.rays) == 45
+        ahead = [r.range_m for r in scan.rays if abs(r.bearing_rad) < 0.2]
+        assert ahead and min(ahead) > 2.0, ahead
+        assert scan.sonar_front_m is None or scan.sonar_front_m > 2.0
+        adapter.move_to(0.0, 1.0, 0.0, 20.0)
+        y0, before = adapter.state().base_odometry.y_m, wall_left_m()
+        adapter.move_to(0.0, 0.4, 0.0, 20.0)
+        adapter.wait(0.3)  # a fresh reading: the lasers refresh at 6.66 Hz
+        moved = adapter.state().base_odometry.y_m - y0
+        assert moved > 0.2
+        assert wall_left_m() == pytest.approx(before - moved, abs=0.05)
+
     def test_arm_protection_can_be_asked_off_and_on(self, adapter):
         assert adapter.set_arm_protection(True) is True
         assert isinstance(adapter.set_arm_protection(False), bool)  # NAOqi 2.9 refuses (False)

@@ -7,6 +7,7 @@ fast, so what is measured here is the planning and its failure handling.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 
@@ -16,6 +17,7 @@ import pytest
 from backend.errors import RobotReplyError, RobotStoppedError, RobotTimeoutError, SessionStateError, TargetRejected
 from backend.planner.records import FailureCause, Phase, PhaseOutcome, SessionEvent, SessionStatus
 from backend.sessions.store import SessionStore
+from robot_adapters.sim.scenario import Furniture
 from tests.support.grasp_sim import ORACLE, grasp_sim, last_with, remove_bottle, world_before_bottle
 
 G = ORACLE.grasp
@@ -79,6 +81,28 @@ def test_approach_from_a_metre_and_a_half_ends_at_the_stand_off_facing_the_bottl
         assert abs(bearing_deg(truth)) < 5
         assert [c["command"] for c in record.commands].count("move_to") >= 2  # legs, then squaring up
         assert machine.next_phase is Phase.REFINE
+
+
+def test_approach_goes_round_a_box_the_lasers_mapped_on_the_straight_way_in():
+    world = world_before_bottle(trial=0, distance_m=2.2)
+    x, y, _ = world.robot_start
+    # A low box (under the bottle's line of sight) standing on the floor 0.9 m ahead, across the way in.
+    box = Furniture(centre_m=(x + 0.9, y), yaw_rad=0.0, width_m=0.3, depth_m=0.3, height_m=0.3, colour=(0.3, 0.3, 0.6))
+    world = dataclasses.replace(world, furniture=(*world.furniture, box))
+    with grasp_sim(world) as (sim, machine):
+        assert_succeeded(machine.run_phase(Phase.SEARCH))
+        mapped = [o.point_odom_m for o in machine.map_snapshot().obstacles if o.source == "lasers"]
+        near_box = [p for p in mapped if abs(p[0] - 0.9) < 0.25 and abs(p[1]) < 0.25]
+        assert near_box, "the lasers did not map the box"
+
+        record = machine.run_phase(Phase.APPROACH)
+
+        assert_succeeded(record)
+        notes = [o["note"] for o in record.observations if "note" in o]
+        assert any("round it" in n for n in notes), notes
+        assert not any("security distance stopped the move" in n for n in notes), notes
+        truth = sim.truth.bottle_point_in_base(MID_HEIGHT)
+        assert math.hypot(truth[0], truth[1]) == pytest.approx(G.approach_standoff_m, abs=0.08)
 
 
 def test_refine_from_the_stand_off_puts_the_target_within_max_error_of_the_ideal_grasp_point():

@@ -162,9 +162,16 @@ def test_an_autonomous_session_with_the_embedded_perception_lifts_the_bottle(tmp
         assert phase_names(store.phases(result.session_id))[-1] == "lift"
         # The map's surface is the table the looks measured, its front edge and the extent seen on it.
         last = MapSnapshot.model_validate(store.events(result.session_id, kinds=["map"])[-1].data)
-        table = generate_world(load_scenario(), EMBEDDED_TRIAL).table
+        world = generate_world(load_scenario(), EMBEDDED_TRIAL)
+        table = world.table
         assert last.surface is not None and abs(last.surface.height_m - table.height_m) < 0.03
         assert last.surface.edge_point_odom_m is not None and last.surface.seen_min_xy_m is not None
+        # The lasers put the room's walls, furniture and table legs on the map: all of it inside the room.
+        lasers = np.array([o.point_odom_m for o in last.obstacles if o.source == "lasers"])
+        assert len(lasers) >= 10
+        in_world = apply(planar_transform(*world.robot_start), np.column_stack([lasers, np.zeros(len(lasers))]))
+        half_room = np.array(world.room_size_m) / 2
+        assert np.all(np.abs(in_world[:, :2]) <= half_room + 0.05)
 
 
 # -- step-through ------------------------------------------------------------------------------------------

@@ -61,6 +61,8 @@ def summarize(results: list[TrialResult], perception: str, spec: ScenarioSpec, r
         "wall_s_per_trial": round(float(np.mean([r.wall_time_s for r in results])), 2) if results else None,
         "refine_moves_median": _quantile([float(r.refine_moves) for r in results], 0.5),
         "refine_moves_per_trial": [r.refine_moves for r in results],
+        "approach_detours": sum(r.approach_detours for r in results),
+        "approach_security_stops": sum(r.approach_security_stops for r in results),
         # The world map: the target's horizontal error where the refine left it, over the trials that mapped
         # one; and the distractors with a mapped object within 10 cm, of all the trials' distractors.
         "map_target_error_median_m": _quantile(target_errors, 0.5, 4),

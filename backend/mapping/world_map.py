@@ -353,13 +353,23 @@ class WorldMap:
     def add_obstacle(self, point_odom_m: ArrayLike, source: str, time_s: float) -> None:
         """A point of something the base must keep clear of, on the floor (x, y)."""
         point = _finite_point(np.asarray(point_odom_m, dtype=float).reshape(-1)[:2], 2, "an obstacle point")
+        self._add_obstacles([point], source, time_s)
+
+    def _add_obstacles(self, points: Sequence[NDArray[np.float64]], source: str, time_s: float) -> None:
+        """Each point merges into the mapped obstacle nearest it, if within `obstacle_merge_m`, else is new."""
         if not math.isfinite(time_s):
             raise MapError(f"an obstacle's time must be finite, got {time_s}")
-        for i, known in enumerate(self.obstacles):
-            if float(np.linalg.norm(known.point_odom_m - point)) <= self.settings.obstacle_merge_m:
-                self.obstacles[i] = MappedObstacle(known.point_odom_m, source, max(known.time_s, time_s))
-                return
-        self.obstacles.append(MappedObstacle(point, source, float(time_s)))
+        known = np.array([o.point_odom_m for o in self.obstacles], dtype=float).reshape(-1, 2)
+        for point in points:
+            if len(known):
+                distances = np.linalg.norm(known - point, axis=1)
+                i = int(np.argmin(distances))
+                if distances[i] <= self.settings.obstacle_merge_m:
+                    old = self.obstacles[i]
+                    self.obstacles[i] = MappedObstacle(old.point_odom_m, source, max(old.time_s, float(time_s)))
+                    continue
+            self.obstacles.append(MappedObstacle(np.asarray(point, dtype=float), source, float(time_s)))
+            known = np.vstack([known, point])
         del self.obstacles[: max(0, len(self.obstacles) - self.settings.max_obstacles)]  # the oldest go first
 
     @_locked
@@ -370,6 +380,8 @@ class WorldMap:
         T = np.asarray(T_odom_base, dtype=float)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise MapError("a floor scan's base pose must be a finite 4x4 transform")
+        if not math.isfinite(scan.time_s):
+            raise MapError(f"a floor scan's time must be finite, got {scan.time_s}")
         if not scan.rays:
             return 0
         origins = np.array([r.origin_xy_m for r in scan.rays], dtype=float)
@@ -390,8 +402,9 @@ class WorldMap:
                 kept.append(obstacle)
         self.obstacles = kept
         returns = scan.points_base_xy()
-        for point in returns:
-            self.add_obstacle(apply(T, np.array([*point, 0.0]))[:2], "lasers", scan.time_s)
+        if returns:
+            points = apply(T, np.array([[x, y, 0.0] for x, y in returns]))[:, :2]
+            self._add_obstacles(list(points), "lasers", scan.time_s)
         return len(returns)
 
     # -- odometry, snapshots ----------------------------------------------------------------------------

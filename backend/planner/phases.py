@@ -366,7 +366,9 @@ def approach_legs(ctx: PhaseContext, max_detours: int = MAX_APPROACH_DETOURS) ->
         if distance <= g.approach_standoff_m + STANDOFF_REACHED_M:
             break
         move = move_towards(target, g.approach_standoff_m, g.approach_step_m)
-        route = planned_route(ctx, (move.x_m, move.y_m))
+        # The route runs to the stand-off itself, whose neighbours (the table's legs) are the refine's concern.
+        stand_off = move_towards(target, g.approach_standoff_m, math.inf)
+        route = planned_route(ctx, (stand_off.x_m, stand_off.y_m))
         if len(route) > 1:  # a mapped obstacle on the straight way: a leg to the side of it, facing the target
             wx, wy = route[0]
             ctx.observe(

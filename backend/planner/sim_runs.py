@@ -53,6 +53,8 @@ class TrialResult:
     lifted_m: float = 0.0
     session_id: str = ""
     refine_moves: int = 0  # base moves the refine made (its looks' side steps included)
+    approach_detours: int = 0  # approach legs round an obstacle on the map
+    approach_security_stops: int = 0  # approach moves the base's security distance stopped short
     robot: str = "sim"
     # The world map against the truth: the target's horizontal error as the refine left it (the grasp's
     # aim), and how many of the world's distractors a mapped object stands within DISTRACTOR_MAPPED_M of.
@@ -211,6 +213,7 @@ def trial_result(
         for command in record.commands
         if command.get("command") == "move_to"
     )
+    approach = [o for r in machine.phases if r.phase == Phase.APPROACH for o in r.observations]
     refined = machine.maps_after.get(Phase.REFINE)
     target_error, mapped = map_figures(refined or machine.map_snapshot(), verdict.T_world_odom(), world)
     return TrialResult(
@@ -226,6 +229,8 @@ def trial_result(
         lifted_m=verdict.lifted_m,
         session_id=session.id,
         refine_moves=refine_moves,
+        approach_detours=sum("waypoint_base_m" in o for o in approach),
+        approach_security_stops=sum("obstacle_base_m" in o for o in approach),
         robot=robot,
         map_target_error_m=target_error,
         distractors_mapped=mapped,

@@ -38,8 +38,10 @@ from backend.app.viewer.layout import (
     FRUSTUM_SCALE,
     GHOST_RGBA,
     MAP_OBJECT_RGB,
+    MAP_OBSTACLE_HEIGHT_M,
+    MAP_OBSTACLE_POINT_M,
+    MAP_OBSTACLE_POST_POINTS,
     MAP_OBSTACLE_RGB,
-    MAP_OBSTACLE_SIZE_M,
     MAP_SURFACE_RGB,
     MAP_SURFACE_THICKNESS_M,
     MAP_TARGET_RGB,
@@ -386,11 +388,17 @@ class Viewer:
             nodes.append(
                 scene.add_box("/map/surface", color=MAP_SURFACE_RGB, dimensions=size, position=centre, opacity=0.6)
             )
-        for i, obstacle in enumerate(snapshot.obstacles):
-            x, y = obstacle.point_odom_m
-            post = (x, y, MAP_OBSTACLE_SIZE_M[2] / 2)
-            size = MAP_OBSTACLE_SIZE_M
-            nodes.append(scene.add_box(f"/map/obstacles/{i}", color=MAP_OBSTACLE_RGB, dimensions=size, position=post))
+        if snapshot.obstacles:
+            # One cloud for them all (the lasers map hundreds): a short post of points at each.
+            floor = np.array([o.point_odom_m for o in snapshot.obstacles], dtype=float)
+            heights = np.linspace(0.0, MAP_OBSTACLE_HEIGHT_M, MAP_OBSTACLE_POST_POINTS)
+            posts = np.column_stack([np.repeat(floor, len(heights), axis=0), np.tile(heights, len(floor))])
+            colours = np.tile(np.array(MAP_OBSTACLE_RGB, dtype=np.uint8), (len(posts), 1))
+            nodes.append(
+                scene.add_point_cloud(
+                    "/map/obstacles", points=posts.astype(np.float32), colors=colours, point_size=MAP_OBSTACLE_POINT_M
+                )
+            )
         self._map_nodes = nodes
 
     def _map_clicked(self, object_id: int) -> Callable[[Any], None]:

@@ -141,6 +141,28 @@ def test_a_logged_in_operator_sees_a_live_camera_image_and_the_robot_state_advan
 # -- the 3D view -----------------------------------------------------------------------------------------
 
 
+# Records, in the 3D view's page, the scene nodes viser's websocket worker hands it (each as "type name"): what
+# this browser was told to draw. Installed before the page's own scripts run.
+RECORD_SCENE_NODES_JS = """
+(() => {
+  const Native = window.Worker;
+  window.__sceneNodes = [];
+  window.Worker = class extends Native {
+    constructor(...args) {
+      super(...args);
+      this.addEventListener("message", (event) => {
+        const data = event.data;
+        if (!data || data.type !== "message_batch") return;
+        for (const m of data.messages) {
+          if (m && typeof m.name === "string") window.__sceneNodes.push(`${m.type} ${m.name}`);
+        }
+      });
+    }
+  };
+})();
+"""
+
+
 @contextlib.contextmanager
 def view_window(page: OperatorPage, server: Served) -> Iterator[ViewPage]:
     """The 3D view in a second window of the page's browser (its login cookie); closed after."""
@@ -149,6 +171,7 @@ def view_window(page: OperatorPage, server: Served) -> Iterator[ViewPage]:
     control = page.driver.current_window_handle
     page.driver.switch_to.new_window("window")
     window = page.driver.current_window_handle
+    page.driver.execute_cdp_cmd("Page.addScriptToEvaluateOnNewDocument", {"source": RECORD_SCENE_NODES_JS})
     view = ViewPage(page.driver, server.base, viewer)
     try:
         view.open()
@@ -355,6 +378,37 @@ def test_run_next_steps_the_search_phase_on_the_robot(server: Served, operator: 
         assert math.dist(picked[:2], target_xy) < 0.05  # where the map had it, in the robot frame
     turned = wrap_angle(theta(server) - theta_before)
     assert abs(turned) > 0.05, f"the base did not turn ({turned:.3f} rad)"
+
+
+def test_the_3d_view_draws_the_map_a_search_made(server: Served, operator: OperatorPage):
+    page = operator
+    control = page.driver.current_window_handle
+    with view_window(page, server) as view:
+        window = view.driver.current_window_handle
+
+        def nodes() -> list[str]:
+            view.driver.switch_to.window(window)
+            try:
+                return view.driver.execute_script("return window.__sceneNodes || []")
+            finally:
+                view.driver.switch_to.window(control)
+
+        assert any("/robot" in n for n in nodes()), "the view's scene nodes were not recorded"
+        start_session(page, server, "start-step", "step")
+        page.wait_phase("search", ("next",), 5.0)
+        page.click("run-next")
+        assert page.wait_phase("search", ("succeeded", "failed"), 90.0) == "succeeded"
+        mapped = server.watcher.get("/api/map")
+        (target,) = [o for o in mapped["objects"] if o["is_target"]]
+        assert mapped["obstacles"], "the lasers mapped nothing"
+        # The browser was told to draw the target's marker with its uncertainty, and the obstacles.
+        marker = f"/map/objects/{target['object_id']}"
+        wanted = (marker, f"{marker}/sigma", "/map/obstacles")
+        wait_until(
+            lambda: all(any(n.endswith(" " + w) for n in nodes()) for w in wanted),
+            15.0,
+            message="the 3D view was not sent the map",
+        )
 
 
 # -- the e-stop --------------------------------------------------------------------------------------------

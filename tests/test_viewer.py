@@ -629,8 +629,10 @@ def test_the_world_map_is_drawn_and_each_snapshot_replaces_the_last(served, view
     assert np.asarray(markers["/map/objects/1"].position) == pytest.approx((1.5, 0.1, 0.86))
     assert tuple(markers["/map/objects/1"].color) == MAP_TARGET_RGB
     assert np.asarray(markers["/map/surface"].position)[2] == pytest.approx(0.76 - 0.01)
-    posts = np.asarray(markers["/map/obstacles"].points)  # every obstacle one post of points, in one cloud
-    assert np.allclose(posts[:, :2], (1.1, 0.6)) and posts[:, 2].max() == pytest.approx(MAP_OBSTACLE_HEIGHT_M)
+    # Every obstacle one post of points, in one cloud (viser keeps a cloud's points in float16).
+    posts = np.asarray(markers["/map/obstacles"].points, dtype=float)
+    assert np.allclose(posts[:, :2], (1.1, 0.6), atol=2e-3)
+    assert posts[:, 2].max() == pytest.approx(MAP_OBSTACLE_HEIGHT_M, abs=2e-3)
     viewer._listen("map", MapSnapshot(time_s=6.0))
     assert wait_for(lambda: viewer._map_nodes == [], 2.0), "an empty map still shows the old objects"
 

@@ -122,6 +122,7 @@ class RenderTwin:
                 [sys.executable, "-m", __name__, str(theirs.fileno())],
                 pass_fds=(theirs.fileno(),),
                 stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,  # the EGL plugin talks on stdout (its GL vendor); errors go to stderr
                 env=env,
             )
         finally:

@@ -115,7 +115,7 @@ class AppRuntime:
         self._robot_to_wall_s: float | None = None  # wall clock minus robot clock, from the state feed
         self._latest_raw_frame: CameraFrame | None = None
         self._latest_state: RobotStateMessage | None = None
-        self._fed: tuple[float, RobotStateMessage] | None = None  # (monotonic time, state) of the feed's last
+        self._fed: tuple[float, RobotStateMessage] | None = None  # (monotonic time asked, state) of the feed's last
         self._changed_at = -math.inf  # monotonic time the last command that changes the robot ended
         self._last_sighting: LookRecord | None = None
         self.frames_published = 0
@@ -225,7 +225,7 @@ class AppRuntime:
     def _state_loop(self) -> None:
         for _ in self._ticks(self.settings.app.state_rate_hz):
             try:
-                asked_wall_s = time.time()
+                asked_wall_s, asked_s = time.time(), time.monotonic()
                 state = state_message(self.adapter, self.camera)
                 # The robot's clock against this one (the state's time is taken during the call).
                 self._robot_to_wall_s = (asked_wall_s + time.time()) / 2 - state.time_s
@@ -238,7 +238,7 @@ class AppRuntime:
                     self._publish("fault", self.fault)
                 continue
             self._latest_state = state
-            self._fed = (time.monotonic(), state)
+            self._fed = (asked_s, state)  # when it was asked for: a command ending during the call outdates it
             self._publish("state", state)
 
     def _jog_deadman(self) -> None:

@@ -253,7 +253,7 @@ class Viewer:
             and np.abs(cfg - self._cfg).max(initial=0.0) < STILL_JOINT_RAD
             and np.abs(T - self._shown_T).max() < STILL_BASE_M
         ):
-            return  # standing still: re-posing every link at each state costs a tenth of a core
+            return  # standing still: re-posing every link at each state is wasted work, 15 times a second
         self._shown_T = T
         with self.server.atomic():
             self.robot.update_cfg(cfg)

@@ -267,15 +267,50 @@ def _run(args: argparse.Namespace) -> int:
     return run_from_console(args, load_settings(args.config), _store(args))
 
 
+def _with_bus(settings, args: argparse.Namespace):
+    """`--robot-id`, `--bus-connect`, `--foxglove` over the settings' `[app]`."""
+    update: dict = {}
+    if getattr(args, "robot_id", None):
+        update["robot_id"] = args.robot_id
+    if getattr(args, "bus_connect", None):
+        update["bus_connect"] = tuple(args.bus_connect)
+    if getattr(args, "foxglove", False):
+        update["foxglove_enabled"] = True
+    if not update:
+        return settings
+    app = type(settings.app).model_validate({**settings.app.model_dump(), **update})
+    return settings.model_copy(update={"app": app})
+
+
 def _serve(args: argparse.Namespace) -> int:
     from backend.app.server import serve
     from backend.robot_password import robot_password
 
-    settings = load_settings(args.config)
+    settings = _with_bus(load_settings(args.config), args)
     host = args.host or settings.app.host
     port = settings.app.port if args.port is None else args.port
     password = robot_password(args.robot, args.password_file)
     return serve(settings, args.robot, host, port, args.scenario, args.trial, _store(args), password)
+
+
+def _router(args: argparse.Namespace) -> int:
+    from backend.fleet.router import run_router
+
+    settings = load_settings(args.config)
+    update = {k: v for k, v in (("listen", tuple(args.listen or ())), ("users_path", args.users)) if v}
+    if update:
+        router = type(settings.router).model_validate({**settings.router.model_dump(), **update})
+        settings = settings.model_copy(update={"router": router})
+    return run_router(settings)
+
+
+def _console(args: argparse.Namespace) -> int:
+    from backend.fleet.console_app import serve_console
+
+    settings = _with_bus(load_settings(args.config), args)
+    host = args.host or settings.app.host
+    port = settings.app.port if args.port is None else args.port
+    return serve_console(settings, host, port)
 
 
 def _sessions(args: argparse.Namespace) -> int:
@@ -375,7 +410,34 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--trial", type=int, default=0, help="which world of the scenario (default 0)")
     serve.add_argument("--store", metavar="DIR", help="session store folder (default: the user cache)")
     serve.add_argument("--password-file", metavar="FILE", help=PASSWORD_HELP)
+    serve.add_argument("--robot-id", help="this robot's name on the bus (default [app] robot_id: pepper)")
+    serve.add_argument(
+        "--bus-connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="join a router (pepper-grasp router), e.g. tls/HOST:7447; repeatable (default [app] bus_connect)",
+    )
+    serve.add_argument(
+        "--foxglove", action="store_true", help="also serve the live streams to Foxglove (WebSocket, read-only)"
+    )
     serve.set_defaults(run=_serve)
+
+    router = commands.add_parser(
+        "router", help="a zenoh router joining robots and consoles on several hosts", allow_abbrev=False
+    )
+    router.add_argument(
+        "--listen", action="append", metavar="ENDPOINT", help="e.g. tls/0.0.0.0:7447; repeatable ([router] listen)"
+    )
+    router.add_argument("--users", metavar="FILE", help="user:password lines, mode 600 ([router] users_path)")
+    router.set_defaults(run=_router)
+
+    console = commands.add_parser(
+        "console", help="the operator's pages for the robots a router joins (no robot here)", allow_abbrev=False
+    )
+    console.add_argument("--host", help="address to listen on (default [app] host: 127.0.0.1)")
+    console.add_argument("--port", type=int, help="port (default [app] port: 8000)")
+    console.add_argument("--bus-connect", action="append", metavar="ENDPOINT", help="the router, e.g. tls/HOST:7447")
+    console.set_defaults(run=_console)
 
     from backend.sessions.cli import add_sessions_parser
 

@@ -357,6 +357,35 @@ class AppSettings(_Section):
     bus_tls_certificate_path: str = Field("", max_length=4096)
     bus_tls_private_key_path: str = Field("", max_length=4096)
     bus_tls_root_ca_path: str = Field("", max_length=4096)
+    # Joining a router of bus_connect (`pepper-grasp router`): the user this app presents there (empty: the
+    # robot's own, `robot-{robot_id}`, which may publish under its prefix only; a console presents
+    # `console`), and its password ($PEPPER_GRASP_ROUTER_PASSWORD overrides; the router's users file holds it).
+    bus_router_user: str = Field("", max_length=64, pattern=r"^$|^[A-Za-z0-9_.\-]+$")
+    bus_router_password: str = Field("", max_length=128, pattern=r"^$|^[!-~]{16,128}$")
+    # zenoh's lease: a link silent this long is closed (keep-alives go 4 times as often). The robot stops
+    # when its last router link closes; the router drops the robot's liveliness, and consoles show it
+    # unreachable.
+    bus_link_lease_ms: int = Field(1000, ge=200, le=60_000)
+    # A console shows a robot unreachable once its state has been silent this long (or its liveliness ends).
+    robot_unreachable_after_s: float = Field(1.0, ge=0.2, le=60.0)
+    # A remote robot's command gets this long for its reply (over the router) before the console gives up.
+    remote_command_timeout_s: float = Field(10.0, ge=0.5, le=120.0)
+    # `serve --foxglove`: the live streams over the Foxglove WebSocket protocol, read-only, on loopback.
+    foxglove_enabled: bool = False
+    foxglove_host: str = Field("127.0.0.1", min_length=1, max_length=253)
+    foxglove_port: int = Field(8765, ge=0, le=65535)  # 0 picks a free port
+
+
+class RouterSettings(_Section):
+    """`pepper-grasp router`: zenoh's own router, for several robots and consoles on several hosts."""
+
+    listen: tuple[Endpoint, ...] = Field(("tcp/127.0.0.1:7447",), min_length=1, max_length=8)
+    # zenoh's usrpwd dictionary, `user:password` lines (mode 600). A user named `robot-<id>` may publish and
+    # answer under `{bus_key_prefix}/<id>/` only; every other user (consoles) may subscribe and query.
+    users_path: str = Field("", max_length=4096)
+    tls_certificate_path: str = Field("", max_length=4096)  # PEM; needed for any listener off loopback
+    tls_private_key_path: str = Field("", max_length=4096)
+    link_lease_ms: int = Field(1000, ge=200, le=60_000)  # a silent link closes after this long
 
 
 class Settings(_Section):
@@ -370,6 +399,7 @@ class Settings(_Section):
     mapping: MappingSettings = MappingSettings()
     grasp: GraspSettings = GraspSettings()
     app: AppSettings = AppSettings()
+    router: RouterSettings = RouterSettings()
 
 
 def config_path(path: str | Path | None = None) -> Path | None:

@@ -18,10 +18,10 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ValidationError
 
 from backend.app.control import SESSION_COOKIE, ControlDesk, Operator
+from backend.app.login_routes import bearer_token, build_login_router
 from backend.app.runtime import AppRuntime
 from backend.app.schemas import (
     ApproveCommand,
@@ -32,8 +32,6 @@ from backend.app.schemas import (
     ControlStatus,
     HandAction,
     HeadCommand,
-    LoginReply,
-    LoginRequest,
     PhaseRecord,
     PhaseRequest,
     PlanInfo,
@@ -42,6 +40,7 @@ from backend.app.schemas import (
     SessionRecord,
     SessionRequest,
     StopReply,
+    TakeControl,
     TargetMappedCommand,
     TargetPixelCommand,
     TargetPointCommand,
@@ -82,10 +81,6 @@ def reports_dir() -> Path:
     return cache_dir("reports")
 
 
-class TakeControl(BaseModel):
-    takeover: bool = False
-
-
 class CameraChoice(BaseModel):
     camera: str
 
@@ -95,13 +90,9 @@ class SessionDetail(BaseModel):
     phases: list[PhaseRecord]
 
 
-BEARER = HTTPBearer(auto_error=False, description="the session token from POST /api/login")
-
-
 # The login checks are async: they only look up memory, and a sync dependency costs every request a hop
 # to the thread pool and back, which on a busy 2-core host is most of a cheap request's latency.
-async def _bearer(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]) -> str | None:
-    return credentials.credentials if credentials is not None else None
+_bearer = bearer_token
 
 
 def build_router(runtime_of, desk_of) -> APIRouter:
@@ -122,28 +113,7 @@ def build_router(runtime_of, desk_of) -> APIRouter:
         runtime: AppRuntime = runtime_of(request)
         return {"ok": True, "robot": runtime.robot if "://" not in runtime.robot else "naoqi", "fault": runtime.fault}
 
-    @router.post("/login")
-    def login(
-        body: LoginRequest, request: Request, response: Response, token: Annotated[str | None, Depends(_bearer)]
-    ) -> LoginReply:
-        """A session for a named operator; 409 while another live login has the name. A browser that
-        logs in again under its own name (its cookie or bearer token) replaces its old login."""
-        operator = desk_of(request).login(body.token, body.name, replacing=token or request.cookies.get(SESSION_COOKIE))
-        response.set_cookie(
-            SESSION_COOKIE,
-            operator.session_token,
-            httponly=True,
-            samesite="strict",
-            secure=request.url.scheme == "https",
-        )
-        return LoginReply(session_token=operator.session_token, name=operator.name)
-
-    @router.post("/logout")
-    def logout(request: Request, response: Response, token: Annotated[str | None, Depends(_bearer)]) -> dict:
-        """End this login now (its control too); the session token stops working at once."""
-        operator = desk_of(request).logout(token or request.cookies.get(SESSION_COOKIE))
-        response.delete_cookie(SESSION_COOKIE, httponly=True, samesite="strict")
-        return {"logged_out": operator.name}
+    router.include_router(build_login_router(desk_of))
 
     @router.get("/control")
     def control_status(request: Request, you: Watcher) -> ControlStatus:

@@ -30,6 +30,15 @@ both to logged-in operators. That user is a watcher (zenoh's access control): it
 but nothing it puts, deletes or answers goes any further than the app, and the app's admin space stays
 closed to it, so it can neither forge state nor catch another operator's command (and its session token).
 An endpoint off loopback must be `tls/`: the bus refuses to start otherwise.
+
+Across hosts (`pepper-grasp router`): the routers of `bus_connect` see this app as `robot-{robot_id}`
+(its password from $PEPPER_GRASP_ROUTER_PASSWORD or `[app] bus_router_password`), and let it publish
+under its own prefix only. The bus declares its liveliness at `alive`, so consoles list it and see it go;
+it also answers `login`, `logout`, `control`, `release_control` and `control_status` (the API's login and
+control routes, for consoles that cannot reach the robot's HTTP), and takes `estop` from anyone on the
+bus, login or not: every one of them authenticated to reach it, and a stop is always safe. Its link
+watchdog stops the robot (latched, as the e-stop) when its last router link closes, after
+`bus_link_lease_ms` of silence: no console could stop it any more.
 """
 
 from __future__ import annotations
@@ -44,6 +53,7 @@ import secrets
 import shutil
 import tempfile
 import threading
+import time
 import weakref
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
@@ -62,8 +72,11 @@ from backend.app.schemas import (
     ArmCommand,
     BaseJogCommand,
     BusAccess,
+    ControlStatus,
     HandAction,
     HeadCommand,
+    LoginReply,
+    LoginRequest,
     PhaseRecord,
     PhaseRequest,
     PlanInfo,
@@ -72,6 +85,7 @@ from backend.app.schemas import (
     SessionRecord,
     SessionRequest,
     StopReply,
+    TakeControl,
     TargetMappedCommand,
     TargetPixelCommand,
     TargetPointCommand,
@@ -83,11 +97,15 @@ from backend.errors import (
     BusConfigError,
     PepperGraspError,
 )
+from backend.fleet.directory import RobotDirectory
+from backend.fleet.router import robot_user
 
 log = logging.getLogger(__name__)
 CAMERAS = ("top", "bottom")
 MAX_COMMAND_BYTES = 64 * 1024
 BUS_PASSWORD_ENV = "PEPPER_GRASP_BUS_PASSWORD"
+ROUTER_PASSWORD_ENV = "PEPPER_GRASP_ROUTER_PASSWORD"
+LINK_POLL_S = 0.1  # how often the watchdog asks zenoh whether a router link is still open
 LOOPBACK_NAMES = frozenset({"localhost", "localhost."})
 
 
@@ -113,6 +131,7 @@ class Command:
     needs_control: bool = True
     inline: bool = False  # answered on zenoh's own thread at once: never queued behind a slow command
     by_operator: bool = False  # `run` also takes the operator's name (for the record)
+    needs_login: bool = True
 
 
 def _select_camera(runtime: AppRuntime, body: _CameraChoice) -> dict:
@@ -150,7 +169,8 @@ COMMANDS: dict[str, Command] = {
     "arm": Command(ArmCommand, lambda r, b: r.arm(b.names, b.angles_rad, b.duration_s)),
     "hand": Command(HandAction, lambda r, b: r.hand(b.side, b.action)),
     "camera": Command(_CameraChoice, _select_camera),
-    "estop": Command(_Empty, lambda r, b: StopReply(stopped=True, latency_s=r.estop()), False, True),
+    # Anyone on the bus may stop the robot: they all authenticated to reach it, and a stop is always safe.
+    "estop": Command(_Empty, lambda r, b: StopReply(stopped=True, latency_s=r.estop()), False, True, needs_login=False),
     "release": Command(_Empty, _release),
     "wake": Command(_Empty, _power("wake"), by_operator=True),  # the robot stands up
     "rest": Command(_Empty, _power("rest"), by_operator=True),
@@ -167,6 +187,10 @@ COMMANDS: dict[str, Command] = {
     "take_over": Command(_Empty, _then_plan(lambda r: r.take_over())),
     "autonomous": Command(_Empty, _then_plan(lambda r: r.continue_autonomously())),
 }
+
+
+# The API's login and control routes, for a console on another host: they act on the control desk.
+DESK_COMMANDS = ("login", "logout", "control", "release_control", "control_status")
 
 
 def _validation_detail(error: ValidationError) -> str:
@@ -193,6 +217,32 @@ def parse_envelope(payload: bytes) -> _Envelope:
         return _Envelope.model_validate(data)
     except ValidationError as error:
         raise BusCommandError(422, _validation_detail(error)) from None
+
+
+@dataclass(frozen=True)
+class RouterCredentials:
+    """What this app presents to the routers of bus_connect."""
+
+    user: str
+    password: str = field(repr=False)
+
+
+def router_credentials(settings: Settings, default_user: str | None = None) -> RouterCredentials | None:
+    """$PEPPER_GRASP_ROUTER_PASSWORD, else `[app] bus_router_password`; None when neither gives one (a router
+    that asks for a login then refuses the link). The user: `[app] bus_router_user`, else `default_user`,
+    else the robot's `robot-{robot_id}`."""
+    app = settings.app
+    password = os.environ.get(ROUTER_PASSWORD_ENV) or app.bus_router_password
+    if not password:
+        return None
+    if password != app.bus_router_password:
+        try:
+            type(app).model_validate({**app.model_dump(), "bus_router_password": password})
+        except ValidationError:
+            raise BusConfigError(
+                f"${ROUTER_PASSWORD_ENV}: 16 to 128 printable ASCII characters without spaces"
+            ) from None
+    return RouterCredentials(app.bus_router_user or default_user or robot_user(app.robot_id), password)
 
 
 @dataclass(frozen=True)
@@ -322,9 +372,12 @@ def access_control(user: str) -> dict[str, Any]:
     }
 
 
-def zenoh_config(settings: Settings, dictionary_path: Path | str) -> zenoh.Config:
+def zenoh_config(
+    settings: Settings, dictionary_path: Path | str, router: RouterCredentials | None = None
+) -> zenoh.Config:
     """The bus's zenoh configuration: a peer on `bus_listen` that authenticates every peer against the
-    dictionary and holds its watchers to `access_control`, joining `bus_connect`, multicast by choice."""
+    dictionary and holds its watchers to `access_control`, joining `bus_connect` (as `router`), multicast by
+    choice."""
     app = settings.app
     tls: dict[str, str] = {}
     if app.bus_tls_certificate_path and app.bus_tls_private_key_path:
@@ -346,8 +399,13 @@ def zenoh_config(settings: Settings, dictionary_path: Path | str) -> zenoh.Confi
         ("access_control", access_control(app.bus_user)),
         # Read-only, for the session's own listening locators (a free port is only known once bound).
         ("adminspace", {"enabled": True, "permissions": {"read": True, "write": False}}),
+        ("transport/link/tx/lease", app.bus_link_lease_ms),
+        ("transport/link/tx/keep_alive", 4),
     ):
         config.insert_json5(key, json.dumps(value))
+    if router is not None and app.bus_connect:  # the links this session opens present it to the routers
+        config.insert_json5("transport/auth/usrpwd/user", json.dumps(router.user))
+        config.insert_json5("transport/auth/usrpwd/password", json.dumps(router.password))
     if tls:
         config.insert_json5("transport/link/tls", json.dumps(tls))
     return config
@@ -364,6 +422,41 @@ def client_config(endpoints: Iterable[str], credentials: BusCredentials, root_ca
     }
     if root_ca_pem:
         config["transport"]["link"] = {"tls": {"root_ca_certificate_base64": base64.b64encode(root_ca_pem).decode()}}
+    return config
+
+
+def router_client_config(settings: Settings, default_user: str | None = None) -> zenoh.Config:
+    """A client of the routers of `bus_connect` only, presenting this app's router login: the console's
+    session, and a robot's view of the others (a router passes nothing between two peers it joins)."""
+    app = settings.app
+    if not app.bus_connect:
+        raise BusConfigError(
+            "joining robots on other hosts needs a router to join: --bus-connect tls/HOST:7447 ([app] bus_connect)"
+        )
+    check_endpoints(settings.model_copy(update={"app": app.model_copy(update={"bus_listen": ()})}))
+    credentials = router_credentials(settings, default_user)
+    values: list[tuple[str, Any]] = [
+        ("mode", "client"),
+        ("connect/endpoints", list(app.bus_connect)),
+        ("listen/endpoints", []),
+        ("scouting/multicast/enabled", False),
+        ("scouting/gossip/enabled", False),
+        ("transport/link/tx/lease", app.bus_link_lease_ms),
+        ("transport/link/tx/keep_alive", 4),
+        # A console starts before the router does, or outlives a restart of it: keep trying to connect.
+        ("connect/exit_on_failure", False),
+        ("connect/timeout_ms", -1),
+    ]
+    if credentials is not None:
+        values += [
+            ("transport/auth/usrpwd/user", credentials.user),
+            ("transport/auth/usrpwd/password", credentials.password),
+        ]
+    if app.bus_tls_root_ca_path:
+        values.append(("transport/link/tls/root_ca_certificate", app.bus_tls_root_ca_path))
+    config = zenoh.Config()
+    for key, value in values:
+        config.insert_json5(key, json.dumps(value))
     return config
 
 
@@ -388,6 +481,7 @@ class StateBus:
         zenoh.KeyExpr(self.prefix)  # a ZError now, not at the first put, when the prefix is no key
         check_endpoints(settings)
         self.credentials = bus_credentials(settings)
+        self.router_credentials = router_credentials(settings)
         self._root_ca_pem = Path(app.bus_tls_root_ca_path).read_bytes() if app.bus_tls_root_ca_path else None
         self._closed = False
         self._close_lock = threading.Lock()
@@ -398,7 +492,7 @@ class StateBus:
         self._remove_dictionary = weakref.finalize(self, shutil.rmtree, self.dictionary_path.parent, True)
         self._executor = ThreadPoolExecutor(max_workers=2, thread_name_prefix="bus-command")
         try:
-            self.session = zenoh.open(zenoh_config(settings, self.dictionary_path))
+            self.session = zenoh.open(zenoh_config(settings, self.dictionary_path, self.router_credentials))
         except Exception:
             self._executor.shutdown(wait=False)
             self._remove_dictionary()
@@ -406,6 +500,7 @@ class StateBus:
         try:
             self._publishers = self._declare_publishers()
             self._queryable = self.session.declare_queryable(f"{self.prefix}/cmd/*", self._on_query)
+            self._alive = self.session.liveliness().declare_token(f"{self.prefix}/alive")
             self.locators = self._own_locators()
         except Exception:
             self.session.close()
@@ -413,7 +508,46 @@ class StateBus:
             self._remove_dictionary()
             raise
         self._unsubscribe = runtime.subscribe(self._on_runtime)
+        # Through a router, the other robots it joins: what GET /api/robots lists besides this one.
+        self.directory: RobotDirectory | None = None
+        self._uplink: zenoh.Session | None = None
+        if app.bus_connect:
+            self._uplink = zenoh.open(router_client_config(settings))
+            self.directory = RobotDirectory(
+                self._uplink, app.bus_key_prefix, app.robot_unreachable_after_s, app.remote_command_timeout_s
+            )
+        self.router_links = 0  # router links open now, as the watchdog last saw them
+        self.links_lost = 0  # how often the last router link closed (each time, the robot was stopped)
+        self._watchdog: threading.Thread | None = None
+        if app.bus_connect:
+            self._watchdog = threading.Thread(target=self._watch_links, name="bus-link-watchdog", daemon=True)
+            self._watchdog.start()
         log.info("state bus on %s under %s/", ", ".join(self.locators) or "no locator", self.prefix)
+
+    # -- the link watchdog ------------------------------------------------------------------------
+
+    def _watch_links(self) -> None:
+        """Stop the robot when its last router link closes (zenoh closes a link after a lease of silence)."""
+        had_router = False
+        while not self._closed:
+            try:
+                links = len(list(self.session.info.routers_zid()))
+            except Exception:  # closing
+                if self._closed:
+                    return
+                links = 0
+            self.router_links = links
+            if links and not had_router:
+                log.info("state bus: joined a router of %s", ", ".join(self.settings.app.bus_connect))
+            elif had_router and not links:
+                self.links_lost += 1
+                message = "the link to the router dropped"
+                try:
+                    self.runtime.link_lost(message)
+                except Exception:
+                    log.exception("state bus: stopping the robot after the router link dropped failed")
+            had_router = links > 0
+            time.sleep(LINK_POLL_S)
 
     # -- publishing ------------------------------------------------------------------------------
 
@@ -515,18 +649,24 @@ class StateBus:
         """One command: its reply, `{"ok": true, "result": ...}` or `{"ok": false, "status": ..., "detail": ...}`."""
         try:
             command = COMMANDS.get(name)
-            if command is None:
-                raise BusCommandError(422, f"unknown command {name!r}; known: {', '.join(sorted(COMMANDS))}")
+            if command is None and name not in DESK_COMMANDS:
+                known = ", ".join(sorted([*COMMANDS, *DESK_COMMANDS]))
+                raise BusCommandError(422, f"unknown command {name!r}; known: {known}")
             envelope = parse_envelope(payload)
+            if command is None:
+                result = to_jsonable_python(self._desk_command(name, envelope))
+                return {"ok": True, "result": result}
             if command.needs_control:
                 operator = self.desk.require_control(envelope.session_token)
-            else:
+            elif command.needs_login:
                 operator = self.desk.who(envelope.session_token)
+            else:
+                operator = self.desk.peek(envelope.session_token)
             try:
                 body = command.model.model_validate(envelope.command)
             except ValidationError as error:
                 raise BusCommandError(422, _validation_detail(error)) from None
-            extra = (operator.name,) if command.by_operator else ()
+            extra = (operator.name if operator else "someone on the bus",) if command.by_operator else ()
             result = to_jsonable_python(command.run(self.runtime, body, *extra))
             json.dumps(result, allow_nan=False)  # a result JSON cannot carry is a failure, not a reply
             return {"ok": True, "result": result}
@@ -537,6 +677,34 @@ class StateBus:
         except Exception as error:
             log.exception("state bus: cmd/%s failed", name)
             return {"ok": False, "status": 500, "detail": f"{type(error).__name__}: {error}"}
+
+    def _desk_command(self, name: str, envelope: _Envelope) -> BaseModel | dict:
+        """login, logout, control, release_control, control_status: the API's routes of the same job."""
+        desk = self.desk
+        try:
+            if name == "login":
+                body = LoginRequest.model_validate(envelope.command)
+                operator = desk.login(body.token, body.name, replacing=envelope.session_token)
+                return LoginReply(session_token=operator.session_token, name=operator.name)
+            if name != "control":
+                _Empty.model_validate(envelope.command)
+            if name == "logout":
+                return {"logged_out": desk.logout(envelope.session_token).name}
+            if name == "control":
+                body = TakeControl.model_validate(envelope.command)
+                you = desk.take(envelope.session_token or "", takeover=body.takeover)
+                return ControlStatus(controller=you.name, you=you.name, you_control=True)
+            you = desk.who(envelope.session_token)
+            if name == "release_control":
+                desk.release(you.session_token)
+            holder = desk.controller()
+            return ControlStatus(
+                controller=None if holder is None else holder.name,
+                you=you.name,
+                you_control=holder is not None and holder.session_token == you.session_token,
+            )
+        except ValidationError as error:
+            raise BusCommandError(422, _validation_detail(error)) from None
 
     # -- lifecycle ---------------------------------------------------------------------------------
 
@@ -559,7 +727,10 @@ class StateBus:
             "connect": list(app.bus_connect),
             "multicast": app.bus_multicast,
             "zid": str(self.session.zid()) if not self._closed else None,
-            "commands": sorted(COMMANDS),
+            "commands": sorted([*COMMANDS, *DESK_COMMANDS]),
+            "router_user": self.router_credentials.user if self.router_credentials else None,
+            "router_links": self.router_links,
+            "links_lost": self.links_lost,
             "closed": self._closed,
         }
 
@@ -593,7 +764,14 @@ class StateBus:
             self._closed = True
         if self._unsubscribe is not None:
             self._unsubscribe()
+        if self._watchdog is not None:
+            self._watchdog.join(timeout=2.0)
+        if self.directory is not None:
+            self.directory.close()
+        if self._uplink is not None:
+            self._uplink.close()
         try:
+            self._alive.undeclare()
             self._queryable.undeclare()
         except Exception:
             log.debug("state bus: undeclaring the queryable failed", exc_info=True)
@@ -621,6 +799,9 @@ def start_bus(app: Any, runtime: AppRuntime, settings: Settings) -> StateBus | N
 __all__ = [
     "BUS_PASSWORD_ENV",
     "COMMANDS",
+    "DESK_COMMANDS",
+    "ROUTER_PASSWORD_ENV",
+    "RouterCredentials",
     "BusConfigError",
     "BusCredentials",
     "StateBus",
@@ -630,6 +811,7 @@ __all__ = [
     "client_config",
     "on_loopback",
     "parse_envelope",
+    "router_credentials",
     "start_bus",
     "zenoh_config",
 ]

@@ -30,7 +30,15 @@ from backend.perception.depth_cloud import depth_cloud
 from backend.perception.factory import build_depth
 from backend.planner.grasp_geometry import choose_hand, planned_base_path, stance_for
 from backend.planner.machine import GraspMachine
-from backend.planner.records import LookRecord, Phase, PhaseRecord, RunMode, SessionEvent, SessionRecord
+from backend.planner.records import (
+    FailureCause,
+    LookRecord,
+    Phase,
+    PhaseRecord,
+    RunMode,
+    SessionEvent,
+    SessionRecord,
+)
 from backend.util.images import encode_jpeg
 from robot_adapters.interface import CameraFrame, RobotAdapter
 
@@ -595,6 +603,19 @@ class AppRuntime:
         latency = time.perf_counter() - t0
         self._publish("plan", self.plan())
         return latency
+
+    @_changes_the_robot
+    def link_lost(self, message: str) -> None:
+        """The link watchdog's stop: the robot's last router link closed, so no console can stop it any more.
+        It stops as an e-stop does (latched); a running session ends `stopped`, its cause `link_lost`, with
+        everything it recorded kept."""
+        log.warning("%s: stopping the robot", message)
+        self._end_jog()
+        if self.machine is not None and not self.machine.finished:
+            self.machine.stop(FailureCause.LINK_LOST, message)
+        else:
+            self._safe(self.adapter.stop)
+        self._publish("plan", self.plan())
 
     @_changes_the_robot
     def release_stop(self) -> None:

@@ -153,6 +153,10 @@ class LoginReply(_Message):
     name: str
 
 
+class TakeControl(BaseModel):
+    takeover: bool = False
+
+
 class ControlStatus(_Message):
     controller: str | None  # the operator holding control, if any
     you: str | None = None

@@ -16,14 +16,16 @@ from typing import Annotated, Any
 from fastapi import Depends, FastAPI, HTTPException, Request, Response
 from fastapi.security import HTTPAuthorizationCredentials
 
-from backend.app.api import BEARER, SESSION_COOKIE, build_router, install_error_handlers
+from backend.app.api import SESSION_COOKIE, build_router, install_error_handlers
 from backend.app.control import ControlDesk
 from backend.app.guard import RequestGuard
 from backend.app.live_stream import install_stream
+from backend.app.login_routes import BEARER
 from backend.app.pages import WebFiles
 from backend.app.runtime import AppRuntime
 from backend.app.schemas import BusAccess
 from backend.config import AppSettings, Settings
+from backend.fleet.remote_api import RemoteLogins, build_robots_router
 
 log = logging.getLogger(__name__)
 WEB_DIR = Path(__file__).resolve().parents[2] / "web"
@@ -92,6 +94,15 @@ def create_app(
     )
     app.include_router(build_router(lambda request: request.app.state.runtime, lambda request: request.app.state.desk))
     install_stream(app)
+    app.state.remote_logins = RemoteLogins()
+    app.include_router(
+        build_robots_router(
+            lambda request: getattr(_bus_of(request.app), "directory", None),
+            lambda request: request.app.state.desk,
+            lambda request: request.app.state.remote_logins,
+            lambda request: settings.app.robot_id,
+        )
+    )
 
     def require_login(request: Request, bearer: HTTPAuthorizationCredentials | None) -> None:
         """An AuthError (401) unless the bearer token or the session cookie is a live login."""
@@ -109,7 +120,7 @@ def create_app(
         """Where the state bus listens, and the watchers' zenoh credentials with a client configuration."""
         require_login(request, bearer)
         response.headers["Cache-Control"] = "no-store"  # a password: no copy in any cache
-        bus = next((e for e in request.app.state.extras if type(e).__name__ == "StateBus"), None)
+        bus = _bus_of(request.app)
         if bus is None:
             raise HTTPException(404, "the state bus is off ([app] bus_enabled = false)")
         return bus.access()
@@ -117,6 +128,10 @@ def create_app(
     if WEB_DIR.is_dir():
         app.mount("/", WebFiles(WEB_DIR), name="web")  # after the API, so /api/... is never shadowed
     return app
+
+
+def _bus_of(app: FastAPI) -> Any | None:
+    return next((e for e in getattr(app.state, "extras", ()) if type(e).__name__ == "StateBus"), None)
 
 
 def _extras(settings: Settings) -> list[Callable[[FastAPI, AppRuntime, Settings], Any]]:

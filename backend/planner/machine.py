@@ -56,6 +56,7 @@ CLICK_LOOK_DISTANCE_M = 1.5  # how far along the click's ray the head is aimed
 HEAD_MOVE_S = 0.4
 ENDING_CAUSES = (
     FailureCause.STOPPED_BY_OPERATOR,
+    FailureCause.LINK_LOST,
     FailureCause.ROBOT_FAULT,
     FailureCause.TIPPED,
     FailureCause.TIMEOUT,
@@ -103,6 +104,7 @@ class GraspMachine:
         self._running_phase: Phase | None = None
         self._paused = threading.Event()
         self._stop_requested = threading.Event()
+        self._stop_why = (FailureCause.STOPPED_BY_OPERATOR, "stopped by the operator")  # what `stop` was told
         self._approval: bool | None = None
         self.pending_preview: ReachPlan | None = None
         self._started_robot_s = 0.0
@@ -154,7 +156,7 @@ class GraspMachine:
             while self._paused.is_set() and not self._stop_requested.is_set():
                 time.sleep(APPROVAL_POLL_S)
             if self._stop_requested.is_set():
-                self._finish(SessionStatus.STOPPED, FailureCause.STOPPED_BY_OPERATOR, "stopped by the operator")
+                self._finish(SessionStatus.STOPPED, *self._stop_why)
                 break
             self.run_phase()
         return self.session
@@ -220,11 +222,13 @@ class GraspMachine:
         if now - self._started_robot_s > g.session_timeout_s:
             cause, message = FailureCause.TIMEOUT, f"the session ran past {g.session_timeout_s:.0f} s of robot time"
         elif self._stop_requested.is_set():
-            cause, message = FailureCause.STOPPED_BY_OPERATOR, "stopped by the operator"
+            cause, message = self._stop_why
         else:
             if phase == Phase.REACH:
                 self.plan.grasp_attempts += 1
             cause, message = run_guarded(lambda: PHASE_BODIES[phase](ctx))
+        if cause == FailureCause.STOPPED_BY_OPERATOR and self._stop_requested.is_set():
+            cause, message = self._stop_why[0], f"{self._stop_why[1]} ({message})"  # the stop's own reason
         next_phase = self._following(phase) if cause is None else self._recover(ctx, phase, cause)
         record.ended_robot_s = self._robot_time()
         record.ended_wall_s = time.time()
@@ -241,7 +245,8 @@ class GraspMachine:
         if cause is None and next_phase is None:
             self._finish(SessionStatus.SUCCEEDED, None, "lifted")
         elif cause is not None and next_phase is None:
-            status = SessionStatus.STOPPED if cause == FailureCause.STOPPED_BY_OPERATOR else SessionStatus.FAILED
+            stopped = cause in (FailureCause.STOPPED_BY_OPERATOR, FailureCause.LINK_LOST)
+            status = SessionStatus.STOPPED if stopped else SessionStatus.FAILED
             self._finish(status, cause, f"{phase.value}: {message}")
         return record
 
@@ -294,13 +299,21 @@ class GraspMachine:
 
     # -- operator controls (any thread) -------------------------------------------------
 
-    def stop(self) -> None:
-        """Stop the robot now (latched in the adapter) and end the session as stopped."""
+    def stop(
+        self, cause: FailureCause = FailureCause.STOPPED_BY_OPERATOR, message: str = "stopped by the operator"
+    ) -> None:
+        """Stop the robot now (latched in the adapter) and end the session as stopped, for `cause`: the
+        operator's stop, or the link watchdog's (`link_lost`, recorded as its own event)."""
+        if not self._stop_requested.is_set():
+            self._stop_why = (cause, message)
         self._stop_requested.set()
         self.adapter.stop()
-        self._event("operator", data={"action": "stop"})
+        if cause == FailureCause.STOPPED_BY_OPERATOR:
+            self._event("operator", data={"action": "stop"})
+        else:
+            self._event(cause.value, data={"message": message})
         if self._running_phase is None:
-            self._finish(SessionStatus.STOPPED, FailureCause.STOPPED_BY_OPERATOR, "stopped by the operator")
+            self._finish(SessionStatus.STOPPED, *self._stop_why)
 
     def pause(self) -> None:
         """Autonomous runs hold before the next phase (the current one finishes)."""

@@ -39,6 +39,7 @@ class FailureCause(enum.StrEnum):
     DROPPED = "dropped"
     TIMEOUT = "timeout"
     STOPPED_BY_OPERATOR = "stopped_by_operator"
+    LINK_LOST = "link_lost"  # the robot's link to the site's router dropped: its watchdog stopped it
     ROBOT_FAULT = "robot_fault"
     TIPPED = "tipped"  # the robot tipped over: its centre of mass left the wheels' support
 

@@ -258,6 +258,46 @@ def browser_frame_rate(base: str, duration_s: float = 10.0, started: threading.E
     }
 
 
+def site_figures(cuts: int = 3) -> dict:
+    """A router, two simulated robots and a console in separate network namespaces: how many robots the
+    console sees, and how long from pulling a robot's cable (its veth down) to the console showing it
+    unreachable, over `cuts` cuts per robot (mended between, the robot's stop released)."""
+    import tempfile
+
+    from backend.fleet import netns_site
+
+    why_not = netns_site.available()
+    if why_not:
+        return {"robots": None, "unreachable_after_s": None, "skipped": why_not}
+    with tempfile.TemporaryDirectory(prefix="pepper-grasp-site-") as folder:
+        with netns_site.NetnsSite(Path(folder), robots=("a", "b")) as site:
+            headers = site.console_login()
+            deadline = time.monotonic() + 90
+            while time.monotonic() < deadline:
+                seen = site.robots_seen(headers)
+                if len(seen) == 2 and all(r["reachable"] for r in seen.values()):
+                    break
+                time.sleep(0.2)
+            robots = sum(r["reachable"] for r in site.robots_seen(headers).values())
+            delays: list[float] = []
+            for _ in range(cuts):
+                for robot in site.robots:
+                    t0 = time.monotonic()
+                    site.cut(robot)
+                    while site.robots_seen(headers)[robot]["reachable"] and time.monotonic() - t0 < 10:
+                        time.sleep(0.02)
+                    delays.append(time.monotonic() - t0)
+                    site.mend(robot)
+                    while not site.robots_seen(headers)[robot]["reachable"] and time.monotonic() - t0 < 40:
+                        time.sleep(0.1)
+    return {
+        "robots": robots,
+        "unreachable_after_s": round(float(np.median(delays)), 2) if delays else None,
+        "unreachable_after_max_s": round(max(delays), 2) if delays else None,
+        "cuts": len(delays),
+    }
+
+
 def run_serve_bench(settings: Settings | None = None) -> dict:
     settings = settings or Settings()
     with running_app(settings) as (base, app):
@@ -282,6 +322,7 @@ def run_serve_bench(settings: Settings | None = None) -> dict:
             "bus": bus_throughput(base),
             "estop": estop_latency(base, app),
         }
+    report.update(site_figures())
     report["machine"] = f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}"
     return report
 

@@ -294,13 +294,29 @@ class AppRuntime:
                 packet.jpeg,
                 (packet.info.width_px, packet.info.height_px),
                 now,
-                {"camera": packet.info.camera, "live": True},
+                self._live_frame_data(packet),
                 phase=machine.running_phase,
             )
         except PepperGraspError:
             log.exception("a live frame could not be kept")
             return
         self._recorded = (session_id, now, spent + len(packet.jpeg))
+
+    def _live_frame_data(self, packet: FramePacket) -> dict[str, Any]:
+        """What a kept live frame records beside its JPEG: its calibration and pose (for a replay's camera
+        and transforms), and the robot's state when it was taken."""
+        info = packet.info
+        state = self._latest_state
+        return {
+            "camera": info.camera,
+            "live": True,
+            "fx_px": info.fx_px,
+            "fy_px": info.fy_px,
+            "cx_px": info.cx_px,
+            "cy_px": info.cy_px,
+            "T_base_camera": info.T_base_camera,
+            "state": None if state is None else state.model_dump(mode="json"),
+        }
 
     def _dense_cameras(self) -> set[str]:
         p = self.settings.perception

@@ -32,9 +32,13 @@ def add_sessions_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     show.add_argument("id", metavar="ID")
     show.add_argument("--json", action="store_true", help="print one JSON object (session, phases, events)")
 
-    export = actions.add_parser("export", parents=[store], help="write session.json and the frames to a folder or zip")
+    export = actions.add_parser(
+        "export",
+        parents=[store],
+        help="write session.json and the frames to a folder or zip, or an MCAP file (OUT.mcap) for Foxglove",
+    )
     export.add_argument("id", metavar="ID")
-    export.add_argument("out", metavar="OUT", help="a new folder, or a file ending in .zip")
+    export.add_argument("out", metavar="OUT", help="a new folder, a file ending in .zip, or one ending in .mcap")
     return sessions
 
 
@@ -52,7 +56,14 @@ def run_sessions(args: argparse.Namespace) -> int:
                 return _list(store, args)
             if args.sessions_action == "show":
                 return _show(store, args)
-            path = store.export(args.id, Path(args.out))
+            out = Path(args.out)
+            if out.suffix.lower() == ".mcap":  # for Foxglove
+                from backend.foxglove.mcap_export import export_mcap
+
+                counts = export_mcap(store, args.id, out)
+                print(f"wrote {out}: " + ", ".join(f"{topic} {n}" for topic, n in sorted(counts.items())))
+                return 0
+            path = store.export(args.id, out)
             print(f"wrote {path}")
             return 0
     except (PepperGraspError, OSError) as error:

@@ -125,6 +125,19 @@ def create_app(
             raise HTTPException(404, "the state bus is off ([app] bus_enabled = false)")
         return bus.access()
 
+    @app.post("/api/foxglove/ticket")
+    def foxglove_ticket(
+        request: Request, response: Response, bearer: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]
+    ) -> dict:
+        """A URL for Foxglove's "open connection": the live streams, read-only, while this login lasts."""
+        token = bearer.credentials if bearer else request.cookies.get(SESSION_COOKIE)
+        request.app.state.desk.who(token)
+        response.headers["Cache-Control"] = "no-store"
+        server = next((e for e in request.app.state.extras if type(e).__name__ == "FoxgloveServer"), None)
+        if server is None:
+            raise HTTPException(404, "the Foxglove WebSocket is off (serve --foxglove, [app] foxglove_enabled)")
+        return {"url": server.url(server.ticket(token)), "subprotocol": "foxglove.websocket.v1"}
+
     if WEB_DIR.is_dir():
         app.mount("/", WebFiles(WEB_DIR), name="web")  # after the API, so /api/... is never shadowed
     return app
@@ -143,6 +156,10 @@ def _extras(settings: Settings) -> list[Callable[[FastAPI, AppRuntime, Settings]
         starters.append(start_bus)
     except ImportError:
         pass
+    if settings.app.foxglove_enabled:
+        from backend.foxglove.live_server import start_foxglove
+
+        starters.append(start_foxglove)
     if not settings.app.viewer_enabled:
         return starters
     try:

@@ -10,7 +10,7 @@ import pytest
 from mcap.reader import make_reader
 
 from backend.foxglove.mcap_export import export_mcap
-from backend.mapping.world_map import MapSnapshot, MappedObjectRecord, MappedObstacleRecord
+from backend.mapping.world_map import MappedObjectRecord, MappedObstacleRecord, MapSnapshot
 from backend.planner.records import Phase, PhaseRecord, RunMode, SessionEvent, SessionRecord
 from backend.sessions.cli import run_sessions
 from backend.sessions.store import SessionStore

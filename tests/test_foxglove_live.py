@@ -8,7 +8,7 @@ import struct
 
 import httpx
 import pytest
-from websockets.exceptions import InvalidStatus
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from backend.app.server import create_app
@@ -83,7 +83,7 @@ def test_a_connection_ends_when_its_login_does(served):
     with connect(ticket["url"], subprotocols=[SUBPROTOCOL], open_timeout=5) as socket:
         socket.recv(timeout=5)
         httpx.post(f"{base}/api/logout", headers=headers, timeout=10)
-        with pytest.raises(Exception):  # closed by the server within its login check
+        with pytest.raises(ConnectionClosed):  # closed by the server within its login check
             for _ in range(100):
                 socket.recv(timeout=5)
     with pytest.raises(InvalidStatus):

@@ -24,6 +24,7 @@ from backend.fleet.router import Router, read_users, router_access_control
 from backend.planner.records import FailureCause, SessionStatus
 from backend.sessions.store import SessionStore
 from tests.conftest import free_loopback_port
+from tests.support.browser import STATUS_TIME, OperatorPage, chromium, chromium_available
 from tests.support.served import serve_app, wait_for
 
 HEAD = {"yaw_rad": 0.0, "pitch_rad": 0.0, "duration_s": 0.5}
@@ -210,6 +211,30 @@ def test_the_routers_users_file_and_access_control(tmp_path):
     off_loopback = settings.router.model_copy(update={"listen": ("tcp/0.0.0.0:7447",)})
     with pytest.raises(BusConfigError, match="only tls/"):
         Router(settings.model_copy(update={"router": off_loopback}))
+
+
+@pytest.mark.skipif(not chromium_available(), reason="Debian's chromium is not installed")
+def test_the_consoles_page_picks_a_robot_shows_its_state_and_logs_in_to_it(site: Site):
+    with chromium() as driver:
+        page = OperatorPage(driver, site.console)
+        page.open()
+        page.log_in("picker", TOKEN["console"])
+        picker = page.wait_shown("robot-picker", 20.0)
+        options = page.wait(lambda _: [o.get_attribute("value") for o in picker.find_elements("tag name", "option")]
+                            if len(picker.find_elements("tag name", "option")) == 2 else None, 10.0)  # fmt: skip
+        assert options == ["a", "b"]
+        # The page shows robot a (the first): its state line, polled through /api/robots/a/state.
+        page.wait(lambda _: STATUS_TIME.search(page.el("status").text), 20.0, "no state of robot a on the page")
+        assert page.el("robot-login").is_displayed()
+        driver.execute_script("const p = document.getElementById('robot-picker'); p.value = 'b'; p.onchange();")
+        page.wait(lambda _: driver.execute_script("return window.pepperGrasp.robots.remote") == "b", 20.0)
+        page.wait(lambda _: STATUS_TIME.search(page.el("status").text), 20.0, "no state of robot b on the page")
+        field = page.wait_shown("robot-token")
+        field.send_keys(TOKEN["b"])
+        page.el("robot-login").find_element("tag name", "button").click()
+        page.wait_toast("success", "Logged in to b", 10.0)
+        status = driver.execute_script("return window.pepperGrasp.api.get('/api/control')")
+        assert status["you"] == "picker" and status["you_control"] is False  # robot b's own control status
 
 
 def test_a_robot_that_leaves_is_shown_unreachable_and_its_watchdog_stops_a_robot_that_loses_the_router(

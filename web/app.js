@@ -116,7 +116,13 @@
    * raw (the Response itself). Throws ApiError; a 401 takes the page back to the login form.
    */
   async function request(method, template, options = {}) {
-    const { params, query, body, quiet = false, raw = false } = options;
+    const { query, body, quiet = false, raw = false } = options;
+    let { params } = options;
+    if (robots.remote && !options.local && robotScoped(method, template)) {
+      // Another robot, through this app's bus: the same API under /api/robots/{robot}/.
+      params = { ...params, robot: robots.remote };
+      template = `/api/robots/{robot}${template.slice(4)}`;
+    }
     let url = apiPath(template, params);
     if (query) {
       const search = new URLSearchParams();
@@ -154,6 +160,56 @@
     delete: (template, options) => request("DELETE", template, options),
   };
 
+  // -- the robot picker: one robot at a time, this app's own or another the router joins -----------------
+
+  const ROBOT_PATHS = /^\/api\/(state|camera|camera\/latest\.jpg|map|plan|control|estop(\/release)?|teleop\/\w+|phases\/run|session\/[\w-]+|preview|target\/\w+|robot\/\w+)$/;
+
+  /** Whether a call is about the robot (then it goes to the picked one); GET /api/sessions lists this app's. */
+  function robotScoped(method, template) {
+    return ROBOT_PATHS.test(template) || (template === "/api/sessions" && method === "POST");
+  }
+
+  const robots = {
+    remote: null, // the picked robot's id when it is not this app's own
+    list: [],
+
+    /** GET /api/robots; the picker shows when there is more than one robot, or none of this app's own. */
+    async load() {
+      let reply;
+      try {
+        reply = await api.get("/api/robots", { quiet: true, local: true });
+      } catch (_) {
+        return; // an app that joins no router: its own robot only
+      }
+      this.list = reply.robots;
+      const saved = localStorage.getItem("pepper-grasp.robot");
+      const known = (id) => reply.robots.some((r) => r.robot_id === id);
+      let chosen = saved && known(saved) ? saved : reply.local || (reply.robots[0] && reply.robots[0].robot_id);
+      this.remote = chosen && chosen !== reply.local ? chosen : null;
+      const picker = $("robot-picker");
+      if (!picker) return;
+      picker.replaceChildren(
+        ...reply.robots.map((r) =>
+          el("option", { value: r.robot_id, text: `${r.robot_id}${r.local ? " (here)" : ""}${r.reachable ? "" : " · unreachable"}` }),
+        ),
+      );
+      picker.value = chosen || "";
+      show("robot-picker", reply.robots.length > 1 || !reply.local);
+      picker.onchange = () => {
+        localStorage.setItem("pepper-grasp.robot", picker.value);
+        location.reload(); // every poller, the stream and the panels start over for the robot picked
+      };
+      show("robot-login", Boolean(this.remote));
+    },
+
+    /** Log in to the picked robot with its own control token (its session token stays in this app). */
+    async login(token) {
+      const name = $("login-name").value.trim() || localStorage.getItem("pepper-grasp.name") || "operator";
+      await api.post("/api/robots/{robot}/login", { token, name }, { params: { robot: this.remote }, local: true });
+      toast(`Logged in to ${this.remote}`, "success");
+    },
+  };
+
   /** Run fn every periodMs (never two at once) while this login lasts. */
   function poll(generation, periodMs, fn) {
     const tick = async () => {
@@ -186,10 +242,23 @@
         this.login();
       });
       $("logout").addEventListener("click", () => this.logout());
+      const robotLogin = $("robot-login");
+      if (robotLogin) {
+        robotLogin.addEventListener("submit", async (event) => {
+          event.preventDefault();
+          try {
+            await robots.login($("robot-token").value);
+            $("robot-token").value = "";
+          } catch (_) {
+            // the toast says why
+          }
+        });
+      }
       const remembered = localStorage.getItem("pepper-grasp.name");
       if (remembered) $("login-name").value = remembered;
       try {
-        this.enter(await api.get("/api/control", { quiet: true }));
+        await robots.load();
+        this.enter(await api.get("/api/control", { quiet: true, local: true }));
       } catch (error) {
         this.showLogin(error.status === 401 ? "" : error.detail);
       }
@@ -202,10 +271,11 @@
       $("login-error").textContent = "";
       button.disabled = true;
       try {
-        await api.post("/api/login", { token, name }, { quiet: true });
+        await api.post("/api/login", { token, name }, { quiet: true, local: true });
         localStorage.setItem("pepper-grasp.name", name);
         $("login-token").value = "";
-        this.enter(await api.get("/api/control", { quiet: true }));
+        await robots.load();
+        this.enter(await api.get("/api/control", { quiet: true, local: true }));
         toast(`Logged in as ${name}`, "success");
       } catch (error) {
         $("login-error").textContent = error.detail;
@@ -233,7 +303,7 @@
 
     async logout() {
       try {
-        await api.post("/api/logout", {}, { quiet: true });
+        await api.post("/api/logout", {}, { quiet: true, local: true });
       } catch (_) {
         // already gone (expired, or the app restarted): the login form is what remains either way
       }
@@ -976,7 +1046,7 @@
     /** One websocket for this login; while it is open the pollers above stand aside. It reopens after a
      * drop (the pollers carry on meanwhile) and ends with the login. */
     function openStream(generation) {
-      if (generation !== auth.generation || !window.WebSocket) return;
+      if (generation !== auth.generation || !window.WebSocket || robots.remote) return;
       const scheme = location.protocol === "https:" ? "wss" : "ws";
       const socket = new WebSocket(`${scheme}://${location.host}/api/stream`);
       socket.binaryType = "arraybuffer";
@@ -1422,7 +1492,7 @@
   }
 
   // For browser tests and the console: the helpers, not the state.
-  window.pepperGrasp = { api, apiPath, toast, auth };
+  window.pepperGrasp = { api, apiPath, toast, auth, robots };
 
   if (document.readyState === "loading") document.addEventListener("DOMContentLoaded", main);
   else main();

@@ -18,7 +18,7 @@ import zenoh
 from backend.app.bus import StateBus
 from backend.app.server import create_app
 from backend.config import Settings
-from backend.errors import BusConfigError
+from backend.errors import BusConfigError, ViewerCommandError
 from backend.fleet.console_app import create_console_app
 from backend.fleet.router import Router, read_users, router_access_control
 from backend.planner.records import FailureCause, SessionStatus
@@ -45,9 +45,9 @@ def router_settings(users: str, port: int) -> Settings:
     return settings.model_copy(update={"router": router})
 
 
-def member_settings(port: int, robot_id: str | None, password: str) -> Settings:
+def member_settings(port: int, robot_id: str | None, password: str, viewer: bool = False) -> Settings:
     settings = Settings()
-    values = {"bus_connect": (f"tcp/127.0.0.1:{port}",), "bus_router_password": password, "viewer_enabled": False}
+    values = {"bus_connect": (f"tcp/127.0.0.1:{port}",), "bus_router_password": password, "viewer_enabled": viewer}
     if robot_id:
         values["robot_id"] = robot_id
     return settings.model_copy(update={"app": settings.app.model_copy(update=values)})
@@ -78,7 +78,7 @@ def site(tmp_path_factory):
     with Router(router_settings(users, port)) as router:
         apps = {
             r: create_app(
-                member_settings(port, r, PASSWORD[f"robot-{r}"]),
+                member_settings(port, r, PASSWORD[f"robot-{r}"], viewer=r == "a"),
                 token=TOKEN[r],
                 store=SessionStore(folder / f"store-{r}"),
             )
@@ -211,6 +211,30 @@ def test_the_routers_users_file_and_access_control(tmp_path):
     off_loopback = settings.router.model_copy(update={"listen": ("tcp/0.0.0.0:7447",)})
     with pytest.raises(BusConfigError, match="only tls/"):
         Router(settings.model_copy(update={"router": off_loopback}))
+
+
+def test_a_robots_3d_view_can_show_another_robot_the_router_joins(site: Site):
+    from backend.app.viewer import Viewer
+
+    viewer = next(e for e in site.robots["a"][1].state.extras if isinstance(e, Viewer))
+    runtime_a, runtime_b = site.robots["a"][1].state.runtime, site.robots["b"][1].state.runtime
+    assert viewer.robot_choices() == ["a", "b"] and viewer.shown is None
+    try:
+        viewer.show_robot("b", "test")
+        runtime_b.head(0.5, 0.0, 0.3)
+        runtime_a.head(-0.4, 0.0, 0.3)  # this app's own robot: not what the view shows now
+        assert wait_for(lambda: abs(viewer.joint_configuration()["HeadYaw"] - 0.5) < 0.02, 5.0), "b is not drawn"
+        time.sleep(0.5)
+        assert abs(viewer.joint_configuration()["HeadYaw"] - 0.5) < 0.02
+        viewer.show_robot("a", "test")
+        runtime_a.head(-0.3, 0.0, 0.3)
+        assert wait_for(lambda: abs(viewer.joint_configuration()["HeadYaw"] + 0.3) < 0.02, 5.0), "a is not drawn"
+        with pytest.raises(ViewerCommandError, match="no robot"):
+            viewer.show_robot("nobody", "test")
+    finally:
+        viewer.show_robot("a", "test")
+        runtime_a.head(0.0, 0.0, 0.3)
+        runtime_b.head(0.0, 0.0, 0.3)
 
 
 @pytest.mark.skipif(not chromium_available(), reason="Debian's chromium is not installed")

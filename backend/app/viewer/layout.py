@@ -32,6 +32,7 @@ JOG_HOLD_HZ = 5.0  # a held jog button renews the jog this often; the runtime's 
 HEAD_MOVE_S = 0.4
 SLIDER_STEP_RAD = 0.01  # the head sliders' step
 PLAN_REFRESH_S = 1.0  # while a session exists, the plan is re-read this often
+REMOTE_POLL_S = 1.0 / 15  # another robot's newest state and frame, from the bus, this often
 STILL_JOINT_RAD = 1e-4  # a state this close to the one drawn last is not drawn again
 STILL_BASE_M = 1e-4
 ERROR_REPEAT_S = 2.0  # the same error is not notified again this soon (held buttons repeat)

@@ -57,6 +57,12 @@ class _Panel:
         Icon = viser.Icon
         gui = client.gui
         self.who = gui.add_markdown("")
+        choices = viewer.robot_choices()
+        shown = viewer.shown or viewer.own_robot
+        self.robot = gui.add_dropdown("robot", choices, initial_value=shown, hint="The robot this view shows")
+        self.robot.visible = len(choices) > 1
+        self._offered = tuple(choices)
+        self.robot.on_update(lambda _event: self._pick_robot())
 
         def button(label: str, need: str, action: Callable[[], Any], **kwargs: Any) -> Any:
             handle = gui.add_button(label, disabled=True, **kwargs)
@@ -141,9 +147,16 @@ class _Panel:
         return desk.who(self._session) if need == "login" else desk.require_control(self._session)
 
     def run(self, label: str, need: str, action: Callable[[], Any]) -> Any:
-        """One command from this browser: checked with the control desk, then carried out; failures notified."""
+        """One command from this browser: checked with the control desk, then carried out; failures notified.
+        While another robot is shown, only the e-stop acts (on that robot, through the bus)."""
         try:
             self.authorize(need)
+            shown = self.viewer.shown
+            if shown is not None and action != self._estop:
+                raise ViewerCommandError(
+                    f"this view commands {self.viewer.own_robot} only: command {shown} from the pages (their "
+                    f"robot picker), or pick {self.viewer.own_robot} here"
+                )
             result = action()
         except (PepperGraspError, ValueError) as error:
             self.error(label, error)
@@ -204,8 +217,41 @@ class _Panel:
     # -- commands --------------------------------------------------------------------------------
 
     def _estop(self) -> str:
+        shown, directory = self.viewer.shown, self.viewer.directory
+        if shown is not None and directory is not None:  # the robot on show, whoever's it is
+            directory.command(shown, "estop", {}, None)
+            return f"{shown} stopped"
         latency = self.runtime.estop()
         return f"stopped in {latency * 1000:.0f} ms"
+
+    # -- the robot on show ---------------------------------------------------------------------
+
+    def _pick_robot(self) -> None:
+        chosen = str(self.robot.value)
+        current = self.viewer.shown or self.viewer.own_robot
+        if chosen == current:
+            return
+        try:
+            operator = self.authorize("login")
+            self.viewer.show_robot(chosen, operator.name)
+        except (PepperGraspError, ValueError) as error:
+            self.robot.value = current
+            self.error("robot", error)
+
+    def show_robot(self, robot_id: str, by: str) -> None:
+        if self.robot.value != robot_id:
+            self.robot.value = robot_id
+        own = robot_id == self.viewer.own_robot
+        note = "its panel commands it" if own else "watch only; the e-stop stops it"
+        self.notify("robot", f"the view shows {robot_id} ({note}), picked by {by}", "blue", auto_close_s=5.0)
+
+    def offer_robots(self, choices: list[str]) -> None:
+        if tuple(choices) == self._offered:
+            return
+        self._offered = tuple(choices)
+        shown = self.viewer.shown or self.viewer.own_robot
+        self.robot.options = choices if shown in choices else [*choices, shown]
+        self.robot.visible = len(choices) > 1
 
     def _take_control(self) -> str:
         operator = self.viewer.desk.take(self._session)

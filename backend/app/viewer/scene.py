@@ -51,6 +51,7 @@ from backend.app.viewer.layout import (
     PATH_RGB,
     PATH_THICKNESS_M,
     PLAN_REFRESH_S,
+    REMOTE_POLL_S,
     STILL_BASE_M,
     STILL_JOINT_RAD,
     SUPPORT_RGB,
@@ -73,7 +74,7 @@ log = logging.getLogger(__name__)
 
 
 class Viewer:
-    def __init__(self, app: Any, runtime: AppRuntime, settings: Settings) -> None:
+    def __init__(self, app: Any, runtime: AppRuntime, settings: Settings, directory: Any | None = None) -> None:
         from viser.extras import ViserUrdf
 
         from backend.kinematics.urdf_model import load_urdf
@@ -81,6 +82,11 @@ class Viewer:
         self.app = app
         self.runtime = runtime
         self.settings = settings
+        # The robots the router joins (backend/fleet/directory.py), when this app joins one: the scene can show
+        # one of them instead of this app's own (`shown`), watch-only but for the e-stop.
+        self.directory = directory
+        self.shown: str | None = None
+        self._remote_frames: dict[str, float] = {}  # capture time of the last frame drawn, per camera
         self._closed = False
         self._close_lock = threading.Lock()
         self.tickets = TicketBook()
@@ -191,6 +197,8 @@ class Viewer:
     def _listen(self, topic: str, message: Any) -> None:
         with self._cond:
             if topic in ("state", "frame", "plan", "cloud", "map"):
+                if self.shown is not None:
+                    return  # another robot is on show: this app's feeds wait until it is picked again
                 self._pending[topic] = message  # only the newest counts
             elif topic in ("record", "fault"):
                 self._notes.append((topic, message))
@@ -207,21 +215,84 @@ class Viewer:
         while True:
             with self._cond:
                 if not (self._closed or self._pending or self._notes):
-                    self._cond.wait(timeout=PLAN_REFRESH_S)
+                    self._cond.wait(timeout=PLAN_REFRESH_S if self.shown is None else REMOTE_POLL_S)
                 if self._closed:
                     return
                 pending, self._pending = self._pending, {}
                 notes = list(self._notes)
                 self._notes.clear()
+            if self.shown is not None:
+                self._guard(self._pull_remote, pending)
             if time.monotonic() > next_refresh:
                 next_refresh = time.monotonic() + PLAN_REFRESH_S
-                if "plan" not in pending and self.runtime.machine is not None:
+                self._guard(self._refresh_robot_choices)
+                if "plan" not in pending and self.runtime.machine is not None and self.shown is None:
                     pending["plan"] = self._guarded_plan()  # the machine does not publish every change
             for topic in ("state", "plan", "frame", "cloud", "map"):  # the plan's target needs the base pose
                 if topic in pending:
                     self._guard(getattr(self, f"_show_{topic}"), pending[topic])
             for topic, message in notes:
                 self._guard(self._notify_about, topic, message)
+
+    # -- another robot, through the router -----------------------------------------------------
+
+    @property
+    def own_robot(self) -> str:
+        return self.settings.app.robot_id
+
+    def robot_choices(self) -> list[str]:
+        """This app's robot first, then the others the router joins."""
+        others = [r.robot_id for r in self.directory.robots()] if self.directory is not None else []
+        return [self.own_robot, *(r for r in others if r != self.own_robot)]
+
+    def show_robot(self, robot_id: str, by: str) -> None:
+        """Draw `robot_id` (this app's own, or one the router joins) for every browser of the 3D view."""
+        if robot_id not in self.robot_choices():
+            raise ViewerCommandError(f"no robot {robot_id!r} here or on the router")
+        with self._cond:
+            self.shown = None if robot_id == self.own_robot else robot_id
+            self._remote_frames.clear()
+            self._pending.clear()
+            if self.shown is None:
+                self._pending["plan"] = self._guarded_plan()
+                self._pending["map"] = self.runtime.world_map()
+            self._cond.notify()
+        for panel in self.panels():
+            panel.show_robot(robot_id, by)
+
+    def _pull_remote(self, pending: dict[str, Any]) -> None:
+        """The shown robot's newest state, frame, plan and map, as its bus keys last carried them."""
+        from backend.errors import BusCommandError
+
+        robot, directory = self.shown, self.directory
+        if robot is None or directory is None:
+            return
+        try:
+            state = directory.state(robot)
+        except BusCommandError:
+            return
+        pending["state"] = state
+        try:
+            frame = directory.frame(robot, state.camera)
+            if self._remote_frames.get(frame.info.camera) != frame.info.capture_time_s:
+                self._remote_frames[frame.info.camera] = frame.info.capture_time_s
+                pending["frame"] = FramePacket(info=frame.info, jpeg=frame.jpeg)
+        except BusCommandError:
+            pass
+        for topic, model in (("plan", PlanInfo), ("map", MapSnapshot)):
+            try:
+                pending[topic] = model.model_validate(directory.latest(robot, topic))
+            except (BusCommandError, ValueError):
+                pass
+
+    def _refresh_robot_choices(self) -> None:
+        choices = self.robot_choices()
+        for panel in self.panels():
+            panel.offer_robots(choices)
+
+    def panels(self) -> list[_Panel]:
+        with self._panels_lock:
+            return [p for p in self._panels.values() if p.ready]
 
     def _guarded_plan(self) -> PlanInfo | None:
         try:
@@ -579,7 +650,9 @@ def start_viewer(app: Any, runtime: AppRuntime, settings: Settings) -> Viewer | 
     """The 3D view, or None (logged as an error) when viser's server cannot be gated: an ungated viewer
     would show the robot to, and take commands from, anything on this machine."""
     try:
-        return Viewer(app, runtime, settings)
+        extras = getattr(getattr(app, "state", None), "extras", ())
+        bus = next((e for e in extras if type(e).__name__ == "StateBus"), None)
+        return Viewer(app, runtime, settings, getattr(bus, "directory", None))
     except ViewerGateError as error:
         log.error("the 3D view is not served: %s", error)
         return None

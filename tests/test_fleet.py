@@ -120,6 +120,14 @@ def test_every_read_needs_the_consoles_login(site: Site):
     assert httpx.post(site.console + "/api/robots/a/estop", timeout=10).status_code == 401
     wrong = httpx.post(f"{site.console}/api/login", json={"token": TOKEN["a"], "name": "x"}, timeout=10)
     assert wrong.status_code == 401  # a robot's token is not the console's
+    # A page on another origin changes nothing, even with the console's login; an oversized body is refused.
+    elsewhere = {**site.headers, "Origin": "http://evil.example"}
+    assert httpx.post(f"{site.console}/api/robots/a/estop", headers=elsewhere, timeout=10).status_code == 403
+    assert httpx.get(f"{site.console}/api/robots", headers=elsewhere, timeout=10).status_code == 403
+    huge = httpx.post(f"{site.console}/api/robots/a/teleop/jog", content=b"{" + b" " * (2 << 20) + b"}",
+                      headers={**site.headers, "Content-Type": "application/json"}, timeout=10)  # fmt: skip
+    assert huge.status_code == 413
+    assert not site.robots["a"][1].state.runtime.latest_state().stopped
 
 
 def test_commanding_a_robot_needs_its_own_login_and_control_of_one_robot_at_a_time(site: Site):

@@ -17,17 +17,22 @@ LAYERS: list[tuple[str, ...]] = [
     ("backend.perception",),
     ("backend.mapping",),
     ("backend.planner", "backend.sessions"),
-    ("backend.app", "backend.cli", "backend.benchmarks"),
+    # The app and what joins apps: across hosts (fleet), for Foxglove, and the command lines over them.
+    ("backend.app", "backend.cli", "backend.benchmarks", "backend.fleet", "backend.foxglove", "backend.sessions.cli"),
 ]
 
 
 def layer_of(module: str) -> int | None:
     if module == "backend":  # the package itself
         return 0
-    for index, prefixes in enumerate(LAYERS):
-        if any(module == p or module.startswith(p + ".") for p in prefixes):
-            return index
-    return None
+    # The longest prefix that names the module decides (backend.sessions.cli is not backend.sessions' layer).
+    matches = [
+        (len(p), index)
+        for index, prefixes in enumerate(LAYERS)
+        for p in prefixes
+        if module == p or module.startswith(p + ".")
+    ]
+    return max(matches)[1] if matches else None
 
 
 def module_name(path: Path) -> str:

@@ -409,6 +409,28 @@ def test_estop_needs_only_a_watcher_and_is_not_queued_behind_a_slow_command(rig:
     assert wait_for(lambda: not rig.state().stopped, 2.0)
 
 
+def test_on_the_bus_the_estop_needs_no_login_and_login_and_control_are_commands(rig: Rig, operators):
+    controller, _ = operators
+    stopped = rig.command("estop", None)  # everyone on the bus authenticated to reach it
+    assert stopped["ok"] is True and wait_for(lambda: rig.state().stopped, 2.0)
+    assert rig.command("release", None)["status"] == 401  # releasing is commanding
+    assert rig.command("release", controller)["ok"] is True
+    assert rig.command("login", None, {"token": "wrong", "name": "carol"})["status"] == 401
+    login = rig.command("login", None, {"token": TOKEN, "name": "carol"})["result"]
+    carol = login["session_token"]
+    assert rig.command("control_status", carol)["result"] == {
+        "controller": "alice",
+        "you": "carol",
+        "you_control": False,
+    }
+    assert rig.command("control", carol, {"takeover": False})["status"] == 403  # alice holds it
+    assert rig.command("control", carol, {"takeover": True})["result"]["you_control"] is True
+    assert rig.command("release_control", carol)["result"]["controller"] is None
+    assert rig.command("logout", carol)["result"] == {"logged_out": "carol"}
+    assert rig.command("control_status", carol)["status"] == 401
+    rig.desk.take(controller, takeover=True)
+
+
 def test_rest_and_wake_over_the_bus_need_the_control_and_change_the_power_state(rig: Rig, operators):
     controller, watcher = operators
     assert rig.command("rest", watcher)["status"] == 403

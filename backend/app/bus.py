@@ -19,7 +19,7 @@ multicast only when `bus_multicast` is set. Everything lives under `{bus_key_pre
 A command is a zenoh query on `cmd/<name>` whose payload is JSON
 `{"session_token": "...", "command": {...}}`: the session token from the HTTP API's login, and the body the
 matching API route takes. It is validated with the API's models and the same control rule (commanding
-needs control; the e-stop needs only a login). The reply is JSON `{"ok": true, "result": ...}` or
+needs control; the e-stop needs no login, see below). The reply is JSON `{"ok": true, "result": ...}` or
 `{"ok": false, "status": 401|403|409|422|503, "detail": message}`, statuses as in the API. A rejected
 command changes nothing. Publishing never blocks the runtime's feeds: samples are dropped under
 congestion, and a failed put is logged, not raised.

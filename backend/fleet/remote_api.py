@@ -150,6 +150,7 @@ def build_robots_router(
 
     @router.get("")
     def robots(request: Request, _: You) -> RobotList:
+        logins_of(request).prune(desk_of(request))  # the robots' tokens of logins that ended here go too
         local = local_id_of(request)
         found = directory_of(request)
         listed = found.robots(local) if found is not None else []

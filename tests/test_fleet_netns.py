@@ -17,7 +17,8 @@ from backend.planner.records import FailureCause, SessionStatus
 from backend.sessions.store import SessionStore
 from tests.support.served import wait_for
 
-pytestmark = pytest.mark.skipif(bool(netns_site.available()), reason=f"{netns_site.available()}")
+WHY_NOT = netns_site.available()  # None where namespaces, veth pairs and addresses can be made
+pytestmark = pytest.mark.skipif(WHY_NOT is not None, reason=f"no network namespaces here: {WHY_NOT}")
 
 
 def test_a_robot_whose_cable_is_pulled_is_shown_unreachable_stops_and_keeps_its_session(tmp_path):

@@ -152,6 +152,26 @@ def test_the_world_map_after_each_phase_is_stored_and_has_the_target_where_the_b
     assert target.label.lower() == "bottle" and target.looks >= 2
 
 
+def test_the_recorded_session_exports_to_mcap_a_message_per_row(oracle_session, tmp_path):
+    from mcap.reader import make_reader
+
+    from backend.foxglove.mcap_export import export_mcap
+
+    result, store, _, _ = oracle_session
+    counts = export_mcap(store, result.session_id, tmp_path / "session.mcap")
+    events = store.events(result.session_id)
+    with open(tmp_path / "session.mcap", "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    per_topic = {c.topic: summary.statistics.channel_message_counts[c.id] for c in summary.channels.values()}
+    assert per_topic == counts
+    assert per_topic["/events"] == len(events) and per_topic["/phases"] == len(store.phases(result.session_id))
+    frames = [e for e in events if e.kind == "frame"]
+    assert sum(n for t, n in per_topic.items() if t.endswith("/image")) == len(frames) > 0
+    assert per_topic["/map"] == len([e for e in events if e.kind == "map"]) > 0
+    schema = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert schema["/map"] == "foxglove.SceneUpdate" and schema["/tf"] == "foxglove.FrameTransform"
+
+
 def test_an_autonomous_session_with_the_embedded_perception_lifts_the_bottle(tmp_path):
     with SessionStore(tmp_path) as store:
         result = run_sim_session(load_scenario(), EMBEDDED_TRIAL, with_perception(Settings(), "embedded"), store)

@@ -41,12 +41,24 @@ def available() -> str | None:
         return "no `ip` command (iproute2)"
     if os.geteuid() != 0:
         return "network namespaces need root"
-    name = f"pgr-probe-{os.getpid()}"
-    probe = _ip("netns", "add", name, check=False)
-    if probe.returncode != 0:
-        return f"ip netns add failed: {probe.stderr.strip()}"
-    _ip("netns", "del", name, check=False)
-    return None
+    # Everything a site does, once: a namespace, a veth pair with one end moved into it, an address, up.
+    name, tag = f"pgr-probe-{os.getpid()}", f"pgrp{os.getpid() % 100000}"
+    steps = (
+        ("netns", "add", name),
+        ("link", "add", f"{tag}a", "type", "veth", "peer", "name", f"{tag}b"),
+        ("link", "set", f"{tag}b", "netns", name),
+        ("addr", "add", "10.231.250.1/24", "dev", f"{tag}a"),
+        ("link", "set", f"{tag}a", "up"),
+    )
+    try:
+        for step in steps:
+            done = _ip(*step, check=False)
+            if done.returncode != 0:
+                return f"`ip {' '.join(step)}` failed: {done.stderr.strip()}"
+        return None
+    finally:
+        _ip("link", "del", f"{tag}a", check=False)
+        _ip("netns", "del", name, check=False)
 
 
 def _free_port() -> int:

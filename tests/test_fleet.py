@@ -104,6 +104,7 @@ def test_the_console_lists_every_robot_the_router_joins_with_its_state_and_camer
         jpeg = site.get(f"/api/robots/{robot_id}/camera/latest.jpg")
         assert jpeg.headers["content-type"] == "image/jpeg" and jpeg.content[:2] == b"\xff\xd8"
     assert site.get("/api/robots/nobody/state").status_code == 404
+    assert site.get("/api/robots/a").json()["reachable"] is True and site.get("/api/robots/nobody").status_code == 404
     # The robot's own app lists itself, and the other robot through the router.
     own = httpx.get(site.robots["a"][0] + "/api/robots", headers=login_headers(site.robots["a"][0], "a"), timeout=10)
     assert {r["robot_id"]: r["local"] for r in own.json()["robots"]} == {"a": True, "b": False}

@@ -121,7 +121,7 @@
     if (robots.remote && !options.local && robotScoped(method, template)) {
       // Another robot, through this app's bus: the same API under /api/robots/{robot}/.
       params = { ...params, robot: robots.remote };
-      template = `/api/robots/{robot}${template.slice(4)}`;
+      template = template.replace(/^\/api\//, "/api/robots/{robot}/");
     }
     let url = apiPath(template, params);
     if (query) {

@@ -158,6 +158,13 @@ def build_robots_router(
             listed.insert(0, RobotSummary(robot_id=local, local=True, reachable=True, state_age_s=None))
         return RobotList(local=local, robots=listed)
 
+    @router.get("/{robot_id}")
+    def one_robot(robot_id: str, request: Request, _: You) -> RobotSummary:
+        for summary in robots(request, _).robots:
+            if summary.robot_id == robot_id:
+                return summary
+        raise HTTPException(404, f"no robot {robot_id!r} here or on the router")
+
     @router.get("/{robot_id}/state")
     def state(robot_id: str, request: Request, _: You) -> RobotStateMessage:
         return read(request, robot_id, lambda d: d.state(robot_id))

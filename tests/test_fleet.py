@@ -199,6 +199,15 @@ def test_a_robot_publishes_under_its_own_name_only_and_a_console_publishes_nothi
     site.robots["b"][1].state.runtime.release_stop()
 
 
+def test_the_command_lines_refuse_a_console_without_a_router_and_a_bad_robot_name(capsys):
+    from backend.cli import main
+
+    assert main(["console"]) == 2
+    assert "needs a router to join" in capsys.readouterr().err
+    assert main(["serve", "--robot-id", "a/b"]) == 2  # a key chunk: no slash, no wildcard
+    assert "robot_id" in capsys.readouterr().err
+
+
 def test_the_routers_users_file_and_access_control(tmp_path):
     users = read_users(write_users(tmp_path))
     assert users.robots == ("a", "b")

@@ -482,6 +482,12 @@ class StateBus:
         check_endpoints(settings)
         self.credentials = bus_credentials(settings)
         self.router_credentials = router_credentials(settings)
+        if app.bus_connect and self.router_credentials is None:
+            log.warning(
+                "state bus: no router password ($%s or [app] bus_router_password): a router that asks for a "
+                "login (pepper-grasp router does) refuses this robot",
+                ROUTER_PASSWORD_ENV,
+            )
         self._root_ca_pem = Path(app.bus_tls_root_ca_path).read_bytes() if app.bus_tls_root_ca_path else None
         self._closed = False
         self._close_lock = threading.Lock()

@@ -113,6 +113,7 @@ def create_console_app(
 def serve_console(settings: Settings, host: str, port: int) -> int:
     import uvicorn
 
+    router_client_config(settings, CONSOLE_USER)  # bad settings end here, with their message, not in uvicorn
     token, generated = resolve_token(settings)
     settings = settings.model_copy(update={"app": settings.app.model_copy(update={"host": host})})
 

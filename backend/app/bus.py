@@ -513,15 +513,21 @@ class StateBus:
             self._executor.shutdown(wait=False)
             self._remove_dictionary()
             raise
-        self._unsubscribe = runtime.subscribe(self._on_runtime)
         # Through a router, the other robots it joins: what GET /api/robots lists besides this one.
         self.directory: RobotDirectory | None = None
         self._uplink: zenoh.Session | None = None
         if app.bus_connect:
-            self._uplink = zenoh.open(router_client_config(settings))
+            try:
+                self._uplink = zenoh.open(router_client_config(settings))
+            except Exception:
+                self.session.close()
+                self._executor.shutdown(wait=False)
+                self._remove_dictionary()
+                raise
             self.directory = RobotDirectory(
                 self._uplink, app.bus_key_prefix, app.robot_unreachable_after_s, app.remote_command_timeout_s
             )
+        self._unsubscribe = runtime.subscribe(self._on_runtime)
         self.router_links = 0  # router links open now, as the watchdog last saw them
         self.links_lost = 0  # how often the last router link closed (each time, the robot was stopped)
         self._watchdog: threading.Thread | None = None

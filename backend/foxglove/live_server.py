@@ -39,6 +39,7 @@ MAX_CLIENT_MESSAGE_BYTES = 64 * 1024
 MAX_SUBSCRIPTIONS = 64
 QUEUE_MESSAGES = 32  # per client: a slow one loses its oldest messages, never slows the robot
 LOGIN_CHECK_S = 1.0
+MAX_TICKETS = 256
 
 # (topic, schema name) by channel id.
 CHANNELS: dict[int, tuple[str, str]] = {
@@ -133,6 +134,8 @@ class FoxgloveServer:
             for old in [t for t, s in self._tickets.items() if self.desk.peek(s) is None]:
                 del self._tickets[old]
             self._tickets[ticket] = session_token
+            while len(self._tickets) > MAX_TICKETS:  # a login asking again and again: its oldest go first
+                del self._tickets[next(iter(self._tickets))]
         return ticket
 
     def url(self, ticket: str) -> str:

@@ -303,12 +303,14 @@ class AdapterContract:
     def test_a_frame_asked_for_right_after_a_head_move_was_taken_after_it_with_the_head_on_its_goal(self, adapter):
         adapter.select_camera("top")
         adapter.camera_frame()  # the stream is running: its newest image is always a pipeline's delay old
+        started = adapter.heartbeat().time_s
         adapter.interpolate_angles(["HeadYaw"], [0.6], 0.5)
-        returned = adapter.heartbeat().time_s
         frame = adapter.camera_frame()
         # The newest image when the move returns was captured during it (the virtual camera's pipeline delay
-        # is 60 ms): blurred, at a head angle the polled history only approximates.
-        assert frame.capture_time_s >= returned - 0.04
+        # is 60 ms): blurred, at a head angle the polled history only approximates. The frame handed out is
+        # one exposed after the trajectory's end (robot time: however slow the host, it ends 0.5 s after it
+        # began at the earliest), with the head on its goal.
+        assert frame.capture_time_s >= started + 0.5 - 0.02
         assert frame.joints_rad["HeadYaw"] == pytest.approx(0.6, abs=0.01)
 
     def test_one_camera_streams_at_a_time_and_vga_is_available(self, adapter):

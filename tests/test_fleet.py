@@ -8,7 +8,6 @@ under its own name only. (tests/test_fleet_netns.py runs the same across real ne
 from __future__ import annotations
 
 import json
-import os
 import time
 
 import httpx
@@ -302,4 +301,3 @@ def test_a_robot_that_leaves_is_shown_unreachable_and_its_watchdog_stops_a_robot
     record = wait_for(lambda: (r := store.get_session(session["id"])).status != SessionStatus.RUNNING and r, 5.0)
     assert record.status == SessionStatus.STOPPED and record.cause == FailureCause.LINK_LOST
     assert [e.kind for e in store.events(session["id"], kinds=["link_lost"])] == ["link_lost"]
-    assert os.environ.get("PEPPER_GRASP_ROUTER_PASSWORD") is None

@@ -293,26 +293,34 @@ def on_loopback(endpoint: str) -> bool:
         return False
 
 
-def check_endpoints(settings: Settings) -> None:
-    """Refuse (BusConfigError) an endpoint off loopback that is not TLS, and TLS without its files."""
-    app = settings.app
-    for name in ("bus_tls_certificate_path", "bus_tls_private_key_path", "bus_tls_root_ca_path"):
-        path = getattr(app, name)
+def check_listeners(section: Any, listen: str, certificate: str, key: str, files: Iterable[str] = ()) -> None:
+    """Refuse (BusConfigError) a listener of `section` (the settings named `listen`) off loopback that is not
+    TLS, a TLS one without the `certificate` and `key` files, and any of those or `files` that is missing."""
+    where = f"[{type(section).__name__.removesuffix('Settings').lower()}]"
+    for name in (certificate, key, *files):
+        path = getattr(section, name)
         if path and not Path(path).is_file():
-            raise BusConfigError(f"[app] {name} = {path!r}: no such file")
-    has_identity = bool(app.bus_tls_certificate_path and app.bus_tls_private_key_path)
-    for endpoint in app.bus_listen:
+            raise BusConfigError(f"{where} {name} = {path!r}: no such file")
+    has_identity = bool(getattr(section, certificate) and getattr(section, key))
+    for endpoint in getattr(section, listen):
         if endpoint.startswith("tls/"):
             if not has_identity:
                 raise BusConfigError(
-                    f"[app] bus_listen {endpoint!r}: a tls/ listener needs [app] bus_tls_certificate_path and "
-                    "bus_tls_private_key_path (PEM files)"
+                    f"{where} {listen} {endpoint!r}: a tls/ listener needs {where} {certificate} and {key} (PEM files)"
                 )
         elif not on_loopback(endpoint):
             raise BusConfigError(
-                f"[app] bus_listen {endpoint!r} is not on loopback, where only tls/ is allowed: listen on "
-                "tls/HOST:PORT with [app] bus_tls_certificate_path and bus_tls_private_key_path, or on tcp/127.0.0.1"
+                f"{where} {listen} {endpoint!r} is not on loopback, where only tls/ is allowed: listen on "
+                f"tls/HOST:PORT with {where} {certificate} and {key}, or on tcp/127.0.0.1"
             )
+
+
+def check_endpoints(settings: Settings) -> None:
+    """Refuse (BusConfigError) an endpoint off loopback that is not TLS, and TLS without its files."""
+    app = settings.app
+    check_listeners(
+        app, "bus_listen", "bus_tls_certificate_path", "bus_tls_private_key_path", files=("bus_tls_root_ca_path",)
+    )
     for endpoint in app.bus_connect:
         if not endpoint.startswith("tls/") and not on_loopback(endpoint):
             raise BusConfigError(

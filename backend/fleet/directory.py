@@ -17,7 +17,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import zenoh
 from pydantic import BaseModel, ValidationError
@@ -31,6 +31,7 @@ MAX_JSON_BYTES = 4 * 1024 * 1024  # a map of a big room stays well under this
 MAX_JPEG_BYTES = 4 * 1024 * 1024
 _ROBOT_ID = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
 CAMERAS = ("top", "bottom")
+Model = TypeVar("Model", bound=BaseModel)
 
 
 @dataclass
@@ -119,18 +120,22 @@ class RobotDirectory:
             return None
         return robot, payload
 
-    def _on_state(self, sample: zenoh.Sample) -> None:
+    def _validated(self, sample: zenoh.Sample, model: type[Model]) -> tuple[RemoteRobot, Model] | None:
+        """The sample's robot and its payload as `model`; None (counted) when either is not."""
         got = self._payload(sample, MAX_JSON_BYTES)
         if got is None:
-            return
-        robot, payload = got
+            return None
         try:
-            state = RobotStateMessage.model_validate_json(payload)
+            return got[0], model.model_validate_json(got[1])
         except ValidationError:
             self.dropped += 1
-            return
-        with self._lock:
-            robot.state, robot.state_at_s = state, self._clock()
+            return None
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        got = self._validated(sample, RobotStateMessage)
+        if got is not None:
+            with self._lock:
+                got[0].state, got[0].state_at_s = got[1], self._clock()
 
     def _camera(self, sample: zenoh.Sample) -> str | None:
         parts = str(sample.key_expr).split("/")
@@ -148,17 +153,10 @@ class RobotDirectory:
 
     def _on_frame_info(self, sample: zenoh.Sample) -> None:
         camera = self._camera(sample)
-        got = self._payload(sample, MAX_JSON_BYTES) if camera else None
-        if got is None:
-            return
-        robot, payload = got
-        try:
-            info = CameraFrameInfo.model_validate_json(payload)
-        except ValidationError:
-            self.dropped += 1
-            return
-        with self._lock:
-            robot.frames[camera].info = info
+        got = self._validated(sample, CameraFrameInfo) if camera else None
+        if got is not None:
+            with self._lock:
+                got[0].frames[camera].info = got[1]
 
     def _on_json(self, topic: str) -> Callable[[zenoh.Sample], None]:
         def on_sample(sample: zenoh.Sample) -> None:

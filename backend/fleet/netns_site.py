@@ -21,7 +21,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
@@ -256,9 +255,3 @@ class NetnsSite:
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
-
-
-@contextlib.contextmanager
-def site(folder: Path, robots: tuple[str, ...] = ("a", "b")) -> Iterator[NetnsSite]:
-    with NetnsSite(folder, robots) as made:
-        yield made

@@ -112,29 +112,13 @@ def router_access_control(key_prefix: str, users: RouterUsers) -> dict[str, Any]
 
 def check_router_settings(settings: Settings) -> RouterUsers:
     """The users, once the settings hold together: a users file, and TLS for every listener off loopback."""
-    from backend.app.bus import on_loopback
+    from backend.app.bus import check_listeners
 
     router = settings.router
     if not router.users_path:
         raise BusConfigError("[router] users_path: the router needs a users file (user:password lines, mode 600)")
     users = read_users(router.users_path)
-    for name in ("tls_certificate_path", "tls_private_key_path"):
-        path = getattr(router, name)
-        if path and not Path(path).is_file():
-            raise BusConfigError(f"[router] {name} = {path!r}: no such file")
-    has_identity = bool(router.tls_certificate_path and router.tls_private_key_path)
-    for endpoint in router.listen:
-        if endpoint.startswith("tls/"):
-            if not has_identity:
-                raise BusConfigError(
-                    f"[router] listen {endpoint!r}: a tls/ listener needs [router] tls_certificate_path and "
-                    "tls_private_key_path (PEM files)"
-                )
-        elif not on_loopback(endpoint):
-            raise BusConfigError(
-                f"[router] listen {endpoint!r} is not on loopback, where only tls/ is allowed: listen on "
-                "tls/HOST:7447 with [router] tls_certificate_path and tls_private_key_path"
-            )
+    check_listeners(router, "listen", "tls_certificate_path", "tls_private_key_path")
     return users
 
 

@@ -83,20 +83,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                         "id": {"type": "string"},
                         "lifetime": _TIME,
                         "frame_locked": {"type": "boolean"},
-                        "cubes": {
-                            "type": "array",
-                            "items": {
-                                "type": "object",
-                                "properties": {"pose": _POSE, "size": _VECTOR3, "color": _COLOR},
-                            },
-                        },
-                        "spheres": {
-                            "type": "array",
-                            "items": {
-                                "type": "object",
-                                "properties": {"pose": _POSE, "size": _VECTOR3, "color": _COLOR},
-                            },
-                        },
+                        "cubes": {"type": "array", "items": _SHAPE},
+                        "spheres": {"type": "array", "items": _SHAPE},
                         "texts": {
                             "type": "array",
                             "items": {

@@ -165,12 +165,13 @@ def _calibrate_camera(args: argparse.Namespace) -> int:
     from backend.perception.camera_calibration import Board, calibrate, read_board_images, write_camera_file_setting
 
     board = Board.parse(args.board, args.square_m)
-    if args.images:
-        images, robot_name, truth = read_board_images(args.images), "photographs", None
+    limits = load_settings(args.config).camera_calibration
+    if args.images:  # checked from their headers first, then decoded one at a time
+        images, robot_name, truth = read_board_images(args.images, limits), "photographs", None
     else:
         images, truth = _board_views_from_robot(args, board)
         robot_name = args.robot
-    report = calibrate(images, board)
+    report = calibrate(images, board, limits.search_max_megapixels)
     figures = {"camera": args.camera, "robot": robot_name, **report.figures()}
     if truth is not None:
         figures["simulated_truth"] = truth  # what the simulated camera really is, to judge the calibration by

@@ -29,6 +29,12 @@ HeadYaw = Annotated[float, Field(ge=HEAD_YAW_LIMITS_RAD[0], le=HEAD_YAW_LIMITS_R
 Endpoint = Annotated[str, Field(min_length=3, max_length=200, pattern=r"^[a-z]+/\S+$")]
 
 
+# Field marks, read by `marked_fields`. A start-only field reaches files, disks, sockets or what is opened at
+# start: the API refuses to change it on a running app. A secret is never shown (and is start-only too).
+START_ONLY = {"start_only": True}
+SECRET = {"start_only": True, "secret": True}
+
+
 class _Section(BaseModel):
     """Every number is finite and bounded, every string and list has a length limit: a settings value that
     is NaN, infinite or absurd (a 1e308 s timeout) is refused, from the TOML file, the API and the bus alike."""
@@ -85,7 +91,7 @@ class RobotSettings(_Section):
     allow_disabling_arm_protection: bool = False
     # This robot's camera calibration (`pepper-grasp calibrate camera` writes it): both adapters report its
     # intrinsics and distortion with every frame instead of the datasheet's. None: nominal cameras.
-    camera_file: str | None = Field(None, min_length=1, max_length=4096)
+    camera_file: str | None = Field(None, min_length=1, max_length=4096, json_schema_extra=START_ONLY)
 
 
 class NaoqiSettings(_Section):
@@ -178,7 +184,7 @@ class PerceptionSettings(_Section):
 
     detector: DetectorBackend = "ssd-oidv4"
     # yolo: a .pt file (ultralytics) ; yolo-onnx: an .onnx export; ssd-oidv4: empty = the cached default.
-    detector_model_path: str = Field("", max_length=4096)
+    detector_model_path: str = Field("", max_length=4096, json_schema_extra=START_ONLY)
     # Matched case-insensitively against the model's label map ("Bottle" in OpenImages, "bottle" in COCO).
     target_label: str = Field("bottle", min_length=1, max_length=100)
     tiles: bool = True  # the SSD also runs on 2x2 overlapping tiles: small, far objects
@@ -210,7 +216,7 @@ class PerceptionSettings(_Section):
     # A look with several confirmed boxes measures up to this many, nearest the track first, for one that agrees.
     max_boxes_measured: int = Field(3, ge=1, le=10)
     # Depth Anything V2 (metric indoor, transformers folder); the reference's max_depth: top 20, bottom 13.
-    depth_anything_model_dir: str = Field("", max_length=4096)
+    depth_anything_model_dir: str = Field("", max_length=4096, json_schema_extra=START_ONLY)
     depth_anything_max_depth_top_m: float = Field(20.0, gt=0, le=100)
     depth_anything_max_depth_bottom_m: float = Field(13.0, gt=0, le=100)
     depth_anything_input_size_px: int = Field(252, ge=14, le=2048)
@@ -307,30 +313,37 @@ class GraspSettings(_Section):
 class AppSettings(_Section):
     """The operator's app: HTTP API and pages, the 3D view, the state bus. Loopback unless told otherwise."""
 
-    host: str = Field("127.0.0.1", min_length=1, max_length=253)
-    port: int = Field(8000, ge=0, le=65535)  # 0 picks a free port
-    viewer_enabled: bool = True  # the 3D view (viser), served through the app's port at /view/
-    viewer_port: int = Field(0, ge=0, le=65535)  # the 3D view's own server, on loopback; 0 picks one
+    host: str = Field("127.0.0.1", min_length=1, max_length=253, json_schema_extra=START_ONLY)
+    port: int = Field(8000, ge=0, le=65535, json_schema_extra=START_ONLY)  # 0 picks a free port
+    # The 3D view (viser), served through the app's port at /view/; its own server on loopback (0 picks a port).
+    viewer_enabled: bool = Field(True, json_schema_extra=START_ONLY)
+    viewer_port: int = Field(0, ge=0, le=65535, json_schema_extra=START_ONLY)
     # The control token; empty: one is generated at start and printed ($PEPPER_GRASP_TOKEN overrides).
-    token: str = Field("", max_length=256)
+    token: str = Field("", max_length=256, json_schema_extra=SECRET)
     # Host names the app answers besides the loopback ones (localhost, 127.0.0.1, ::1); any other Host
     # header is refused (DNS rebinding). Add the robot PC's name when the app listens beyond loopback.
     allowed_hosts: tuple[
         Annotated[str, Field(min_length=1, max_length=253, pattern=r"^[A-Za-z0-9.\-:\[\]]+$")], ...
-    ] = Field((), max_length=32)
+    ] = Field((), max_length=32, json_schema_extra=START_ONLY)
     # A request body larger than this is refused (413) before it is read whole.
-    max_body_bytes: int = Field(1024 * 1024, ge=1024, le=64 * 1024 * 1024)
+    max_body_bytes: int = Field(1024 * 1024, ge=1024, le=64 * 1024 * 1024, json_schema_extra=START_ONLY)
     # A websocket message from a browser (the 3D view's) larger than this closes the socket.
-    max_websocket_message_bytes: int = Field(1024 * 1024, ge=1024, le=64 * 1024 * 1024)
+    max_websocket_message_bytes: int = Field(1024 * 1024, ge=1024, le=64 * 1024 * 1024, json_schema_extra=START_ONLY)
+    # Request headers not complete this long after a connection opens (or its next request starts): closed.
+    header_timeout_s: float = Field(10.0, ge=1.0, le=60.0, json_schema_extra=START_ONLY)
+    # A request body not all arrived this long after its headers ended: closed, so stalled uploads hold no socket.
+    request_body_timeout_s: float = Field(10.0, ge=1.0, le=120.0, json_schema_extra=START_ONLY)
+    # Open HTTP connections at most; past it the oldest waiting (headers, body) goes, so slow sockets lock no one out.
+    max_connections: int = Field(4096, ge=16, le=100_000, json_schema_extra=START_ONLY)
     # A login not used for this long ends (the browser must log in again).
-    login_idle_timeout_s: float = Field(1800.0, ge=10.0, le=7 * 86_400.0)
+    login_idle_timeout_s: float = Field(1800.0, ge=10.0, le=7 * 86_400.0, json_schema_extra=START_ONLY)
     state_rate_hz: float = Field(15.0, gt=0, le=50)
     camera_rate_hz: float = Field(15.0, gt=0, le=30)  # the cameras' own rate: the page shows every frame
     jpeg_quality: int = Field(80, ge=10, le=95)
     # While a session runs, the live camera is also kept with it at this rate (0: key frames only), until
     # the session's recorded frames reach the budget: enough to review a failure frame by frame.
     record_frames_hz: float = Field(2.0, ge=0, le=30)
-    record_budget_mb: float = Field(200.0, ge=0, le=100_000)
+    record_budget_mb: float = Field(200.0, ge=0, le=100_000, json_schema_extra=START_ONLY)
     # The 3D view's depth point cloud, when the camera's depth estimator is dense (depth-anything-v2); 0: off.
     depth_cloud_rate_hz: float = Field(1.0, ge=0, le=10)
     depth_cloud_stride_px: int = Field(4, ge=1, le=32)  # every n-th pixel of each row and column
@@ -340,52 +353,79 @@ class AppSettings(_Section):
     max_jog_speed_mps: float = Field(0.3, gt=0, le=0.55)
     max_jog_yaw_rate_rad_s: float = Field(0.8, gt=0, le=2.0)
     # zenoh: peer mode on loopback, multicast scouting off; list routers in bus_connect to reach other machines.
-    bus_enabled: bool = True
-    bus_key_prefix: str = Field("pepper-grasp", min_length=1, max_length=100, pattern=KEY_CHUNKS)
-    robot_id: str = Field("pepper", min_length=1, max_length=64, pattern=KEY_CHUNK)
-    bus_listen: tuple[Endpoint, ...] = Field(("tcp/127.0.0.1:0",), max_length=8)
-    bus_connect: tuple[Endpoint, ...] = Field((), max_length=8)
-    bus_multicast: bool = False
-    # Every peer joining the bus's listener authenticates as this user (a watcher: it may subscribe and send
-    # commands, never publish) with this password; GET /api/bus hands both to logged-in operators. Prefer
-    # $PEPPER_GRASP_BUS_PASSWORD to a password in this file; neither: a random one for each run.
-    bus_user: str = Field("operator", min_length=1, max_length=64, pattern=KEY_CHUNK)
-    bus_password: str = Field("", max_length=128, pattern=r"^$|^[!-~]{16,128}$")  # printable ASCII, no spaces
+    bus_enabled: bool = Field(True, json_schema_extra=START_ONLY)
+    bus_key_prefix: str = Field(
+        "pepper-grasp", min_length=1, max_length=100, pattern=KEY_CHUNKS, json_schema_extra=START_ONLY
+    )
+    robot_id: str = Field("pepper", min_length=1, max_length=64, pattern=KEY_CHUNK, json_schema_extra=START_ONLY)
+    bus_listen: tuple[Endpoint, ...] = Field(("tcp/127.0.0.1:0",), max_length=8, json_schema_extra=START_ONLY)
+    bus_connect: tuple[Endpoint, ...] = Field((), max_length=8, json_schema_extra=START_ONLY)
+    bus_multicast: bool = Field(False, json_schema_extra=START_ONLY)
+    # Each login that asks GET /api/bus gets a face of its own (a zenoh listener with its own user and password,
+    # closed when the login ends): at most this many at once.
+    bus_watchers_max: int = Field(16, ge=1, le=256, json_schema_extra=START_ONLY)
+    # Per face (a login's, the router's): commands queued or running at most, and a token bucket of this
+    # rate and burst; past either a command gets 429 at once, so one client's flood queues little for others.
+    bus_pending_commands_max: int = Field(8, ge=1, le=1024, json_schema_extra=START_ONLY)
+    bus_command_rate_per_s: float = Field(50.0, gt=0, le=10_000, json_schema_extra=START_ONLY)
+    bus_command_burst: float = Field(50.0, ge=1, le=10_000, json_schema_extra=START_ONLY)
     # TLS (PEM files), needed for any bus endpoint off loopback: the listener's certificate and private key,
     # and the CA that signed it (for a self-signed certificate, the certificate itself), which GET /api/bus
     # hands to clients and which checks the routers of bus_connect.
-    bus_tls_certificate_path: str = Field("", max_length=4096)
-    bus_tls_private_key_path: str = Field("", max_length=4096)
-    bus_tls_root_ca_path: str = Field("", max_length=4096)
+    bus_tls_certificate_path: str = Field("", max_length=4096, json_schema_extra=START_ONLY)
+    bus_tls_private_key_path: str = Field("", max_length=4096, json_schema_extra=START_ONLY)
+    bus_tls_root_ca_path: str = Field("", max_length=4096, json_schema_extra=START_ONLY)
     # Joining a router of bus_connect (`pepper-grasp router`): the user this app presents there (empty: the
     # robot's own, `robot-{robot_id}`, which may publish under its prefix only; a console presents
     # `console`), and its password ($PEPPER_GRASP_ROUTER_PASSWORD overrides; the router's users file holds it).
-    bus_router_user: str = Field("", max_length=64, pattern=r"^$|^[A-Za-z0-9_.\-]+$")
-    bus_router_password: str = Field("", max_length=128, pattern=r"^$|^[!-~]{16,128}$")
+    bus_router_user: str = Field("", max_length=64, pattern=r"^$|^[A-Za-z0-9_.\-]+$", json_schema_extra=START_ONLY)
+    bus_router_password: str = Field("", max_length=128, pattern=r"^$|^[!-~]{16,128}$", json_schema_extra=SECRET)
     # zenoh's lease: a link silent this long is closed (keep-alives go 4 times as often). The robot stops
     # when its last router link closes; the router drops the robot's liveliness, and consoles show it
     # unreachable.
-    bus_link_lease_ms: int = Field(1000, ge=200, le=60_000)
+    bus_link_lease_ms: int = Field(1000, ge=200, le=60_000, json_schema_extra=START_ONLY)
     # A console shows a robot unreachable once its state has been silent this long (or its liveliness ends).
     robot_unreachable_after_s: float = Field(1.0, ge=0.2, le=60.0)
     # A remote robot's command gets this long for its reply (over the router) before the console gives up.
     remote_command_timeout_s: float = Field(10.0, ge=0.5, le=120.0)
     # `serve --foxglove`: the live streams over the Foxglove WebSocket protocol, read-only, on loopback.
-    foxglove_enabled: bool = False
-    foxglove_host: str = Field("127.0.0.1", min_length=1, max_length=253)
-    foxglove_port: int = Field(8765, ge=0, le=65535)  # 0 picks a free port
+    foxglove_enabled: bool = Field(False, json_schema_extra=START_ONLY)
+    foxglove_host: str = Field("127.0.0.1", min_length=1, max_length=253, json_schema_extra=START_ONLY)
+    foxglove_port: int = Field(8765, ge=0, le=65535, json_schema_extra=START_ONLY)  # 0 picks a free port
+    # Guessing the control token: a client (an HTTP client's address, a bus client) with this many wrong tokens
+    # within the window gets 429 for every login until the window allows again; at most this many clients are
+    # tracked (the longest quiet go first).
+    login_failures_allowed: int = Field(10, ge=1, le=1000, json_schema_extra=START_ONLY)
+    login_failure_window_s: float = Field(60.0, ge=1.0, le=86_400.0, json_schema_extra=START_ONLY)
+    login_throttle_max_clients: int = Field(4096, ge=1, le=1_000_000, json_schema_extra=START_ONLY)
+    # Live logins at most: a new one beyond this ends the longest unused one (never the controller's).
+    max_logins: int = Field(256, ge=2, le=100_000, json_schema_extra=START_ONLY)
 
 
 class RouterSettings(_Section):
     """`pepper-grasp router`: zenoh's own router, for several robots and consoles on several hosts."""
 
-    listen: tuple[Endpoint, ...] = Field(("tcp/127.0.0.1:7447",), min_length=1, max_length=8)
+    listen: tuple[Endpoint, ...] = Field(
+        ("tcp/127.0.0.1:7447",), min_length=1, max_length=8, json_schema_extra=START_ONLY
+    )
     # zenoh's usrpwd dictionary, `user:password` lines (mode 600). A user named `robot-<id>` may publish and
     # answer under `{bus_key_prefix}/<id>/` only; every other user (consoles) may subscribe and query.
-    users_path: str = Field("", max_length=4096)
-    tls_certificate_path: str = Field("", max_length=4096)  # PEM; needed for any listener off loopback
-    tls_private_key_path: str = Field("", max_length=4096)
-    link_lease_ms: int = Field(1000, ge=200, le=60_000)  # a silent link closes after this long
+    users_path: str = Field("", max_length=4096, json_schema_extra=START_ONLY)
+    # PEM; needed for any listener off loopback
+    tls_certificate_path: str = Field("", max_length=4096, json_schema_extra=START_ONLY)
+    tls_private_key_path: str = Field("", max_length=4096, json_schema_extra=START_ONLY)
+    link_lease_ms: int = Field(1000, ge=200, le=60_000, json_schema_extra=START_ONLY)  # a silent link closes then
+
+
+class CameraCalibrationSettings(_Section):
+    """`pepper-grasp calibrate camera --images DIR`: what a folder of photographs may hold. Checked from each
+    file's header before any is decoded; the images are then decoded one at a time."""
+
+    max_image_megapixels: float = Field(24.0, gt=0, le=40.0)  # per image (a 6000x4000 photograph); 40: any image
+    max_total_megapixels: float = Field(2000.0, gt=0, le=10_000.0)  # all images of one run: bounds its time
+    # A larger image is searched for the board shrunk to this size, its corners refined at full size: the
+    # search's time and memory grow with the pixels (about 200 MB per megapixel searched).
+    search_max_megapixels: float = Field(1.0, ge=0.1, le=40.0)
 
 
 class Settings(_Section):
@@ -400,6 +440,33 @@ class Settings(_Section):
     grasp: GraspSettings = GraspSettings()
     app: AppSettings = AppSettings()
     router: RouterSettings = RouterSettings()
+    camera_calibration: CameraCalibrationSettings = CameraCalibrationSettings()
+
+
+def marked_fields(section: type[BaseModel], mark: str) -> frozenset[str]:
+    """The names of a settings section's fields that carry `mark` ("start_only", "secret")."""
+    return frozenset(
+        name
+        for name, info in section.model_fields.items()
+        if isinstance(info.json_schema_extra, dict) and info.json_schema_extra.get(mark)
+    )
+
+
+SECRET_SHOWN_AS = "********"
+
+
+def shown_settings(model: BaseModel) -> dict:
+    """The settings as JSON for a reply: every secret field (at any depth) masked, set or not; the model
+    decides what is secret, so a new secret field is masked without a list to keep up to date."""
+    shown = model.model_dump(mode="json")
+    secrets_here = marked_fields(type(model), "secret")
+    for name in type(model).model_fields:
+        value = getattr(model, name)
+        if name in secrets_here:
+            shown[name] = SECRET_SHOWN_AS
+        elif isinstance(value, BaseModel):
+            shown[name] = shown_settings(value)
+    return shown
 
 
 def config_path(path: str | Path | None = None) -> Path | None:

@@ -176,7 +176,23 @@ class ControlError(PepperGraspError):
 
 
 class NameTakenError(PepperGraspError):
-    """Another logged-in operator already goes by this name."""
+    """Another logged-in operator already goes by this name, or by one that looks the same."""
+
+
+class MixedScriptNameError(PepperGraspError, ValueError):
+    """A name that mixes scripts (Latin and Cyrillic letters, say): it could pass for someone else's."""
+
+
+class LoginThrottledError(PepperGraspError):
+    """Too many wrong tokens from one client lately: no login from it is tried for `retry_after_s`."""
+
+    def __init__(self, message: str, retry_after_s: float) -> None:
+        super().__init__(message)
+        self.retry_after_s = retry_after_s
+
+
+class WeakTokenError(PepperGraspError, ValueError):
+    """A control token set by hand that is too easy to guess: refused at start, the message says how to make one."""
 
 
 class PasswordSourceError(PepperGraspError):

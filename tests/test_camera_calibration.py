@@ -3,21 +3,33 @@ written and read back, and the simulated robot's real (off-nominal) camera recov
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
+import shutil
+import struct
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from backend.config import load_settings
-from backend.errors import CalibrationError
+from backend.config import CameraCalibrationSettings, load_settings
+from backend.errors import CalibrationError, InvalidImageError
 from backend.geometry.camera import PinholeCamera
 from backend.geometry.camera_file import CameraCalibration, load_camera_file, save_camera_calibration
-from backend.perception.camera_calibration import Board, calibrate, read_board_images, write_camera_file_setting
+from backend.perception.camera_calibration import (
+    Board,
+    calibrate,
+    find_board,
+    read_board_images,
+    write_camera_file_setting,
+)
+from backend.util.images import PNG_MAGIC, declared_size_wh
 from robot_adapters.sim.board import chessboard_texture
 from robot_adapters.sim.lens import lens_map, through_lens, true_intrinsics
 from robot_adapters.sim.scenario import TrueCamera, generate_world, load_scenario
@@ -122,7 +134,7 @@ def test_photographs_are_read_from_inside_their_folder_only(tmp_path):
     folder = tmp_path / "views"
     folder.mkdir()
     cv2.imwrite(str(folder / "a.png"), np.zeros((48, 64, 3), np.uint8))
-    assert [i.shape for i in read_board_images(folder)] == [(48, 64, 3)]
+    assert [i.shape for i in read_board_images(folder)] == [(48, 64)]  # grey
     outside = tmp_path / "secret.png"
     cv2.imwrite(str(outside), np.zeros((8, 8, 3), np.uint8))
     os.symlink(outside, folder / "b.png")
@@ -132,6 +144,88 @@ def test_photographs_are_read_from_inside_their_folder_only(tmp_path):
     (folder / "c.png").write_bytes(b"\x89PNG not really")
     with pytest.raises(CalibrationError, match="c.png"):
         read_board_images(folder)
+
+
+# -- photographs: checked from their headers, decoded one at a time, large ones searched shrunk ----------
+
+# Runs the CLI in a child and reports its peak memory: RUSAGE_CHILDREN counts only this wrapper's one child.
+PEAK_MEMORY_OF_CLI = """
+import json, resource, subprocess, sys
+run = subprocess.run([sys.executable, "-m", "backend.cli", *sys.argv[1:]], capture_output=True, text=True)
+peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+print(json.dumps({"rc": run.returncode, "stderr": run.stderr, "peak_mb": peak_mb}))
+"""
+
+
+def one_colour_pngs(folder: Path, count: int, width_px: int, height_px: int) -> Path:
+    """`count` copies of one one-colour PNG (they compress to a few hundred bytes per megapixel)."""
+    folder.mkdir()
+    cv2.imwrite(str(folder / "view00.png"), np.full((height_px, width_px, 3), (40, 120, 200), np.uint8))
+    for index in range(1, count):
+        shutil.copy(folder / "view00.png", folder / f"view{index:02d}.png")
+    return folder
+
+
+def peak_memory_of_calibrating(folder: Path) -> dict:
+    command = [sys.executable, "-c", PEAK_MEMORY_OF_CLI, "calibrate", "camera", "--images", str(folder)]
+    return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
+
+
+def test_image_headers_give_the_size_without_decoding():
+    image = np.zeros((37, 53, 3), np.uint8)
+    for extension, params in ((".png", []), (".jpg", []), (".jpg", [cv2.IMWRITE_JPEG_PROGRESSIVE, 1]), (".bmp", [])):
+        data = cv2.imencode(extension, image, params)[1].tobytes()
+        assert declared_size_wh(io.BytesIO(data)) == (53, 37)
+    huge = PNG_MAGIC + struct.pack(">I", 13) + b"IHDR" + struct.pack(">II", 100_000, 100_000) + bytes(5)
+    assert declared_size_wh(io.BytesIO(huge)) == (100_000, 100_000)  # 37 bytes declaring 10 gigapixels
+    jpeg = cv2.imencode(".jpg", image)[1].tobytes()
+    for bad in (b"GIF89a" + bytes(20), jpeg[:30], PNG_MAGIC + bytes(16), b"\xff\xd8" + b"\xff" * 100):
+        with pytest.raises(InvalidImageError):
+            declared_size_wh(io.BytesIO(bad))
+
+
+def test_four_huge_one_colour_photographs_are_refused_in_seconds(tmp_path):
+    folder = one_colour_pngs(tmp_path / "huge", 4, 6300, 6300)
+    started = time.monotonic()
+    with pytest.raises(CalibrationError, match=r"view00.png: 6300x6300 px \(39.7 MP\).*max_image_megapixels"):
+        read_board_images(folder)  # from the header, before anything is decoded
+    # With the limit raised to any image's, each is decoded in turn and searched shrunk: no board, in seconds.
+    with pytest.raises(CalibrationError, match="found in 0 of 4 views"):
+        calibrate(read_board_images(folder, CameraCalibrationSettings(max_image_megapixels=40)), BOARD)
+    assert time.monotonic() - started < 60
+    (folder / "view01.png").write_bytes(PNG_MAGIC + struct.pack(">I", 13) + b"IHDR" + struct.pack(">II", 9**5, 9**5))
+    with pytest.raises(CalibrationError, match="view01.png: 59049x59049 px"):
+        read_board_images(folder, CameraCalibrationSettings(max_image_megapixels=40))
+
+
+def test_a_run_over_its_pixel_budget_is_refused_naming_the_image_and_the_budget(tmp_path):
+    folder = one_colour_pngs(tmp_path / "many", 3, 1000, 1000)
+    limits = CameraCalibrationSettings(max_total_megapixels=2.5)
+    with pytest.raises(CalibrationError, match=r"view02.png: .* 3.0 MP, over the 2.5 MP .*max_total_megapixels"):
+        read_board_images(folder, limits)
+    assert len(list(read_board_images(folder, limits.model_copy(update={"max_total_megapixels": 3.0})))) == 3
+
+
+def test_many_of_the_largest_photographs_take_the_memory_of_one(tmp_path):
+    one = peak_memory_of_calibrating(one_colour_pngs(tmp_path / "one", 1, 6000, 4000))  # 24 MP: the largest
+    six = peak_memory_of_calibrating(one_colour_pngs(tmp_path / "six", 6, 6000, 4000))
+    assert one["rc"] == six["rc"] == 2 and "found in 0 of 6 views" in six["stderr"], six["stderr"]
+    # Kept, each grey image would add 24 MB (an RGB one 72 MB): the peak is one image's, whatever the count.
+    assert six["peak_mb"] - one["peak_mb"] < 40, (one, six)
+    assert six["peak_mb"] < 1024, six
+
+
+def test_a_large_photograph_is_searched_shrunk_and_its_corners_refined_at_full_size():
+    truth = PinholeCamera(640, 480, 560.0, 556.0, 327.0, 231.0, (-0.1, 0.03, 0.0, 0.0, 0.0))
+    views = synthetic_views(truth)
+    report = calibrate(views, BOARD, search_max_megapixels=0.1)  # searched at 365x274, refined at 640x480
+    c = report.camera
+    assert c.fx_px == pytest.approx(truth.fx_px, rel=0.015) and c.fy_px == pytest.approx(truth.fy_px, rel=0.015)
+    assert abs(c.cx_px - truth.cx_px) < 2 and abs(c.cy_px - truth.cy_px) < 2 and len(report.views_used) == 12
+    for view in views[:2]:  # 3x enlarged (2.8 MP): searched at 1 MP, the corners land on the original's
+        large = find_board(cv2.resize(view, (1920, 1440), interpolation=cv2.INTER_CUBIC), BOARD)
+        offsets = (large + 0.5) / 3 - 0.5 - find_board(view, BOARD)
+        assert np.abs(offsets).mean() < 0.25 and np.abs(offsets.reshape(-1, 2).mean(axis=0)).max() < 0.1
 
 
 def test_the_settings_point_at_the_camera_file_and_load(tmp_path):

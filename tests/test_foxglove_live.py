@@ -14,7 +14,7 @@ from websockets.sync.client import connect
 from backend.app.server import create_app
 from backend.config import Settings
 from backend.errors import BusConfigError
-from backend.foxglove.live_server import CHANNELS, SUBPROTOCOL, start_foxglove
+from backend.foxglove.live_server import CHANNELS, MAX_TICKETS_PER_LOGIN, SUBPROTOCOL, start_foxglove
 from tests.support.served import serve_app
 
 TOKEN = "foxglove-test-token"
@@ -88,6 +88,23 @@ def test_a_connection_ends_when_its_login_does(served):
                 socket.recv(timeout=5)
     with pytest.raises(InvalidStatus):
         connect(ticket["url"], subprotocols=[SUBPROTOCOL], open_timeout=5)
+
+
+def test_one_login_minting_tickets_ends_only_its_own_oldest(served):
+    base, app = served
+    server = server_of(app)
+    first = httpx.post(f"{base}/api/foxglove/ticket", headers=login(base, "ticket keeper"), timeout=10).json()
+    minter = login(base, "ticket minter")["Authorization"].removeprefix("Bearer ")
+    minted = [server.ticket(minter) for _ in range(1000)]
+    with connect(first["url"], subprotocols=[SUBPROTOCOL], open_timeout=5) as socket:
+        assert json.loads(socket.recv(timeout=5))["op"] == "serverInfo"
+    for live in minted[-MAX_TICKETS_PER_LOGIN:]:
+        with connect(server.url(live), subprotocols=[SUBPROTOCOL], open_timeout=5) as socket:
+            socket.recv(timeout=5)
+    for gone in (minted[MAX_TICKETS_PER_LOGIN], minted[-MAX_TICKETS_PER_LOGIN - 1]):  # 9th oldest, 9th newest
+        with pytest.raises(InvalidStatus) as refused:
+            connect(server.url(gone), subprotocols=[SUBPROTOCOL], open_timeout=5)
+        assert refused.value.response.status_code == 401
 
 
 def test_the_foxglove_websocket_stays_on_loopback():

@@ -13,6 +13,7 @@ from backend.pepper import REPO_ROOT
 
 README = (REPO_ROOT / "README.md").read_text()
 EXAMPLES = re.findall(r"```python\n(.*?)```", README, re.S)
+README_TOKEN = "readme-Example-token-4q7Z9wK2"  # as strong as `serve` wants a token set by hand
 
 
 def example(containing: str) -> str:
@@ -56,9 +57,9 @@ def test_the_state_bus_client_example_hears_the_robot_and_jogs_it(monkeypatch):
 
     settings = Settings()
     settings = settings.model_copy(update={"app": settings.app.model_copy(update={"viewer_enabled": False})})
-    app = create_app(settings, token="readme-token")
+    app = create_app(settings, token=README_TOKEN)
     with serve_app(app) as base:
         monkeypatch.setenv("PEPPER_GRASP_URL", base)
-        monkeypatch.setenv("PEPPER_GRASP_TOKEN", "readme-token")
+        monkeypatch.setenv("PEPPER_GRASP_TOKEN", README_TOKEN)
         _, printed = run(example("zenoh.open"))
     assert "'ok': True" in printed and "vx_mps" in printed, printed[-500:]  # the jog's reply, printed

@@ -1,8 +1,9 @@
 """The state bus on real zenoh sessions over loopback, over the app's runtime on the simulated Pepper.
 
 The app runs for real (uvicorn on a free loopback port); the bus's clients join it as an operator would,
-with the credentials and zenoh configuration of GET /api/bus. Peers without them, or with a wrong password,
-hear nothing and get no answer; a watcher cannot put anything that reaches anyone else.
+with the credentials and zenoh configuration of GET /api/bus, which are the login's own. Peers without them,
+or with a wrong password, hear nothing and get no answer; a watcher cannot put anything that reaches anyone
+else; a login's credentials stop working when it ends.
 """
 
 from __future__ import annotations
@@ -21,25 +22,24 @@ from fastapi.testclient import TestClient
 from pydantic import ValidationError  # noqa: E402
 
 from backend.app.bus import (
-    BUS_PASSWORD_ENV,
     BusConfigError,
     StateBus,
-    bus_credentials,
     check_endpoints,
+    new_watcher_credentials,
     on_loopback,
+    router_face_config,
     start_bus,
-    zenoh_config,
+    watcher_config,
 )
 from backend.app.control import ControlDesk
 from backend.app.runtime import AppRuntime
 from backend.app.schemas import BusAccess, CameraFrameInfo, DepthEstimateInfo, RobotStateMessage
 from backend.app.server import create_app
-from backend.config import AppSettings, Settings
+from backend.config import Settings
 from backend.mapping.world_map import MapSnapshot
 from backend.planner.records import BoxRecord, EstimateRecord, LookRecord, SessionEvent
 from backend.util.images import JPEG_MAGIC, decode_image
 from robot_adapters.virtual_naoqi.tls_terminator import self_signed_certificate
-from tests.conftest import free_loopback_port
 from tests.support.served import LOOPBACK_URL, serve_app, wait_for
 
 TOKEN = "secret"
@@ -116,10 +116,23 @@ def command(session: zenoh.Session, key: str, token: str | None, body: dict | No
 
 class Rig:
     def __init__(
-        self, base: str, runtime: AppRuntime, desk: ControlDesk, bus: StateBus, access: BusAccess, peer: zenoh.Session
+        self,
+        base: str,
+        runtime: AppRuntime,
+        desk: ControlDesk,
+        bus: StateBus,
+        token: str,
+        access: BusAccess,
+        peer: zenoh.Session,
     ) -> None:
         self.base, self.runtime, self.desk, self.bus, self.access, self.peer = base, runtime, desk, bus, access, peer
+        self.token = token  # the session token of the login whose bus access the rig uses
         self.states = Collector(peer, f"{bus.prefix}/state")
+
+    @property
+    def face(self) -> zenoh.Session:
+        """The app's own session of the rig's login's face."""
+        return self.bus.watcher_of(self.token).face.session
 
     def command(self, name: str, token: str | None, body: dict | None = None, raw: bytes | None = None) -> dict:
         payload = raw if raw is not None else json.dumps({"session_token": token, "command": body or {}})
@@ -150,9 +163,10 @@ def served():
 def rig(served):
     base, app = served
     bus = next(e for e in app.state.extras if isinstance(e, StateBus))
-    access = bus_access(base, login(base, "bus-client"))
+    token = login(base, "bus-client")
+    access = bus_access(base, token)
     peer = client_session(access)
-    rig = Rig(base, app.state.runtime, app.state.desk, bus, access, peer)
+    rig = Rig(base, app.state.runtime, app.state.desk, bus, token, access, peer)
     try:
         assert wait_for(lambda: len(rig.states.since(0.0)) > 0, 5.0), "the client never heard the bus"
         yield rig
@@ -181,32 +195,39 @@ def test_the_app_starts_its_bus_hands_out_its_credentials_and_closes_it():
         token = login(base, "carol")
         headers = {"Authorization": f"Bearer {token}"}
         described = httpx.get(f"{base}/api/extras", headers=headers, timeout=10.0).json()["StateBus"]
-        assert described["key_prefix"] == "pepper-grasp/pepper" and described["locators"] == bus.locators
+        assert described["key_prefix"] == "pepper-grasp/pepper" and described["watchers"] == 0
         httpx.post(f"{base}/api/control", json={}, headers=headers, timeout=10.0).raise_for_status()
         access = bus_access(base, token)
+        watcher = bus.watcher_of(token)
         with client_session(access) as client:
             states = Collector(client, f"{access.key_prefix}/state")
             assert wait_for(lambda: len(states.since(0.0)) >= 2, 5.0), "the operator's client heard no state"
             replies = command(client, f"{access.key_prefix}/cmd/jog", token, {"wz_rad_s": 0.3})
             assert len(replies) == 1
             assert replies[0]["ok"] is True and replies[0]["result"]["wz_rad_s"] == pytest.approx(0.3)
-        dictionary = bus.dictionary_path
+        dictionary = watcher.dictionary_path
         assert dictionary.is_file()
-    assert bus.session.is_closed()
+    assert watcher.face.session.is_closed()
     assert not dictionary.exists() and not dictionary.parent.exists()
 
 
-def test_the_zenoh_config_is_a_loopback_peer_without_multicast_that_authenticates_every_peer(tmp_path):
-    config = zenoh_config(Settings(), tmp_path / "users")
+def test_a_logins_face_is_a_loopback_peer_without_multicast_that_joins_nothing_and_authenticates_every_peer(tmp_path):
+    config = watcher_config(Settings(), tmp_path / "users", "watcher-1")
     scouting = json.loads(config.get_json("scouting"))
     assert scouting["multicast"]["enabled"] is False and scouting["gossip"]["enabled"] is False
     assert scouting["multicast"]["autoconnect"] == [] and scouting["gossip"]["autoconnect"] == []
     assert json.loads(config.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]
+    assert json.loads(config.get_json("connect/endpoints")) == []  # not even with routers in bus_connect
     assert json.loads(config.get_json("transport/auth/usrpwd/dictionary_file")) == str(tmp_path / "users")
     acl = json.loads(config.get_json("access_control"))
     assert acl["enabled"] is True and acl["default_permission"] == "allow"
-    assert [(s["id"], s["usernames"]) for s in acl["subjects"]] == [("watchers", ["operator"])]
-    joined = zenoh_config(with_app(Settings(), bus_connect=("tcp/127.0.0.1:7447",)), tmp_path / "users")
+    assert [(s["id"], s["usernames"]) for s in acl["subjects"]] == [("watchers", ["watcher-1"])]
+    fixed_port = watcher_config(with_app(Settings(), bus_listen=("tcp/127.0.0.1:7448",)), tmp_path / "u", "w")
+    assert json.loads(fixed_port.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]  # each face a port of its own
+    routers = with_app(Settings(), bus_connect=("tcp/127.0.0.1:7447",))
+    joined = router_face_config(routers, None)
+    assert json.loads(joined.get_json("listen/endpoints")) == []  # the router face listens nowhere
+    assert json.loads(joined.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
     assert json.loads(joined.get_json("scouting/gossip/enabled")) is True
     assert start_bus(None, None, with_app(Settings(), bus_enabled=False)) is None
 
@@ -218,8 +239,9 @@ def state_time(sample: tuple[float, str, str, bytes]) -> float:
 def test_state_arrives_at_about_its_rate(rig: Rig):
     described = rig.bus.describe()
     assert described["key_prefix"] == "pepper-grasp/pepper"
-    assert described["locators"] and all(loc.startswith("tcp/127.0.0.1:") for loc in described["locators"])
-    assert not any(loc.endswith(":0") for loc in described["locators"])
+    assert described["watchers"] >= 1
+    locators = rig.access.endpoints
+    assert locators and all(loc.startswith("tcp/127.0.0.1:") and not loc.endswith(":0") for loc in locators)
     fed: list[float] = []  # the robot times of the states the runtime fed the bus while counting
     unsubscribe = rig.runtime.subscribe(lambda topic, state: fed.append(state.time_s) if topic == "state" else None)
     try:
@@ -464,16 +486,19 @@ def test_extras_and_bus_access_need_a_login(served):
         assert client.get(base + "/api/bus", timeout=10.0).headers["cache-control"] == "no-store"  # a password
 
 
-def test_bus_access_hands_out_a_client_config_for_the_watchers_user(rig: Rig):
+def test_bus_access_hands_out_a_client_config_for_the_logins_own_user(rig: Rig):
     access = rig.access
-    assert (access.key_prefix, access.robot_id, access.user) == ("pepper-grasp/pepper", "pepper", "operator")
-    assert access.endpoints == rig.bus.locators and all(e.startswith("tcp/127.0.0.1:") for e in access.endpoints)
+    assert (access.key_prefix, access.robot_id) == ("pepper-grasp/pepper", "pepper")
+    assert access.user.startswith("watcher-") and access.user == rig.bus.watcher_of(rig.token).credentials.user
+    assert access.endpoints == rig.bus.watcher_of(rig.token).locators
+    assert access.endpoints and all(e.startswith("tcp/127.0.0.1:") for e in access.endpoints)
+    assert bus_access(rig.base, rig.token) == access  # asked again: the same face
     assert len(access.password) >= 16 and access.password not in json.dumps(rig.bus.describe())
     assert "jog" in access.commands and "estop" in access.commands
     config = access.zenoh_config
     assert config["mode"] == "client" and config["connect"]["endpoints"] == access.endpoints
     assert config["scouting"]["multicast"]["enabled"] is False
-    assert config["transport"]["auth"]["usrpwd"] == {"user": "operator", "password": access.password}
+    assert config["transport"]["auth"]["usrpwd"] == {"user": access.user, "password": access.password}
 
 
 def test_bus_access_is_404_when_the_bus_is_off():
@@ -487,7 +512,7 @@ def test_bus_access_is_404_when_the_bus_is_off():
 def test_a_peer_without_credentials_hears_nothing_and_its_command_gets_no_answer(rig: Rig):
     with pytest.raises(zenoh.ZError):  # a client, which must connect to open, cannot
         zenoh.open(zenoh.Config.from_json5(json.dumps({**rig.access.zenoh_config, "transport": {}})))
-    with stranger_session(rig.bus.locators) as stranger:
+    with stranger_session(rig.access.endpoints) as stranger:
         heard = Collector(stranger, f"{rig.bus.prefix}/**")
         time.sleep(2.0)  # 20 states and 10 camera frames go out meanwhile
         assert heard.since(0.0) == []
@@ -495,10 +520,11 @@ def test_a_peer_without_credentials_hears_nothing_and_its_command_gets_no_answer
     assert rig.states.since(time.monotonic() - 1.0), "the operator's client stopped hearing state"
 
 
-@pytest.mark.parametrize(("user", "password"), [("operator", "a-wrong-password-0123"), ("admin", None)])
+@pytest.mark.parametrize(("user", "password"), [(None, "a-wrong-password-0123"), ("admin", None)])
 def test_a_wrong_password_or_user_hears_nothing_and_gets_no_answer(rig: Rig, user, password):
+    user = user or rig.access.user
     password = password or rig.access.password  # the right password under another name is no better
-    with stranger_session(rig.bus.locators, user, password) as stranger:
+    with stranger_session(rig.access.endpoints, user, password) as stranger:
         heard = Collector(stranger, f"{rig.bus.prefix}/**")
         jpegs = Collector(stranger, f"{rig.bus.prefix}/camera/*/jpeg")
         time.sleep(2.0)
@@ -514,8 +540,8 @@ def test_a_watchers_put_under_the_prefix_reaches_no_other_subscriber(rig: Rig):
             deleted.append(str(sample.key_expr))
 
     # Another operator's client and the app's own session, each listening to everything under the prefix.
-    listeners = [Collector(session, f"{rig.bus.prefix}/**") for session in (rig.peer, rig.bus.session)]
-    delete_watchers = [s.declare_subscriber(f"{rig.bus.prefix}/**", on_delete) for s in (rig.peer, rig.bus.session)]
+    listeners = [Collector(session, f"{rig.bus.prefix}/**") for session in (rig.peer, rig.face)]
+    delete_watchers = [s.declare_subscriber(f"{rig.bus.prefix}/**", on_delete) for s in (rig.peer, rig.face)]
     try:
         with client_session(rig.access) as forger:
             heard_by_forger = Collector(forger, f"{rig.bus.prefix}/state")
@@ -560,7 +586,7 @@ def test_a_watchers_queryable_never_sees_another_operators_command(rig: Rig, ope
 
 
 def test_a_watcher_cannot_read_the_apps_admin_space(rig: Rig):
-    zid = str(rig.bus.session.zid())
+    zid = str(rig.face.zid())
     assert list(rig.peer.get(f"@/{zid}/**", timeout=2.0)) == []
 
 
@@ -615,8 +641,9 @@ def test_a_tls_listener_on_loopback_serves_an_authenticated_client(rig: Rig, tmp
         bus_tls_root_ca_path=str(cert),  # self-signed: the certificate is its own CA
     )
     bus = StateBus(rig.runtime, rig.desk, settings)
+    token = rig.desk.login(TOKEN, "tls-watcher").session_token
     try:
-        access = bus.access()
+        access = bus.access(token)
         assert access.endpoints and all(e.startswith("tls/127.0.0.1:") for e in access.endpoints)
         assert access.zenoh_config["transport"]["link"]["tls"]["root_ca_certificate_base64"]
         with client_session(access) as client:
@@ -633,55 +660,124 @@ def test_a_tls_listener_on_loopback_serves_an_authenticated_client(rig: Rig, tmp
             assert heard.since(0.0) == []
     finally:
         bus.close()
+        rig.desk.logout(token)
 
 
-def test_the_dictionary_is_private_and_removed_on_close(rig: Rig):
+def test_each_login_has_credentials_of_its_own_in_a_private_dictionary_that_end_with_it(rig: Rig):
     bus = StateBus(rig.runtime, rig.desk, with_app(rig.runtime.settings, robot_id="dictionary"))
-    path = bus.dictionary_path
+    first = rig.desk.login(TOKEN, "first-watcher").session_token
+    second = rig.desk.login(TOKEN, "second-watcher").session_token
     try:
+        access, other = bus.access(first), bus.access(second)
+        assert access.user != other.user and access.password != other.password and access.endpoints != other.endpoints
+        path = bus.watcher_of(first).dictionary_path
         assert stat.S_IMODE(path.stat().st_mode) == 0o600
         assert stat.S_IMODE(path.parent.stat().st_mode) == 0o700
-        assert path.read_text() == f"operator:{bus.credentials.password}\n"
-        assert bus.credentials.password not in repr(bus) + repr(bus.credentials)
+        assert path.read_text() == f"{access.user}:{access.password}\n"  # this login's user only
+        assert access.password not in repr(bus) + repr(bus.watcher_of(first)) + json.dumps(bus.describe())
+        with client_session(access) as client, client_session(other) as bystander:
+            states = Collector(client, "pepper-grasp/dictionary/state")
+            still = Collector(bystander, "pepper-grasp/dictionary/state")
+            assert wait_for(lambda: states.since(0.0) and still.since(0.0), 5.0)
+            rig.desk.logout(first)
+            t0 = time.monotonic()
+            assert wait_for(lambda: bus.watcher_of(first) is None, 2.0), "the face outlived its login by 2 s"
+            assert time.monotonic() - t0 < 2.0
+            time.sleep(0.3)
+            assert not states.since(time.monotonic() - 0.2), "the ended login's client still hears the bus"
+            assert still.since(time.monotonic() - 0.5), "another login's client stopped hearing the bus"
+        assert not path.exists() and not path.parent.exists()
+        with pytest.raises(zenoh.ZError):  # its credentials are refused from now on
+            zenoh.open(zenoh.Config.from_json5(json.dumps(access.zenoh_config)))
     finally:
         bus.close()
-    assert not path.exists() and not path.parent.exists()
+        rig.desk.logout(second)
+    assert bus.watcher_of(second) is None
 
 
-def test_the_password_comes_from_the_environment_then_the_settings_else_one_per_run(monkeypatch):
-    monkeypatch.delenv(BUS_PASSWORD_ENV, raising=False)
-    first, second = bus_credentials(Settings()), bus_credentials(Settings())
-    assert first.generated and len(first.password) >= 16 and first.password != second.password
-    configured = with_app(Settings(), bus_user="viewer", bus_password="from-the-file-0123")
-    assert bus_credentials(configured) == bus_credentials(configured)
-    assert (bus_credentials(configured).user, bus_credentials(configured).password) == ("viewer", "from-the-file-0123")
-    monkeypatch.setenv(BUS_PASSWORD_ENV, "from-the-environment-42")
-    assert bus_credentials(configured).password == "from-the-environment-42"
-    monkeypatch.setenv(BUS_PASSWORD_ENV, "short")
-    with pytest.raises(BusConfigError, match=BUS_PASSWORD_ENV):
-        bus_credentials(configured)
-    for bad in ("short", "sixteen chars with spaces", "x" * 129):
-        with pytest.raises(ValueError):
-            AppSettings(bus_password=bad)
-    with pytest.raises(ValueError):
-        AppSettings(bus_user="name:with-colon")
-
-
-def test_close_frees_the_port_and_the_runtime_listener(rig: Rig):
-    port = free_loopback_port()
-    settings = with_app(rig.runtime.settings, bus_listen=(f"tcp/127.0.0.1:{port}",), robot_id="second")
-    listeners = len(rig.runtime._listeners)
-    first = StateBus(rig.runtime, rig.desk, settings)
-    assert first.locators == [f"tcp/127.0.0.1:{port}"]
-    assert len(rig.runtime._listeners) == listeners + 1
-    first.close()
-    first.close()  # idempotent
-    assert first.session.is_closed() and first.describe()["closed"] is True
-    assert len(rig.runtime._listeners) == listeners
-    second = StateBus(rig.runtime, rig.desk, settings)  # the same port, free again
+def test_bus_access_needs_a_live_login_and_is_bounded(rig: Rig):
+    settings = with_app(rig.runtime.settings, robot_id="bounded", bus_watchers_max=2)
+    bus = StateBus(rig.runtime, rig.desk, settings)
+    tokens = [rig.desk.login(TOKEN, f"bounded-{i}").session_token for i in range(3)]
     try:
-        with client_session(second.access()) as client:
+        with pytest.raises(Exception, match="log in first"):
+            bus.access("not-a-session")
+        bus.access(tokens[0]), bus.access(tokens[1])
+        with pytest.raises(Exception, match="bus_watchers_max") as refused:
+            bus.access(tokens[2])
+        assert refused.value.status == 503
+        rig.desk.logout(tokens[0])
+        assert wait_for(lambda: bus.describe()["watchers"] == 1, 2.0)
+        assert bus.access(tokens[2]).user  # the ended login's place is free again
+    finally:
+        bus.close()
+        for token in tokens[1:]:
+            rig.desk.logout(token)
+
+
+def test_watcher_credentials_are_random_and_strong():
+    made = [new_watcher_credentials() for _ in range(50)]
+    assert len({c.user for c in made}) == 50 and len({c.password for c in made}) == 50
+    assert all(len(c.password) >= 24 and c.password not in repr(c) for c in made)
+
+
+def test_close_ends_every_face_and_the_runtime_listener(rig: Rig):
+    settings = with_app(rig.runtime.settings, robot_id="second")
+    listeners = len(rig.runtime._listeners)
+    bus = StateBus(rig.runtime, rig.desk, settings)
+    token = rig.desk.login(TOKEN, "closing-watcher").session_token
+    try:
+        assert len(rig.runtime._listeners) == listeners + 1
+        access = bus.access(token)
+        with client_session(access) as client:
             states = Collector(client, "pepper-grasp/second/state")
             assert wait_for(lambda: len(states.since(0.0)) >= 2, 5.0)
+        face = bus.watcher_of(token).face
+        bus.close()
+        bus.close()  # idempotent
+        assert face.session.is_closed() and bus.describe()["closed"] is True
+        assert len(rig.runtime._listeners) == listeners
+        with pytest.raises(Exception, match="closing"):
+            bus.access(token)
     finally:
-        second.close()
+        bus.close()
+        rig.desk.logout(token)
+
+
+def test_a_flood_of_commands_from_one_login_is_bounded_by_its_face_and_the_others_are_still_answered(rig: Rig):
+    """One login's bus client floods cmd/login as fast as it can (a process of its own): past its face's burst
+    and rate the flood is refused without reaching the control desk, and another login's commands are all
+    answered meanwhile. (How fast they are answered is `bench serve`'s figure, not a test's.)"""
+    import subprocess
+    import sys
+
+    flooder = rig.desk.login(TOKEN, "flooder").session_token
+    measured = rig.desk.login(TOKEN, "measured").session_token
+    try:
+        flood_access = rig.bus.access(flooder)
+        face = rig.bus.watcher_of(flooder).face
+        with client_session(rig.bus.access(measured)) as client:
+            key = f"{rig.bus.prefix}/cmd/control_status"
+            argv = [json.dumps(flood_access.zenoh_config), f"{rig.bus.prefix}/cmd/login", "5000", "0"]
+            flood = subprocess.Popen(
+                [sys.executable, "-m", "backend.benchmarks.bus_flood", *argv], stdout=subprocess.PIPE
+            )
+            t0 = time.monotonic()
+            answered = 0
+            while flood.poll() is None:
+                replies = command(client, key, measured, timeout_s=5.0)
+                assert replies and replies[0]["ok"] is True, replies
+                answered += 1
+                time.sleep(0.02)
+            took_s = time.monotonic() - t0
+            assert json.loads(flood.stdout.read())["sent"] == 5_000
+        app = rig.runtime.settings.app
+        assert answered >= 10
+        assert 5_000 - face.refused <= app.bus_command_burst + app.bus_command_rate_per_s * (took_s + 1.0)
+        # What got through met the login throttle: a wrong token ten times, then 429 without a look at the token.
+        with client_session(flood_access) as again:
+            busy = command(again, f"{rig.bus.prefix}/cmd/login", None, {"token": TOKEN, "name": "x"})
+        assert busy and busy[0]["status"] == 429 and busy[0]["retry_after_s"] > 0
+    finally:
+        rig.desk.logout(flooder)
+        rig.desk.logout(measured)

@@ -4,12 +4,13 @@ Reading (state, camera, plan, sessions, config) needs a login; commanding needs 
 at a time, `backend.app.control`). The e-stop needs only a login: anyone watching may stop the robot.
 Waking the robot (it stands up) and putting it to rest are commands too: nothing wakes it unasked.
 Errors are JSON `{"detail": message}`: 401 not logged in, 403 someone else controls, 409 not now
-(a phase is running, no session...), 422 a malformed or out-of-range request, 503 the robot is not
-answering. A rejected command changes nothing.
+(a phase is running, no session...), 422 a malformed or out-of-range request, 429 too many wrong tokens
+from this address (with Retry-After), 503 the robot is not answering. A rejected command changes nothing.
 """
 
 # No `from __future__ import annotations` here: FastAPI reads these annotations at run time.
 import asyncio
+import math
 import re
 import time
 from pathlib import Path
@@ -19,6 +20,7 @@ from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request, Respons
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from backend.app.control import SESSION_COOKIE, ControlDesk, Operator
 from backend.app.login_routes import bearer_token, build_login_router
@@ -46,7 +48,7 @@ from backend.app.schemas import (
     TargetPointCommand,
 )
 from backend.app.statuses import ERROR_STATUS
-from backend.config import AppSettings
+from backend.config import marked_fields, shown_settings
 from backend.errors import CalibrationError
 from backend.geometry.camera_file import CAMERA_NAMES as CAMERAS
 from backend.geometry.camera_file import load_camera_file
@@ -57,23 +59,9 @@ from backend.paths import cache_dir, file_inside
 SESSION_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,99}")
 FILE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,150}\.[a-z0-9]{1,8}")
 REPORT_TYPES = {".html": "text/html", ".png": "image/png", ".json": "application/json"}
-# `[app]` settings that take effect only at start: the API refuses to change them on a running app.
-START_ONLY_APP_KEYS = frozenset(
-    {
-        "host",
-        "port",
-        "viewer_port",
-        "viewer_enabled",
-        "token",
-        "allowed_hosts",
-        "max_body_bytes",
-        "max_websocket_message_bytes",
-        "login_idle_timeout_s",
-        "robot_id",
-    }
-    | {name for name in AppSettings.model_fields if name.startswith("bus_")}  # the bus is opened at start
-)
-SECRET_APP_KEYS = ("token", "bus_password")  # never shown by GET /api/config
+# An error reply's detail is at most this long: a body of a thousand bad keys gets a short answer, not an echo.
+MAX_ERROR_DETAIL_CHARS = 4_000
+MAX_ERROR_ITEMS = 20
 
 
 def reports_dir() -> Path:
@@ -335,24 +323,24 @@ def build_router(runtime_of, desk_of) -> APIRouter:
 
     @router.get("/config")
     def read_config(request: Request, _: Watcher) -> dict[str, Any]:
-        settings = runtime_of(request).settings.model_dump(mode="json")
-        for key in SECRET_APP_KEYS:
-            settings["app"][key] = "********"
-        return settings
+        """The settings in force, secrets masked (the settings model marks them)."""
+        return shown_settings(runtime_of(request).settings)
 
     @router.patch("/config")
     def update_config(body: ConfigUpdate, request: Request, _: Controller) -> dict[str, Any]:
+        """Change tunables of a section at run time. Fields that reach files, disks, sockets or what was opened
+        at start (paths, budgets, hosts, ports, the bus, logins: the model marks them start-only) give 422."""
         runtime: AppRuntime = runtime_of(request)
-        fixed = sorted(START_ONLY_APP_KEYS & set(body.values)) if body.section == "app" else []
+        current = getattr(runtime.settings, body.section)
+        fixed = sorted(marked_fields(type(current), "start_only") & set(body.values))
         if fixed:
             raise HTTPException(422, f"{', '.join(fixed)}: set at start (the settings file), not through the API")
-        current = getattr(runtime.settings, body.section)
         try:
             updated = type(current).model_validate({**current.model_dump(), **body.values})
         except ValidationError as error:
             raise HTTPException(422, _validation_message(error)) from None
         runtime.settings = runtime.settings.model_copy(update={body.section: updated})
-        return {body.section: updated.model_dump(mode="json")}
+        return {body.section: shown_settings(updated)}
 
     return router
 
@@ -387,7 +375,16 @@ def camera_calibration_status(camera_file: str | None) -> dict[str, Any]:
 
 
 def _validation_message(error: ValidationError) -> str:
-    return "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in error.errors())
+    return bounded_detail([f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in error.errors()])
+
+
+def bounded_detail(problems: list[str]) -> str:
+    """Problems joined for an error reply, the first MAX_ERROR_ITEMS only, each and all cut short: the reply to
+    a huge malformed body stays small."""
+    shown = [p[:200] for p in problems[:MAX_ERROR_ITEMS]]
+    if len(problems) > MAX_ERROR_ITEMS:
+        shown.append(f"and {len(problems) - MAX_ERROR_ITEMS} more")
+    return "; ".join(shown)[:MAX_ERROR_DETAIL_CHARS]
 
 
 def install_error_handlers(app: FastAPI) -> None:
@@ -395,20 +392,35 @@ def install_error_handlers(app: FastAPI) -> None:
 
     def reply(status: int):
         async def handler(_request: Request, error: Exception) -> JSONResponse:
-            return JSONResponse({"detail": str(error)}, status_code=status)
+            retry_after_s = getattr(error, "retry_after_s", None)  # a throttled login: when to try again
+            headers = None if retry_after_s is None else {"Retry-After": str(math.ceil(retry_after_s))}
+            return JSONResponse({"detail": str(error)[:MAX_ERROR_DETAIL_CHARS]}, status_code=status, headers=headers)
 
         return handler
 
     async def invalid_request(_request: Request, error: RequestValidationError) -> JSONResponse:
-        # Not the default handler: it echoes the input, which may hold NaN and then fails to encode.
+        # Not the default handler: it echoes the input, which may hold NaN (and fails to encode), a secret, or
+        # megabytes of bad keys. The first few problems, each cut short, are enough to mend a request.
+        errors = error.errors()
         problems = [
-            {"loc": [str(p) for p in e.get("loc", ())], "msg": str(e.get("msg", "")), "type": str(e.get("type", ""))}
-            for e in error.errors()
+            {
+                "loc": [str(p)[:100] for p in e.get("loc", ())][:8],
+                "msg": str(e.get("msg", ""))[:200],
+                "type": str(e.get("type", ""))[:60],
+            }
+            for e in errors[:MAX_ERROR_ITEMS]
         ]
-        message = "; ".join(f"{'.'.join(p['loc'])}: {p['msg']}" for p in problems)
+        message = bounded_detail([f"{'.'.join(p['loc'])}: {p['msg']}" for p in problems])
+        if len(errors) > MAX_ERROR_ITEMS:
+            message = f"{message}; and {len(errors) - MAX_ERROR_ITEMS} more"[:MAX_ERROR_DETAIL_CHARS]
         return JSONResponse({"detail": message or "malformed request", "errors": problems}, status_code=422)
 
+    async def http_error(_request: Request, error: StarletteHTTPException) -> JSONResponse:
+        detail = error.detail if not isinstance(error.detail, str) else error.detail[:MAX_ERROR_DETAIL_CHARS]
+        return JSONResponse({"detail": detail}, status_code=error.status_code, headers=error.headers)
+
     app.add_exception_handler(RequestValidationError, invalid_request)
+    app.add_exception_handler(StarletteHTTPException, http_error)
     for error_class, status in ERROR_STATUS.items():
         app.add_exception_handler(error_class, reply(status))
 

@@ -1,8 +1,11 @@
 """The state bus: the robot's state, camera frames and planner news on zenoh, and the operator's commands.
 
-One zenoh session in peer mode per server process, configured from `[app]`: it listens on `bus_listen`
-(loopback, a free port, unless told otherwise), joins the routers in `bus_connect`, and scouts by
-multicast only when `bus_multicast` is set. Everything lives under `{bus_key_prefix}/{robot_id}/`:
+The bus speaks through faces (backend/app/bus_face.py), zenoh sessions in peer mode that each carry the robot's
+keys and answer its commands: one per login that asked GET /api/bus, listening on the hosts of `bus_listen`
+(loopback unless told otherwise; each face on a free port of its own), and one towards the routers of
+`bus_connect`, which listens nowhere. Faces are not linked: nothing said on one reaches another, or the
+router. Multicast scouting only when `bus_multicast` is set. Everything lives under
+`{bus_key_prefix}/{robot_id}/`:
 
     state                   RobotStateMessage (JSON), at `state_rate_hz`
     camera/{top|bottom}/jpeg  the frame's JPEG bytes (encoding image/jpeg), at `camera_rate_hz`
@@ -22,14 +25,16 @@ matching API route takes. It is validated with the API's models and the same con
 needs control; the e-stop needs no login, see below). The reply is JSON `{"ok": true, "result": ...}` or
 `{"ok": false, "status": 401|403|409|422|503, "detail": message}`, statuses as in the API. A rejected
 command changes nothing. Publishing never blocks the runtime's feeds: samples are dropped under
-congestion, and a failed put is logged, not raised.
+congestion, and a failed put is logged, not raised. Each face bounds its clients' commands (queue length and
+rate: `bus_pending_commands_max`, `bus_command_rate_per_s`, `bus_command_burst`); past them a query gets 429.
 
-Who may join: every peer that connects to the bus's listener must authenticate (zenoh's usrpwd) as
-`bus_user` with `bus_password` ($PEPPER_GRASP_BUS_PASSWORD, or one generated per run); GET /api/bus hands
-both to logged-in operators. That user is a watcher (zenoh's access control): it may subscribe and query,
-but nothing it puts, deletes or answers goes any further than the app, and the app's admin space stays
-closed to it, so it can neither forge state nor catch another operator's command (and its session token).
-An endpoint off loopback must be `tls/`: the bus refuses to start otherwise.
+Who may join: a login's face accepts one zenoh user, made with a random password for that login when it
+first asks GET /api/bus (at most `bus_watchers_max` at once). The user is a watcher (zenoh's access
+control): it may subscribe and query, but nothing it puts, deletes or answers goes any further than the app,
+and the face's admin space stays closed to it, so it can neither forge state nor catch another operator's
+command (and its session token). When the login logs out or expires, the face closes within `LINK_POLL_S`
+(its links end, its password is refused). An endpoint off loopback must be `tls/`: the bus refuses to start
+otherwise.
 
 Across hosts (`pepper-grasp router`): the routers of `bus_connect` see this app as `robot-{robot_id}`
 (its password from $PEPPER_GRASP_ROUTER_PASSWORD or `[app] bus_router_password`), and let it publish
@@ -54,7 +59,6 @@ import shutil
 import tempfile
 import threading
 import time
-import weakref
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -65,6 +69,8 @@ import zenoh
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from pydantic_core import to_jsonable_python
 
+from backend.app.api import MAX_ERROR_DETAIL_CHARS, bounded_detail
+from backend.app.bus_face import BusFace
 from backend.app.control import ControlDesk
 from backend.app.runtime import AppRuntime, FramePacket
 from backend.app.schemas import (
@@ -93,6 +99,7 @@ from backend.app.schemas import (
 from backend.app.statuses import status_of
 from backend.config import Settings
 from backend.errors import (
+    AuthError,
     BusCommandError,
     BusConfigError,
     PepperGraspError,
@@ -103,9 +110,9 @@ from backend.fleet.router import robot_user
 log = logging.getLogger(__name__)
 CAMERAS = ("top", "bottom")
 MAX_COMMAND_BYTES = 64 * 1024
-BUS_PASSWORD_ENV = "PEPPER_GRASP_BUS_PASSWORD"
 ROUTER_PASSWORD_ENV = "PEPPER_GRASP_ROUTER_PASSWORD"
-LINK_POLL_S = 0.1  # how often the watchdog asks zenoh whether a router link is still open
+# How often the keeper asks zenoh whether a router link is still open, and whether each face's login still lives.
+LINK_POLL_S = 0.1
 LOOPBACK_NAMES = frozenset({"localhost", "localhost."})
 
 
@@ -195,7 +202,9 @@ DESK_COMMANDS = ("login", "logout", "control", "release_control", "control_statu
 
 def _validation_detail(error: ValidationError) -> str:
     # The message only, never the input: it may hold NaN, or a token.
-    problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or 'command'}: {e['msg']}" for e in error.errors())
+    problems = bounded_detail(
+        [f"{'.'.join(str(p) for p in e['loc']) or 'command'}: {e['msg']}" for e in error.errors()]
+    )
     return problems or "malformed command"
 
 
@@ -247,25 +256,23 @@ def router_credentials(settings: Settings, default_user: str | None = None) -> R
 
 @dataclass(frozen=True)
 class BusCredentials:
-    """The watchers' zenoh user and password: the only credentials the bus's listener accepts."""
+    """One login's zenoh user and password: the only credentials its face's listener accepts."""
 
     user: str
     password: str = field(repr=False)
-    generated: bool  # made for this run: no setting or environment variable gave one
 
 
-def bus_credentials(settings: Settings) -> BusCredentials:
-    """$PEPPER_GRASP_BUS_PASSWORD, else `[app] bus_password`, else a random one for this run."""
-    app = settings.app
-    given = os.environ.get(BUS_PASSWORD_ENV) or app.bus_password
-    if not given:
-        return BusCredentials(app.bus_user, secrets.token_urlsafe(24), True)
-    if given != app.bus_password:  # from the environment: held to the settings file's rule
-        try:
-            type(app).model_validate({**app.model_dump(), "bus_password": given})
-        except ValidationError:
-            raise BusConfigError(f"${BUS_PASSWORD_ENV}: 16 to 128 printable ASCII characters without spaces") from None
-    return BusCredentials(app.bus_user, given, False)
+def new_watcher_credentials() -> BusCredentials:
+    """A user and password of their own for one login's face, made when it asks for bus access."""
+    return BusCredentials(f"watcher-{secrets.token_hex(6)}", secrets.token_urlsafe(24))
+
+
+def with_port(endpoint: str, port: int) -> str:
+    """The endpoint `proto/host:port[?metadata][#config]` on another port."""
+    cut = min([i for i in (endpoint.find("?"), endpoint.find("#")) if i >= 0] or [len(endpoint)])
+    address, rest = endpoint[:cut], endpoint[cut:]
+    host, colon, _old = address.rpartition(":")
+    return f"{host}:{port}{rest}" if colon else endpoint
 
 
 def endpoint_host(endpoint: str) -> str | None:
@@ -380,43 +387,66 @@ def access_control(user: str) -> dict[str, Any]:
     }
 
 
-def zenoh_config(
-    settings: Settings, dictionary_path: Path | str, router: RouterCredentials | None = None
-) -> zenoh.Config:
-    """The bus's zenoh configuration: a peer on `bus_listen` that authenticates every peer against the
-    dictionary and holds its watchers to `access_control`, joining `bus_connect` (as `router`), multicast by
-    choice."""
+def _insert(config: zenoh.Config, values: Iterable[tuple[str, Any]]) -> zenoh.Config:
+    for key, value in values:
+        config.insert_json5(key, json.dumps(value))
+    return config
+
+
+def watcher_config(settings: Settings, dictionary_path: Path | str, user: str) -> zenoh.Config:
+    """One login's face: a peer listening on the hosts of `bus_listen` (each on a free port of its own) that
+    authenticates every peer against the login's dictionary and holds it to `access_control`; it joins nothing
+    (no router, no other face), so nothing said on it goes further than the app."""
     app = settings.app
-    tls: dict[str, str] = {}
-    if app.bus_tls_certificate_path and app.bus_tls_private_key_path:
-        tls.update(listen_certificate=app.bus_tls_certificate_path, listen_private_key=app.bus_tls_private_key_path)
-    if app.bus_tls_root_ca_path:
-        tls["root_ca_certificate"] = app.bus_tls_root_ca_path  # checks the routers of bus_connect
-    config = zenoh.Config()
-    for key, value in (
+    values: list[tuple[str, Any]] = [
         ("mode", "peer"),
-        ("listen/endpoints", list(app.bus_listen)),
-        ("connect/endpoints", list(app.bus_connect)),
+        ("listen/endpoints", [with_port(e, 0) for e in app.bus_listen]),
+        ("connect/endpoints", []),
         ("scouting/multicast/enabled", bool(app.bus_multicast)),
-        ("scouting/gossip/enabled", bool(app.bus_connect)),
-        # Others may find the bus and connect to it (and authenticate); it never dials a peer it only heard of,
-        # since a link it opens is not checked against the dictionary.
+        ("scouting/gossip/enabled", False),
+        # Others may find the face and connect to it (and authenticate); it never dials a peer it only heard
+        # of, since a link it opens is not checked against the dictionary.
         ("scouting/multicast/autoconnect", []),
         ("scouting/gossip/autoconnect", []),
         ("transport/auth/usrpwd/dictionary_file", str(dictionary_path)),
-        ("access_control", access_control(app.bus_user)),
+        ("access_control", access_control(user)),
         # Read-only, for the session's own listening locators (a free port is only known once bound).
         ("adminspace", {"enabled": True, "permissions": {"read": True, "write": False}}),
         ("transport/link/tx/lease", app.bus_link_lease_ms),
         ("transport/link/tx/keep_alive", 4),
-    ):
-        config.insert_json5(key, json.dumps(value))
-    if router is not None and app.bus_connect:  # the links this session opens present it to the routers
-        config.insert_json5("transport/auth/usrpwd/user", json.dumps(router.user))
-        config.insert_json5("transport/auth/usrpwd/password", json.dumps(router.password))
-    if tls:
-        config.insert_json5("transport/link/tls", json.dumps(tls))
-    return config
+    ]
+    if app.bus_tls_certificate_path and app.bus_tls_private_key_path:
+        values.append(
+            (
+                "transport/link/tls",
+                {
+                    "listen_certificate": app.bus_tls_certificate_path,
+                    "listen_private_key": app.bus_tls_private_key_path,
+                },
+            )
+        )
+    return _insert(zenoh.Config(), values)
+
+
+def router_face_config(settings: Settings, router: RouterCredentials | None) -> zenoh.Config:
+    """The robot's face towards the routers of `bus_connect`: a peer that listens nowhere (watchers have faces
+    of their own), presenting the robot's router login, checking the routers' certificates."""
+    app = settings.app
+    values: list[tuple[str, Any]] = [
+        ("mode", "peer"),
+        ("listen/endpoints", []),
+        ("connect/endpoints", list(app.bus_connect)),
+        ("scouting/multicast/enabled", False),
+        ("scouting/gossip/enabled", True),
+        ("scouting/gossip/autoconnect", []),
+        ("transport/link/tx/lease", app.bus_link_lease_ms),
+        ("transport/link/tx/keep_alive", 4),
+    ]
+    if router is not None:
+        values += [("transport/auth/usrpwd/user", router.user), ("transport/auth/usrpwd/password", router.password)]
+    if app.bus_tls_root_ca_path:
+        values.append(("transport/link/tls/root_ca_certificate", app.bus_tls_root_ca_path))
+    return _insert(zenoh.Config(), values)
 
 
 def client_config(endpoints: Iterable[str], credentials: BusCredentials, root_ca_pem: bytes | None) -> dict:
@@ -476,8 +506,20 @@ def _is_address(host: str) -> bool:
     return True
 
 
+@dataclass
+class _Watcher:
+    """One login's bus access: its face, its credentials, and the dictionary file its listener checks."""
+
+    session_token: str
+    credentials: BusCredentials
+    face: BusFace
+    dictionary_path: Path
+    locators: list[str]
+
+
 class StateBus:
-    """The runtime's feeds published on zenoh, and a queryable for the operator's commands."""
+    """The runtime's feeds published on zenoh, and queryables for the operator's commands, on faces: one
+    towards the routers (when `bus_connect` names any), one per login that asked GET /api/bus."""
 
     def __init__(self, runtime: AppRuntime, desk: ControlDesk, settings: Settings) -> None:
         self.runtime = runtime
@@ -488,7 +530,6 @@ class StateBus:
         self.prefix = f"{app.bus_key_prefix.strip('/')}/{self.robot_id}"
         zenoh.KeyExpr(self.prefix)  # a ZError now, not at the first put, when the prefix is no key
         check_endpoints(settings)
-        self.credentials = bus_credentials(settings)
         self.router_credentials = router_credentials(settings)
         if app.bus_connect and self.router_credentials is None:
             log.warning(
@@ -499,182 +540,149 @@ class StateBus:
         self._root_ca_pem = Path(app.bus_tls_root_ca_path).read_bytes() if app.bus_tls_root_ca_path else None
         self._closed = False
         self._close_lock = threading.Lock()
-        self._failing: set[str] = set()  # topics whose last put failed: logged once, not per sample
+        self._watchers: dict[str, _Watcher] = {}  # by the session token of the login they were made for
+        self._watchers_lock = threading.Lock()
+        self._faces: tuple[BusFace, ...] = ()  # every open face, for the feeds (replaced, never mutated)
         self._unsubscribe: Callable[[], None] | None = None
-        self.dictionary_path = write_dictionary(self.credentials)
-        # Also at the interpreter's exit, should close never come.
-        self._remove_dictionary = weakref.finalize(self, shutil.rmtree, self.dictionary_path.parent, True)
         self._executor = ThreadPoolExecutor(max_workers=2, thread_name_prefix="bus-command")
-        try:
-            self.session = zenoh.open(zenoh_config(settings, self.dictionary_path, self.router_credentials))
-        except Exception:
-            self._executor.shutdown(wait=False)
-            self._remove_dictionary()
-            raise
-        try:
-            self._publishers = self._declare_publishers()
-            self._queryable = self.session.declare_queryable(f"{self.prefix}/cmd/*", self._on_query)
-            self._alive = self.session.liveliness().declare_token(f"{self.prefix}/alive")
-            self.locators = self._own_locators()
-        except Exception:
-            self.session.close()
-            self._executor.shutdown(wait=False)
-            self._remove_dictionary()
-            raise
-        # Through a router, the other robots it joins: what GET /api/robots lists besides this one.
+        self._topics = _topics()
+        # Towards the routers: what consoles and the other robots' apps see of this robot.
+        self.router_face: BusFace | None = None
+        self._alive: Any = None
         self.directory: RobotDirectory | None = None
         self._uplink: zenoh.Session | None = None
-        if app.bus_connect:
-            try:
+        try:
+            if app.bus_connect:
+                self.router_face = self._face(router_face_config(settings, self.router_credentials), "bus:router")
+                self._alive = self.router_face.session.liveliness().declare_token(f"{self.prefix}/alive")
+                self._set_faces()
+                # The other robots the router joins: what GET /api/robots lists besides this one.
                 self._uplink = zenoh.open(router_client_config(settings))
-            except Exception:
-                self.session.close()
-                self._executor.shutdown(wait=False)
-                self._remove_dictionary()
-                raise
-            self.directory = RobotDirectory(
-                self._uplink, app.bus_key_prefix, app.robot_unreachable_after_s, app.remote_command_timeout_s
-            )
+                self.directory = RobotDirectory(
+                    self._uplink, app.bus_key_prefix, app.robot_unreachable_after_s, app.remote_command_timeout_s
+                )
+        except Exception:
+            self._close_faces()
+            self._executor.shutdown(wait=False)
+            raise
         self._unsubscribe = runtime.subscribe(self._on_runtime)
-        self.router_links = 0  # router links open now, as the watchdog last saw them
+        self.router_links = 0  # router links open now, as the keeper last saw them
         self.links_lost = 0  # how often the last router link closed (each time, the robot was stopped)
-        self._watchdog: threading.Thread | None = None
-        if app.bus_connect:
-            self._watchdog = threading.Thread(target=self._watch_links, name="bus-link-watchdog", daemon=True)
-            self._watchdog.start()
-        log.info("state bus on %s under %s/", ", ".join(self.locators) or "no locator", self.prefix)
+        self.watchers_closed = 0  # faces closed because their login ended
+        self._keeper = threading.Thread(target=self._keep, name="bus-keeper", daemon=True)
+        self._keeper.start()
+        log.info("state bus under %s/ (router face: %s)", self.prefix, "yes" if self.router_face else "no")
 
-    # -- the link watchdog ------------------------------------------------------------------------
+    @property
+    def session(self) -> zenoh.Session | None:
+        """The router face's session (None without `bus_connect`)."""
+        return self.router_face.session if self.router_face is not None else None
 
-    def _watch_links(self) -> None:
-        """Stop the robot when its last router link closes (zenoh closes a link after a lease of silence)."""
+    def _face(self, config: zenoh.Config, client: str, on_close: Callable[[], None] | None = None) -> BusFace:
+        app = self.settings.app
+        return BusFace(
+            config,
+            self.prefix,
+            self._topics,
+            self.handle,
+            _answered_inline,
+            self._executor,
+            client,
+            pending_max=app.bus_pending_commands_max,
+            rate_per_s=app.bus_command_rate_per_s,
+            burst=app.bus_command_burst,
+            on_close=on_close,
+        )
+
+    def _set_faces(self) -> None:
+        with self._watchers_lock:
+            watchers = tuple(w.face for w in self._watchers.values())
+        self._faces = ((self.router_face,) if self.router_face is not None else ()) + watchers
+
+    # -- the keeper: link watchdog, and faces whose login ended ------------------------------------
+
+    def _keep(self) -> None:
         had_router = False
         while not self._closed:
-            try:
-                links = len(list(self.session.info.routers_zid()))
-            except Exception:  # closing
-                if self._closed:
-                    return
-                links = 0
-            self.router_links = links
-            if links and not had_router:
-                log.info("state bus: joined a router of %s", ", ".join(self.settings.app.bus_connect))
-            elif had_router and not links:
-                self.links_lost += 1
-                message = "the link to the router dropped"
-                try:
-                    self.runtime.link_lost(message)
-                except Exception:
-                    log.exception("state bus: stopping the robot after the router link dropped failed")
-            had_router = links > 0
+            if self.router_face is not None:
+                had_router = self._watch_router(had_router)
+            self._close_ended_watchers()
             time.sleep(LINK_POLL_S)
+
+    def _watch_router(self, had_router: bool) -> bool:
+        """Stop the robot when its last router link closes (zenoh closes a link after a lease of silence)."""
+        try:
+            links = len(list(self.router_face.session.info.routers_zid()))
+        except Exception:  # closing
+            if self._closed:
+                return had_router
+            links = 0
+        self.router_links = links
+        if links and not had_router:
+            log.info("state bus: joined a router of %s", ", ".join(self.settings.app.bus_connect))
+        elif had_router and not links:
+            self.links_lost += 1
+            try:
+                self.runtime.link_lost("the link to the router dropped")
+            except Exception:
+                log.exception("state bus: stopping the robot after the router link dropped failed")
+        return links > 0
+
+    def _close_ended_watchers(self) -> None:
+        """A login that logged out or expired loses its face: its links end, its credentials stop working."""
+        with self._watchers_lock:
+            ended = [w for w in self._watchers.values() if self.desk.peek(w.session_token) is None]
+            for watcher in ended:
+                del self._watchers[watcher.session_token]
+        if not ended:
+            return
+        self._set_faces()
+        for watcher in ended:
+            self.watchers_closed += 1
+            watcher.face.close()
+            log.info("state bus: %s's login ended; its face is closed", watcher.credentials.user)
 
     # -- publishing ------------------------------------------------------------------------------
 
-    def _declare_publishers(self) -> dict[str, zenoh.Publisher]:
-        json_, jpeg = zenoh.Encoding.APPLICATION_JSON, zenoh.Encoding.IMAGE_JPEG
-        drop = zenoh.CongestionControl.DROP
-        topics: dict[str, tuple[zenoh.Encoding, zenoh.Priority]] = {
-            "state": (json_, zenoh.Priority.DATA),
-            "detections": (json_, zenoh.Priority.DATA),
-            "depth": (json_, zenoh.Priority.DATA),
-            "plan": (json_, zenoh.Priority.DATA_HIGH),
-            "phase": (json_, zenoh.Priority.DATA_HIGH),
-            "session": (json_, zenoh.Priority.DATA_HIGH),
-            "event": (json_, zenoh.Priority.DATA_HIGH),
-            "map": (json_, zenoh.Priority.DATA),
-            "fault": (json_, zenoh.Priority.INTERACTIVE_HIGH),
-        }
-        for camera in CAMERAS:
-            topics[f"camera/{camera}/jpeg"] = (jpeg, zenoh.Priority.DATA_LOW)
-            topics[f"camera/{camera}/info"] = (json_, zenoh.Priority.DATA_LOW)
-        return {
-            topic: self.session.declare_publisher(
-                f"{self.prefix}/{topic}", encoding=encoding, congestion_control=drop, priority=priority
-            )
-            for topic, (encoding, priority) in topics.items()
-        }
-
     def _on_runtime(self, topic: str, message: Any) -> None:
-        if self._closed:
+        faces = self._faces
+        if self._closed or not faces:
             return
+        out: list[tuple[str, str | bytes]] = []
         if topic == "state":
             fault = self.runtime.fault
             state: RobotStateMessage = message.model_copy(update={"fault": fault, "connected": fault is None})
-            self._put("state", state.model_dump_json())
+            out.append(("state", state.model_dump_json()))
         elif topic == "frame":
-            self._put_frame(message)
+            out.extend(_frame_samples(message))
         elif topic in ("plan", "depth", "map"):
-            self._put(topic, message.model_dump_json())
+            out.append((topic, message.model_dump_json()))
         elif topic == "record":
             if isinstance(message, SessionRecord):
-                self._put("session", message.model_dump_json())
+                out.append(("session", message.model_dump_json()))
             elif isinstance(message, PhaseRecord):
-                self._put("phase", message.model_dump_json())
+                out.append(("phase", message.model_dump_json()))
         elif topic == "event" and isinstance(message, SessionEvent):
-            self._put("event", message.model_dump_json())
+            out.append(("event", message.model_dump_json()))
         elif topic == "fault":
-            self._put("fault", json.dumps({"fault": message}))
-
-    def _put_frame(self, packet: FramePacket) -> None:
-        camera = packet.info.camera
-        if camera not in CAMERAS:
-            return
-        self._put(f"camera/{camera}/jpeg", packet.jpeg)
-        self._put(f"camera/{camera}/info", packet.info.model_dump_json())
-        if packet.info.detections:
-            self._put("detections", json.dumps([d.model_dump(mode="json") for d in packet.info.detections]))
-
-    def _put(self, topic: str, payload: str | bytes) -> None:
-        try:
-            self._publishers[topic].put(payload)
-        except Exception:  # the feeds go on whatever the bus does
-            if not self._closed and topic not in self._failing:
-                self._failing.add(topic)
-                log.exception("state bus: publishing %s failed (logged once until it works again)", topic)
-            return
-        self._failing.discard(topic)
+            out.append(("fault", json.dumps({"fault": message})))
+        for face in faces:  # made once, sent on every face
+            for key, payload in out:
+                face.put(key, payload)
 
     # -- commands ----------------------------------------------------------------------------------
 
-    def _on_query(self, query: zenoh.Query) -> None:
-        """zenoh's thread: the e-stop is answered here and now, the rest on the bus's own workers."""
-        name = str(query.key_expr).rsplit("/", 1)[-1]
-        command = COMMANDS.get(name)
-        if command is not None and command.inline:
-            self._answer(query, name)
-            return
-        try:
-            self._executor.submit(self._answer, query, name)
-        except RuntimeError:  # closing: no new work
-            query.drop()
-
-    def _answer(self, query: zenoh.Query, name: str) -> None:
-        try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            reply = self.handle(name, payload)
-            body = json.dumps(reply, allow_nan=False)
-            key = str(query.key_expr)
-            if "*" in key or "$" in key:  # a wildcard query names no command: nothing to reply on
-                query.reply_err(body, encoding=zenoh.Encoding.APPLICATION_JSON)
-            else:
-                query.reply(key, body, encoding=zenoh.Encoding.APPLICATION_JSON)
-        except Exception:
-            if not self._closed:
-                log.exception("state bus: answering cmd/%s failed", name)
-        finally:
-            query.drop()
-
-    def handle(self, name: str, payload: bytes) -> dict:
-        """One command: its reply, `{"ok": true, "result": ...}` or `{"ok": false, "status": ..., "detail": ...}`."""
+    def handle(self, name: str, payload: bytes, client: str = "bus:local") -> dict:
+        """One command: its reply, `{"ok": true, "result": ...}` or `{"ok": false, "status": ..., "detail": ...}`.
+        `client` names who asked, for the login throttle (a face's own name)."""
         try:
             command = COMMANDS.get(name)
             if command is None and name not in DESK_COMMANDS:
                 known = ", ".join(sorted([*COMMANDS, *DESK_COMMANDS]))
-                raise BusCommandError(422, f"unknown command {name!r}; known: {known}")
+                raise BusCommandError(422, f"unknown command {name[:64]!r}; known: {known}")
             envelope = parse_envelope(payload)
             if command is None:
-                result = to_jsonable_python(self._desk_command(name, envelope))
+                result = to_jsonable_python(self._desk_command(name, envelope, client))
                 return {"ok": True, "result": result}
             if command.needs_control:
                 operator = self.desk.require_control(envelope.session_token)
@@ -691,20 +699,24 @@ class StateBus:
             json.dumps(result, allow_nan=False)  # a result JSON cannot carry is a failure, not a reply
             return {"ok": True, "result": result}
         except BusCommandError as error:
-            return {"ok": False, "status": error.status, "detail": str(error)}
+            return {"ok": False, "status": error.status, "detail": str(error)[:MAX_ERROR_DETAIL_CHARS]}
         except PepperGraspError as error:
-            return {"ok": False, "status": status_of(error), "detail": str(error)}
+            reply = {"ok": False, "status": status_of(error), "detail": str(error)[:MAX_ERROR_DETAIL_CHARS]}
+            retry_after_s = getattr(error, "retry_after_s", None)
+            if retry_after_s is not None:
+                reply["retry_after_s"] = retry_after_s
+            return reply
         except Exception as error:
             log.exception("state bus: cmd/%s failed", name)
-            return {"ok": False, "status": 500, "detail": f"{type(error).__name__}: {error}"}
+            return {"ok": False, "status": 500, "detail": f"{type(error).__name__}: {error}"[:MAX_ERROR_DETAIL_CHARS]}
 
-    def _desk_command(self, name: str, envelope: _Envelope) -> BaseModel | dict:
+    def _desk_command(self, name: str, envelope: _Envelope, client: str) -> BaseModel | dict:
         """login, logout, control, release_control, control_status: the API's routes of the same job."""
         desk = self.desk
         try:
             if name == "login":
                 body = LoginRequest.model_validate(envelope.command)
-                operator = desk.login(body.token, body.name, replacing=envelope.session_token)
+                operator = desk.login(body.token, body.name, replacing=envelope.session_token, client=client)
                 return LoginReply(session_token=operator.session_token, name=operator.name)
             if name != "control":
                 _Empty.model_validate(envelope.command)
@@ -726,56 +738,106 @@ class StateBus:
         except ValidationError as error:
             raise BusCommandError(422, _validation_detail(error)) from None
 
-    # -- lifecycle ---------------------------------------------------------------------------------
+    # -- a login's access ------------------------------------------------------------------------
 
-    def _own_locators(self) -> list[str]:
-        """Where this session listens, ports resolved (from its own read-only admin space)."""
-        zid = str(self.session.zid())
-        for reply in self.session.get(f"@/{zid}/peer", timeout=2.0):
-            if reply.ok is not None:
-                try:
-                    return [str(x) for x in json.loads(reply.ok.payload.to_bytes()).get("locators", [])]
-                except (ValueError, AttributeError):
-                    break
-        return [e for e in self.settings.app.bus_listen if not e.endswith(":0")]
-
-    def describe(self) -> dict:
-        app = self.settings.app
-        return {
-            "key_prefix": self.prefix,
-            "locators": list(self.locators),
-            "connect": list(app.bus_connect),
-            "multicast": app.bus_multicast,
-            "zid": str(self.session.zid()) if not self._closed else None,
-            "commands": sorted([*COMMANDS, *DESK_COMMANDS]),
-            "router_user": self.router_credentials.user if self.router_credentials else None,
-            "router_links": self.router_links,
-            "links_lost": self.links_lost,
-            "closed": self._closed,
-        }
-
-    def client_endpoints(self) -> list[str]:
-        """Where a watcher connects: the listeners given by a host name first (a TLS certificate names the host
-        more often than its address), then every locator the session listens on."""
-        named = [
-            e
-            for e in self.settings.app.bus_listen
-            if not e.endswith(":0") and (host := endpoint_host(e)) is not None and not _is_address(host)
-        ]
-        return list(dict.fromkeys([*named, *self.locators]))
-
-    def access(self) -> BusAccess:
-        """What GET /api/bus hands a logged-in operator: where the bus is, and the watchers' credentials."""
-        endpoints = self.client_endpoints()
+    def access(self, session_token: str) -> BusAccess:
+        """What GET /api/bus hands a live login: a face of its own (made on its first ask), with a zenoh user and
+        password that reach this robot's keys only and stop working when the login ends."""
+        if self.desk.peek(session_token) is None:
+            raise AuthError("log in first (POST /api/login with the app's token)")
+        with self._watchers_lock:
+            watcher = self._watchers.get(session_token)
+            if watcher is None:
+                if self._closed:
+                    raise BusCommandError(503, "the state bus is closing")
+                if len(self._watchers) >= self.settings.app.bus_watchers_max:
+                    raise BusCommandError(
+                        503,
+                        f"the bus serves {self.settings.app.bus_watchers_max} logins at most "
+                        "([app] bus_watchers_max): log out of another one first",
+                    )
+                watcher = self._open_watcher(session_token)
+                self._watchers[session_token] = watcher
+        self._set_faces()
+        endpoints = self._client_endpoints(watcher.locators)
         return BusAccess(
             key_prefix=self.prefix,
             robot_id=self.robot_id,
             endpoints=endpoints,
-            user=self.credentials.user,
-            password=self.credentials.password,
+            user=watcher.credentials.user,
+            password=watcher.credentials.password,
             commands=sorted(COMMANDS),
-            zenoh_config=client_config(endpoints, self.credentials, self._root_ca_pem),
+            zenoh_config=client_config(endpoints, watcher.credentials, self._root_ca_pem),
         )
+
+    def _open_watcher(self, session_token: str) -> _Watcher:
+        credentials = new_watcher_credentials()
+        dictionary = write_dictionary(credentials)
+        folder = dictionary.parent
+        config = watcher_config(self.settings, dictionary, credentials.user)
+        try:
+            face = self._face(config, f"bus:{credentials.user}", on_close=lambda: shutil.rmtree(folder, True))
+        except Exception:
+            shutil.rmtree(folder, ignore_errors=True)
+            raise
+        locators = face.own_locators()
+        return _Watcher(session_token, credentials, face, dictionary, locators)
+
+    def _client_endpoints(self, locators: list[str]) -> list[str]:
+        """Where a watcher connects: each `bus_listen` endpoint given by a host name, on the port its face got
+        (a TLS certificate names the host more often than its address), then every locator of the face."""
+        ports = {loc.partition("/")[0]: loc.rpartition(":")[2] for loc in locators}
+        named = [
+            with_port(e, int(ports[proto]))
+            for e in self.settings.app.bus_listen
+            if (proto := e.partition("/")[0]) in ports
+            and (host := endpoint_host(e)) is not None
+            and not _is_address(host)
+            and ports[proto].isdigit()
+        ]
+        return list(dict.fromkeys([*named, *locators]))
+
+    def watcher_of(self, session_token: str) -> _Watcher | None:
+        with self._watchers_lock:
+            return self._watchers.get(session_token)
+
+    # -- lifecycle ---------------------------------------------------------------------------------
+
+    def describe(self) -> dict:
+        app = self.settings.app
+        with self._watchers_lock:
+            watchers = len(self._watchers)
+        return {
+            "key_prefix": self.prefix,
+            "connect": list(app.bus_connect),
+            "multicast": app.bus_multicast,
+            "zid": str(self.session.zid()) if self.session is not None and not self._closed else None,
+            "commands": sorted([*COMMANDS, *DESK_COMMANDS]),
+            "router_user": self.router_credentials.user if self.router_credentials else None,
+            "router_links": self.router_links,
+            "links_lost": self.links_lost,
+            "watchers": watchers,
+            "watchers_max": app.bus_watchers_max,
+            "commands_refused": sum(face.refused for face in self._faces),
+            "closed": self._closed,
+        }
+
+    def _close_faces(self) -> None:
+        with self._watchers_lock:
+            watchers = list(self._watchers.values())
+            self._watchers.clear()
+        self._faces = ()
+        for watcher in watchers:
+            watcher.face.close()
+        if self._alive is not None:
+            try:
+                self._alive.undeclare()
+            except Exception:
+                log.debug("state bus: undeclaring the liveliness token failed", exc_info=True)
+        if self.router_face is not None:
+            self.router_face.close()
+        if self._uplink is not None:
+            self._uplink.close()
 
     def close(self) -> None:
         with self._close_lock:
@@ -784,29 +846,52 @@ class StateBus:
             self._closed = True
         if self._unsubscribe is not None:
             self._unsubscribe()
-        if self._watchdog is not None:
-            self._watchdog.join(timeout=2.0)
+        self._keeper.join(timeout=2.0)
         if self.directory is not None:
             self.directory.close()
-        if self._uplink is not None:
-            self._uplink.close()
-        try:
-            self._alive.undeclare()
-            self._queryable.undeclare()
-        except Exception:
-            log.debug("state bus: undeclaring the queryable failed", exc_info=True)
         self._executor.shutdown(wait=True, cancel_futures=True)
-        for publisher in self._publishers.values():
-            try:
-                publisher.undeclare()
-            except Exception:
-                log.debug("state bus: undeclaring a publisher failed", exc_info=True)
-        self.session.close()
-        self._remove_dictionary()
+        self._close_faces()
         log.info("state bus closed")
 
     def __repr__(self) -> str:
-        return f"StateBus({self.prefix!r}, locators={self.locators!r}, closed={self._closed})"
+        return f"StateBus({self.prefix!r}, faces={len(self._faces)}, closed={self._closed})"
+
+
+def _answered_inline(name: str) -> bool:
+    command = COMMANDS.get(name)
+    return command is not None and command.inline
+
+
+def _topics() -> dict[str, tuple[zenoh.Encoding, zenoh.Priority]]:
+    json_, jpeg = zenoh.Encoding.APPLICATION_JSON, zenoh.Encoding.IMAGE_JPEG
+    topics: dict[str, tuple[zenoh.Encoding, zenoh.Priority]] = {
+        "state": (json_, zenoh.Priority.DATA),
+        "detections": (json_, zenoh.Priority.DATA),
+        "depth": (json_, zenoh.Priority.DATA),
+        "plan": (json_, zenoh.Priority.DATA_HIGH),
+        "phase": (json_, zenoh.Priority.DATA_HIGH),
+        "session": (json_, zenoh.Priority.DATA_HIGH),
+        "event": (json_, zenoh.Priority.DATA_HIGH),
+        "map": (json_, zenoh.Priority.DATA),
+        "fault": (json_, zenoh.Priority.INTERACTIVE_HIGH),
+    }
+    for camera in CAMERAS:
+        topics[f"camera/{camera}/jpeg"] = (jpeg, zenoh.Priority.DATA_LOW)
+        topics[f"camera/{camera}/info"] = (json_, zenoh.Priority.DATA_LOW)
+    return topics
+
+
+def _frame_samples(packet: FramePacket) -> list[tuple[str, str | bytes]]:
+    camera = packet.info.camera
+    if camera not in CAMERAS:
+        return []
+    out: list[tuple[str, str | bytes]] = [
+        (f"camera/{camera}/jpeg", packet.jpeg),
+        (f"camera/{camera}/info", packet.info.model_dump_json()),
+    ]
+    if packet.info.detections:
+        out.append(("detections", json.dumps([d.model_dump(mode="json") for d in packet.info.detections])))
+    return out
 
 
 def start_bus(app: Any, runtime: AppRuntime, settings: Settings) -> StateBus | None:
@@ -817,7 +902,6 @@ def start_bus(app: Any, runtime: AppRuntime, settings: Settings) -> StateBus | N
 
 
 __all__ = [
-    "BUS_PASSWORD_ENV",
     "COMMANDS",
     "DESK_COMMANDS",
     "ROUTER_PASSWORD_ENV",
@@ -826,12 +910,13 @@ __all__ = [
     "BusCredentials",
     "StateBus",
     "access_control",
-    "bus_credentials",
+    "new_watcher_credentials",
     "check_endpoints",
     "client_config",
     "on_loopback",
     "parse_envelope",
     "router_credentials",
     "start_bus",
-    "zenoh_config",
+    "router_face_config",
+    "watcher_config",
 ]

@@ -12,6 +12,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from backend.app.control import SESSION_COOKIE, ControlDesk, Operator
 from backend.app.schemas import LoginReply, LoginRequest
 
+UNKNOWN_CLIENT = "unknown"  # an ASGI server that does not say who is connected: all such share one throttle
 BEARER = HTTPBearer(auto_error=False, description="the session token from POST /api/login")
 
 
@@ -28,9 +29,15 @@ def build_login_router(
     def login(
         body: LoginRequest, request: Request, response: Response, token: Annotated[str | None, Depends(bearer_token)]
     ) -> LoginReply:
-        """A session for a named operator; 409 while another live login has the name. A browser that
-        logs in again under its own name (its cookie or bearer token) replaces its old login."""
-        operator = desk_of(request).login(body.token, body.name, replacing=token or request.cookies.get(SESSION_COOKIE))
+        """A session for a named operator; 409 while another live login has the name or one like it, 422 for a
+        name that mixes scripts, 429 (with Retry-After) after too many wrong tokens from this address. A browser
+        that logs in again under its own name (its cookie or bearer token) replaces its old login."""
+        operator = desk_of(request).login(
+            body.token,
+            body.name,
+            replacing=token or request.cookies.get(SESSION_COOKIE),
+            client=request.client.host if request.client else UNKNOWN_CLIENT,  # the peer: proxy headers are not read
+        )
         response.set_cookie(
             SESSION_COOKIE,
             operator.session_token,

@@ -9,10 +9,12 @@ malformed request changes nothing.
 from __future__ import annotations
 
 import math
+import unicodedata
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from backend.app.operator_names import normalise_name
 from backend.pepper import HEAD_PITCH_LIMITS_RAD, HEAD_YAW_LIMITS_RAD
 from backend.planner.records import (
     BoxRecord,
@@ -136,13 +138,19 @@ class PlanInfo(_Message):
 
 class LoginRequest(_Message):
     token: str = Field(min_length=1, max_length=256)
-    # Letters, digits, spaces and . @ - _; runs of spaces count as one, and a name of spaces only is none.
+    # Letters, digits, spaces and . @ - _, checked on the NFKC form (fullwidth `Ｃａｒｏｌ` is `Carol`); runs of
+    # spaces count as one, and a name of spaces only is none. Look-alikes and mixed scripts: the desk's.
     name: str = Field("operator", min_length=1, max_length=64, pattern=r"^[\w .@-]+$")
+
+    @field_validator("name", mode="before")
+    @classmethod
+    def _nfkc(cls, name: Any) -> Any:
+        return unicodedata.normalize("NFKC", name) if isinstance(name, str) else name
 
     @field_validator("name")
     @classmethod
     def _named(cls, name: str) -> str:
-        name = " ".join(name.split())
+        name = normalise_name(name)
         if not name:
             raise ValueError("a name is needed: who is operating?")
         return name

@@ -6,6 +6,7 @@ state bus and the 3D view, and closes them on SIGINT/SIGTERM.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 from collections.abc import AsyncIterator, Callable
@@ -19,24 +20,32 @@ from fastapi.security import HTTPAuthorizationCredentials
 from backend.app.api import SESSION_COOKIE, build_router, install_error_handlers
 from backend.app.control import ControlDesk
 from backend.app.guard import RequestGuard
+from backend.app.http_server import OTHER_OPEN_FILES, raise_open_files_limit, server_config
 from backend.app.live_stream import install_stream
 from backend.app.login_routes import BEARER
 from backend.app.pages import WebFiles
 from backend.app.runtime import AppRuntime
 from backend.app.schemas import BusAccess
+from backend.app.token_strength import require_strong_token
 from backend.config import AppSettings, Settings
+from backend.errors import BusCommandError
 from backend.fleet.remote_api import RemoteLogins, build_robots_router
 
 log = logging.getLogger(__name__)
 WEB_DIR = Path(__file__).resolve().parents[2] / "web"
 TOKEN_ENV = "PEPPER_GRASP_TOKEN"
+STARTUP_FAILURE = 3  # the exit status uvicorn gives a server that could not start
 
 
 def resolve_token(settings: Settings) -> tuple[str, bool]:
-    """The control token, and whether it was generated here (then it is printed at start)."""
-    token = os.environ.get(TOKEN_ENV) or settings.app.token
-    if token:
-        return token, False
+    """The control token, and whether it was generated here (then it is printed at start). One set by hand
+    that is too easy to guess is refused (WeakTokenError: `serve` says why and exits with status 2)."""
+    if os.environ.get(TOKEN_ENV):
+        require_strong_token(os.environ[TOKEN_ENV], f"${TOKEN_ENV}")
+        return os.environ[TOKEN_ENV], False
+    if settings.app.token:
+        require_strong_token(settings.app.token, "[app] token")
+        return settings.app.token, False
     return ControlDesk.generate_token(), True
 
 
@@ -64,7 +73,7 @@ def create_app(
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         runtime = AppRuntime(settings, robot, scenario, trial, store, password)
         app.state.runtime = runtime
-        app.state.desk = ControlDesk(token, login_idle_timeout_s=settings.app.login_idle_timeout_s)
+        app.state.desk = ControlDesk.for_app(token, settings.app)
         app.state.extras = []
         runtime.open()
         try:
@@ -117,13 +126,18 @@ def create_app(
     def bus_access(
         request: Request, response: Response, bearer: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]
     ) -> BusAccess:
-        """Where the state bus listens, and the watchers' zenoh credentials with a client configuration."""
-        require_login(request, bearer)
+        """This login's own face of the state bus: where it listens, and a zenoh user and password of this login's
+        own (with a client configuration) that reach this robot's keys only and stop working when it ends."""
+        token = bearer.credentials if bearer else request.cookies.get(SESSION_COOKIE)
+        request.app.state.desk.who(token)
         response.headers["Cache-Control"] = "no-store"  # a password: no copy in any cache
         bus = _bus_of(request.app)
         if bus is None:
             raise HTTPException(404, "the state bus is off ([app] bus_enabled = false)")
-        return bus.access()
+        try:
+            return bus.access(token)
+        except BusCommandError as error:
+            raise HTTPException(error.status, str(error)) from None
 
     @app.post("/api/foxglove/ticket")
     def foxglove_ticket(
@@ -192,15 +206,8 @@ def serve(
             print(f"pepper-grasp: control token for this run: {token}", flush=True)
 
     app = create_app(settings, robot, scenario, trial, store, password, token, on_ready=ready)
-    # One worker: the robot and its session live in this process.
-    uvicorn.run(
-        app,
-        host=host,
-        port=port,
-        workers=1,
-        log_level="warning",
-        ws_max_size=settings.app.max_websocket_message_bytes,  # a bigger message from a browser ends its socket
-        # The Host check is the app's own (RequestGuard); proxy headers are not trusted for client addresses.
-        proxy_headers=False,
-    )
-    return 0
+    raise_open_files_limit(settings.app.max_connections + OTHER_OPEN_FILES)
+    server = uvicorn.Server(server_config(app, settings, host, port))
+    with contextlib.suppress(KeyboardInterrupt):
+        server.run()
+    return 0 if server.started else STARTUP_FAILURE

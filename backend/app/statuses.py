@@ -7,6 +7,8 @@ from backend.errors import (
     AppCommandError,
     AuthError,
     ControlError,
+    LoginThrottledError,
+    MixedScriptNameError,
     NameTakenError,
     PepperGraspError,
     RobotError,
@@ -21,7 +23,9 @@ ERROR_STATUS: dict[type[Exception], int] = {
     AppCommandError: 409,  # not now
     SessionStateError: 409,
     NameTakenError: 409,
+    LoginThrottledError: 429,  # too many wrong tokens from this client: wait (Retry-After)
     TargetRejected: 422,  # a target the planner cannot use
+    MixedScriptNameError: 422,  # a name that could pass for another's
     RobotError: 503,  # the robot is not answering
     PepperGraspError: 409,
 }

@@ -6,7 +6,10 @@
   their own): p50 and p99;
 - bus throughput: a zenoh client, joined with the credentials of GET /api/bus, counts messages and bytes
   per second on the app's keys;
-- e-stop latency: from sending POST /api/estop to the robot adapter's stop() returning.
+- e-stop latency: from sending POST /api/estop to the robot adapter's stop() returning;
+- e-stop under slow sockets: its reply time on a new connection while 2,000 sockets hold half-sent requests;
+- bus flood: one login's bus client floods `cmd/login` (30,000 queries, from two processes, as fast as they
+  can) while another's asks `cmd/control_status`: its p50 and p99, quiet and flooded, and the app's growth.
 """
 
 from __future__ import annotations
@@ -59,11 +62,12 @@ def running_app(settings: Settings) -> Iterator[tuple[str, object]]:
     """The app served by uvicorn on a free loopback port in this process: (base URL, FastAPI app)."""
     import uvicorn
 
+    from backend.app.http_server import server_config
     from backend.app.server import create_app
 
     port = free_port()
     app = create_app(settings, token=TOKEN)
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    server = uvicorn.Server(server_config(app, settings, "127.0.0.1", port))  # as `pepper-grasp serve` serves it
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     deadline = time.monotonic() + 60
@@ -175,6 +179,38 @@ def estop_latency(base: str, app, repeats: int = 10) -> dict:
     }
 
 
+def estop_under_slow_sockets(base: str, sockets: int = 2000, tries: int = 5) -> dict:
+    """`sockets` connections each send an unfinished request and go quiet (well within `[app]
+    header_timeout_s`); meanwhile a logged-in operator's POST /api/estop, each on a new connection: its
+    reply time. The app runs in this process: both ends of every socket count against its open-files limit."""
+    import httpx
+
+    from backend.app.http_server import raise_open_files_limit
+
+    raise_open_files_limit(2 * sockets + 1024)
+    headers = {"Authorization": f"Bearer {_login(base, 'estop-flood')}"}
+    host, port = base.removeprefix("http://").split(":")
+    slow: list[socket.socket] = []
+    replies: list[float] = []
+    try:
+        for _ in range(sockets):
+            sock = socket.create_connection((host, int(port)), timeout=10)
+            sock.sendall(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n")  # the blank line that ends the headers never comes
+            slow.append(sock)
+        for _ in range(tries):
+            t0 = time.perf_counter()
+            httpx.post(f"{base}/api/estop", headers=headers, timeout=10).raise_for_status()
+            replies.append(time.perf_counter() - t0)
+    finally:
+        for sock in slow:
+            sock.close()
+    ms = np.array(replies) * 1e3
+    return {
+        "slow_sockets": len(slow),
+        "estop_under_slow_sockets_ms": {"median": round(float(np.median(ms)), 2), "max": round(float(ms.max()), 2)},
+    }
+
+
 def bus_throughput(base: str, duration_s: float = 5.0) -> dict | None:
     """A zenoh client joined as operators join: with the credentials and configuration of GET /api/bus."""
     import httpx
@@ -208,6 +244,65 @@ def bus_throughput(base: str, duration_s: float = 5.0) -> dict | None:
         "messages_per_s": round(heard_counts["messages"] / duration_s, 1),
         "kbytes_per_s": round(heard_counts["bytes"] / duration_s / 1e3, 1),
         "camera_frames_per_s": round(heard_counts["jpeg"] / duration_s, 1),
+    }
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/status") as status:
+        return next(int(line.split()[1]) for line in status if line.startswith("VmRSS:")) / 1024
+
+
+def bus_flood(base: str, queries: int = 30_000, over_s: float = 2.0, floods: int = 2) -> dict | None:
+    """A watcher floods `cmd/login` (`queries` in all, from `floods` processes, aiming at `over_s`; as fast as
+    they can if slower) while another login's client asks `cmd/control_status` every 20 ms: its p50 and p99
+    before and during the flood, the app's memory growth, and how much of the flood the bus refused."""
+    import httpx
+    import zenoh
+
+    def access(name: str) -> tuple[str, dict | None]:
+        token = _login(base, name)
+        reply = httpx.get(f"{base}/api/bus", headers={"Authorization": f"Bearer {token}"}, timeout=10)
+        return token, None if reply.status_code == 404 else reply.raise_for_status().json()
+
+    (_, flooder), (measured_token, measured) = access("flooder"), access("measured")
+    if flooder is None or measured is None:
+        return None
+    key = f"{measured['key_prefix']}/cmd/control_status"
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(measured["zenoh_config"]))) as client:
+
+        def ask(duration_s: float, running=lambda: True) -> list[float]:
+            taken, t0 = [], time.monotonic()
+            while time.monotonic() - t0 < duration_s and running():
+                started = time.perf_counter()
+                list(client.get(key, payload=json.dumps({"session_token": measured_token, "command": {}}), timeout=5))
+                taken.append(time.perf_counter() - started)
+                time.sleep(0.02)
+            return taken
+
+        quiet = ask(3.0)
+        before_mb, peak_mb = _rss_mb(), _rss_mb()
+        argv = [json.dumps(flooder["zenoh_config"]), f"{flooder['key_prefix']}/cmd/login", str(queries // floods)]
+        procs = [
+            subprocess.Popen(
+                [sys.executable, "-m", "backend.benchmarks.bus_flood", *argv, str(over_s)], stdout=subprocess.PIPE
+            )
+            for _ in range(floods)
+        ]
+        loaded: list[float] = []
+        while any(p.poll() is None for p in procs):
+            loaded += ask(0.5, lambda: any(p.poll() is None for p in procs))
+            peak_mb = max(peak_mb, _rss_mb())
+        sent = [json.loads(p.stdout.read()) for p in procs]
+
+    def ms(values: list[float], q: float) -> float:
+        return round(float(np.quantile(values, q)) * 1000, 1) if values else float("nan")
+
+    return {
+        "queries": sum(s["sent"] for s in sent),
+        "flood_s": max(s["seconds"] for s in sent),
+        "control_status_quiet_ms": {"p50": ms(quiet, 0.5), "p99": ms(quiet, 0.99)},
+        "control_status_flooded_ms": {"p50": ms(loaded, 0.5), "p99": ms(loaded, 0.99), "asked": len(loaded)},
+        "memory_growth_mb": round(peak_mb - before_mb, 1),
     }
 
 
@@ -322,6 +417,8 @@ def run_serve_bench(settings: Settings | None = None) -> dict:
             "bus": bus_throughput(base),
             "estop": estop_latency(base, app),
         }
+        report.update(estop_under_slow_sockets(base))
+        report["bus_flood"] = bus_flood(base)
     report.update(site_figures())
     report["machine"] = f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}"
     return report

@@ -57,7 +57,7 @@ def create_console_app(
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        app.state.desk = ControlDesk(token, login_idle_timeout_s=settings.app.login_idle_timeout_s)
+        app.state.desk = ControlDesk.for_app(token, settings.app)
         app.state.console = Console(settings)
         try:
             if on_ready is not None:

@@ -21,6 +21,7 @@ import secrets
 import struct
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
@@ -39,7 +40,9 @@ MAX_CLIENT_MESSAGE_BYTES = 64 * 1024
 MAX_SUBSCRIPTIONS = 64
 QUEUE_MESSAGES = 32  # per client: a slow one loses its oldest messages, never slows the robot
 LOGIN_CHECK_S = 1.0
-MAX_TICKETS = 256
+# Per login: asking again and again drops that login's own oldest tickets, never another's. Logins are
+# capped by the control desk, so all tickets together are bounded too.
+MAX_TICKETS_PER_LOGIN = 8
 
 # (topic, schema name) by channel id.
 CHANNELS: dict[int, tuple[str, str]] = {
@@ -113,6 +116,7 @@ class FoxgloveServer:
     def __init__(self, runtime: Any, desk: ControlDesk, host: str, port: int) -> None:
         self.runtime, self.desk = runtime, desk
         self._tickets: dict[str, str] = {}  # ticket -> the session token of the login it was made for
+        self._tickets_of: dict[str, deque[str]] = {}  # session token -> its tickets, oldest first
         self._clients: set[_Client] = set()
         self._lock = threading.Lock()
         self._loop = asyncio.new_event_loop()
@@ -129,14 +133,22 @@ class FoxgloveServer:
     # -- tickets ---------------------------------------------------------------------------------
 
     def ticket(self, session_token: str) -> str:
+        """A new ticket for this login; beyond MAX_TICKETS_PER_LOGIN, its own oldest one ends."""
         ticket = secrets.token_urlsafe(24)
         with self._lock:
-            for old in [t for t, s in self._tickets.items() if self.desk.peek(s) is None]:
-                del self._tickets[old]
+            self._forget_ended_logins()
+            mine = self._tickets_of.setdefault(session_token, deque())
+            mine.append(ticket)
             self._tickets[ticket] = session_token
-            while len(self._tickets) > MAX_TICKETS:  # a login asking again and again: its oldest go first
-                del self._tickets[next(iter(self._tickets))]
+            while len(mine) > MAX_TICKETS_PER_LOGIN:
+                del self._tickets[mine.popleft()]
         return ticket
+
+    def _forget_ended_logins(self) -> None:
+        """Drops the tickets of every login that has ended (the caller holds the lock)."""
+        for token in [s for s in self._tickets_of if self.desk.peek(s) is None]:
+            for ticket in self._tickets_of.pop(token):
+                del self._tickets[ticket]
 
     def url(self, ticket: str) -> str:
         return f"ws://{self.host}:{self.port}/?ticket={ticket}"

@@ -4,29 +4,40 @@ A board of `columns x rows` inner corners, `square_m` apart, is found in each im
 (cv2.findChessboardCornersSB, which is sub-pixel accurate itself); `cv2.calibrateCamera` fits K and the
 five distortion coefficients to all the views where it was found. The views where it was not, or too few
 corners, are skipped with the reason.
+
+Images are taken one at a time and only their corners and size kept, so a folder of photographs costs the
+memory of one. An image larger than the search size is searched shrunk (the search's time and memory grow
+with the pixels) and its corners refined at full size with cv2.cornerSubPix.
 """
 
 from __future__ import annotations
 
+import io
+import math
 import re
 import time
-from collections.abc import MutableMapping, Sequence
+from collections.abc import Iterable, Iterator, MutableMapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
 import cv2
 import numpy as np
 import tomlkit
 
-from backend.config import Settings
+from backend.config import CameraCalibrationSettings, Settings
 from backend.errors import CalibrationError, InvalidImageError
 from backend.geometry.camera import PinholeCamera
 from backend.geometry.camera_file import CameraCalibration
 from backend.perception.calibration import rewrite_settings
-from backend.util.images import read_image
+from backend.util.images import declared_size_wh, decode_grey_image
 
 MIN_VIEWS = 6  # fewer views leave the focal length and the distortion entangled
 MAX_BOARD_CORNERS = 30  # per side: bounds the input, far above any printable board
+DEFAULT_LIMITS = CameraCalibrationSettings()  # [camera_calibration]'s defaults
+SEARCH_MAX_MEGAPIXELS = DEFAULT_LIMITS.search_max_megapixels
+SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+SUBPIX_MAX_HALF_WINDOW_PX = 32  # bounds cornerSubPix's work on a huge image; the search's error is far smaller
 
 
 @dataclass(frozen=True)
@@ -87,37 +98,99 @@ class CalibrationReport:
         }
 
 
-def find_board(image_rgb: np.ndarray, board: Board) -> np.ndarray | None:
-    """The board's inner corners (N, 1, 2) in pixels, in `object_points` order, or None."""
-    if image_rgb.ndim != 3 or image_rgb.shape[2] != 3 or image_rgb.dtype != np.uint8:
-        raise CalibrationError(f"images must be H x W x 3 uint8 RGB, got {image_rgb.dtype} {image_rgb.shape}")
-    gray = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY)
+@dataclass(frozen=True)
+class BoardView:
+    """What calibration keeps of one image: its size and the board's corners in it (None: not searched or not
+    found)."""
+
+    size_wh: tuple[int, int]
+    corners: np.ndarray | None
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    if image.dtype != np.uint8 or not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)):
+        raise CalibrationError(f"images must be H x W x 3 uint8 RGB or H x W grey, got {image.dtype} {image.shape}")
+    return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+
+
+def _search(gray: np.ndarray, board: Board) -> np.ndarray | None:
     found, corners = cv2.findChessboardCornersSB(
         gray, (board.columns, board.rows), flags=cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_ACCURACY
     )
     return corners.astype(np.float32) if found else None
 
 
-def calibrate(images: Sequence[np.ndarray], board: Board) -> CalibrationReport:
-    """K and distortion from every image the board is found in (all of one size)."""
-    if not images:
+def find_board(
+    image: np.ndarray, board: Board, search_max_megapixels: float = SEARCH_MAX_MEGAPIXELS
+) -> np.ndarray | None:
+    """The board's inner corners (N, 1, 2) in pixels, in `object_points` order, or None. An image (RGB or grey)
+    of more than search_max_megapixels is searched shrunk to that size, the corners refined at full size."""
+    gray = _grey(image)
+    height, width = gray.shape
+    scale = math.sqrt(search_max_megapixels * 1e6 / (height * width))
+    if scale >= 1.0:
+        return _search(gray, board)
+    small_wh = (max(1, round(width * scale)), max(1, round(height * scale)))
+    corners = _search(cv2.resize(gray, small_wh, interpolation=cv2.INTER_AREA), board)
+    if corners is None:
+        return None
+    ratio = np.array([width / small_wh[0], height / small_wh[1]], np.float32)
+    return _refined(gray, (corners + 0.5) * ratio - 0.5, board)  # pixel centres: shrunk to full size
+
+
+def _refined(gray: np.ndarray, corners: np.ndarray, board: Board) -> np.ndarray:
+    """Corners placed to within a few pixels, refined with cv2.cornerSubPix in a window that stays inside the
+    squares around each (under half the corner spacing); one that wanders out of its window keeps its place."""
+    grid = corners.reshape(board.rows, board.columns, 2)
+    spacing_px = min(
+        float(np.linalg.norm(np.diff(grid, axis=0), axis=-1).min()),
+        float(np.linalg.norm(np.diff(grid, axis=1), axis=-1).min()),
+    )
+    half_px = int(np.clip(0.4 * spacing_px, 2, SUBPIX_MAX_HALF_WINDOW_PX))
+    refined = cv2.cornerSubPix(gray, corners.copy(), (half_px, half_px), (-1, -1), SUBPIX_CRITERIA)
+    moved_px = np.abs(refined - corners).max(axis=-1, keepdims=True)
+    return np.where(moved_px <= half_px, refined, corners).astype(np.float32)
+
+
+def board_views(
+    images: Iterable[np.ndarray], board: Board, search_max_megapixels: float = SEARCH_MAX_MEGAPIXELS
+) -> list[BoardView]:
+    """Each image's size and board corners, the images taken one at a time (a generator may decode each in
+    turn). An image of another size than the first is not searched: calibration skips it."""
+    views: list[BoardView] = []
+    for image in images:
+        size_wh = (int(image.shape[1]), int(image.shape[0]))
+        searched = not views or size_wh == views[0].size_wh
+        views.append(BoardView(size_wh, find_board(image, board, search_max_megapixels) if searched else None))
+        del image  # its pixels go before the next image is decoded
+    return views
+
+
+def calibrate(
+    images: Iterable[np.ndarray], board: Board, search_max_megapixels: float = SEARCH_MAX_MEGAPIXELS
+) -> CalibrationReport:
+    """K and distortion from every image the board is found in (all of the first one's size)."""
+    return calibrate_views(board_views(images, board, search_max_megapixels), board)
+
+
+def calibrate_views(views: list[BoardView], board: Board) -> CalibrationReport:
+    """K and distortion from the views' corners (those of the first view's size)."""
+    if not views:
         raise CalibrationError("no images to calibrate from")
-    height, width = images[0].shape[:2]
+    width, height = views[0].size_wh
     object_points, image_points, used, skipped = [], [], [], []
-    for index, image in enumerate(images):
-        if image.shape[:2] != (height, width):
-            skipped.append((index, f"size {image.shape[1]}x{image.shape[0]}, not {width}x{height}"))
-            continue
-        corners = find_board(image, board)
-        if corners is None:
+    for index, view in enumerate(views):
+        if view.size_wh != (width, height):
+            skipped.append((index, f"size {view.size_wh[0]}x{view.size_wh[1]}, not {width}x{height}"))
+        elif view.corners is None:
             skipped.append((index, f"no {board.columns}x{board.rows} board found"))
-            continue
-        object_points.append(board.object_points())
-        image_points.append(corners)
-        used.append(index)
+        else:
+            object_points.append(board.object_points())
+            image_points.append(view.corners)
+            used.append(index)
     if len(used) < MIN_VIEWS:
         raise CalibrationError(
-            f"the board was found in {len(used)} of {len(images)} views; at least {MIN_VIEWS} are needed "
+            f"the board was found in {len(used)} of {len(views)} views; at least {MIN_VIEWS} are needed "
             "(hold it at several angles, filling different parts of the image)"
         )
     rms, K, distortion, rotations, translations = cv2.calibrateCamera(
@@ -152,25 +225,78 @@ MAX_IMAGES = 200
 MAX_IMAGE_BYTES = 20 * 1024 * 1024
 
 
-def read_board_images(folder: str | Path) -> list[np.ndarray]:
-    """The photographs in a folder (png, jpg, bmp), sorted by name, decoded to RGB. Only plain files that lie
-    inside the folder count (a link pointing out of it is refused); an undecodable one is an error naming it."""
-    root = Path(folder).resolve()
+@dataclass(frozen=True)
+class _ImageFile:
+    path: Path  # resolved, inside the folder
+    size_wh: tuple[int, int]  # as its header declares
+
+
+def read_board_images(folder: str | Path, limits: CameraCalibrationSettings = DEFAULT_LIMITS) -> Iterator[np.ndarray]:
+    """The photographs in a folder (png, jpg, bmp), sorted by name, decoded to grey one at a time as the iterator
+    is advanced. Every file is checked from its header before any is decoded: only plain files that lie inside
+    the folder count (a link pointing out of it is refused), each within the per-image limit, all within the
+    run's budget. A file that does not decode is an error naming it."""
+    return map(_decoded, _checked_image_files(Path(folder), limits))
+
+
+def _checked_image_files(folder: Path, limits: CameraCalibrationSettings) -> list[_ImageFile]:
+    root = folder.resolve()
     if not root.is_dir():
         raise CalibrationError(f"{folder}: no such folder")
-    images = []
+    files: list[_ImageFile] = []
+    total_px = 0
     for path in sorted(p for p in root.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
-        real = path.resolve()
-        if real.parent != root or not real.is_file():
-            raise CalibrationError(f"{path.name}: not a plain file inside {root}")
-        if real.stat().st_size > MAX_IMAGE_BYTES:
-            raise CalibrationError(f"{path.name}: larger than {MAX_IMAGE_BYTES // (1024 * 1024)} MB")
-        if len(images) == MAX_IMAGES:
+        if len(files) == MAX_IMAGES:
             raise CalibrationError(f"{root}: more than {MAX_IMAGES} images")
-        try:
-            images.append(read_image(real))
-        except InvalidImageError as error:
-            raise CalibrationError(f"{path.name}: {error}") from None
-    if not images:
+        checked = _checked_image_file(root, path, limits)
+        total_px += checked.size_wh[0] * checked.size_wh[1]
+        if total_px > limits.max_total_megapixels * 1e6:
+            raise CalibrationError(
+                f"{path.name}: the images up to it hold {total_px / 1e6:.1f} MP, over the "
+                f"{limits.max_total_megapixels:g} MP one calibration reads ([camera_calibration] "
+                "max_total_megapixels): use fewer or smaller images"
+            )
+        files.append(checked)
+    if not files:
         raise CalibrationError(f"{root}: no images ({', '.join(IMAGE_SUFFIXES)})")
-    return images
+    return files
+
+
+def _checked_image_file(root: Path, path: Path, limits: CameraCalibrationSettings) -> _ImageFile:
+    real = path.resolve()
+    if real.parent != root or not real.is_file():
+        raise CalibrationError(f"{path.name}: not a plain file inside {root}")
+    if real.stat().st_size > MAX_IMAGE_BYTES:
+        raise CalibrationError(f"{path.name}: larger than {MAX_IMAGE_BYTES // (1024 * 1024)} MB")
+    with open(real, "rb") as file:
+        width, height = _declared_size_wh(path.name, file)
+    if width * height > limits.max_image_megapixels * 1e6:
+        raise CalibrationError(
+            f"{path.name}: {width}x{height} px ({width * height / 1e6:.1f} MP), over the "
+            f"{limits.max_image_megapixels:g} MP a calibration image may have ([camera_calibration] "
+            "max_image_megapixels)"
+        )
+    return _ImageFile(real, (width, height))
+
+
+def _declared_size_wh(name: str, file: BinaryIO) -> tuple[int, int]:
+    try:
+        return declared_size_wh(file)
+    except InvalidImageError as error:
+        raise CalibrationError(f"{name}: {error}") from None
+
+
+def _decoded(image_file: _ImageFile) -> np.ndarray:
+    """The file decoded to grey, if it still is the image whose header was checked."""
+    name = image_file.path.name
+    with open(image_file.path, "rb") as file:
+        data = file.read(MAX_IMAGE_BYTES + 1)
+    if len(data) > MAX_IMAGE_BYTES or _declared_size_wh(name, io.BytesIO(data)) != image_file.size_wh:
+        raise CalibrationError(f"{name}: changed while the folder was being read")
+    try:
+        image = decode_grey_image(data)
+    except InvalidImageError as error:
+        raise CalibrationError(f"{name}: {error}") from None
+    if sorted(image.shape) != sorted(image_file.size_wh):  # sorted: EXIF orientation may turn the image
+        raise CalibrationError(f"{name}: decodes to {image.shape[1]}x{image.shape[0]} px, not as its header says")
+    return image

@@ -7,8 +7,10 @@ Images crossing these functions are RGB, (H, W, 3) uint8, or (H, W) grey where s
 from __future__ import annotations
 
 import os
+import struct
 from collections.abc import Sequence
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -24,6 +26,13 @@ import cv2  # noqa: E402
 
 MAX_IMAGE_FILE_BYTES = 64 * 1024 * 1024
 JPEG_MAGIC = b"\xff\xd8"  # the first bytes of every JPEG file
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+BMP_MAGIC = b"BM"
+# JPEG markers: the frame headers (SOF0-15 but DHT, JPG and DAC), which carry the size, and those without a length.
+JPEG_FRAME_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+JPEG_BARE_MARKERS = frozenset(range(0xD0, 0xD8)) | {0x01}
+JPEG_MAX_SEGMENTS = 1024  # before the frame header (real files have a few dozen): bounds the walk
+JPEG_MAX_FILL_BYTES = 64
 
 RGB = tuple[int, int, int]
 
@@ -64,13 +73,12 @@ def encode_png(image: np.ndarray, compress_level: int = 6) -> bytes:
     return _encode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, int(min(max(compress_level, 0), 9))])
 
 
-def decode_image(data: bytes) -> np.ndarray:
-    """(H, W, 3) uint8 RGB from the bytes of a PNG, JPEG, BMP... file; InvalidImageError if they are not one,
-    or declare more than MAX_IMAGE_PIXELS."""
+def _decode(data: bytes, flags: int) -> np.ndarray:
+    """cv2.imdecode with the size limits; InvalidImageError if the bytes are not an image it decodes."""
     if len(data) > MAX_IMAGE_FILE_BYTES:
         raise InvalidImageError(f"an image file is at most {MAX_IMAGE_FILE_BYTES >> 20} MiB, got {len(data)} bytes")
     try:
-        decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        decoded = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
     except cv2.error as error:  # a header declaring more than the pixel limit, among others
         reason = str(error).strip().splitlines()[-1]
         raise InvalidImageError(
@@ -78,7 +86,92 @@ def decode_image(data: bytes) -> np.ndarray:
         ) from None
     if decoded is None:
         raise InvalidImageError("the bytes are not an image OpenCV can decode (PNG, JPEG, BMP, TIFF...)")
-    return np.ascontiguousarray(cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB))
+    return decoded
+
+
+def decode_image(data: bytes) -> np.ndarray:
+    """(H, W, 3) uint8 RGB from the bytes of a PNG, JPEG, BMP... file; InvalidImageError if they are not one,
+    or declare more than MAX_IMAGE_PIXELS."""
+    return np.ascontiguousarray(cv2.cvtColor(_decode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB))
+
+
+def decode_grey_image(data: bytes) -> np.ndarray:
+    """(H, W) uint8 grey from the bytes of an image file, decoded straight to grey (a third of the memory of
+    RGB, and JPEG skips its colour conversion); errors as decode_image."""
+    return np.ascontiguousarray(_decode(data, cv2.IMREAD_GRAYSCALE))
+
+
+def declared_size_wh(file: BinaryIO) -> tuple[int, int]:
+    """The (width, height) a PNG, JPEG or BMP file's header declares, read without decoding any pixel (a few
+    kilobytes can declare gigapixels); InvalidImageError if the header is not one of these or is malformed."""
+    head = file.read(26)
+    if head.startswith(PNG_MAGIC):
+        size = _png_size_wh(head)
+    elif head.startswith(JPEG_MAGIC):
+        file.seek(len(JPEG_MAGIC))
+        size = _jpeg_size_wh(file)
+    elif head.startswith(BMP_MAGIC):
+        size = _bmp_size_wh(head)
+    else:
+        raise InvalidImageError("not a PNG, JPEG or BMP file")
+    if min(size) <= 0:
+        raise InvalidImageError(f"the header declares an image of {size[0]}x{size[1]} px")
+    return size
+
+
+def _png_size_wh(head: bytes) -> tuple[int, int]:
+    """From the IHDR chunk, which the format puts first."""
+    if len(head) < 24 or head[8:16] != b"\x00\x00\x00\x0dIHDR":
+        raise InvalidImageError("a PNG file without its IHDR header")
+    width, height = struct.unpack(">II", head[16:24])
+    return width, height
+
+
+def _bmp_size_wh(head: bytes) -> tuple[int, int]:
+    """From the DIB header: 16-bit sizes in the old OS/2 one (12 bytes), signed 32-bit (negative height:
+    top-down rows) in the others."""
+    if len(head) < 26:
+        raise InvalidImageError("a BMP file cut short in its header")
+    (dib_bytes,) = struct.unpack("<I", head[14:18])
+    width, height = struct.unpack("<HH", head[18:22]) if dib_bytes == 12 else struct.unpack("<ii", head[18:26])
+    return width, abs(height)
+
+
+def _jpeg_size_wh(file: BinaryIO) -> tuple[int, int]:
+    """From the first frame header (SOFn), walking the segments before it by their lengths."""
+    for _ in range(JPEG_MAX_SEGMENTS):
+        marker = _jpeg_marker(file)
+        if marker in JPEG_BARE_MARKERS:
+            continue
+        if marker in (0xD8, 0xD9, 0xDA):  # a second start, the end or the scan before any frame header
+            break
+        length = _read_exactly(file, 2, "JPEG")
+        (segment_bytes,) = struct.unpack(">H", length)
+        if segment_bytes < 2:
+            raise InvalidImageError("a JPEG file with a malformed segment length")
+        if marker in JPEG_FRAME_MARKERS:
+            _, height, width = struct.unpack(">BHH", _read_exactly(file, 5, "JPEG"))
+            return width, height  # height 0 (given later, in a DNL segment) is refused by the caller
+        file.seek(segment_bytes - 2, os.SEEK_CUR)
+    raise InvalidImageError("a JPEG file without a frame header where it should be")
+
+
+def _jpeg_marker(file: BinaryIO) -> int:
+    """The next marker's code, past its 0xFF and any fill bytes."""
+    if file.read(1) != b"\xff":
+        raise InvalidImageError("a JPEG file whose segments do not follow one another")
+    for _ in range(JPEG_MAX_FILL_BYTES):
+        code = _read_exactly(file, 1, "JPEG")[0]
+        if code != 0xFF:
+            return code
+    raise InvalidImageError("a JPEG file with a run of fill bytes")
+
+
+def _read_exactly(file: BinaryIO, count: int, kind: str) -> bytes:
+    data = file.read(count)
+    if len(data) != count:
+        raise InvalidImageError(f"a {kind} file cut short in its header")
+    return data
 
 
 def read_image(path: Path) -> np.ndarray:

@@ -29,13 +29,20 @@ def wait_for(condition: Callable[[], Any], timeout_s: float, period_s: float = 0
 
 
 @contextmanager
-def serve_app(app: Any, start_timeout_s: float = 60.0, **config: Any) -> Iterator[str]:
-    """`config`: more uvicorn settings (e.g. lifespan="off" for an app without one)."""
+def serve_app(app: Any, start_timeout_s: float = 60.0, settings: Any | None = None, **config: Any) -> Iterator[str]:
+    """`config`: more uvicorn settings (e.g. lifespan="off" for an app without one). With `settings`, the
+    server is configured as `pepper-grasp serve` configures it (`server_config`: header timeout, connection
+    bound); without, it is uvicorn's own."""
     import uvicorn
 
-    server = uvicorn.Server(
-        uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning", **{"lifespan": "on", **config})
-    )
+    options = {"log_level": "warning", "lifespan": "on", **config}
+    if settings is None:
+        uvicorn_config = uvicorn.Config(app, host="127.0.0.1", port=0, **options)
+    else:
+        from backend.app.http_server import server_config
+
+        uvicorn_config = server_config(app, settings, "127.0.0.1", 0, **options)
+    server = uvicorn.Server(uvicorn_config)
     thread = threading.Thread(target=server.run, name="app-under-test", daemon=True)
     thread.start()
     deadline = time.monotonic() + start_timeout_s

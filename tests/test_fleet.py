@@ -16,15 +16,17 @@ import zenoh
 
 from backend.app.bus import StateBus
 from backend.app.server import create_app
-from backend.config import Settings
 from backend.errors import BusConfigError, ViewerCommandError
 from backend.fleet.console_app import create_console_app
 from backend.fleet.router import Router, read_users, router_access_control
 from backend.planner.records import FailureCause, SessionStatus
 from backend.sessions.store import SessionStore
 from tests.conftest import free_loopback_port
+from tests.support import fleet
 from tests.support.browser import STATUS_TIME, OperatorPage, chromium, chromium_available
+from tests.support.fleet import member_settings, router_member, router_settings
 from tests.support.served import serve_app, wait_for
+from tests.support.view_client import ViewClient
 
 HEAD = {"yaw_rad": 0.0, "pitch_rad": 0.0, "duration_s": 0.5}
 TOKEN = {"a": "token-of-robot-a", "b": "token-of-robot-b", "console": "token-of-the-console"}
@@ -32,24 +34,7 @@ PASSWORD = {"robot-a": "password-of-robot-a", "robot-b": "password-of-robot-b", 
 
 
 def write_users(folder) -> str:
-    path = folder / "users"
-    path.write_text("".join(f"{user}:{password}\n" for user, password in PASSWORD.items()))
-    path.chmod(0o600)
-    return str(path)
-
-
-def router_settings(users: str, port: int) -> Settings:
-    settings = Settings()
-    router = settings.router.model_copy(update={"listen": (f"tcp/127.0.0.1:{port}",), "users_path": users})
-    return settings.model_copy(update={"router": router})
-
-
-def member_settings(port: int, robot_id: str | None, password: str, viewer: bool = False) -> Settings:
-    settings = Settings()
-    values = {"bus_connect": (f"tcp/127.0.0.1:{port}",), "bus_router_password": password, "viewer_enabled": viewer}
-    if robot_id:
-        values["robot_id"] = robot_id
-    return settings.model_copy(update={"app": settings.app.model_copy(update=values)})
+    return fleet.write_users(folder, PASSWORD)
 
 
 class Site:
@@ -109,8 +94,8 @@ def test_the_console_lists_every_robot_the_router_joins_with_its_state_and_camer
     assert {r["robot_id"]: r["local"] for r in own.json()["robots"]} == {"a": True, "b": False}
 
 
-def login_headers(base: str, robot_id: str) -> dict:
-    reply = httpx.post(f"{base}/api/login", json={"token": TOKEN[robot_id], "name": "local"}, timeout=10)
+def login_headers(base: str, robot_id: str, name: str = "local") -> dict:
+    reply = httpx.post(f"{base}/api/login", json={"token": TOKEN[robot_id], "name": name}, timeout=10)
     return {"Authorization": f"Bearer {reply.json()['session_token']}"}
 
 
@@ -172,16 +157,7 @@ def test_a_robot_publishes_under_its_own_name_only_and_a_console_publishes_nothi
     port = int(site.router.locators[0].rsplit(":", 1)[1])
 
     def member(user: str) -> zenoh.Session:
-        config = zenoh.Config()
-        for key, value in (
-            ("mode", "client"),
-            ("connect/endpoints", [f"tcp/127.0.0.1:{port}"]),
-            ("scouting/multicast/enabled", False),
-            ("transport/auth/usrpwd/user", user),
-            ("transport/auth/usrpwd/password", PASSWORD[user]),
-        ):
-            config.insert_json5(key, json.dumps(value))
-        return zenoh.open(config)
+        return router_member(port, user, PASSWORD[user])
 
     heard: list[bytes] = []
     with member("console") as listener, member("robot-a") as robot_a, member("console") as console:
@@ -230,28 +206,56 @@ def test_the_routers_users_file_and_access_control(tmp_path):
         Router(settings.model_copy(update={"router": off_loopback}))
 
 
-def test_a_robots_3d_view_can_show_another_robot_the_router_joins(site: Site):
+def test_each_3d_view_shows_the_robot_its_own_browser_picked_and_its_estop_stops_its_robots(site: Site):
     from backend.app.viewer import Viewer
 
-    viewer = next(e for e in site.robots["a"][1].state.extras if isinstance(e, Viewer))
-    runtime_a, runtime_b = site.robots["a"][1].state.runtime, site.robots["b"][1].state.runtime
-    assert viewer.robot_choices() == ["a", "b"] and viewer.shown is None
+    base_a, app_a = site.robots["a"]
+    viewer = next(e for e in app_a.state.extras if isinstance(e, Viewer))
+    runtime_a, runtime_b = app_a.state.runtime, site.robots["b"][1].state.runtime
+    assert viewer.robot_choices() == ["a", "b"]
+    tokens = [httpx.post(f"{base_a}/api/login", json={"token": TOKEN["a"], "name": n}, timeout=10).json()
+              for n in ("view-watcher", "view-operator")]  # fmt: skip
     try:
-        viewer.show_robot("b", "test")
-        runtime_b.head(0.5, 0.0, 0.3)
-        runtime_a.head(-0.4, 0.0, 0.3)  # this app's own robot: not what the view shows now
-        assert wait_for(lambda: abs(viewer.joint_configuration()["HeadYaw"] - 0.5) < 0.02, 5.0), "b is not drawn"
-        time.sleep(0.5)
-        assert abs(viewer.joint_configuration()["HeadYaw"] - 0.5) < 0.02
-        viewer.show_robot("a", "test")
-        runtime_a.head(-0.3, 0.0, 0.3)
-        assert wait_for(lambda: abs(viewer.joint_configuration()["HeadYaw"] + 0.3) < 0.02, 5.0), "a is not drawn"
-        with pytest.raises(ViewerCommandError, match="no robot"):
-            viewer.show_robot("nobody", "test")
+        with (
+            ViewClient(base_a, tokens[0]["session_token"], viewer) as watcher,
+            ViewClient(base_a, tokens[1]["session_token"], viewer) as operator,
+        ):
+            assert watcher.panel.robot_id == operator.panel.robot_id == "a"
+            watcher.panel.robot.value = "b"  # what the watcher's pick in the robot menu runs
+            with pytest.raises(ViewerCommandError, match="no robot"):
+                viewer.show_robot(watcher.client_id, "nobody")
+            runtime_b.head(0.5, 0.0, 0.3)
+            runtime_a.head(-0.4, 0.0, 0.3)
+            head = lambda view: view.scene.joint_configuration()["HeadYaw"]  # noqa: E731
+            assert wait_for(lambda: abs(head(watcher) - 0.5) < 0.02, 10.0), "b is not drawn for the watcher"
+            assert wait_for(lambda: abs(head(operator) + 0.4) < 0.02, 10.0), "a is not drawn for the operator"
+            time.sleep(0.5)
+            assert (watcher.scene.robot_id, operator.scene.robot_id) == ("b", "a")
+            assert operator.panel.robot_id == "a" and operator.panel.robot.value == "a"
+            assert abs(head(operator) + 0.4) < 0.02  # the watcher's pick changed nothing in the operator's view
+
+            # The operator's E-STOP stops the robot its view shows, this app's: not b.
+            assert operator.panel.run("E-STOP", "login", operator.panel._estop).startswith("stopped")
+            assert wait_for(lambda: runtime_a.latest_state().stopped, 3.0)
+            assert not runtime_b.latest_state().stopped
+            runtime_a.release_stop()
+            # The watcher's stops both: this app's robot, and b, on show.
+            said = watcher.panel.run("E-STOP", "login", watcher.panel._estop)
+            assert said is not None and said.startswith("a stopped") and said.endswith("b stopped"), said
+            assert wait_for(lambda: runtime_a.latest_state().stopped and runtime_b.latest_state().stopped, 5.0)
+            # Back to its own robot, the watcher's view draws a again.
+            runtime_a.release_stop()
+            runtime_b.release_stop()
+            watcher.panel.robot.value = "a"
+            runtime_a.head(-0.2, 0.0, 0.3)
+            assert wait_for(lambda: watcher.scene.robot_id == "a" and abs(head(watcher) + 0.2) < 0.02, 10.0)
     finally:
-        viewer.show_robot("a", "test")
-        runtime_a.head(0.0, 0.0, 0.3)
-        runtime_b.head(0.0, 0.0, 0.3)
+        for runtime in (runtime_a, runtime_b):
+            if runtime.latest_state().stopped:
+                runtime.release_stop()
+            runtime.head(0.0, 0.0, 0.3)
+        for token in tokens:
+            app_a.state.desk.logout(token["session_token"])
 
 
 @pytest.mark.skipif(not chromium_available(), reason="Debian's chromium is not installed")
@@ -276,6 +280,32 @@ def test_the_consoles_page_picks_a_robot_shows_its_state_and_logs_in_to_it(site:
         page.wait_toast("success", "Logged in to b", 10.0)
         status = driver.execute_script("return window.pepperGrasp.api.get('/api/control')")
         assert status["you"] == "picker" and status["you_control"] is False  # robot b's own control status
+
+
+def test_a_robots_bus_access_reaches_its_own_keys_only_and_relays_nothing_to_the_other_robots(site: Site):
+    """A watcher of robot a (GET /api/bus on a's app) asks about robot b and every robot: b hears none of it,
+    and the watcher hears nothing of b, although a's app is joined to b's router."""
+    base_a, app_a = site.robots["a"]
+    runtime_a, runtime_b = app_a.state.runtime, site.robots["b"][1].state.runtime
+    headers = login_headers(base_a, "a", "bus-watcher")
+    access = httpx.get(f"{base_a}/api/bus", headers=headers, timeout=10).json()
+    watcher = zenoh.open(zenoh.Config.from_json5(json.dumps(access["zenoh_config"])))
+    heard: list[str] = []
+    watcher.declare_subscriber("pepper-grasp/**", lambda sample: heard.append(str(sample.key_expr)))
+    try:
+        login = json.dumps({"session_token": None, "command": {"token": TOKEN["b"], "name": "spy"}})
+        assert list(watcher.get("pepper-grasp/b/cmd/login", payload=login, timeout=2.0)) == []
+        assert list(watcher.get("pepper-grasp/b/camera/**", timeout=1.0)) == []
+        estop = json.dumps({"session_token": None, "command": {}})
+        replies = list(watcher.get("pepper-grasp/*/cmd/estop", payload=estop, timeout=2.0))
+        assert len(replies) == 1  # a's own face answers (a stop needs no login); nobody else hears it
+        time.sleep(1.0)
+        assert heard and all(key.startswith("pepper-grasp/a/") for key in heard), set(heard)
+        assert runtime_a.latest_state().stopped and not runtime_b.latest_state().stopped
+    finally:
+        watcher.close()
+        runtime_a.release_stop()
+        httpx.post(f"{base_a}/api/logout", headers=headers, timeout=10)
 
 
 def test_a_robot_that_leaves_is_shown_unreachable_and_its_watchdog_stops_a_robot_that_loses_the_router(

@@ -45,24 +45,22 @@ def sections(model: type[BaseModel], where: str = ""):
             yield from sections(kind, f"{where}.{name}" if where else name)
 
 
-def test_every_field_named_like_a_secret_is_marked_secret():
-    unmarked = [
+def unmarked(name_pattern: re.Pattern, mark: str) -> list[str]:
+    """Every settings field (at any depth) whose name matches the pattern but that lacks the mark."""
+    return [
         f"{where}.{name}"
         for where, section in sections(Settings)
         for name in section.model_fields
-        if SECRET_NAME.search(name) and name not in marked_fields(section, "secret")
+        if name_pattern.search(name) and name not in marked_fields(section, mark)
     ]
-    assert not unmarked, f"secret-like settings that replies would show: {unmarked}"
+
+
+def test_every_field_named_like_a_secret_is_marked_secret():
+    assert not unmarked(SECRET_NAME, "secret"), "secret-like settings that replies would show"
 
 
 def test_every_path_budget_host_and_port_field_is_start_only():
-    unmarked = [
-        f"{where}.{name}"
-        for where, section in sections(Settings)
-        for name in section.model_fields
-        if START_ONLY_NAME.search(name) and name not in marked_fields(section, "start_only")
-    ]
-    assert not unmarked, f"settings that reach files or sockets but may change at run time: {unmarked}"
+    assert not unmarked(START_ONLY_NAME, "start_only"), "settings that reach files or sockets but may change"
     for where, section in sections(Settings):  # a secret is never changed through the API either
         assert marked_fields(section, "secret") <= marked_fields(section, "start_only"), where
 

@@ -58,6 +58,7 @@ from backend.perception.depth_cloud import DepthCloud  # noqa: E402
 from backend.planner.records import FailureCause, Phase, PhaseOutcome, PhaseRecord, RunMode  # noqa: E402
 from backend.util.images import encode_jpeg  # noqa: E402
 from tests.support.served import serve_app, wait_for  # noqa: E402
+from tests.support.view_client import ViewClient  # noqa: E402
 
 TOKEN = "secret"
 CHROMIUM = Path("/usr/bin/chromium")
@@ -200,7 +201,7 @@ def test_the_phase_list_marks_outcomes_the_running_and_the_next_phase(log_in):
     )
     text = phase_markdown(plan)
     assert "● search succeeded" in text
-    assert "■ approach **failed**: lost_target" in text
+    assert "■ approach **failed**: lost\\_target" in text  # every value escaped: shown as lost_target
     assert "▶ refine **running**" in text
     assert "reach **next**" in text
     assert "Reach preview waiting" in text
@@ -511,7 +512,20 @@ def test_an_oversized_message_closes_the_socket_with_1009_and_is_not_forwarded(s
     assert all(size <= limit for size in forwarded)
 
 
-def test_the_model_follows_the_robot_state(served, viewer):
+@pytest.fixture(scope="module")
+def scene(served, viewer):
+    """The scene of one browser's view: each view's scene is its own, drawn only while it is connected."""
+    base, app = served
+    token = login(base, "scene-watcher")
+    try:
+        with ViewClient(base, token, viewer) as view:
+            yield view.scene
+    finally:
+        with contextlib.suppress(Exception):
+            app.state.desk.logout(token)
+
+
+def test_the_model_follows_the_robot_state(served, scene):
     _, app = served
     runtime = app.state.runtime
     states = []
@@ -521,15 +535,15 @@ def test_the_model_follows_the_robot_state(served, viewer):
         reached = wait_for(lambda: states and abs(states[-1].joints_rad["HeadYaw"] - 0.6) < 0.01 and states[-1], 5.0)
         assert reached, "the head did not move"
         t0 = time.monotonic()
-        assert wait_for(lambda: abs(viewer.joint_configuration()["HeadYaw"] - 0.6) < 0.01, 1.0)
+        assert wait_for(lambda: abs(scene.joint_configuration()["HeadYaw"] - 0.6) < 0.01, 1.0)
         assert time.monotonic() - t0 < 1.0
         for name in ("HeadPitch", "KneePitch", "RShoulderPitch"):
-            assert viewer.joint_configuration()[name] == pytest.approx(states[-1].joints_rad[name], abs=0.02)
+            assert scene.joint_configuration()[name] == pytest.approx(states[-1].joints_rad[name], abs=0.02)
 
         runtime.jog(0.25, 0.0, 0.3)  # one short jog: the deadman ends it
         assert wait_for(lambda: states and states[-1].base_odometry["x_m"] > 0.02, 5.0), "the base did not move"
         time.sleep(1.0)  # moved and stopped
-        x, y, yaw = viewer.base_pose()
+        x, y, yaw = scene.base_pose()
         odometry = states[-1].base_odometry
         assert (x, y, yaw) == pytest.approx((odometry["x_m"], odometry["y_m"], odometry["theta_rad"]), abs=0.01)
     finally:
@@ -537,11 +551,10 @@ def test_the_model_follows_the_robot_state(served, viewer):
         runtime.head(0.0, 0.0, 0.3)
 
 
-def test_the_plan_shows_the_target_and_a_ghost_of_the_reach_preview(served, viewer):
+def test_the_plan_shows_the_target_and_a_ghost_of_the_reach_preview(served, viewer, scene):
     _, app = served
     assert app.state.runtime.machine is None  # no session: nothing but this test's plans reach the view
-    assert wait_for(lambda: viewer.ghost is not None, 10.0), "the preview's model did not load"
-    T = base_pose_matrix(viewer._state)
+    T = base_pose_matrix(scene.state)
     grasp = ik_record(0.041)
     plan = PlanInfo(
         session_id="s1",
@@ -560,40 +573,40 @@ def test_the_plan_shows_the_target_and_a_ghost_of_the_reach_preview(served, view
         },
     )
     viewer._listen("plan", plan)
-    assert wait_for(lambda: viewer._ghost_base.visible, 2.0)
+    assert wait_for(lambda: scene.ghost_base.visible, 2.0)
     # The balance under the ghost: its CoM on the floor, inside the triangle the margin leaves.
-    assert viewer._com.visible
-    assert np.asarray(viewer._com.position) == pytest.approx((0.049, -0.01, 0.01), abs=1e-6)
-    corners = np.asarray(viewer._support.points)[:, 0, :2]
+    assert scene.com.visible
+    assert np.asarray(scene.com.position) == pytest.approx((0.049, -0.01, 0.01), abs=1e-6)
+    corners = np.asarray(scene.support.points)[:, 0, :2]
     assert corners.max(axis=0)[0] == pytest.approx(0.09 - 0.04, abs=1e-6)  # the front wheels' line, 4 cm in
-    assert viewer._target.visible
-    assert np.asarray(viewer._target.position) == pytest.approx((T @ [0.9, -0.1, 0.8, 1.0])[:3], abs=1e-3)
-    assert np.asarray(viewer._ghost_base.position) == pytest.approx((T @ [0.1, 0.0, 0.0, 1.0])[:3], abs=0.02)
+    assert scene.target.visible
+    assert np.asarray(scene.target.position) == pytest.approx((T @ [0.9, -0.1, 0.8, 1.0])[:3], abs=1e-3)
+    assert np.asarray(scene.ghost_base.position) == pytest.approx((T @ [0.1, 0.0, 0.0, 1.0])[:3], abs=0.02)
     viewer._listen("plan", PlanInfo())
-    assert wait_for(lambda: not viewer._ghost_base.visible and not viewer._target.visible, 2.0)
+    assert wait_for(lambda: not scene.ghost_base.visible and not scene.target.visible, 2.0)
 
 
-def test_the_planned_base_path_is_drawn_on_the_floor_and_cleared_when_the_base_stands(served, viewer):
-    T = base_pose_matrix(viewer._state)
+def test_the_planned_base_path_is_drawn_on_the_floor_and_cleared_when_the_base_stands(served, viewer, scene):
+    T = base_pose_matrix(scene.state)
     path = [[0.0, 0.0], [1.2, 0.3], [1.5, 0.45]]
     viewer._listen("plan", PlanInfo(session_id="s1", running_phase=Phase.APPROACH, base_path_base_m=path))
-    assert wait_for(lambda: viewer._path is not None, 2.0), "no path drawn"
-    segments = np.asarray(viewer._path.points)
+    assert wait_for(lambda: scene.path is not None, 2.0), "no path drawn"
+    segments = np.asarray(scene.path.points)
     assert segments.shape == (2, 2, 3)  # two segments, each from one waypoint to the next
     assert segments[0, 1] == pytest.approx((T @ [1.2, 0.3, 0.01, 1.0])[:3], abs=1e-3)
     assert segments[1, 1] == pytest.approx((T @ [1.5, 0.45, 0.01, 1.0])[:3], abs=1e-3)
     viewer._listen("plan", PlanInfo(session_id="s1", running_phase=Phase.REACH))
-    assert wait_for(lambda: viewer._path is None, 2.0)
+    assert wait_for(lambda: scene.path is None, 2.0)
 
 
-def test_a_depth_cloud_replaces_the_previous_one(served, viewer):
+def test_a_depth_cloud_replaces_the_previous_one(served, viewer, scene):
     first = DepthCloud("top", 1.0, np.zeros((10, 3), np.float32), np.zeros((10, 3), np.uint8))
     second = DepthCloud("top", 2.0, np.ones((4, 3), np.float32), np.full((4, 3), 200, np.uint8))
     viewer._listen("cloud", first)
-    assert wait_for(lambda: viewer._cloud is not None and len(viewer._cloud.points) == 10, 2.0)
+    assert wait_for(lambda: scene.cloud is not None and len(scene.cloud.points) == 10, 2.0)
     viewer._listen("cloud", second)
-    assert wait_for(lambda: len(viewer._cloud.points) == 4, 2.0)
-    assert np.asarray(viewer._cloud.points, dtype=float) == pytest.approx(np.ones((4, 3)))
+    assert wait_for(lambda: len(scene.cloud.points) == 4, 2.0)
+    assert np.asarray(scene.cloud.points, dtype=float) == pytest.approx(np.ones((4, 3)))
 
 
 def mapped_object(object_id: int, label: str, point: list[float], is_target: bool = False) -> MappedObjectRecord:
@@ -611,7 +624,7 @@ def mapped_object(object_id: int, label: str, point: list[float], is_target: boo
     )
 
 
-def test_the_world_map_is_drawn_and_each_snapshot_replaces_the_last(served, viewer):
+def test_the_world_map_is_drawn_and_each_snapshot_replaces_the_last(served, viewer, scene):
     snapshot = MapSnapshot(
         time_s=5.0,
         objects=[
@@ -624,8 +637,8 @@ def test_the_world_map_is_drawn_and_each_snapshot_replaces_the_last(served, view
         obstacles=[MappedObstacleRecord(point_odom_m=[1.1, 0.6], source="security distance", time_s=4.0)],
     )
     viewer._listen("map", snapshot)
-    assert wait_for(lambda: len(viewer._map_nodes) == 2 + 1 + 1, 2.0), "the map was not drawn"
-    markers = {n.name: n for n in viewer._map_nodes}
+    assert wait_for(lambda: len(scene.map_nodes) == 2 + 1 + 1, 2.0), "the map was not drawn"
+    markers = {n.name: n for n in scene.map_nodes}
     assert np.asarray(markers["/map/objects/1"].position) == pytest.approx((1.5, 0.1, 0.86))
     assert tuple(markers["/map/objects/1"].color) == MAP_TARGET_RGB
     assert np.asarray(markers["/map/surface"].position)[2] == pytest.approx(0.76 - 0.01)
@@ -634,7 +647,7 @@ def test_the_world_map_is_drawn_and_each_snapshot_replaces_the_last(served, view
     assert np.allclose(posts[:, :2], (1.1, 0.6), atol=2e-3)
     assert posts[:, 2].max() == pytest.approx(MAP_OBSTACLE_HEIGHT_M, abs=2e-3)
     viewer._listen("map", MapSnapshot(time_s=6.0))
-    assert wait_for(lambda: viewer._map_nodes == [], 2.0), "an empty map still shows the old objects"
+    assert wait_for(lambda: scene.map_nodes == [], 2.0), "an empty map still shows the old objects"
 
 
 @pytest.mark.slow

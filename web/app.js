@@ -17,7 +17,16 @@
 
   const $ = (id) => document.getElementById(id);
 
-  /** An element with attributes (`class`, `text`, `dataset`, event handlers `on<event>`) and children. */
+  /** A link or image address made by this script: a path on the app, or a blob of this page. Data (a
+   * session id, a robot's reply) goes into one only through apiPath() or encodeURIComponent(), so an
+   * address with any other scheme (`javascript:`, `data:`) or another host is a bug, refused. */
+  function ownUrl(value) {
+    if (new URL(String(value), document.baseURI).origin === location.origin) return String(value); // blob: too
+    throw new Error(`not an address of this app: ${value}`);
+  }
+
+  /** An element with attributes (`class`, `text`, `dataset`, event handlers `on<event>`) and children.
+   * Data goes in as text (textContent, text nodes), never as markup; handlers are functions only. */
   function el(tag, attrs = {}, ...children) {
     const node = document.createElement(tag);
     for (const [key, value] of Object.entries(attrs)) {
@@ -25,7 +34,10 @@
       if (key === "class") node.className = value;
       else if (key === "text") node.textContent = value;
       else if (key === "dataset") Object.assign(node.dataset, value);
-      else if (key.startsWith("on") && typeof value === "function") node.addEventListener(key.slice(2), value);
+      else if (key.toLowerCase().startsWith("on")) {
+        if (typeof value !== "function") throw new Error(`${key}: a handler must be a function`);
+        node.addEventListener(key.slice(2), value);
+      } else if (key === "href" || key === "src") node.setAttribute(key, ownUrl(value));
       else node.setAttribute(key, value === true ? "" : String(value));
     }
     for (const child of children.flat()) {

@@ -23,12 +23,13 @@ from __future__ import annotations
 import itertools
 import os
 import re
-from html import escape
 from pathlib import Path
 
 from starlette.responses import HTMLResponse, Response
 from starlette.staticfiles import StaticFiles
 from starlette.types import Scope
+
+from backend.util.markup import html_text
 
 SHELL = "shell.html"
 PAGES_DIR = "pages"
@@ -61,8 +62,8 @@ def assemble_page(shell: str, source: str, name: str = "page") -> str:
     nav = nav.replace(link, f'<a href="{fields["nav"]}" aria-current="page">')
 
     values = {
-        "title": escape(fields["title"]),
-        "page": escape(fields["page"]),
+        "title": html_text(fields["title"]),
+        "page": html_text(fields["page"]),
         "content": source[header.end() :].strip("\n"),
     }
 

@@ -29,6 +29,7 @@ from backend.benchmarks.sim_calibration import calibrate_simulated_robot
 from backend.config import Settings
 from backend.planner.records import PHASE_ORDER, FailureCause
 from backend.planner.sim_runs import TrialResult, run_sim_session, run_virtual_session, with_perception
+from backend.util.markup import html_text
 from robot_adapters.sim.scenario import ScenarioSpec
 
 TCPS_EVERY = 10  # trials 0, 10, 20... of a virtual run go through TLS with a password
@@ -167,8 +168,8 @@ def write_report(figures: dict, results: list[TrialResult], out: Path) -> Path:
             draw_text(image, (right[0], y + row / 2 - 6), f"{cause} ({count})", black)
     write_png(png, image)
     rows = "\n".join(
-        f"<tr><td>{r.trial}</td><td>{'yes' if r.success else 'no'}</td><td>{r.cause or ''}</td>"
-        f"<td>{r.robot_time_s:.1f}</td><td>{r.wall_time_s:.1f}</td><td>{_html(r.message)}</td></tr>"
+        f"<tr><td>{r.trial}</td><td>{'yes' if r.success else 'no'}</td><td>{html_text(r.cause or '')}</td>"
+        f"<td>{r.robot_time_s:.1f}</td><td>{r.wall_time_s:.1f}</td><td>{html_text(r.message)}</td></tr>"
         for r in results
     )
     shown = {k: v for k, v in figures.items() if k != "failed_trials"}
@@ -177,14 +178,11 @@ def write_report(figures: dict, results: list[TrialResult], out: Path) -> Path:
         "<style>body{font-family:sans-serif;margin:2em}td,th{padding:2px 8px;border-bottom:1px solid #ddd}</style>"
         f"<h1>Grasp benchmark</h1><p>{figures['successes']} of {figures['trials']} grasps "
         f"({figures['success_rate']:.0%}), median {figures['median_time_s']} s, p90 {figures['p90_time_s']} s "
-        f"of robot time; perception {figures['perception']}, scenario {figures['scenario']} seed {figures['seed']}.</p>"
-        f"<img src='{png.name}' alt='robot times and failure causes'>"
-        f"<h2>Figures</h2><pre>{_html(json.dumps(shown, indent=2))}</pre>"
+        f"of robot time; perception {html_text(figures['perception'])}, scenario {html_text(figures['scenario'])} "
+        f"seed {figures['seed']}.</p>"
+        f"<img src='{html_text(png.name)}' alt='robot times and failure causes'>"
+        f"<h2>Figures</h2><pre>{html_text(json.dumps(shown, indent=2))}</pre>"
         "<h2>Trials</h2><table><tr><th>trial</th><th>grasped</th><th>cause</th><th>robot s</th><th>wall s</th>"
         f"<th>message</th></tr>{rows}</table>"
     )
     return out
-
-
-def _html(text: str) -> str:
-    return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")

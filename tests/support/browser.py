@@ -370,6 +370,8 @@ class ViewPage:
         assert len(new) == 1, f"more than one new viewer client: {new}"
         (self.client_id,) = new
         self.panel = wait_until(lambda: self.viewer.panel(self.client_id), 10.0, message="no panel for the view")
+        # Each view's scene is its own, built by the viewer's worker once the browser has connected.
+        wait_until(lambda: self.viewer.scene_of(self.client_id), timeout_s, message="no scene for the view")
 
     def connected(self) -> bool:
         return self.client_id in self.viewer.server.get_clients()

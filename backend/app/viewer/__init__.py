@@ -13,6 +13,12 @@ camera's depth estimator makes one, and, while a reach preview waits for approva
 Pepper in the preview's grasp posture. The panel lists the session's phases and their outcomes;
 notifications tell of phase outcomes and robot faults.
 
+Each browser's view is its own: its scene is drawn into its own viser client (`client_scene.py`), its panel
+holds its own choice of robot (this app's, or another the router joins), its pick marker and its controls,
+so one browser picking another robot changes nothing in any other. A robot's feeds are kept once
+(`feeds.py`) and drawn into every scene that shows it. Text from elsewhere (plans, messages, names, labels)
+reaches viser's markdown and notifications only through backend.util.markup, as text, never as markup.
+
 Who may see and command it: the 3D view shows the robot's cameras and drives the robot, so both need
 the app's login. Browsers reach it only through the app's proxy (backend.app.viewer_proxy), which serves
 its page to a live login only and upgrades its websocket only for a live login from the app's own origin.
@@ -35,6 +41,7 @@ support plane (the current target's height, else 0.75 m). viser does not report 
 the GUI panel was clicked, so the panel's camera image has a u/v form beside it instead.
 """
 
+from backend.app.viewer.client_scene import ClientScene
 from backend.app.viewer.geometry import (
     base_pose_matrix,
     frustum_extent,
@@ -50,6 +57,7 @@ from backend.app.viewer.viser_gate import install_ticket_gate, start_viser_serve
 from backend.errors import ViewerGateError
 
 __all__ = [
+    "ClientScene",
     "FRUSTUM_SCALE",
     "VIEW_PATH",
     "Viewer",

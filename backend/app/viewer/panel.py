@@ -1,7 +1,9 @@
-"""One browser's panel in the 3D view: its controls, its notifications, and the login its socket came with."""
+"""One browser's panel in the 3D view: its controls, its notifications, the robot it shows, and the login its
+socket came with. Nothing here is shared with another browser's panel."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time
@@ -22,6 +24,7 @@ from backend.app.viewer.pictures import fmt_point, phase_markdown
 from backend.errors import PepperGraspError, ViewerCommandError
 from backend.pepper import HEAD_PITCH_LIMITS_RAD, HEAD_YAW_LIMITS_RAD
 from backend.planner.records import RunMode
+from backend.util.markup import Markdown, add_markdown, markdown, notify, set_markdown
 
 if TYPE_CHECKING:
     from backend.app.viewer.scene import Viewer
@@ -51,15 +54,15 @@ class _Panel:
         self._last_error: tuple[str, float] = ("", 0.0)
         self._controls: list[Any] = []
         self._session = session_token  # fixed for the socket's life: nothing can change whose panel this is
+        self.robot_id = viewer.own_robot  # the robot this browser shows: its own pick, no one else's
         self.ready = False  # the worker draws on it once it is built
         with viewer._panels_lock:
             viewer._panels[client.client_id] = self
         Icon = viser.Icon
         gui = client.gui
-        self.who = gui.add_markdown("")
+        self.who = add_markdown(gui, markdown(""))
         choices = viewer.robot_choices()
-        shown = viewer.shown or viewer.own_robot
-        self.robot = gui.add_dropdown("robot", choices, initial_value=shown, hint="The robot this view shows")
+        self.robot = gui.add_dropdown("robot", choices, initial_value=self.robot_id, hint="The robot this view shows")
         self.robot.visible = len(choices) > 1
         self._offered = tuple(choices)
         self.robot.on_update(lambda _event: self._pick_robot())
@@ -76,7 +79,7 @@ class _Panel:
         button("take control", "login", self._take_control, icon=Icon.KEY)
 
         with gui.add_folder("Session"):
-            self.phases = gui.add_markdown(phase_markdown(None))
+            self.phases = add_markdown(gui, phase_markdown(None))
             button("start step-through session", "control", self._start_step, icon=Icon.PLAYER_PLAY)
             button("run next phase", "control", lambda: self._ran(self.runtime.run_phase(None)))
             button("retry last phase", "control", self._retry, icon=Icon.REFRESH)
@@ -114,7 +117,7 @@ class _Panel:
                 handle = gui.add_button(label, disabled=True, icon=icon, hint="Hold to keep moving")
                 handle.on_hold(self._jogger(label, vx, vy, wz), callback_hz=JOG_HOLD_HZ)
                 self._controls.append(handle)
-            state = viewer._state
+            state = viewer.own_state
             joints = state.joints_rad if state is not None else {}
             yaw_range = slider_range(HEAD_YAW_LIMITS_RAD, SLIDER_STEP_RAD)
             pitch_range = slider_range(HEAD_PITCH_LIMITS_RAD, SLIDER_STEP_RAD)
@@ -148,10 +151,10 @@ class _Panel:
 
     def run(self, label: str, need: str, action: Callable[[], Any]) -> Any:
         """One command from this browser: checked with the control desk, then carried out; failures notified.
-        While another robot is shown, only the e-stop acts (on that robot, through the bus)."""
+        While this browser shows another robot, only the e-stop acts (on both robots)."""
         try:
             self.authorize(need)
-            shown = self.viewer.shown
+            shown = self.remote
             if shown is not None and action != self._estop:
                 raise ViewerCommandError(
                     f"this view commands {self.viewer.own_robot} only: command {shown} from the pages (their "
@@ -173,7 +176,7 @@ class _Panel:
         operator = self.viewer.desk.peek(self._session)
         if operator is None:  # ended in the instant since the upgrade: the proxy closes this socket
             self._enable(False)
-            self.who.content = LOGIN_ENDED
+            set_markdown(self.who, markdown(LOGIN_ENDED))
             return
         self._show_who(operator)
         self._enable(True)
@@ -181,11 +184,14 @@ class _Panel:
     def _show_who(self, operator: Any) -> None:
         holder = self.viewer.desk.controller()
         if holder is not None and holder.session_token == operator.session_token:
-            self.who.content = f"Logged in as **{operator.name}**; you control the robot."
+            text = markdown("Logged in as **{you}**; you control the robot.", you=operator.name)
         elif holder is None:
-            self.who.content = f"Logged in as **{operator.name}**; nobody controls the robot: take control."
+            text = markdown("Logged in as **{you}**; nobody controls the robot: take control.", you=operator.name)
         else:
-            self.who.content = f"Logged in as **{operator.name}**; **{holder.name}** controls the robot."
+            text = markdown(
+                "Logged in as **{you}**; **{holder}** controls the robot.", you=operator.name, holder=holder.name
+            )
+        set_markdown(self.who, text)
 
     def _enable(self, enabled: bool) -> None:
         for handle in self._controls:
@@ -193,7 +199,7 @@ class _Panel:
 
     def notify(self, title: str, body: str, color: str, auto_close_s: float | None = 6.0) -> None:
         try:
-            self.client.add_notification(title, body, color=color, auto_close_seconds=auto_close_s)
+            notify(self.client, title, body, color, auto_close_s)
         except Exception:  # the browser went away
             pass
 
@@ -207,8 +213,8 @@ class _Panel:
 
     # -- what the panel shows -------------------------------------------------------------------
 
-    def show_plan(self, text: str) -> None:
-        self.phases.content = text
+    def show_plan(self, text: Markdown) -> None:
+        set_markdown(self.phases, text)
 
     def show_image(self, camera: str, picture: np.ndarray, info: CameraFrameInfo) -> None:
         self.image.image = picture
@@ -216,40 +222,61 @@ class _Panel:
 
     # -- commands --------------------------------------------------------------------------------
 
-    def _estop(self) -> str:
-        shown, directory = self.viewer.shown, self.viewer.directory
-        if shown is not None and directory is not None:  # the robot on show, whoever's it is
-            directory.command(shown, "estop", {}, None)
-            return f"{shown} stopped"
-        latency = self.runtime.estop()
-        return f"stopped in {latency * 1000:.0f} ms"
+    def _estop(self) -> str | None:
+        """This app's robot always stops; the robot on show too, over the bus, when it is another one."""
+        shown = self.remote
+        try:
+            latency = self.runtime.estop()
+        except PepperGraspError:
+            if shown is not None:
+                with contextlib.suppress(PepperGraspError):  # still stop it; the local failure is what to tell
+                    self._stop_remote(shown)
+            raise
+        said = f"stopped in {latency * 1000:.0f} ms"
+        if shown is None:
+            return said
+        try:
+            self._stop_remote(shown)
+        except PepperGraspError as error:  # this app's robot did stop: say so beside what failed
+            text = f"{self.viewer.own_robot} {said}, but {shown} did not confirm its stop: {error}"
+            self.notify("E-STOP", text, "red", auto_close_s=10.0)
+            return None
+        return f"{self.viewer.own_robot} {said}; {shown} stopped"
+
+    def _stop_remote(self, robot_id: str) -> None:
+        directory = self.viewer.directory
+        if directory is None:
+            raise ViewerCommandError(f"{robot_id} cannot be reached: this app joins no router")
+        directory.command(robot_id, "estop", {}, None)
 
     # -- the robot on show ---------------------------------------------------------------------
 
+    @property
+    def remote(self) -> str | None:
+        """The robot this browser shows when it is not this app's own."""
+        return None if self.robot_id == self.viewer.own_robot else self.robot_id
+
     def _pick_robot(self) -> None:
         chosen = str(self.robot.value)
-        current = self.viewer.shown or self.viewer.own_robot
+        current = self.robot_id
         if chosen == current:
             return
         try:
-            operator = self.authorize("login")
-            self.viewer.show_robot(chosen, operator.name)
+            self.authorize("login")
+            self.viewer.show_robot(self.client.client_id, chosen)
         except (PepperGraspError, ValueError) as error:
             self.robot.value = current
             self.error("robot", error)
-
-    def show_robot(self, robot_id: str, by: str) -> None:
-        if self.robot.value != robot_id:
-            self.robot.value = robot_id
-        own = robot_id == self.viewer.own_robot
-        note = "its panel commands it" if own else "watch only; the e-stop stops it"
-        self.notify("robot", f"the view shows {robot_id} ({note}), picked by {by}", "blue", auto_close_s=5.0)
+            return
+        own = self.viewer.own_robot
+        note = "its panel commands it" if chosen == own else f"watch only; the E-STOP stops it and {own}"
+        self.notify("robot", f"this view shows {chosen} ({note})", "blue", auto_close_s=5.0)
 
     def offer_robots(self, choices: list[str]) -> None:
         if tuple(choices) == self._offered:
             return
         self._offered = tuple(choices)
-        shown = self.viewer.shown or self.viewer.own_robot
+        shown = self.robot_id
         self.robot.options = choices if shown in choices else [*choices, shown]
         self.robot.visible = len(choices) > 1
 
@@ -282,7 +309,7 @@ class _Panel:
     def _pick_pixel(self) -> str:
         command = TargetPixelCommand(camera=self.pick_camera.value, u_px=self.pick_u.value, v_px=self.pick_v.value)
         point = self.runtime.set_target_pixel(command.camera, (command.u_px, command.v_px))
-        self.viewer._mark_pick(point)
+        self.viewer.mark_pick(self.client.client_id, point)
         return f"{command.camera} pixel ({command.u_px:.0f}, {command.v_px:.0f}) → {fmt_point(point)} m (base frame)"
 
     def _jogger(self, label: str, vx: float, vy: float, wz: float) -> Callable[[Any], None]:

@@ -12,6 +12,7 @@ from backend.app.schemas import (
 )
 from backend.planner.records import PHASE_ORDER, PhaseOutcome, PhaseRecord
 from backend.util.images import decode_image, draw_box, draw_text
+from backend.util.markup import Markdown, join_markdown, markdown
 
 
 def annotate(packet: FramePacket) -> np.ndarray:
@@ -33,49 +34,55 @@ def annotate(packet: FramePacket) -> np.ndarray:
 OUTCOME_MARK = {PhaseOutcome.SUCCEEDED: "●", PhaseOutcome.FAILED: "■", PhaseOutcome.SKIPPED: "□"}
 
 
-def phase_markdown(plan: PlanInfo | None) -> str:
-    """The session's phases, in order: outcome (and cause) of each done, the running one and the next marked."""
+def phase_markdown(plan: PlanInfo | None) -> Markdown:
+    """The session's phases, in order: outcome (and cause) of each done, the running one and the next marked.
+    Everything in a plan may come from another robot's bus keys: each value goes in escaped."""
     if plan is None or plan.session_id is None:
-        return "**No session.** Start one below."
+        return markdown("**No session.** Start one below.")
     mode = plan.mode.value if plan.mode is not None else "?"
-    lines = [f"**Session** `{plan.session_id}`: {plan.status} ({mode})", ""]
+    lines = [markdown("**Session** {id}: {status} ({mode})", id=plan.session_id, status=plan.status, mode=mode)]
+    lines.append(markdown(""))
     latest: dict[str, PhaseRecord] = {}
     for record in plan.phases:
         latest[record.phase.value] = record
     for phase in PHASE_ORDER:
         record = latest.get(phase.value)
         if phase == plan.running_phase and (record is None or record.outcome is None):
-            mark, text = "▶", "**running**"
+            mark, text = "▶", markdown("**running**")
         elif record is not None and record.outcome is not None:
             mark = OUTCOME_MARK.get(record.outcome, "•")
-            text = record.outcome.value if record.outcome == PhaseOutcome.SUCCEEDED else f"**{record.outcome.value}**"
+            if record.outcome == PhaseOutcome.SUCCEEDED:
+                text = markdown("{outcome}", outcome=record.outcome)
+            else:
+                text = markdown("**{outcome}**", outcome=record.outcome)
             if record.cause is not None:
-                text += f": {record.cause.value}"
+                text = markdown("{text}: {cause}", text=text, cause=record.cause)
             if record.attempt > 1:
-                text += f" (attempt {record.attempt})"
+                text = markdown("{text} (attempt {attempt})", text=text, attempt=record.attempt)
             if record.message and record.outcome != PhaseOutcome.SUCCEEDED:
-                text += f" · {record.message[:80]}"
+                text = markdown("{text} · {message}", text=text, message=record.message[:80])
         else:
-            mark, text = "○", ""
+            mark, text = "○", markdown("")
         if phase == plan.next_phase and mark != "▶":
-            text = ("**next**" + (f" · {text}" if text else "")).strip()
-        lines.append(f"- {mark} {phase.value} {text}".rstrip())
+            text = markdown("**next** · {text}", text=text) if text else markdown("**next**")
+        line = markdown("- {mark} {phase}", mark=mark, phase=phase)
+        lines.append(markdown("{line} {text}", line=line, text=text) if text else line)
     if plan.preview_pending:
-        lines += ["", "**Reach preview waiting**: approve or reject it."]
+        lines += [markdown(""), markdown("**Reach preview waiting**: approve or reject it.")]
         balance = balance_line(plan.preview)
         if balance:
             lines.append(balance)
-    return "\n".join(lines)
+    return join_markdown(lines)
 
 
-def balance_line(preview: Any) -> str:
+def balance_line(preview: Any) -> Markdown:
     """The grasp posture's balance, for the operator judging the preview."""
     if preview is None or preview.grasp.com_margin_m is None:
-        return ""
-    line = f"Centre of mass {preview.grasp.com_margin_m * 100:.1f} cm inside the wheels"
+        return markdown("")
+    line = markdown("Centre of mass {margin:.1f} cm inside the wheels", margin=preview.grasp.com_margin_m * 100)
     if preview.com_margin_required_m is not None:
-        line += f" (at least {preview.com_margin_required_m * 100:.1f} cm kept)"
-    return line + "."
+        line = markdown("{line} (at least {kept:.1f} cm kept)", line=line, kept=preview.com_margin_required_m * 100)
+    return markdown("{line}.", line=line)
 
 
 def fmt_point(values: Any) -> str:

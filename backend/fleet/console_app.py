@@ -22,6 +22,7 @@ from backend.app.api import install_error_handlers
 from backend.app.bus import router_client_config
 from backend.app.control import SESSION_COOKIE, ControlDesk, Operator
 from backend.app.guard import RequestGuard
+from backend.app.http_server import OTHER_OPEN_FILES, raise_open_files_limit, server_config
 from backend.app.login_routes import bearer_token, build_login_router
 from backend.app.pages import WebFiles
 from backend.app.schemas import ControlStatus
@@ -123,12 +124,7 @@ def serve_console(settings: Settings, host: str, port: int) -> int:
         if generated:
             print(f"pepper-grasp: control token for this run: {token}", flush=True)
 
-    uvicorn.run(
-        create_console_app(settings, token, on_ready=ready),
-        host=host,
-        port=port,
-        workers=1,
-        log_level="warning",
-        proxy_headers=False,
-    )
+    # The robot's app's connection discipline: header timeout, connection bound, no proxy headers.
+    raise_open_files_limit(settings.app.max_connections + OTHER_OPEN_FILES)
+    uvicorn.Server(server_config(create_console_app(settings, token, on_ready=ready), settings, host, port)).run()
     return 0

@@ -336,7 +336,7 @@ def test_a_running_session_keeps_the_live_camera_at_the_recording_rate(app, clie
 def test_the_config_is_readable_without_the_token_and_updates_are_validated(client, alice):
     config = client.get("/api/config", headers=alice).json()
     assert config["app"]["token"] == "********" and TOKEN not in str(config)
-    assert config["app"]["bus_password"] == "********"
+    assert config["app"]["bus_router_password"] == "********"
     bad = client.patch("/api/config", json={"section": "grasp", "values": {"max_error_m": -1.0}}, headers=alice)
     assert bad.status_code == 422
     assert client.get("/api/config", headers=alice).json()["grasp"]["max_error_m"] == config["grasp"]["max_error_m"]

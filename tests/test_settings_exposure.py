@@ -30,7 +30,6 @@ START_ONLY_NAME = re.compile(
     r"(_path|_dir|_file|^host|_host|_hosts|^port|_port|_mb|budget|listen|(^|_)connect$|_enabled$|^bus_|lease)",
     re.IGNORECASE,
 )
-BUS_PASSWORD = "bus-password-0123456789"
 ROUTER_PASSWORD = "router-password-0123456789"
 PATCHABLE = {"app": AppSettings, "grasp": GraspSettings, "perception": PerceptionSettings}
 MAX_ERROR_REPLY_BYTES = 16 * 1024
@@ -74,7 +73,6 @@ def served():
             "app": settings.app.model_copy(
                 update={
                     "viewer_enabled": False,
-                    "bus_password": BUS_PASSWORD,
                     "bus_router_password": ROUTER_PASSWORD,
                 }
             ),
@@ -90,7 +88,7 @@ def served():
 
 
 def assert_no_secret(text: str) -> None:
-    for secret in (TOKEN, BUS_PASSWORD, ROUTER_PASSWORD):
+    for secret in (TOKEN, ROUTER_PASSWORD):
         assert secret not in text
 
 

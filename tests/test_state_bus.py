@@ -695,6 +695,25 @@ def test_each_login_has_credentials_of_its_own_in_a_private_dictionary_that_end_
     assert bus.watcher_of(second) is None
 
 
+def test_after_logout_over_http_the_logins_bus_credentials_stop_working_within_2_s(rig: Rig):
+    token = login(rig.base, "leaving")
+    access = bus_access(rig.base, token)
+    with client_session(access) as client:
+        states = Collector(client, f"{access.key_prefix}/state")
+        assert wait_for(lambda: states.since(0.0), 5.0), "the login's client heard no state"
+        reply = httpx.post(f"{rig.base}/api/logout", headers={"Authorization": f"Bearer {token}"}, timeout=10.0)
+        assert reply.status_code == 200
+        t0 = time.monotonic()
+        assert wait_for(lambda: rig.bus.watcher_of(token) is None, 2.0), "its face outlived the login by 2 s"
+        time.sleep(0.3)
+        assert not states.since(time.monotonic() - 0.2), "the logged-out client still hears the bus"
+        replies = command(client, f"{access.key_prefix}/cmd/estop", None, timeout_s=1.0)
+        assert replies == [] and time.monotonic() - t0 < 5.0  # nobody answers it any more
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(zenoh.Config.from_json5(json.dumps(access.zenoh_config)))
+    assert rig.states.since(time.monotonic() - 0.5), "another login's client stopped hearing the bus"
+
+
 def test_bus_access_needs_a_live_login_and_is_bounded(rig: Rig):
     settings = with_app(rig.runtime.settings, robot_id="bounded", bus_watchers_max=2)
     bus = StateBus(rig.runtime, rig.desk, settings)

@@ -246,11 +246,12 @@ class StopReply(_Message):
 
 class BusAccess(_Message):
     """GET /api/bus: how a logged-in operator joins the state bus, as a watcher (subscribe, send commands with
-    a session token; nothing it publishes reaches anyone). The credentials last as long as this run."""
+    a session token; nothing it publishes reaches anyone), on a face of the bus of its own. The credentials are
+    this login's own, reach this robot's keys only, and stop working when the login ends."""
 
     key_prefix: str  # every key is under `{key_prefix}/`
     robot_id: str
-    endpoints: list[str]  # the app's listeners, to connect to
+    endpoints: list[str]  # the listeners of this login's face, to connect to
     user: str
     password: str
     commands: list[str]  # the queryables under `{key_prefix}/cmd/`

@@ -595,9 +595,9 @@ class StateBus:
         )
 
     def _set_faces(self) -> None:
-        with self._watchers_lock:
+        with self._watchers_lock:  # computed and set together: two callers cannot leave a stale tuple
             watchers = tuple(w.face for w in self._watchers.values())
-        self._faces = ((self.router_face,) if self.router_face is not None else ()) + watchers
+            self._faces = ((self.router_face,) if self.router_face is not None else ()) + watchers
 
     # -- the keeper: link watchdog, and faces whose login ended ------------------------------------
 

@@ -141,27 +141,33 @@ class BusFace:
             query.drop()
 
     def _run(self, query: zenoh.Query, name: str, queued: bool) -> None:
+        body: str | None = None
         try:
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            reply = self._answer(name, payload, self.client)
-            self._reply(query, json.dumps(reply, allow_nan=False), ok=True)
+            body = json.dumps(self._answer(name, payload, self.client), allow_nan=False)
         except Exception:
             if not self._closed:
                 log.exception("state bus: answering cmd/%s failed", name)
-            query.drop()
         finally:
             if queued:
                 with self._lock:
                     self._pending -= 1
+        if body is None:
+            query.drop()
+            return
+        self._reply(query, body, ok=True)
 
-    @staticmethod
-    def _reply(query: zenoh.Query, body: str, ok: bool) -> None:
+    def _reply(self, query: zenoh.Query, body: str, ok: bool) -> None:
+        """Answer and let go of the query; a face closing meanwhile makes that fail, which is no news."""
         try:
             key = str(query.key_expr)
             if not ok or "*" in key or "$" in key:  # a wildcard query names no command: nothing to reply on
                 query.reply_err(body, encoding=zenoh.Encoding.APPLICATION_JSON)
             else:
                 query.reply(key, body, encoding=zenoh.Encoding.APPLICATION_JSON)
+        except Exception:
+            if not self._closed:
+                log.exception("state bus: replying on %s failed", self)
         finally:
             query.drop()
 

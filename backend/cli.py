@@ -12,6 +12,7 @@ import pydantic
 
 from backend.config import load_settings
 from backend.errors import PepperGraspError
+from backend.pepper import CAMERAS
 
 # The robot's password is never an argument: every user of the machine can read a process's arguments.
 PASSWORD_HELP = (
@@ -124,7 +125,7 @@ def _calibrate_depth(args: argparse.Namespace) -> int:
     target = resolved or Path.cwd() / DEFAULT_CONFIG_NAME
     # No settings file yet (or one --write is to create): the defaults hold.
     settings = load_settings(resolved) if resolved is not None and (resolved.exists() or not args.write) else Settings()
-    cameras = ("top", "bottom") if args.camera == "both" else (args.camera,)
+    cameras = CAMERAS if args.camera == "both" else (args.camera,)
     fits = calibrate(args.dataset, settings, cameras, fit_offset=not args.no_offset)
     left_out = [c for c in multi_view_cameras(settings, cameras) if c not in {f.camera for f in fits}]
     written = None
@@ -493,7 +494,7 @@ def build_parser() -> argparse.ArgumentParser:
         "depth", help="per-camera depth scale and offset from images with tape-measured distances"
     )
     depth.add_argument("dataset", help="folder holding samples.csv and its images (see README: Depth calibration)")
-    depth.add_argument("--camera", choices=("top", "bottom", "both"), default="both", help="default both")
+    depth.add_argument("--camera", choices=(*CAMERAS, "both"), default="both", help="default both")
     depth.add_argument("--no-offset", action="store_true", help="fit the scale alone (offset 0)")
     depth.add_argument("--write", action="store_true", help="store the fit in the settings file")
     depth.add_argument(
@@ -509,7 +510,7 @@ def build_parser() -> argparse.ArgumentParser:
         "camera", help="a camera's intrinsics and lens distortion from views of a chessboard (OpenCV)"
     )
     camera.add_argument("--robot", default="sim", help="sim (default; it holds the board itself) or tcp(s)://IP:PORT")
-    camera.add_argument("--camera", choices=("top", "bottom"), default="top", help="default top")
+    camera.add_argument("--camera", choices=CAMERAS, default="top", help="default top")
     camera.add_argument("--board", default="9x6", help="inner corners COLUMNSxROWS (default 9x6)")
     camera.add_argument("--square-m", type=float, default=0.025, help="the squares' side in metres (default 0.025)")
     camera.add_argument("--images", metavar="DIR", help="calibrate from photographs in this folder instead")

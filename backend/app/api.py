@@ -50,10 +50,10 @@ from backend.app.schemas import (
 from backend.app.statuses import ERROR_STATUS
 from backend.config import marked_fields, shown_settings
 from backend.errors import CalibrationError
-from backend.geometry.camera_file import CAMERA_NAMES as CAMERAS
 from backend.geometry.camera_file import load_camera_file
 from backend.mapping.world_map import MapSnapshot
 from backend.paths import cache_dir, file_inside
+from backend.pepper import CAMERAS
 
 # Names a URL may give for a stored file: no separators, no leading dot, at most one dot (the suffix).
 SESSION_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,99}")
@@ -153,7 +153,7 @@ def build_router(runtime_of, desk_of) -> APIRouter:
 
     @router.post("/camera")
     def choose_camera(body: CameraChoice, request: Request, _: Controller) -> dict:
-        if body.camera not in ("top", "bottom"):
+        if body.camera not in CAMERAS:
             raise HTTPException(422, "camera must be 'top' or 'bottom'")
         runtime_of(request).select_camera(body.camera)
         return {"camera": body.camera}

@@ -106,9 +106,9 @@ from backend.errors import (
 )
 from backend.fleet.directory import RobotDirectory
 from backend.fleet.router import robot_user
+from backend.pepper import CAMERAS
 
 log = logging.getLogger(__name__)
-CAMERAS = ("top", "bottom")
 MAX_COMMAND_BYTES = 64 * 1024
 ROUTER_PASSWORD_ENV = "PEPPER_GRASP_ROUTER_PASSWORD"
 # How often the keeper asks zenoh whether a router link is still open, and whether each face's login still lives.

@@ -15,7 +15,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from backend.app.operator_names import normalise_name
-from backend.pepper import HEAD_PITCH_LIMITS_RAD, HEAD_YAW_LIMITS_RAD
+from backend.pepper import HEAD_PITCH_LIMITS_RAD, HEAD_YAW_LIMITS_RAD, CameraName
 from backend.planner.records import (
     BoxRecord,
     LookRecord,
@@ -184,7 +184,7 @@ class ApproveCommand(_Message):
 
 
 class TargetPixelCommand(_Message):
-    camera: Literal["top", "bottom"]
+    camera: CameraName
     u_px: Finite = Field(ge=0, le=4096)
     v_px: Finite = Field(ge=0, le=4096)
 

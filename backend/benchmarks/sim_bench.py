@@ -15,6 +15,7 @@ from tqdm import tqdm
 from backend.config import Settings
 from backend.geometry.camera import PinholeCamera
 from backend.kinematics.ik import Kinematics
+from backend.pepper import CAMERAS
 from robot_adapters.sim.rendering import look_at
 from robot_adapters.sim.scenario import ScenarioSpec, generate_world
 from robot_adapters.sim.session import SimSession
@@ -120,7 +121,7 @@ def snapshot(spec: ScenarioSpec, trial: int, out: Path, settings: Settings | Non
         pitch = math.atan2(1.15 - bottle[2], math.hypot(bottle[0], bottle[1]))
         adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [0.0, pitch], 0.5)
         panels = []
-        for camera in ("top", "bottom"):
+        for camera in CAMERAS:
             adapter.select_camera(camera, "vga")
             panels.append((f"{camera} camera", adapter.camera_frame().image_rgb))
         room_x, room_y = spec.room_size_m

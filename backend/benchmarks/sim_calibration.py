@@ -9,6 +9,7 @@ from pathlib import Path
 from backend.config import Settings
 from backend.errors import CalibrationError
 from backend.geometry.camera_file import save_camera_calibration
+from backend.pepper import CAMERAS
 from backend.perception.board_views import board_views_from
 from backend.perception.camera_calibration import Board, calibrate
 from robot_adapters.factory import RobotSpec, open_robot
@@ -22,7 +23,7 @@ def calibrate_simulated_robot(spec: ScenarioSpec, trial: int, settings: Settings
     fits = {}
     with open_robot(RobotSpec("sim", spec, trial, realtime_factor=0.0), settings) as robot:
         robot.adapter.connect()
-        for camera in ("top", "bottom"):
+        for camera in CAMERAS:
             report = _calibrated_in_the_open(robot, camera)
             save_camera_calibration(out, f"sim seed {spec.seed} trial {trial}", camera, report.as_calibration())
             fits[camera] = {"rms_px": report.rms_px, "views": len(report.views_used)}

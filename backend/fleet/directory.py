@@ -24,13 +24,13 @@ from pydantic import BaseModel, ValidationError
 
 from backend.app.schemas import CameraFrameInfo, RobotStateMessage
 from backend.errors import BusCommandError
+from backend.pepper import CAMERAS
 
 log = logging.getLogger(__name__)
 MAX_ROBOTS = 64
 MAX_JSON_BYTES = 4 * 1024 * 1024  # a map of a big room stays well under this
 MAX_JPEG_BYTES = 4 * 1024 * 1024
 _ROBOT_ID = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
-CAMERAS = ("top", "bottom")
 Model = TypeVar("Model", bound=BaseModel)
 
 

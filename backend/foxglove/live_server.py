@@ -33,6 +33,7 @@ from websockets.http11 import Request, Response
 
 from backend.app.control import ControlDesk
 from backend.foxglove import schemas as fx
+from backend.pepper import CAMERAS
 
 log = logging.getLogger(__name__)
 SUBPROTOCOL = "foxglove.websocket.v1"
@@ -73,7 +74,7 @@ def messages_of(topic: str, message: Any) -> list[tuple[int, float, dict[str, An
     now = time.time()
     if topic == "frame":
         info = message.info
-        camera = info.camera if info.camera in ("top", "bottom") else None
+        camera = info.camera if info.camera in CAMERAS else None
         if camera is None:
             return []
         t = info.captured_wall_s or now

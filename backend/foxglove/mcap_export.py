@@ -31,6 +31,7 @@ from mcap.writer import Writer
 
 from backend.errors import SessionStoreError
 from backend.foxglove import schemas as fx
+from backend.pepper import CAMERAS
 from backend.sessions.store import SessionStore
 
 LIBRARY = "pepper-grasp"
@@ -70,10 +71,10 @@ class _Channels:
 
 def _camera_of(data: dict[str, Any]) -> str | None:
     camera = data.get("camera")
-    if camera in ("top", "bottom"):
+    if camera in CAMERAS:
         return camera
     name = str(data.get("name", ""))
-    for camera in ("top", "bottom"):
+    for camera in CAMERAS:
         if name.endswith(f"-{camera}"):
             return camera
     return None

@@ -19,10 +19,11 @@ from pathlib import Path
 
 from backend.errors import CalibrationError, GeometryError
 from backend.geometry.camera import PinholeCamera
+from backend.pepper import CAMERAS
 
 FORMAT = 1
 MAX_FILE_BYTES = 64 * 1024
-CAMERA_NAMES = ("top", "bottom")
+CAMERA_NAMES = CAMERAS  # the cameras a camera file may hold: Pepper's
 
 
 @dataclass(frozen=True)

@@ -49,7 +49,7 @@ from backend.errors import CalibrationError, PepperGraspError
 from backend.geometry.camera_file import cameras_of
 from backend.kinematics.cameras import T_base_camera, default_camera_model
 from backend.kinematics.urdf_model import RobotModel, load_urdf
-from backend.pepper import URDF_PATH
+from backend.pepper import CAMERAS, URDF_PATH
 from backend.perception.depth import DepthEstimator
 from backend.perception.detection import Detection, check_image
 from backend.util.images import read_image
@@ -57,7 +57,6 @@ from robot_adapters.interface import BasePose, CameraFrame
 from robot_adapters.postures import posture
 
 SAMPLES_FILE = "samples.csv"
-CAMERAS = ("top", "bottom")
 REQUIRED_COLUMNS = ("image", "camera", "distance_m")
 BOX_COLUMNS = ("x_min", "y_min", "x_max", "y_max")
 OPTIONAL_COLUMNS = (*BOX_COLUMNS, "head_yaw_rad", "head_pitch_rad", "support_height_m")

@@ -12,6 +12,7 @@ from typing import Any
 
 from backend.config import PerceptionSettings
 from backend.errors import DetectorConfigError
+from backend.pepper import CAMERAS
 from backend.perception.depth import CalibratedDepth, DepthEstimator, FusedDepth, SupportPlaneDepth, TwoViewDepth
 from backend.perception.detection import Detector
 from backend.perception.look import TargetLook
@@ -101,7 +102,7 @@ def build_depth(
 ) -> DepthEstimator:
     """The depth estimator configured for `camera` ("top" or "bottom"), with its calibration applied. The
     plane-based ones read `support` (shared by the cameras and the planner; else the configured height)."""
-    if camera not in ("top", "bottom"):
+    if camera not in CAMERAS:
         raise ValueError(f"camera must be 'top' or 'bottom', not {camera!r}")
     backend = settings.depth_top if camera == "top" else settings.depth_bottom
     estimator: DepthEstimator

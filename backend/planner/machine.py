@@ -28,7 +28,7 @@ from backend.geometry.transforms import apply, invert
 from backend.kinematics.ik import Kinematics
 from backend.kinematics.urdf_model import RobotModel, load_urdf
 from backend.mapping.world_map import MapSnapshot, WorldMap
-from backend.pepper import URDF_PATH
+from backend.pepper import CAMERAS, URDF_PATH
 from backend.planner.context import GraspPlan, PhaseContext, ReachPlan, RecordingAdapter, run_guarded
 from backend.planner.grasp_geometry import aim_head
 from backend.planner.perceiver import Perceiver
@@ -123,9 +123,7 @@ class GraspMachine:
 
         look = build_look(settings.perception, truth)
         support = SupportPlane(settings.perception.support_height_m)  # one plane for both cameras and the phases
-        depth = {
-            camera: build_depth(settings.perception, camera, truth, support=support) for camera in ("top", "bottom")
-        }
+        depth = {camera: build_depth(settings.perception, camera, truth, support=support) for camera in CAMERAS}
         perceiver = Perceiver(adapter, look, depth, settings, support=support, world_map=WorldMap(settings.mapping))
         return cls(adapter, perceiver, Kinematics(settings.ik), load_urdf(URDF_PATH), settings, store, **kwargs)
 

@@ -17,6 +17,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from backend.errors import ScenarioError
+from backend.pepper import CAMERAS
 
 DEFAULT_SCENARIO_PATH = Path(__file__).with_name("scenarios") / "default.json"
 BOTTLE_MAX_MASS_KG = 0.2
@@ -402,7 +403,7 @@ def draw_cameras(spread: CameraSpreadSpec, seed: int, trial: int) -> dict[str, T
     """Both cameras of one simulated robot, from their own random stream (the world's draws stay as they were)."""
     rng = np.random.default_rng([seed, trial, CAMERA_STREAM])
     cameras = {}
-    for name in ("top", "bottom"):
+    for name in CAMERAS:
         tilt = [math.radians(_uniform(rng, spread.mount_tilt_deg)) for _ in range(3)]
         cameras[name] = TrueCamera(
             focal_scale=_uniform(rng, spread.focal_scale),

@@ -20,7 +20,7 @@ import numpy as np
 from backend.errors import NaoqiCallError, PepperGraspError
 from backend.geometry.transforms import invert, matrix_to_rpy
 from backend.kinematics.urdf_model import load_urdf
-from backend.pepper import LEG_JOINTS, URDF_PATH
+from backend.pepper import CAMERAS, LEG_JOINTS, URDF_PATH
 from robot_adapters.floor_sensors import FLOOR_KEYS
 from robot_adapters.interface import MAX_BASE_SPEED_MPS, MAX_BASE_YAW_RATE_RAD_S, ReflexEvent, RobotAdapter
 from robot_adapters.postures import POSTURES
@@ -47,7 +47,8 @@ POSITION_FRAMES = {
     "RHand": "r_hand",
     "LHand": "l_hand",
 }
-CAMERAS = {0: "top", 1: "bottom"}  # 2 (depth) and 3 (stereo) do not exist on this Pepper
+# NAOqi's camera indices (kTopCamera 0, kBottomCamera 1); 2 (depth) and 3 (stereo) do not exist on this Pepper.
+CAMERA_BY_INDEX = dict(enumerate(CAMERAS))
 RESOLUTIONS = {1: "qvga", 2: "vga"}
 COLOR_SPACES = {11: "RGB", 13: "BGR"}
 IMAGE_SIGNATURE = "(iiiiiiriffff)"  # ALImage: w, h, layers, colorspace, s, us, data, camera, 4 angles
@@ -465,7 +466,7 @@ class ALVideoDevice:
         res = _integer(method, "resolution", resolution)
         space = _integer(method, "colorSpace", colorSpace)
         rate = _integer(method, "fps", fps)
-        if camera not in CAMERAS:
+        if camera not in CAMERA_BY_INDEX:
             raise NaoqiCallError(f"{method}: camera {camera} does not exist here; use 0 (top) or 1 (bottom)")
         if res not in RESOLUTIONS:
             raise NaoqiCallError(f"{method}: resolution {res} is not served; use 1 (kQVGA) or 2 (kVGA)")
@@ -478,7 +479,7 @@ class ALVideoDevice:
             while f"{base}_{n}" in self._subscribers:  # NAOqi names each subscription name_N, lowest N free
                 n += 1
             handle = f"{base}_{n}"
-            self._subscribers[handle] = (CAMERAS[camera], RESOLUTIONS[res], space)
+            self._subscribers[handle] = (CAMERA_BY_INDEX[camera], RESOLUTIONS[res], space)
         return handle
 
     @qi.bind(qi.Bool, (qi.String,))

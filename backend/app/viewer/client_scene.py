@@ -17,7 +17,6 @@ from backend.app.schemas import CameraFrameInfo, PlanInfo, RobotStateMessage
 from backend.app.viewer.feeds import Picture, RobotFeed
 from backend.app.viewer.geometry import base_pose_matrix, pixel_on_frustum, ray_meets_height, vertical_fov, wxyz_of
 from backend.app.viewer.layout import (
-    CAMERAS,
     CLOUD_POINT_M,
     COM_BALANCED_RGB,
     COM_MARK_RADIUS_M,
@@ -46,7 +45,7 @@ from backend.config import CameraSettings
 from backend.geometry.transforms import apply, planar_transform
 from backend.kinematics.balance import shrunk_polygon
 from backend.mapping.world_map import MapSnapshot
-from backend.pepper import BASE_JOINTS, URDF_PATH
+from backend.pepper import BASE_JOINTS, CAMERAS, URDF_PATH
 from backend.perception.depth_cloud import DepthCloud
 from backend.util.markup import add_label
 

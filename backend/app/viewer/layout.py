@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 VIEW_PATH = "/view/"
-CAMERAS = ("top", "bottom")
+
 FRUSTUM_SCALE = 0.08
 DEFAULT_SUPPORT_HEIGHT_M = 0.75
 OBJECT_RADIUS_M = 0.035  # the estimated object: a bottle-sized cylinder about the target

@@ -19,10 +19,10 @@ from backend.app.schemas import (
     HeadCommand,
     TargetPixelCommand,
 )
-from backend.app.viewer.layout import CAMERAS, ERROR_REPEAT_S, HEAD_MOVE_S, JOG_HOLD_HZ, LOGIN_ENDED, SLIDER_STEP_RAD
+from backend.app.viewer.layout import ERROR_REPEAT_S, HEAD_MOVE_S, JOG_HOLD_HZ, LOGIN_ENDED, SLIDER_STEP_RAD
 from backend.app.viewer.pictures import fmt_point, phase_markdown
 from backend.errors import PepperGraspError, ViewerCommandError
-from backend.pepper import HEAD_PITCH_LIMITS_RAD, HEAD_YAW_LIMITS_RAD
+from backend.pepper import CAMERAS, HEAD_PITCH_LIMITS_RAD, HEAD_YAW_LIMITS_RAD
 from backend.planner.records import RunMode
 from backend.util.markup import Markdown, add_markdown, markdown, notify, set_markdown
 

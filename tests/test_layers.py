@@ -17,6 +17,8 @@ LAYERS: list[tuple[str, ...]] = [
     ("backend.perception",),
     ("backend.mapping",),
     ("backend.planner", "backend.sessions"),
+    # zenoh set up the project's way: what the app's bus, the router and the console share.
+    ("backend.transport",),
     # The app and what joins apps: across hosts (fleet), for Foxglove, and the command lines over them.
     ("backend.app", "backend.cli", "backend.benchmarks", "backend.fleet", "backend.foxglove", "backend.sessions.cli"),
 ]

@@ -21,23 +21,22 @@ import zenoh
 from fastapi.testclient import TestClient
 from pydantic import ValidationError  # noqa: E402
 
-from backend.app.bus import (
-    BusConfigError,
-    StateBus,
-    check_endpoints,
-    new_watcher_credentials,
-    on_loopback,
-    router_face_config,
-    start_bus,
-    watcher_config,
-)
+from backend.app.bus import StateBus, start_bus
 from backend.app.control import ControlDesk
 from backend.app.runtime import AppRuntime
 from backend.app.schemas import BusAccess, CameraFrameInfo, DepthEstimateInfo, RobotStateMessage
 from backend.app.server import create_app
 from backend.config import Settings
+from backend.errors import BusConfigError
 from backend.mapping.world_map import MapSnapshot
 from backend.planner.records import BoxRecord, EstimateRecord, LookRecord, SessionEvent
+from backend.transport.zenoh_setup import (
+    check_endpoints,
+    new_watcher_credentials,
+    on_loopback,
+    router_face_config,
+    watcher_config,
+)
 from backend.util.images import JPEG_MAGIC, decode_image
 from robot_adapters.virtual_naoqi.tls_terminator import self_signed_certificate
 from tests.support.served import LOOPBACK_URL, serve_app, wait_for

@@ -19,7 +19,6 @@ import zenoh
 from fastapi import Depends, FastAPI, Request
 
 from backend.app.api import install_error_handlers
-from backend.app.bus import router_client_config
 from backend.app.control import SESSION_COOKIE, ControlDesk, Operator
 from backend.app.guard import RequestGuard
 from backend.app.http_server import OTHER_OPEN_FILES, raise_open_files_limit, server_config
@@ -30,6 +29,7 @@ from backend.app.server import WEB_DIR, resolve_token, trusted_hosts
 from backend.config import Settings
 from backend.fleet.directory import RobotDirectory
 from backend.fleet.remote_api import RemoteLogins, build_robots_router
+from backend.transport.zenoh_setup import router_client_config
 
 log = logging.getLogger(__name__)
 CONSOLE_USER = "console"

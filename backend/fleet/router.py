@@ -26,19 +26,14 @@ import zenoh
 
 from backend.config import Settings
 from backend.errors import BusConfigError
+from backend.transport.zenoh_setup import ROBOT_USER_PREFIX, robot_user
 
 log = logging.getLogger(__name__)
-ROBOT_USER_PREFIX = "robot-"
 _USER = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
 # What every authenticated face may send the router (reads), and what the router may hand it (everything
 # a read brings back, and the declarations that let its queries find their queryables).
 _READS = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
 _WRITES = ["put", "delete", "reply", "declare_queryable", "liveliness_token"]
-
-
-def robot_user(robot_id: str) -> str:
-    """The router user a robot presents: it may publish under its own id only."""
-    return f"{ROBOT_USER_PREFIX}{robot_id}"
 
 
 @dataclass(frozen=True)
@@ -112,7 +107,7 @@ def router_access_control(key_prefix: str, users: RouterUsers) -> dict[str, Any]
 
 def check_router_settings(settings: Settings) -> RouterUsers:
     """The users, once the settings hold together: a users file, and TLS for every listener off loopback."""
-    from backend.app.bus import check_listeners
+    from backend.transport.zenoh_setup import check_listeners
 
     router = settings.router
     if not router.users_path:

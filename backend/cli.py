@@ -264,7 +264,7 @@ def _bench_serve(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from backend.planner.operator_console import run_from_console
+    from backend.operator_console import run_from_console
 
     return run_from_console(args, load_settings(args.config), _store(args))
 

@@ -19,12 +19,13 @@ import numpy as np
 import pytest
 
 from backend import cli
+from backend.benchmarks.sim_runs import run_sim_session, with_perception
 from backend.config import Settings
 from backend.geometry.transforms import apply, invert, planar_transform
 from backend.kinematics.ik_problem import FullOrientation, IkRequest
 from backend.mapping.world_map import MapSnapshot
+from backend.operator_console import step_through
 from backend.pepper import ARMS, REPO_ROOT
-from backend.planner.operator_console import step_through
 from backend.planner.records import (
     PHASE_ORDER,
     FailureCause,
@@ -35,7 +36,6 @@ from backend.planner.records import (
     SessionEvent,
     SessionStatus,
 )
-from backend.planner.sim_runs import run_sim_session, with_perception
 from backend.sessions.store import INTERRUPTED_MESSAGE, SessionStore
 from backend.util.images import JPEG_MAGIC, read_image
 from robot_adapters.sim.scenario import generate_world, load_scenario

@@ -20,7 +20,15 @@ LAYERS: list[tuple[str, ...]] = [
     # zenoh set up the project's way: what the app's bus, the router and the console share.
     ("backend.transport",),
     # The app and what joins apps: across hosts (fleet), for Foxglove, and the command lines over them.
-    ("backend.app", "backend.cli", "backend.benchmarks", "backend.fleet", "backend.foxglove", "backend.sessions.cli"),
+    (
+        "backend.app",
+        "backend.cli",
+        "backend.benchmarks",
+        "backend.fleet",
+        "backend.foxglove",
+        "backend.sessions.cli",
+        "backend.operator_console",
+    ),
 ]
 
 

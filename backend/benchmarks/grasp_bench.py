@@ -26,9 +26,9 @@ import numpy as np
 from tqdm import tqdm
 
 from backend.benchmarks.sim_calibration import calibrate_simulated_robot
+from backend.benchmarks.sim_runs import TrialResult, run_sim_session, run_virtual_session, with_perception
 from backend.config import Settings
 from backend.planner.records import PHASE_ORDER, FailureCause
-from backend.planner.sim_runs import TrialResult, run_sim_session, run_virtual_session, with_perception
 from backend.util.markup import html_text
 from robot_adapters.sim.scenario import ScenarioSpec
 

@@ -12,8 +12,6 @@ _EXPORTS = {
     "RunMode": "backend.planner.records",
     "SessionEvent": "backend.planner.records",
     "SessionRecord": "backend.planner.records",
-    "run_sim_session": "backend.planner.sim_runs",
-    "with_perception": "backend.planner.sim_runs",
 }
 __all__ = sorted(_EXPORTS)
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -14,11 +14,11 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
+from backend.benchmarks.sim_runs import with_perception
 from backend.config import Settings
 from backend.errors import SessionStateError
 from backend.planner.machine import GraspMachine
 from backend.planner.records import PhaseRecord, ReachPreview, SessionEvent
-from backend.planner.sim_runs import with_perception
 from robot_adapters.sim.scenario import NOMINAL_CAMERAS, CameraSpreadSpec, WorldSpec, generate_world, load_scenario
 from robot_adapters.sim.session import SimSession
 from robot_adapters.sim.world import pybullet

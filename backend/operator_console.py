@@ -15,11 +15,11 @@ import sys
 import threading
 from typing import Any, TextIO
 
+from backend.benchmarks.sim_runs import run_sim_session, with_perception
 from backend.config import Settings
 from backend.errors import SessionStateError
 from backend.planner.machine import GraspMachine
 from backend.planner.records import PhaseRecord, RunMode, SessionEvent, SessionRecord
-from backend.planner.sim_runs import run_sim_session, with_perception
 from robot_adapters.interface import RobotAdapter
 
 PREVIEW_POLL_S = 0.05

@@ -28,6 +28,10 @@ class RobotSpec:
     password: str | None = field(default=None, repr=False)  # a tcps:// robot's; never logged
     # The simulator's clock: None keeps `[sim] realtime_factor`; 0 steps it only while a call waits.
     realtime_factor: float | None = None
+    # virtual: "tcp" (NAOqi 2.5's plain socket) or "tcps" (2.9's TLS, with `password`); `judged`: it also answers
+    # the simulator's verdict over its own pipes (robot_adapters.virtual_naoqi.process.judge), for benchmarks.
+    virtual_scheme: str = "tcp"
+    judged: bool = False
 
 
 @dataclass
@@ -54,7 +58,13 @@ def open_robot(spec: RobotSpec, settings: Settings) -> Iterator[OpenedRobot]:
 
             scenario = [] if spec.scenario is None else ["--scenario", str(spec.scenario)]
             process, url = stack.enter_context(
-                running_virtual_pepper(robot_start=None, extra=[*scenario, "--trial", str(spec.trial)])
+                running_virtual_pepper(
+                    spec.virtual_scheme,
+                    robot_start=None,
+                    extra=[*scenario, "--trial", str(spec.trial)],
+                    password=spec.password,
+                    judged=spec.judged,
+                )
             )
         elif not spec.robot.startswith(("tcp://", "tcps://")):
             raise ValueError(f"unknown robot {spec.robot!r}: use sim, virtual, tcp://IP:9559 or tcps://IP:9503")

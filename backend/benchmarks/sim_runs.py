@@ -120,37 +120,32 @@ def run_virtual_session(
     """One autonomous session through the NAOqi adapter, against a virtual Pepper in its own process over a
     real libqi socket (tcps: behind TLS, with a password), judged by the simulator's truth over the process's
     own pipe, which the planner never sees. The robot runs against the clock, like a real one."""
-    from robot_adapters.naoqi.adapter import NaoqiRobotAdapter
-    from robot_adapters.virtual_naoqi.process import judge, running_virtual_pepper
+    from robot_adapters.virtual_naoqi.process import judge
 
     wall0 = time.perf_counter()
     password = secrets.token_urlsafe(18) if scheme == "tcps" else None
     with tempfile.TemporaryDirectory(prefix="grasp-bench-") as folder:
         scenario = Path(folder) / "scenario.json"
         scenario.write_text(spec.model_dump_json())
-        extra = ["--scenario", str(scenario), "--trial", str(trial)]
-        with running_virtual_pepper(scheme, robot_start=None, extra=extra, password=password, judged=True) as (
-            process,
-            url,
-        ):
-            adapter = NaoqiRobotAdapter(url, password, settings.naoqi, settings.robot)
+        robot = RobotSpec(
+            "virtual", scenario=str(scenario), trial=trial, password=password, virtual_scheme=scheme, judged=True
+        )
+        with open_robot(robot, settings) as opened:
+            adapter = opened.adapter
             adapter.connect()
-            try:
-                adapter.wake_up()  # the bench's operator asks for it: connecting leaves Pepper in rest
-                machine = GraspMachine.create(
-                    adapter,
-                    settings,
-                    store,
-                    robot_name=f"virtual ({scheme})",
-                    scenario=spec.name,
-                    seed=spec.seed,
-                    trial=trial,
-                )
-                machine.start()
-                machine.run()
-                verdict = Verdict(**judge(process))
-            finally:
-                adapter.close()
+            adapter.wake_up()  # the bench's operator asks for it: connecting leaves Pepper in rest
+            machine = GraspMachine.create(
+                adapter,
+                settings,
+                store,
+                robot_name=f"virtual ({scheme})",
+                scenario=spec.name,
+                seed=spec.seed,
+                trial=trial,
+            )
+            machine.start()
+            machine.run()
+            verdict = Verdict(**judge(opened.virtual_process))
     return trial_result(machine, trial, verdict, wall0, robot=f"virtual-{scheme}", world=generate_world(spec, trial))
 
 

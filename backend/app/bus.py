@@ -60,35 +60,31 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ValidationError
 from pydantic_core import to_jsonable_python
 
-from backend.app.api import MAX_ERROR_DETAIL_CHARS, bounded_detail
+from backend.app.api import MAX_ERROR_DETAIL_CHARS
+from backend.app.bus_commands import (
+    COMMANDS,
+    DESK_COMMANDS,
+    Empty,
+    Envelope,
+    parse_envelope,
+    validation_detail,
+)
 from backend.app.bus_face import BusFace
 from backend.app.control import ControlDesk
 from backend.app.runtime import AppRuntime, FramePacket
 from backend.app.schemas import (
-    ApproveCommand,
-    ArmCommand,
-    BaseJogCommand,
     BusAccess,
     ControlStatus,
-    HandAction,
-    HeadCommand,
     LoginReply,
     LoginRequest,
     PhaseRecord,
-    PhaseRequest,
-    PlanInfo,
     RobotStateMessage,
     SessionEvent,
     SessionRecord,
-    SessionRequest,
-    StopReply,
     TakeControl,
-    TargetMappedCommand,
-    TargetPixelCommand,
-    TargetPointCommand,
 )
 from backend.app.statuses import status_of
 from backend.config import Settings
@@ -116,121 +112,8 @@ from backend.transport.zenoh_setup import (
 )
 
 log = logging.getLogger(__name__)
-MAX_COMMAND_BYTES = 64 * 1024
 # How often the keeper asks zenoh whether a router link is still open, and whether each face's login still lives.
 LINK_POLL_S = 0.1
-
-
-class _Envelope(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    session_token: str | None = Field(None, max_length=256)
-    command: dict[str, Any] = Field(default_factory=dict)
-
-
-class _Empty(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class _CameraChoice(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    camera: str
-
-
-@dataclass(frozen=True)
-class Command:
-    model: type[BaseModel]
-    run: Callable[[AppRuntime, Any], Any]
-    needs_control: bool = True
-    inline: bool = False  # answered on zenoh's own thread at once: never queued behind a slow command
-    by_operator: bool = False  # `run` also takes the operator's name (for the record)
-    needs_login: bool = True
-
-
-def _select_camera(runtime: AppRuntime, body: _CameraChoice) -> dict:
-    if body.camera not in CAMERAS:
-        raise BusCommandError(422, "camera must be 'top' or 'bottom'")
-    runtime.select_camera(body.camera)
-    return {"camera": body.camera}
-
-
-def _then_plan(action: Callable[[AppRuntime], Any]) -> Callable[[AppRuntime, Any], PlanInfo]:
-    def run(runtime: AppRuntime, _body: Any) -> PlanInfo:
-        action(runtime)
-        return runtime.plan()
-
-    return run
-
-
-def _power(action: str) -> Callable[[AppRuntime, Any, str], Any]:
-    def run(runtime: AppRuntime, _body: Any, operator: str) -> Any:
-        runtime.wake_up(operator) if action == "wake" else runtime.rest(operator)
-        return runtime.latest_state()
-
-    return run
-
-
-def _release(runtime: AppRuntime, _body: Any) -> dict:
-    runtime.release_stop()
-    return {"stopped": False}
-
-
-# The API's commands, by the name after `cmd/`; each replies what its API route returns.
-COMMANDS: dict[str, Command] = {
-    "jog": Command(BaseJogCommand, lambda r, b: r.jog(b.vx_mps, b.vy_mps, b.wz_rad_s)),
-    "head": Command(HeadCommand, lambda r, b: r.head(b.yaw_rad, b.pitch_rad, b.duration_s)),
-    "arm": Command(ArmCommand, lambda r, b: r.arm(b.names, b.angles_rad, b.duration_s)),
-    "hand": Command(HandAction, lambda r, b: r.hand(b.side, b.action)),
-    "camera": Command(_CameraChoice, _select_camera),
-    # Anyone on the bus may stop the robot: they all authenticated to reach it, and a stop is always safe.
-    "estop": Command(_Empty, lambda r, b: StopReply(stopped=True, latency_s=r.estop()), False, True, needs_login=False),
-    "release": Command(_Empty, _release),
-    "wake": Command(_Empty, _power("wake"), by_operator=True),  # the robot stands up
-    "rest": Command(_Empty, _power("rest"), by_operator=True),
-    "session": Command(SessionRequest, lambda r, b: r.start_session(b.mode)),
-    "phase": Command(PhaseRequest, lambda r, b: {"running": r.run_phase(b.phase).value}),
-    "approve": Command(ApproveCommand, lambda r, b: (r.approve(b.approved), r.plan())[1]),
-    "target_point": Command(TargetPointCommand, lambda r, b: {"point_base_m": r.set_target_point(b.point_base_m)}),
-    "target_mapped": Command(TargetMappedCommand, lambda r, b: {"point_base_m": r.set_target_mapped(b.object_id)}),
-    "target_pixel": Command(
-        TargetPixelCommand, lambda r, b: {"point_base_m": r.set_target_pixel(b.camera, (b.u_px, b.v_px))}
-    ),
-    "pause": Command(_Empty, _then_plan(lambda r: r.pause())),
-    "resume": Command(_Empty, _then_plan(lambda r: r.resume_session())),
-    "take_over": Command(_Empty, _then_plan(lambda r: r.take_over())),
-    "autonomous": Command(_Empty, _then_plan(lambda r: r.continue_autonomously())),
-}
-
-
-# The API's login and control routes, for a console on another host: they act on the control desk.
-DESK_COMMANDS = ("login", "logout", "control", "release_control", "control_status")
-
-
-def _validation_detail(error: ValidationError) -> str:
-    # The message only, never the input: it may hold NaN, or a token.
-    problems = bounded_detail(
-        [f"{'.'.join(str(p) for p in e['loc']) or 'command'}: {e['msg']}" for e in error.errors()]
-    )
-    return problems or "malformed command"
-
-
-def _refuse_constant(name: str) -> float:
-    raise ValueError(f"{name} is not a number JSON allows")
-
-
-def parse_envelope(payload: bytes) -> _Envelope:
-    """The query's payload as an envelope; a BusCommandError(422) when it is not one."""
-    if len(payload) > MAX_COMMAND_BYTES:
-        raise BusCommandError(422, f"a command is at most {MAX_COMMAND_BYTES} bytes")
-    try:
-        data = json.loads(payload.decode("utf-8"), parse_constant=_refuse_constant) if payload else {}
-    except (UnicodeDecodeError, ValueError) as error:
-        raise BusCommandError(422, f"the payload is not JSON: {error}") from None
-    if not isinstance(data, dict):
-        raise BusCommandError(422, 'the payload must be a JSON object {"session_token": ..., "command": {...}}')
-    try:
-        return _Envelope.model_validate(data)
-    except ValidationError as error:
-        raise BusCommandError(422, _validation_detail(error)) from None
 
 
 @dataclass
@@ -420,7 +303,7 @@ class StateBus:
             try:
                 body = command.model.model_validate(envelope.command)
             except ValidationError as error:
-                raise BusCommandError(422, _validation_detail(error)) from None
+                raise BusCommandError(422, validation_detail(error)) from None
             extra = (operator.name if operator else "someone on the bus",) if command.by_operator else ()
             result = to_jsonable_python(command.run(self.runtime, body, *extra))
             json.dumps(result, allow_nan=False)  # a result JSON cannot carry is a failure, not a reply
@@ -437,7 +320,7 @@ class StateBus:
             log.exception("state bus: cmd/%s failed", name)
             return {"ok": False, "status": 500, "detail": f"{type(error).__name__}: {error}"[:MAX_ERROR_DETAIL_CHARS]}
 
-    def _desk_command(self, name: str, envelope: _Envelope, client: str) -> BaseModel | dict:
+    def _desk_command(self, name: str, envelope: Envelope, client: str) -> BaseModel | dict:
         """login, logout, control, release_control, control_status: the API's routes of the same job."""
         desk = self.desk
         try:
@@ -446,7 +329,7 @@ class StateBus:
                 operator = desk.login(body.token, body.name, replacing=envelope.session_token, client=client)
                 return LoginReply(session_token=operator.session_token, name=operator.name)
             if name != "control":
-                _Empty.model_validate(envelope.command)
+                Empty.model_validate(envelope.command)
             if name == "logout":
                 return {"logged_out": desk.logout(envelope.session_token).name}
             if name == "control":
@@ -463,7 +346,7 @@ class StateBus:
                 you_control=holder is not None and holder.session_token == you.session_token,
             )
         except ValidationError as error:
-            raise BusCommandError(422, _validation_detail(error)) from None
+            raise BusCommandError(422, validation_detail(error)) from None
 
     # -- a login's access ------------------------------------------------------------------------
 
@@ -628,4 +511,4 @@ def start_bus(app: Any, runtime: AppRuntime, settings: Settings) -> StateBus | N
     return StateBus(runtime, app.state.desk, settings)
 
 
-__all__ = ["COMMANDS", "DESK_COMMANDS", "Command", "StateBus", "parse_envelope", "start_bus"]
+__all__ = ["StateBus", "start_bus"]

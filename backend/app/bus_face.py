@@ -117,9 +117,10 @@ class BusFace:
     def _on_query(self, query: zenoh.Query) -> None:
         """zenoh's thread: refuse at once what is over this face's bounds, answer the e-stop here, queue the rest."""
         name = str(query.key_expr).rsplit("/", 1)[-1]
+        inline = self._inline(name)
         with self._lock:
-            admitted = self._bucket.take() and (self._inline(name) or self._pending < self._pending_max)
-            if admitted and not self._inline(name):
+            admitted = self._bucket.take() and (inline or self._pending < self._pending_max)
+            if admitted and not inline:
                 self._pending += 1
         if not admitted:
             self.refused += 1
@@ -130,7 +131,7 @@ class BusFace:
             else:
                 query.drop()
             return
-        if self._inline(name):
+        if inline:
             self._run(query, name, queued=False)
             return
         try:

@@ -294,8 +294,8 @@ def bus_flood(base: str, queries: int = 30_000, over_s: float = 2.0, floods: int
             peak_mb = max(peak_mb, _rss_mb())
         sent = [json.loads(p.stdout.read()) for p in procs]
 
-    def ms(values: list[float], q: float) -> float:
-        return round(float(np.quantile(values, q)) * 1000, 1) if values else float("nan")
+    def ms(values: list[float], q: float) -> float | None:
+        return round(float(np.quantile(values, q)) * 1000, 1) if values else None  # JSON has no NaN
 
     return {
         "queries": sum(s["sent"] for s in sent),

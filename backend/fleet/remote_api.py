@@ -22,7 +22,7 @@ import anyio.to_thread
 from fastapi import APIRouter, Depends, HTTPException, Request, Response
 from pydantic import BaseModel
 
-from backend.app.bus import COMMANDS
+from backend.app.bus_commands import COMMANDS
 from backend.app.control import SESSION_COOKIE, ControlDesk, Operator
 from backend.app.login_routes import bearer_token
 from backend.app.schemas import CameraFrameInfo, ControlStatus, LoginRequest, RobotStateMessage, TakeControl

@@ -246,19 +246,34 @@ class GraspSettings(_Section):
     head_scan_yaws_rad: tuple[HeadYaw, ...] = Field((0.0, -0.5, 0.5), min_length=1, max_length=9)
     head_scan_pitch_rad: float = Field(0.15, ge=-0.7, le=0.63)  # tables 0.5-3 m away fill the top camera's view
     head_scan_near_pitch_rad: float = Field(0.45, ge=-0.7, le=0.63)  # and, after driving to a lead, the near ones
+    head_move_s: float = Field(0.35, gt=0, le=5.0)  # each head motion of a look or a scan
+    # A bottle confirmed, then not found again when faced, this often: it is not there.
+    max_lost_in_search: int = Field(3, ge=1, le=20)
     # With no bottle in sight but a table, drive towards it and look again, ending this far from it.
     table_look_distance_m: float = Field(1.1, gt=0.3, le=5.0)
     max_table_approaches: int = Field(3, ge=0, le=20)
     # A bottle seen but not confirmed: drive until it (or, unmeasured, the table it stands on) is this far.
     bottle_look_distance_m: float = Field(0.7, gt=0.3, le=3.0)
     lead_max_travel_m: float = Field(1.5, gt=0, le=10.0)  # at most this far towards a table or an unconfirmed bottle
+    # A lead's measured distance counts when this certain (one look on an assumed plane is not).
+    lead_trust_m: float = Field(0.2, ge=0, le=5.0)
+    unknown_lead_distance_m: float = Field(2.0, gt=0, le=10.0)  # an unconfirmed bottle with no table under it
+    turn_back_off_m: float = Field(0.2, gt=0, le=1.0)  # a turn refused by collision protection: again this far away
     # approach: the top camera steers the base to a stand-off; a new look every approach_step_m.
     approach_step_m: float = Field(0.8, gt=0.1, le=5.0)
     # Stand-off: the grasp point this far ahead of the base centre before refining (reference: proximity 0.5 m).
     approach_standoff_m: float = Field(0.6, gt=0.3, le=2.0)
+    standoff_reached_m: float = Field(0.05, gt=0, le=0.5)  # the approach ends this close to its stand-off
     # A leg passes every obstacle the floor sensors mapped at least this far from the base centre (Pepper's
     # skirt is about 0.25 m in radius, NAOqi's tangential security distance 0.1 m), else goes round it.
     route_clearance_m: float = Field(0.4, ge=0.2, le=1.5)
+    # Walks round the target when furniture shuts the way in, before giving up. Shut: back off slide_back_off_m
+    # from what stopped the base and step slide_step_m (times the attempt) sideways away from it; an obstacle
+    # within slide_dead_ahead_m of dead ahead: alternate the sides instead.
+    max_approach_detours: int = Field(3, ge=0, le=20)
+    slide_back_off_m: float = Field(0.3, ge=0, le=1.5)
+    slide_step_m: float = Field(0.45, gt=0, le=2.0)
+    slide_dead_ahead_m: float = Field(0.03, ge=0, le=0.5)
     # refine: the bottom camera; small moves until the grasp point is within max_error_m of the ideal one.
     hand: Literal["right", "left", "auto"] = "right"  # auto: the hand on the target's side
     switch_hand_when_blocked: bool = True  # an arm stopped by clutter: retry with the other hand
@@ -270,10 +285,16 @@ class GraspSettings(_Section):
     # margin), the grasp point between ideal_grasp_x_m and max_grasp_x_m ahead.
     edge_clearance_m: float = Field(0.34, gt=0.2, le=1.0)
     max_grasp_x_m: float = Field(0.46, gt=0.2, lt=0.6)
+    # Nearer than this ahead of the base centre, the hand has no room beside the body: no stance brings it closer.
+    min_grasp_x_m: float = Field(0.25, gt=0.0, lt=0.6)
     via_point_m: float = Field(0.2, gt=0, le=1.0)  # long refine moves back out this far square to the stance first
     # A move stopped by the base's security distance finishes at this speed (NAOqi's MaxVelXY: 0.1 and up).
     final_approach_speed_mps: float = Field(0.12, ge=0.1, le=0.55)
     orbit_step_rad: float = Field(0.5, gt=0, lt=1.6)  # blocked with no table edge seen: circle the target this much
+    orbit_back_off_m: float = Field(0.2, ge=0, le=1.0)  # out from the table before walking round the target
+    beside_m: float = Field(0.1, ge=0, le=1.0)  # an obstacle this far to one side of the base centre is beside it
+    # A table edge's ends further than this from the target are not the table's seen extent (a grazing ray).
+    map_surface_reach_m: float = Field(1.5, gt=0, le=10.0)
     # Refine looks go on while they converge: stopped when `refine_stall_looks` looks in a row bring the target
     # neither refine_min_progress_m closer to the stance nor refine_min_progress_rad squarer to it (a newly
     # measured edge starts the count afresh); max_refine_iterations only caps a run-away.
@@ -281,15 +302,23 @@ class GraspSettings(_Section):
     refine_min_progress_m: float = Field(0.01, ge=0, le=0.2)
     refine_min_progress_rad: float = Field(0.03, ge=0, le=0.5)
     refine_stall_looks: int = Field(2, ge=1, le=10)
+    # An edge measured this much rotated from the last is a different goal, not noise on the same one.
+    edge_turn_new_goal_rad: float = Field(0.15, gt=0, le=math.pi)
     refine_range_m: float = Field(0.8, gt=0.3, le=3.0)  # a target further than this is approached again first
     # Out of refine moves but this close to the stance: grasp if the IK reaches the target from here.
     refine_accept_m: float = Field(0.08, gt=0, le=0.5)
     # reach: a pre-grasp point this far back along the approach, then the grasp, then a lift.
     pregrasp_backoff_m: float = Field(0.10, gt=0, le=0.3)
+    grasp_below_mid_height_m: float = Field(0.02, ge=-0.1, le=0.1)  # below the middle the estimators report
+    # An IK this far off is a target out of reach, not a solver failure.
+    unreachable_residual_m: float = Field(0.05, ge=0, le=1.0)
+    # A balance-limited reach brings the stance at most this much closer, over attempts.
+    max_stance_closer_m: float = Field(0.12, ge=0, le=0.5)
     # The arm first goes to the reference's preliminary posture with the elbow bent this far instead of
     # 1.0 rad: unbent, the fingers reach 0.3 m ahead at chest height, into a bottle at the grasp stance.
     tuck_elbow_roll_rad: float = Field(1.45, ge=1.0, le=1.56)
     lift_m: float = Field(0.10, gt=0, le=0.3)
+    settle_after_lift_s: float = Field(0.5, ge=0, le=10.0)  # a slipping object shows itself in this time
     # The lift's balance counts a held object this heavy (Pepper's hand lifts about 0.2 kg at most).
     held_mass_allowance_kg: float = Field(0.25, ge=0.0, le=2.0)
     arm_move_s: float = Field(1.2, gt=0.2, le=10.0)  # each arm motion
@@ -304,10 +333,22 @@ class GraspSettings(_Section):
     max_grasp_attempts: int = Field(2, ge=1, le=10)
     max_searches: int = Field(2, ge=1, le=10)
     backoff_after_miss_m: float = Field(0.15, ge=0, le=1.0)
+    # A reach that failed (no IK, out of reach, arm blocked): this small step back before refining again.
+    backoff_after_failed_reach_m: float = Field(0.05, ge=0, le=1.0)
     # Every phase ends with "timeout" after this much robot time.
     phase_timeout_s: float = Field(90.0, ge=1.0, le=3600.0)
     session_timeout_s: float = Field(240.0, ge=1.0, le=86_400.0)
     keep_frames: bool = True  # store the frames each phase decided on
+    # The perceiver: looks kept per camera for two-view estimates (enough for a baseline, few enough that the
+    # odometry between them is fresh); a detected box this close to the image's bottom edge is cut off by it.
+    history_looks: int = Field(6, ge=1, le=50)
+    cut_off_margin_px: int = Field(2, ge=0, le=100)
+    operator_point_uncertainty_m: float = Field(0.01, gt=0, le=1.0)  # how certain an operator's 3D target is
+    # An operator's click on an object cut off by the image's edge: the head turns (over click_look_head_move_s)
+    # to the click's ray this far along it and the click is tried again, click_cut_off_tries times in all.
+    click_look_distance_m: float = Field(1.5, gt=0, le=10.0)
+    click_look_head_move_s: float = Field(0.4, gt=0, le=5.0)
+    click_cut_off_tries: int = Field(3, ge=1, le=10)
 
 
 class AppSettings(_Section):

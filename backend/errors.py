@@ -167,6 +167,18 @@ class AppCommandError(PepperGraspError, RuntimeError):
     """An operator command the runtime cannot carry out now (the message says why)."""
 
 
+class NotFoundError(PepperGraspError):
+    """No such session, frame or report (the message says which)."""
+
+
+class InvalidRequestError(PepperGraspError, ValueError):
+    """A request the models accept that still cannot be carried out as asked (the message says why)."""
+
+
+class NotReadyError(PepperGraspError):
+    """Asked for something the app does not have yet (no camera frame yet, say)."""
+
+
 class AuthError(PepperGraspError):
     """Not logged in, or a wrong token."""
 

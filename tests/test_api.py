@@ -11,12 +11,12 @@ pytest.importorskip("fastapi")
 
 from fastapi.testclient import TestClient  # noqa: E402
 
-from backend.app.api import camera_calibration_status  # noqa: E402
+from backend.app.calibration_status import camera_calibration_status  # noqa: E402
 from backend.app.control import SESSION_COOKIE  # noqa: E402
-from backend.app.server import create_app  # noqa: E402
 from backend.config import Settings  # noqa: E402
 from backend.geometry.camera import PinholeCamera  # noqa: E402
 from backend.geometry.camera_file import CameraCalibration, save_camera_calibration  # noqa: E402
+from backend.served_app import create_app  # noqa: E402
 from backend.sessions.store import SessionStore  # noqa: E402
 from tests.support.served import LOOPBACK_URL  # noqa: E402
 

@@ -12,8 +12,8 @@ pytest.importorskip("qi")
 
 from fastapi.testclient import TestClient  # noqa: E402
 
-from backend.app.server import create_app  # noqa: E402
 from backend.config import Settings  # noqa: E402
+from backend.served_app import create_app  # noqa: E402
 from tests.support.served import LOOPBACK_URL  # noqa: E402
 
 TOKEN = "fault-token"

@@ -221,17 +221,17 @@ def _bob_speaks_for_bob(server: Served, alice_view, bob: OperatorPage, driver) -
     assert bob_view.panel.session_token() == session_cookie(bob) != alice_view.panel.session_token()
 
     alice_view.press("E-STOP")
-    wait_until(lambda: server.runtime.latest_state().stopped, 3.0, message="alice's E-STOP did not stop")
+    wait_until(lambda: server.runtime.link.latest_state().stopped, 3.0, message="alice's E-STOP did not stop")
     # Bob's buttons speak for bob, who watches: the stop stays, and control stays with alice.
     bob_view.press("release stop")
     bob_view.wait_notification(f"{OPERATOR} controls the robot; you are watching")
     bob_view.press("take control")
     bob_view.wait_notification("take over explicitly")
-    assert server.runtime.latest_state().stopped
+    assert server.runtime.link.latest_state().stopped
     assert server.watcher.get("/api/control")["controller"] == OPERATOR
 
     alice_view.press("release stop")
-    wait_until(lambda: not server.runtime.latest_state().stopped, 3.0, message="alice could not release")
+    wait_until(lambda: not server.runtime.link.latest_state().stopped, 3.0, message="alice could not release")
 
 
 def test_logging_out_on_the_control_page_closes_the_3d_view_within_2_s(server: Served, page: OperatorPage):

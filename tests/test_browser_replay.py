@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from backend.app.server import create_app
 from backend.benchmarks.sim_runs import run_sim_session
+from backend.served_app import create_app
 from backend.sessions.store import SessionStore
 from tests.support.browser import OperatorPage, browser_settings, browser_test_marks, chromium
 from tests.support.grasp_sim import DATASHEET_SCENARIO, ORACLE

@@ -20,6 +20,7 @@ from typing import Any
 
 import pytest
 
+from backend.app.feed import Fault, Topic
 from backend.app.schemas import PlanInfo
 from backend.fleet.router import Router
 from backend.mapping.world_map import MappedObjectRecord, MapSnapshot
@@ -144,7 +145,7 @@ def site(tmp_path_factory) -> Iterator[Site]:
     with Router(router_settings(users, port)):
         settings = member_settings(port, "pepper", PASSWORDS["robot-pepper"], viewer=True, base=browser_settings())
         with served(settings) as server, router_member(port, "robot-evil", PASSWORDS["robot-evil"]) as session:
-            with EvilRobot(session, server.runtime.latest_state()) as evil:
+            with EvilRobot(session, server.runtime.link.latest_state()) as evil:
                 yield Site(server, evil)
 
 
@@ -183,17 +184,17 @@ def test_html_and_script_from_every_source_show_as_text_and_never_run(site: Site
     server, runtime = site.server, site.server.runtime
     assert len(img("evil-phase")) <= 80
     quiet_robot(runtime)
-    runtime.estop()  # pressed: the payloads' fetch would release it with the controller's cookie
+    runtime.safety.estop()  # pressed: the payloads' fetch would release it with the controller's cookie
     with chromium() as driver:
         page = OperatorPage(driver, server.base)
         page.in_control(CONTROLLER)
         with view_window(page, server) as view:
             shows(driver, f"Logged in as {CONTROLLER}; you control the robot.", "the view's login line")
             # This app's own feeds: a plan, a phase's and a session's outcome, a fault.
-            runtime._publish("plan", forged_plan("local-session", iframe("local-status"), img("local-phase")))
+            runtime.feed.publish(Topic.PLAN, forged_plan("local-session", iframe("local-status"), img("local-phase")))
             shows(driver, iframe("local-status"), "the view's phase list")
             shows(driver, img("local-phase"), "the view's phase list")
-            runtime._publish("record", phase("local-session", 1, iframe("phase-message")))
+            runtime.feed.publish(Topic.PHASE, phase("local-session", 1, iframe("phase-message")))
             ended = SessionRecord(
                 id="local-session",
                 started_wall_s=time.time(),
@@ -202,8 +203,8 @@ def test_html_and_script_from_every_source_show_as_text_and_never_run(site: Site
                 status=SessionStatus.FAILED,
                 message=iframe("session-message"),
             )
-            runtime._publish("record", ended)
-            runtime._publish("fault", img("fault"))
+            runtime.feed.publish(Topic.SESSION, ended)
+            runtime.feed.publish(Topic.FAULT, Fault(img("fault")))
             for payload in (iframe("phase-message"), iframe("session-message"), img("fault")):
                 view.wait_notification(payload, 20.0)
             no_script_ran(driver, "the 3D view (this app's feeds)")
@@ -227,6 +228,6 @@ def test_html_and_script_from_every_source_show_as_text_and_never_run(site: Site
         no_script_ran(driver, "the control page showing evil")
         driver.execute_script("localStorage.removeItem('pepper-grasp.robot')")
 
-    assert runtime.latest_state().stopped, "the e-stop was released"
+    assert runtime.link.latest_state().stopped, "the e-stop was released"
     assert server.watcher.state()["stopped"] is True
-    runtime.release_stop()
+    runtime.safety.release_stop()

@@ -16,8 +16,8 @@ pytest.importorskip("uvicorn")
 
 pytestmark = browser_test_marks()
 
-from backend.app.server import create_app  # noqa: E402
 from backend.benchmarks.serve_bench import TOKEN  # noqa: E402  (the token OperatorPage logs in with)
+from backend.served_app import create_app  # noqa: E402
 from tests.support.served import serve_app  # noqa: E402
 
 OPERATOR = "alice"
@@ -49,7 +49,7 @@ def operator(app, browser) -> OperatorPage:
 
 
 def robot_awake(app) -> bool:
-    return app.state.runtime.latest_state().awake
+    return app.state.runtime.link.latest_state().awake
 
 
 def shows_resting(page: OperatorPage) -> None:

@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 
+from backend.app.feed import Topic
 from backend.errors import DepthCloudError, DepthError
 from backend.geometry.camera import PinholeCamera
 from backend.geometry.transforms import apply, planar_transform
@@ -114,7 +115,7 @@ def test_the_app_publishes_the_simulated_cameras_dense_depth_as_a_cloud_for_the_
     app = settings.app.model_copy(update={"depth_cloud_rate_hz": 5.0, "bus_enabled": False})
     runtime = AppRuntime(settings.model_copy(update={"perception": perception, "app": app}), robot="sim")
     clouds = []
-    runtime.subscribe(lambda topic, message: topic == "cloud" and clouds.append(message))
+    runtime.feed.subscribe(Topic.CLOUD, clouds.append)
     runtime.open()
     try:
         deadline = time.monotonic() + 60
@@ -127,7 +128,7 @@ def test_the_app_publishes_the_simulated_cameras_dense_depth_as_a_cloud_for_the_
     assert cloud.camera == "top"
     assert 0 < len(cloud.points_odom_m) <= 60 * 80 and cloud.colors_rgb.shape == cloud.points_odom_m.shape
     # The robot stands still at its odometry origin: the frame's camera pose places the points.
-    T_odom_camera = np.asarray(runtime.latest_frame().info.T_base_camera)
+    T_odom_camera = np.asarray(runtime.loops.latest_frame.info.T_base_camera)
     in_camera = apply(np.linalg.inv(T_odom_camera), cloud.points_odom_m.astype(float))
     assert np.all(in_camera[:, 2] > 0) and np.all(in_camera[:, 2] <= 3.0 + 1e-3)  # ahead, within max depth
 
@@ -144,7 +145,7 @@ def test_a_missing_depth_model_folder_leaves_the_app_serving_frames_without_a_cl
     app = settings.app.model_copy(update={"depth_cloud_rate_hz": 5.0, "bus_enabled": False})
     runtime = AppRuntime(settings.model_copy(update={"perception": perception, "app": app}), robot="sim")
     topics: list[str] = []
-    runtime.subscribe(lambda topic, _message: topics.append(topic))
+    runtime.feed.subscribe(tuple(Topic), lambda topic, _message: topics.append(topic))
     runtime.open()
     try:
         time.sleep(2.0)

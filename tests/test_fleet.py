@@ -15,11 +15,11 @@ import pytest
 import zenoh
 
 from backend.app.bus import StateBus
-from backend.app.server import create_app
 from backend.errors import BusConfigError, ViewerCommandError
 from backend.fleet.console_app import create_console_app
 from backend.fleet.router import Router, read_users, router_access_control
 from backend.planner.records import FailureCause, SessionStatus
+from backend.served_app import create_app
 from backend.sessions.store import SessionStore
 from tests.conftest import free_loopback_port
 from tests.support import fleet
@@ -112,7 +112,7 @@ def test_every_read_needs_the_consoles_login(site: Site):
     huge = httpx.post(f"{site.console}/api/robots/a/teleop/jog", content=b"{" + b" " * (2 << 20) + b"}",
                       headers={**site.headers, "Content-Type": "application/json"}, timeout=10)  # fmt: skip
     assert huge.status_code == 413
-    assert not site.robots["a"][1].state.runtime.latest_state().stopped
+    assert not site.robots["a"][1].state.runtime.link.latest_state().stopped
 
 
 def test_commanding_a_robot_needs_its_own_login_and_control_of_one_robot_at_a_time(site: Site):
@@ -171,7 +171,7 @@ def test_a_robot_publishes_under_its_own_name_only_and_a_console_publishes_nothi
         assert wait_for(lambda: heard, 3.0) and heard == [b"a as a"]
         assert site.post("/api/robots/b/estop").status_code == 200  # reaches robot b, never the console's queryable
         assert stolen == []
-    site.robots["b"][1].state.runtime.release_stop()
+    site.robots["b"][1].state.runtime.safety.release_stop()
 
 
 def test_the_command_lines_refuse_a_console_without_a_router_and_a_bad_robot_name(capsys):
@@ -251,9 +251,9 @@ def test_each_3d_view_shows_the_robot_its_own_browser_picked_and_its_estop_stops
             assert wait_for(lambda: watcher.scene.robot_id == "a" and abs(head(watcher) + 0.2) < 0.02, 10.0)
     finally:
         for runtime in (runtime_a, runtime_b):
-            if runtime.latest_state().stopped:
-                runtime.release_stop()
-            runtime.head(0.0, 0.0, 0.3)
+            if runtime.link.latest_state().stopped:
+                runtime.safety.release_stop()
+            runtime.teleop.head(0.0, 0.0, 0.3)
         for token in tokens:
             app_a.state.desk.logout(token["session_token"])
 
@@ -325,7 +325,7 @@ def test_a_robot_that_leaves_is_shown_unreachable_and_its_watchdog_stops_a_robot
     assert shown_s < 2.0, f"shown unreachable {shown_s:.2f} s after the router went"
     state = site.get("/api/robots/b/state").json()
     assert state["connected"] is False and "unreachable" in state["fault"]
-    assert wait_for(lambda: app_b.state.runtime.latest_state().stopped, 5.0), "robot b's watchdog did not stop it"
+    assert wait_for(lambda: app_b.state.runtime.link.latest_state().stopped, 5.0), "robot b's watchdog did not stop it"
     assert bus_b.links_lost == 1
     store = app_b.state.runtime.store
     record = wait_for(lambda: (r := store.get_session(session["id"])).status != SessionStatus.RUNNING and r, 5.0)

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from backend.cli.sessions import run_sessions
 from backend.foxglove.mcap_export import export_mcap
 from backend.mapping.world_map import MappedObjectRecord, MappedObstacleRecord, MapSnapshot
 from backend.planner.records import Phase, PhaseRecord, RunMode, SessionEvent, SessionRecord
-from backend.sessions.cli import run_sessions
 from backend.sessions.store import SessionStore
 from backend.util.images import encode_jpeg
 

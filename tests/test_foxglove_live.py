@@ -11,10 +11,10 @@ import pytest
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
-from backend.app.server import create_app
 from backend.config import Settings
 from backend.errors import BusConfigError
 from backend.foxglove.live_server import CHANNELS, MAX_TICKETS_PER_LOGIN, SUBPROTOCOL, start_foxglove
+from backend.served_app import create_app
 from tests.support.served import serve_app
 
 TOKEN = "foxglove-test-token"

@@ -9,7 +9,6 @@ import pytest
 
 from backend.config import GraspSettings
 from backend.planner.grasp_geometry import (
-    MIN_GRASP_X_M,
     move_placing_target,
     planned_base_path,
     stance_for,
@@ -57,12 +56,14 @@ def test_after_a_reach_the_balance_refused_the_stance_comes_closer_but_not_into_
     closer, _, _ = stance_for("right", g, outward, edge_inside_m=0.1, closer_m=0.05)
     assert closer[0] == pytest.approx(usual[0] - 0.05)
     assert stance_for("right", g, None, closer_m=0.04)[0][0] == pytest.approx(g.ideal_grasp_x_m - 0.04)
-    assert stance_for("right", g, None, closer_m=1.0)[0][0] == pytest.approx(MIN_GRASP_X_M)
+    assert stance_for("right", g, None, closer_m=1.0)[0][0] == pytest.approx(g.min_grasp_x_m)
+    tuned = GraspSettings(min_grasp_x_m=0.3)  # the body's room is a setting, read from the one passed in
+    assert stance_for("right", tuned, outward, edge_inside_m=0.1, closer_m=1.0)[0][0] == pytest.approx(0.3)
 
 
 def test_the_planned_path_runs_through_the_stand_off_to_the_stance():
     target = np.array([2.0, 0.0, 0.8])
-    path = planned_base_path(target, (0.33, -0.14), None, standoff_m=0.6)
+    path = planned_base_path(target, (0.33, -0.14), None, standoff_m=0.6, reached_m=0.05)
     assert path[0] == (0.0, 0.0)
     assert path[1] == pytest.approx((1.4, 0.0))  # 0.6 m short of the target, on the way to it
     move = move_placing_target(target, (0.33, -0.14), None)
@@ -72,8 +73,8 @@ def test_the_planned_path_runs_through_the_stand_off_to_the_stance():
 
 def test_a_target_already_within_the_stand_off_or_a_finished_approach_plans_the_stance_only():
     target = np.array([0.62, 0.1, 0.8])
-    assert len(planned_base_path(target, (0.33, -0.14), None, standoff_m=0.6)) == 2
-    assert len(planned_base_path(np.array([2.0, 0.0, 0.8]), (0.33, -0.14), 0.2, standoff_m=None)) == 2
+    assert len(planned_base_path(target, (0.33, -0.14), None, standoff_m=0.6, reached_m=0.05)) == 2
+    assert len(planned_base_path(np.array([2.0, 0.0, 0.8]), (0.33, -0.14), 0.2, standoff_m=None, reached_m=0.05)) == 2
 
 
 def _furthest_reach_m(posture: dict[str, float], side: str) -> float:

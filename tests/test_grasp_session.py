@@ -20,11 +20,11 @@ import pytest
 
 from backend import cli
 from backend.benchmarks.sim_runs import run_sim_session, with_perception
+from backend.cli.operator_console import step_through
 from backend.config import Settings
 from backend.geometry.transforms import apply, invert, planar_transform
 from backend.kinematics.ik_problem import FullOrientation, IkRequest
 from backend.mapping.world_map import MapSnapshot
-from backend.operator_console import step_through
 from backend.pepper import ARMS, REPO_ROOT
 from backend.planner.records import (
     PHASE_ORDER,

@@ -20,9 +20,9 @@ import pytest
 pytest.importorskip("fastapi")
 
 from backend.app.http_server import raise_open_files_limit  # noqa: E402
-from backend.app.server import create_app  # noqa: E402
 from backend.benchmarks.serve_bench import TOKEN  # noqa: E402
 from backend.config import Settings  # noqa: E402
+from backend.served_app import create_app  # noqa: E402
 from tests.support.served import serve_app, wait_for  # noqa: E402
 
 SLOW_REQUEST = b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n"  # the blank line that ends the headers never comes

@@ -12,10 +12,10 @@ import pytest
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
-from backend.app.server import create_app
 from backend.app.viewer_proxy import SESSION_COOKIE
 from backend.config import Settings
 from backend.mapping.world_map import MapSnapshot
+from backend.served_app import create_app
 from tests.support.served import serve_app
 
 TOKEN = "stream-secret"

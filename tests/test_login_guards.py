@@ -22,7 +22,7 @@ pytest.importorskip("fastapi")
 from backend.app.control import ControlDesk  # noqa: E402
 from backend.app.login_throttle import LoginThrottle  # noqa: E402
 from backend.app.operator_names import mixed_scripts, name_skeleton  # noqa: E402
-from backend.app.server import TOKEN_ENV, create_app, resolve_token  # noqa: E402
+from backend.app.server import TOKEN_ENV, resolve_token  # noqa: E402
 from backend.app.token_strength import MIN_TOKEN_BITS, token_bits  # noqa: E402
 from backend.config import Settings  # noqa: E402
 from backend.errors import (  # noqa: E402
@@ -32,6 +32,7 @@ from backend.errors import (  # noqa: E402
     NameTakenError,
     WeakTokenError,
 )
+from backend.served_app import create_app  # noqa: E402
 from tests.support.served import serve_app  # noqa: E402
 
 TOKEN = ControlDesk.generate_token()

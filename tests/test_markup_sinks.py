@@ -71,7 +71,9 @@ def test_only_the_markup_module_calls_viser_sinks_that_render_markup():
 
 
 def test_the_pages_never_parse_data_as_html():
-    found = offenders(sources("web", "*.js"), JS_SINKS)
+    modules = sources("web", "*.js")  # every page module: web/js/main.js and what it imports
+    assert ROOT / "web" / "js" / "main.js" in modules and len(modules) > 1
+    found = offenders(modules, JS_SINKS)
     assert unexpected(found) == {}, "the pages put data in with textContent or el(); never as HTML"
 
 

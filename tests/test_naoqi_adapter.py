@@ -132,7 +132,7 @@ def test_after_a_drop_reconnecting_is_explicit_and_works():
     with virtual_pepper() as (process, url):
         robot = NaoqiRobotAdapter(url, settings=FAST)
         robot.connect()
-        robot._on_disconnected("simulated drop")  # the signal libqi fires when the link goes
+        robot._link.on_disconnected("simulated drop")  # the signal libqi fires when the link goes
         with pytest.raises(RobotConnectionError, match="reconnect"):
             robot.state()
         robot.connect()

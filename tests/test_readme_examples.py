@@ -51,8 +51,8 @@ def test_the_simulated_pepper_example_moves_and_sees():
 
 @pytest.mark.slow
 def test_the_state_bus_client_example_hears_the_robot_and_jogs_it(monkeypatch):
-    from backend.app.server import create_app
     from backend.config import Settings
+    from backend.served_app import create_app
     from tests.support.served import serve_app
 
     settings = Settings()

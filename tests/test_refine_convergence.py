@@ -5,13 +5,17 @@ import math
 
 import pytest
 
+from backend.config import GraspSettings
 from backend.planner.convergence import ConvergenceWatch, RefineGoal
 
 RIGHT = RefineGoal("right")
+NEW_GOAL_TURN_RAD = GraspSettings().edge_turn_new_goal_rad
 
 
 def watch(stall_looks: int = 2) -> ConvergenceWatch:
-    return ConvergenceWatch(min_progress_m=0.01, min_progress_rad=0.03, stall_looks=stall_looks)
+    return ConvergenceWatch(
+        min_progress_m=0.01, min_progress_rad=0.03, stall_looks=stall_looks, new_goal_turn_rad=NEW_GOAL_TURN_RAD
+    )
 
 
 def test_looks_that_bring_the_target_closer_never_stall():
@@ -70,10 +74,15 @@ def test_a_differently_measured_edge_or_the_other_hand_is_a_new_goal():
 
 
 def test_edge_directions_compare_across_the_wrap_at_pi():
-    assert not RefineGoal("right", math.pi - 0.02).differs_from(RefineGoal("right", -math.pi + 0.02))
+    assert not RefineGoal("right", math.pi - 0.02).differs_from(RefineGoal("right", -math.pi + 0.02), NEW_GOAL_TURN_RAD)
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf])
 def test_a_non_finite_error_is_refused(bad):
     with pytest.raises(ValueError, match="finite"):
         watch().update(RIGHT, bad, 0.0)
+
+
+def test_how_far_an_edge_may_turn_and_stay_the_same_goal_is_the_watch_s_setting():
+    assert RefineGoal("right", 1.0).differs_from(RefineGoal("right", 1.1), new_goal_turn_rad=0.05)
+    assert not RefineGoal("right", 1.0).differs_from(RefineGoal("right", 1.1), new_goal_turn_rad=0.15)

@@ -27,7 +27,6 @@ from fastapi.testclient import TestClient  # noqa: E402
 
 from backend.app.control import ControlDesk  # noqa: E402
 from backend.app.guard import RequestGuard, host_name  # noqa: E402
-from backend.app.server import create_app  # noqa: E402
 from backend.benchmarks.serve_bench import TOKEN  # noqa: E402  (the browser helpers log in with it)
 from backend.config import Settings  # noqa: E402
 from backend.errors import (  # noqa: E402
@@ -38,6 +37,7 @@ from backend.errors import (  # noqa: E402
 )
 from backend.paths import file_inside  # noqa: E402
 from backend.robot_password import PASSWORD_ENV, robot_password  # noqa: E402
+from backend.served_app import create_app  # noqa: E402
 from backend.sessions.store import SessionStore  # noqa: E402
 from tests.support.served import serve_app, wait_for  # noqa: E402
 
@@ -195,7 +195,7 @@ def test_a_state_changing_request_from_another_origin_is_403_with_the_login_cook
 ):
     victim = operator("victim")
     victim.take_control()
-    app.state.runtime.estop()
+    app.state.runtime.safety.estop()
     reply = httpx.request(method, base + path, json=body, cookies=victim.cookies, headers=browser_headers, timeout=10.0)
     assert reply.status_code == 403, reply.text
     assert app.state.runtime.adapter.state().stopped, "the e-stop must stay pressed"
@@ -214,11 +214,11 @@ def test_reads_of_the_api_from_another_origin_are_refused_too(base, operator):
 def test_the_apps_own_page_and_scripts_keep_working(base, app, operator):
     me = operator("scripted")
     me.take_control()
-    app.state.runtime.estop()
+    app.state.runtime.safety.estop()
     own = {"Origin": base, "Sec-Fetch-Site": "same-origin"}
     reply = httpx.post(base + "/api/estop/release", cookies=me.cookies, headers=own, timeout=10.0)
     assert reply.status_code == 200, reply.text
-    app.state.runtime.estop()
+    app.state.runtime.safety.estop()
     assert httpx.post(base + "/api/estop/release", headers=me.bearer, timeout=10.0).status_code == 200
     assert not app.state.runtime.adapter.state().stopped
 
@@ -343,7 +343,7 @@ def test_a_stored_frame_is_served_and_a_symlink_out_of_its_folder_is_not(base, o
 
 def test_a_symlink_in_the_reports_folder_is_neither_listed_nor_served(base, operator, tmp_path, monkeypatch):
     monkeypatch.setenv("PEPPER_GRASP_CACHE", str(tmp_path / "cache"))
-    from backend.app.api import reports_dir
+    from backend.app.stored_files import reports_dir
 
     folder = reports_dir()
     (folder / "bench.html").write_text("<p>figures</p>")
@@ -577,7 +577,7 @@ def test_switching_a_session_to_autonomous_is_recorded(base, app, store, operato
     me.take_control()
     runtime = app.state.runtime
     if runtime.adapter.state().stopped:
-        runtime.release_stop()
+        runtime.safety.release_stop()
     session = httpx.post(base + "/api/sessions", json={"mode": "step"}, headers=me.bearer, timeout=10.0).json()
     try:
         reply = httpx.post(base + "/api/session/autonomous", headers=me.bearer, timeout=10.0)
@@ -587,8 +587,8 @@ def test_switching_a_session_to_autonomous_is_recorded(base, app, store, operato
         assert "autonomous" in actions
     finally:
         httpx.post(base + "/api/session/stop", headers=me.bearer, timeout=10.0)
-        wait_for(lambda: runtime._worker is None or not runtime._worker.is_alive(), 30.0)
-        runtime.release_stop()
+        wait_for(lambda: not runtime.sessions.busy(), 30.0)
+        runtime.safety.release_stop()
 
 
 def test_a_vanished_jog_stops_on_time_while_the_robots_state_cannot_be_read(base, app, operator, monkeypatch):

@@ -15,6 +15,7 @@ import zipfile
 import numpy as np
 import pytest
 
+from backend.cli.sessions import add_sessions_parser, run_sessions
 from backend.errors import PepperGraspError, SessionNotFoundError, SessionStoreError
 from backend.pepper import REPO_ROOT
 from backend.planner.records import (
@@ -27,7 +28,6 @@ from backend.planner.records import (
     SessionRecord,
     SessionStatus,
 )
-from backend.sessions.cli import add_sessions_parser, run_sessions
 from backend.sessions.store import DB_NAME, INTERRUPTED_MESSAGE, SessionStore
 from backend.util.images import JPEG_MAGIC, read_image
 

@@ -19,9 +19,9 @@ pytest.importorskip("fastapi")
 
 from pydantic import BaseModel  # noqa: E402
 
-from backend.app.server import create_app  # noqa: E402
 from backend.benchmarks.serve_bench import TOKEN  # noqa: E402
 from backend.config import AppSettings, GraspSettings, PerceptionSettings, Settings, marked_fields  # noqa: E402
+from backend.served_app import create_app  # noqa: E402
 from tests.support.served import serve_app  # noqa: E402
 
 SECRET_NAME = re.compile(r"token|password|passwd|secret|passphrase|credential|api_key", re.IGNORECASE)

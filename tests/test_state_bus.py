@@ -22,14 +22,17 @@ from fastapi.testclient import TestClient
 from pydantic import ValidationError  # noqa: E402
 
 from backend.app.bus import StateBus, start_bus
+from backend.app.commands import BUS_COMMANDS, COMMANDS, Access, commands_module
 from backend.app.control import ControlDesk
+from backend.app.feed import Topic
 from backend.app.runtime import AppRuntime
 from backend.app.schemas import BusAccess, CameraFrameInfo, DepthEstimateInfo, RobotStateMessage
-from backend.app.server import create_app
 from backend.config import Settings
 from backend.errors import BusConfigError
+from backend.fleet.remote_api import OWN_ROUTES, POST_COMMANDS
 from backend.mapping.world_map import MapSnapshot
 from backend.planner.records import BoxRecord, EstimateRecord, LookRecord, SessionEvent
+from backend.served_app import create_app
 from backend.transport.zenoh_setup import (
     check_endpoints,
     new_watcher_credentials,
@@ -242,7 +245,7 @@ def test_state_arrives_at_about_its_rate(rig: Rig):
     locators = rig.access.endpoints
     assert locators and all(loc.startswith("tcp/127.0.0.1:") and not loc.endswith(":0") for loc in locators)
     fed: list[float] = []  # the robot times of the states the runtime fed the bus while counting
-    unsubscribe = rig.runtime.subscribe(lambda topic, state: fed.append(state.time_s) if topic == "state" else None)
+    unsubscribe = rig.runtime.feed.subscribe(Topic.STATE, lambda state: fed.append(state.time_s))
     try:
         t0 = time.monotonic()
         time.sleep(3.0)
@@ -296,7 +299,7 @@ def test_each_look_that_measured_the_target_puts_its_depth_estimate_on_the_bus(r
     time.sleep(0.5)  # the new subscriber's interest reaches the bus's peer first
     try:
         for record in (unmeasured, look):
-            rig.runtime._on_machine(record)  # as the machine hands a look to its listeners
+            rig.runtime.sessions.on_machine(record)  # as the machine hands a look to its listeners
         assert wait_for(lambda: depths.since(0.0), 5.0), "no depth estimate on the bus"
         time.sleep(0.2)
         samples = depths.since(0.0)
@@ -316,7 +319,7 @@ def test_the_world_map_after_a_phase_goes_on_the_bus(rig: Rig):
     event = SessionEvent(session_id="s1", wall_time_s=1.0, kind="map", data=snapshot.model_dump(mode="json"))
     time.sleep(0.5)  # the new subscriber's interest reaches the bus's peer first
     try:
-        rig.runtime._on_machine(event)  # as the machine hands its map event to its listeners
+        rig.runtime.sessions.on_machine(event)  # as the machine hands its map event to its listeners
         assert wait_for(lambda: maps.since(0.0), 5.0), "no map on the bus"
         _, key, encoding, payload = maps.since(0.0)[0]
         assert key.endswith("/map") and encoding.startswith("application/json")
@@ -327,11 +330,11 @@ def test_the_world_map_after_a_phase_goes_on_the_bus(rig: Rig):
 
 def test_a_frame_carries_the_planners_boxes_with_the_age_of_the_look_they_come_from(rig: Rig):
     box = BoxRecord(label="Bottle", score=0.8, box_xyxy_px=[10.0, 20.0, 40.0, 90.0])
-    rig.runtime._on_machine(LookRecord(camera="top", capture_time_s=12.5, detections=[box], target=box))
+    rig.runtime.sessions.on_machine(LookRecord(camera="top", capture_time_s=12.5, detections=[box], target=box))
     frame = rig.runtime.adapter.camera_frame()
-    looked = rig.runtime._packet(dataclasses.replace(frame, camera="top", capture_time_s=13.25)).info
+    looked = rig.runtime.loops.packet(dataclasses.replace(frame, camera="top", capture_time_s=13.25)).info
     assert looked.look_age_s == pytest.approx(0.75) and len(looked.detections) == 1
-    stale = rig.runtime._packet(dataclasses.replace(frame, camera="top", capture_time_s=20.0)).info
+    stale = rig.runtime.loops.packet(dataclasses.replace(frame, camera="top", capture_time_s=20.0)).info
     assert stale.look_age_s is None and stale.detections == []  # boxes from a look long ago are not drawn
 
 
@@ -468,6 +471,47 @@ def test_session_commands_answer_like_the_api(rig: Rig, operators):
     controller, _ = operators
     reply = rig.command("pause", controller)
     assert reply == {"ok": False, "status": 409, "detail": "no session: start one first"}
+
+
+# -- one command table: every command reachable over REST and the bus, with one access rule ---------------
+
+
+def test_every_command_of_the_table_is_a_route_and_a_queryable_with_the_same_access_rule(served, rig: Rig, operators):
+    base, app = served
+    _, watcher = operators
+    routes = {(method.upper(), path) for path, methods in app.openapi()["paths"].items() for method in methods}
+    before = rig.runtime.link.latest_state()
+    for name, c in COMMANDS.items():
+        path = "/api/" + c.path.replace("{id}", "x").replace("{name}", "x.jpg")
+        assert (c.method, "/api/" + c.path) in routes, name
+        # Refused before the input is read: no login, then a login without the control.
+        assert httpx.request(c.method, base + path, json={}, timeout=10.0).status_code == 401, name
+        if c.access == Access.CONTROL:
+            watching = {"Authorization": f"Bearer {watcher}"}
+            assert httpx.request(c.method, base + path, json={}, headers=watching).status_code == 403, name
+        if not c.on_bus:
+            continue
+        if c.access != Access.ANYONE:
+            assert rig.command(name, None)["status"] == 401, name
+        if c.access == Access.CONTROL:
+            assert rig.command(name, watcher)["status"] == 403, name
+    after = rig.runtime.link.latest_state()
+    assert (after.stopped, after.awake, after.base_odometry) == (before.stopped, before.awake, before.base_odometry)
+    # The bus lists its queryables from the same table; the reads are published, not asked for.
+    assert rig.access.commands == sorted(BUS_COMMANDS)
+    assert not [c for c in BUS_COMMANDS.values() if c.is_async]  # answered on zenoh's threads, not a loop
+    assert rig.command("state", rig.token)["status"] == 422  # a read is no queryable
+
+
+def test_the_page_and_the_console_get_their_commands_from_the_table(served):
+    base, _ = served
+    served_module = httpx.get(base + "/commands.js", timeout=10.0)  # no login: it holds no robot data
+    assert served_module.status_code == 200 and "javascript" in served_module.headers["content-type"]
+    assert served_module.text == commands_module()
+    for name, c in COMMANDS.items():
+        assert f'"{name}": Object.freeze({{"method": "{c.method}", "path": "/api/{c.path}"' in served_module.text
+    robot_commands = {c.name for c in BUS_COMMANDS.values() if c.robot}
+    assert set(POST_COMMANDS.values()) | set(OWN_ROUTES) | {"release_control", "control_status"} == robot_commands
 
 
 # -- who may join, and what a watcher may do -----------------------------------------------------------
@@ -617,10 +661,10 @@ def test_a_plain_listener_or_router_off_loopback_is_refused_before_anything_open
         check_endpoints(with_app(Settings(), bus_connect=("tcp/192.168.1.30:7447",)))
     check_endpoints(with_app(Settings(), bus_connect=("tcp/127.0.0.1:7447", "tls/192.168.1.30:7447")))
     # The bus itself: refused before a socket or a dictionary exists (`.invalid` never resolves either).
-    listeners = len(rig.runtime._listeners)
+    listeners = rig.runtime.feed.subscriber_count()
     with pytest.raises(BusConfigError, match="bus_listen 'tcp/robot.invalid:7447' is not on loopback"):
         StateBus(rig.runtime, rig.desk, with_app(Settings(), bus_listen=("tcp/robot.invalid:7447",)))
-    assert len(rig.runtime._listeners) == listeners
+    assert rig.runtime.feed.subscriber_count() == listeners
 
 
 def test_a_tls_listener_needs_its_certificate_and_key(tmp_path):
@@ -741,11 +785,11 @@ def test_watcher_credentials_are_random_and_strong():
 
 def test_close_ends_every_face_and_the_runtime_listener(rig: Rig):
     settings = with_app(rig.runtime.settings, robot_id="second")
-    listeners = len(rig.runtime._listeners)
+    listeners = rig.runtime.feed.subscriber_count()
     bus = StateBus(rig.runtime, rig.desk, settings)
     token = rig.desk.login(TOKEN, "closing-watcher").session_token
     try:
-        assert len(rig.runtime._listeners) == listeners + 1
+        assert rig.runtime.feed.subscriber_count() > listeners
         access = bus.access(token)
         with client_session(access) as client:
             states = Collector(client, "pepper-grasp/second/state")
@@ -754,7 +798,7 @@ def test_close_ends_every_face_and_the_runtime_listener(rig: Rig):
         bus.close()
         bus.close()  # idempotent
         assert face.session.is_closed() and bus.describe()["closed"] is True
-        assert len(rig.runtime._listeners) == listeners
+        assert rig.runtime.feed.subscriber_count() == listeners
         with pytest.raises(Exception, match="closing"):
             bus.access(token)
     finally:

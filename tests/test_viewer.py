@@ -30,9 +30,8 @@ from websockets.sync.client import ClientConnection  # noqa: E402
 from websockets.sync.client import connect as ws_connect  # noqa: E402
 
 from backend.app import viewer_proxy  # noqa: E402
-from backend.app.runtime import FramePacket  # noqa: E402
+from backend.app.feed import FramePacket, Topic  # noqa: E402
 from backend.app.schemas import CameraFrameInfo, DetectionInfo, PlanInfo  # noqa: E402
-from backend.app.server import create_app  # noqa: E402
 from backend.app.viewer import (  # noqa: E402
     FRUSTUM_SCALE,
     Viewer,
@@ -56,6 +55,7 @@ from backend.config import Settings  # noqa: E402
 from backend.mapping.world_map import MappedObjectRecord, MappedObstacleRecord, MappedSurfaceRecord, MapSnapshot  # noqa: E402
 from backend.perception.depth_cloud import DepthCloud  # noqa: E402
 from backend.planner.records import FailureCause, Phase, PhaseOutcome, PhaseRecord, RunMode  # noqa: E402
+from backend.served_app import create_app  # noqa: E402
 from backend.util.images import encode_jpeg  # noqa: E402
 from tests.support.served import serve_app, wait_for  # noqa: E402
 from tests.support.view_client import ViewClient  # noqa: E402
@@ -529,9 +529,9 @@ def test_the_model_follows_the_robot_state(served, scene):
     _, app = served
     runtime = app.state.runtime
     states = []
-    unsubscribe = runtime.subscribe(lambda topic, message: topic == "state" and states.append(message))
+    unsubscribe = runtime.feed.subscribe(Topic.STATE, states.append)
     try:
-        runtime.head(0.6, 0.1, 0.3)
+        runtime.teleop.head(0.6, 0.1, 0.3)
         reached = wait_for(lambda: states and abs(states[-1].joints_rad["HeadYaw"] - 0.6) < 0.01 and states[-1], 5.0)
         assert reached, "the head did not move"
         t0 = time.monotonic()
@@ -540,7 +540,7 @@ def test_the_model_follows_the_robot_state(served, scene):
         for name in ("HeadPitch", "KneePitch", "RShoulderPitch"):
             assert scene.joint_configuration()[name] == pytest.approx(states[-1].joints_rad[name], abs=0.02)
 
-        runtime.jog(0.25, 0.0, 0.3)  # one short jog: the deadman ends it
+        runtime.teleop.jog(0.25, 0.0, 0.3)  # one short jog: the deadman ends it
         assert wait_for(lambda: states and states[-1].base_odometry["x_m"] > 0.02, 5.0), "the base did not move"
         time.sleep(1.0)  # moved and stopped
         x, y, yaw = scene.base_pose()
@@ -548,7 +548,7 @@ def test_the_model_follows_the_robot_state(served, scene):
         assert (x, y, yaw) == pytest.approx((odometry["x_m"], odometry["y_m"], odometry["theta_rad"]), abs=0.01)
     finally:
         unsubscribe()
-        runtime.head(0.0, 0.0, 0.3)
+        runtime.teleop.head(0.0, 0.0, 0.3)
 
 
 def test_the_plan_shows_the_target_and_a_ghost_of_the_reach_preview(served, viewer, scene):
@@ -572,7 +572,7 @@ def test_the_plan_shows_the_target_and_a_ghost_of_the_reach_preview(served, view
             "com_margin_required_m": 0.04,
         },
     )
-    viewer._listen("plan", plan)
+    viewer._keep(Topic.PLAN, plan)
     assert wait_for(lambda: scene.ghost_base.visible, 2.0)
     # The balance under the ghost: its CoM on the floor, inside the triangle the margin leaves.
     assert scene.com.visible
@@ -582,29 +582,29 @@ def test_the_plan_shows_the_target_and_a_ghost_of_the_reach_preview(served, view
     assert scene.target.visible
     assert np.asarray(scene.target.position) == pytest.approx((T @ [0.9, -0.1, 0.8, 1.0])[:3], abs=1e-3)
     assert np.asarray(scene.ghost_base.position) == pytest.approx((T @ [0.1, 0.0, 0.0, 1.0])[:3], abs=0.02)
-    viewer._listen("plan", PlanInfo())
+    viewer._keep(Topic.PLAN, PlanInfo())
     assert wait_for(lambda: not scene.ghost_base.visible and not scene.target.visible, 2.0)
 
 
 def test_the_planned_base_path_is_drawn_on_the_floor_and_cleared_when_the_base_stands(served, viewer, scene):
     T = base_pose_matrix(scene.state)
     path = [[0.0, 0.0], [1.2, 0.3], [1.5, 0.45]]
-    viewer._listen("plan", PlanInfo(session_id="s1", running_phase=Phase.APPROACH, base_path_base_m=path))
+    viewer._keep(Topic.PLAN, PlanInfo(session_id="s1", running_phase=Phase.APPROACH, base_path_base_m=path))
     assert wait_for(lambda: scene.path is not None, 2.0), "no path drawn"
     segments = np.asarray(scene.path.points)
     assert segments.shape == (2, 2, 3)  # two segments, each from one waypoint to the next
     assert segments[0, 1] == pytest.approx((T @ [1.2, 0.3, 0.01, 1.0])[:3], abs=1e-3)
     assert segments[1, 1] == pytest.approx((T @ [1.5, 0.45, 0.01, 1.0])[:3], abs=1e-3)
-    viewer._listen("plan", PlanInfo(session_id="s1", running_phase=Phase.REACH))
+    viewer._keep(Topic.PLAN, PlanInfo(session_id="s1", running_phase=Phase.REACH))
     assert wait_for(lambda: scene.path is None, 2.0)
 
 
 def test_a_depth_cloud_replaces_the_previous_one(served, viewer, scene):
     first = DepthCloud("top", 1.0, np.zeros((10, 3), np.float32), np.zeros((10, 3), np.uint8))
     second = DepthCloud("top", 2.0, np.ones((4, 3), np.float32), np.full((4, 3), 200, np.uint8))
-    viewer._listen("cloud", first)
+    viewer._keep(Topic.CLOUD, first)
     assert wait_for(lambda: scene.cloud is not None and len(scene.cloud.points) == 10, 2.0)
-    viewer._listen("cloud", second)
+    viewer._keep(Topic.CLOUD, second)
     assert wait_for(lambda: len(scene.cloud.points) == 4, 2.0)
     assert np.asarray(scene.cloud.points, dtype=float) == pytest.approx(np.ones((4, 3)))
 
@@ -636,7 +636,7 @@ def test_the_world_map_is_drawn_and_each_snapshot_replaces_the_last(served, view
         ),
         obstacles=[MappedObstacleRecord(point_odom_m=[1.1, 0.6], source="security distance", time_s=4.0)],
     )
-    viewer._listen("map", snapshot)
+    viewer._keep(Topic.MAP, snapshot)
     assert wait_for(lambda: len(scene.map_nodes) == 2 + 1 + 1, 2.0), "the map was not drawn"
     markers = {n.name: n for n in scene.map_nodes}
     assert np.asarray(markers["/map/objects/1"].position) == pytest.approx((1.5, 0.1, 0.86))
@@ -646,7 +646,7 @@ def test_the_world_map_is_drawn_and_each_snapshot_replaces_the_last(served, view
     posts = np.asarray(markers["/map/obstacles"].points, dtype=float)
     assert np.allclose(posts[:, :2], (1.1, 0.6), atol=2e-3)
     assert posts[:, 2].max() == pytest.approx(MAP_OBSTACLE_HEIGHT_M, abs=2e-3)
-    viewer._listen("map", MapSnapshot(time_s=6.0))
+    viewer._keep(Topic.MAP, MapSnapshot(time_s=6.0))
     assert wait_for(lambda: scene.map_nodes == [], 2.0), "an empty map still shows the old objects"
 
 
@@ -700,18 +700,18 @@ def test_a_browser_sees_the_view_after_logging_in_and_its_panel_commands_as_that
         assert runtime.machine is None
         assert len(refusals) == 1 and "take control" in refusals[-1]
         assert panel.run("E-STOP", "login", panel._estop).startswith("stopped")
-        assert wait_for(lambda: runtime.latest_state().stopped, 3.0)
+        assert wait_for(lambda: runtime.link.latest_state().stopped, 3.0)
         panel.run("take control", "login", panel._take_control)
         holder = desk.controller()
         assert holder is not None and holder.name == "alice"
-        panel.run("release stop", "control", runtime.release_stop)
+        panel.run("release stop", "control", runtime.safety.release_stop)
         assert len(refusals) == 1
-        assert wait_for(lambda: not runtime.latest_state().stopped, 3.0)
+        assert wait_for(lambda: not runtime.link.latest_state().stopped, 3.0)
         # Every command asks the desk again: after the logout, even the e-stop button is refused.
         desk.logout(alice)
         assert panel.run("E-STOP", "login", panel._estop) is None
         assert len(refusals) == 2 and "log in" in refusals[-1]
-        assert not runtime.latest_state().stopped
+        assert not runtime.link.latest_state().stopped
         assert wait_for(lambda: client_id not in viewer.server.get_clients(), 3.0), "the view outlived its login"
     finally:
         driver.quit()

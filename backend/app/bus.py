@@ -63,28 +63,17 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 from pydantic_core import to_jsonable_python
 
-from backend.app.api import MAX_ERROR_DETAIL_CHARS
-from backend.app.bus_commands import (
-    COMMANDS,
-    DESK_COMMANDS,
-    Empty,
-    Envelope,
-    parse_envelope,
-    validation_detail,
-)
+from backend.app.bus_commands import DESK_COMMANDS, Envelope, parse_envelope, validation_detail
 from backend.app.bus_face import BusFace
+from backend.app.commands import BUS_COMMANDS, Access, Call, Empty
 from backend.app.control import ControlDesk
-from backend.app.runtime import AppRuntime, FramePacket
+from backend.app.feed import Fault, FramePacket, Topic
+from backend.app.runtime import AppRuntime
 from backend.app.schemas import (
     BusAccess,
-    ControlStatus,
     LoginReply,
     LoginRequest,
-    PhaseRecord,
     RobotStateMessage,
-    SessionEvent,
-    SessionRecord,
-    TakeControl,
 )
 from backend.app.statuses import status_of
 from backend.config import Settings
@@ -93,7 +82,6 @@ from backend.errors import (
     BusCommandError,
     PepperGraspError,
 )
-from backend.fleet.directory import RobotDirectory
 from backend.pepper import CAMERAS
 from backend.transport.zenoh_setup import (
     ROUTER_PASSWORD_ENV,
@@ -103,13 +91,13 @@ from backend.transport.zenoh_setup import (
     endpoint_host,
     is_address,
     new_watcher_credentials,
-    router_client_config,
     router_credentials,
     router_face_config,
     watcher_config,
     with_port,
     write_dictionary,
 )
+from backend.util.bounded_text import MAX_ERROR_DETAIL_CHARS
 
 log = logging.getLogger(__name__)
 # How often the keeper asks zenoh whether a router link is still open, and whether each face's login still lives.
@@ -159,23 +147,16 @@ class StateBus:
         # Towards the routers: what consoles and the other robots' apps see of this robot.
         self.router_face: BusFace | None = None
         self._alive: Any = None
-        self.directory: RobotDirectory | None = None
-        self._uplink: zenoh.Session | None = None
         try:
             if app.bus_connect:
                 self.router_face = self._face(router_face_config(settings, self.router_credentials), "bus:router")
                 self._alive = self.router_face.session.liveliness().declare_token(f"{self.prefix}/alive")
                 self._set_faces()
-                # The other robots the router joins: what GET /api/robots lists besides this one.
-                self._uplink = zenoh.open(router_client_config(settings))
-                self.directory = RobotDirectory(
-                    self._uplink, app.bus_key_prefix, app.robot_unreachable_after_s, app.remote_command_timeout_s
-                )
         except Exception:
             self._close_faces()
             self._executor.shutdown(wait=False)
             raise
-        self._unsubscribe = runtime.subscribe(self._on_runtime)
+        self._unsubscribe = runtime.feed.subscribe_each(self._feed_handlers())
         self.router_links = 0  # router links open now, as the keeper last saw them
         self.links_lost = 0  # how often the last router link closed (each time, the robot was stopped)
         self.watchers_closed = 0  # faces closed because their login ended
@@ -233,7 +214,7 @@ class StateBus:
         elif had_router and not links:
             self.links_lost += 1
             try:
-                self.runtime.link_lost("the link to the router dropped")
+                self.runtime.safety.link_lost("the link to the router dropped")
             except Exception:
                 log.exception("state bus: stopping the robot after the router link dropped failed")
         return links > 0
@@ -254,31 +235,36 @@ class StateBus:
 
     # -- publishing ------------------------------------------------------------------------------
 
-    def _on_runtime(self, topic: str, message: Any) -> None:
-        faces = self._faces
-        if self._closed or not faces:
-            return
-        out: list[tuple[str, str | bytes]] = []
-        if topic == "state":
-            fault = self.runtime.fault
-            state: RobotStateMessage = message.model_copy(update={"fault": fault, "connected": fault is None})
-            out.append(("state", state.model_dump_json()))
-        elif topic == "frame":
-            out.extend(_frame_samples(message))
-        elif topic in ("plan", "depth", "map"):
-            out.append((topic, message.model_dump_json()))
-        elif topic == "record":
-            if isinstance(message, SessionRecord):
-                out.append(("session", message.model_dump_json()))
-            elif isinstance(message, PhaseRecord):
-                out.append(("phase", message.model_dump_json()))
-        elif topic == "event" and isinstance(message, SessionEvent):
-            out.append(("event", message.model_dump_json()))
-        elif topic == "fault":
-            out.append(("fault", json.dumps({"fault": message})))
-        for face in faces:  # made once, sent on every face
-            for key, payload in out:
-                face.put(key, payload)
+    def _feed_handlers(self) -> dict[Topic, Callable[[Any], None]]:
+        """What the bus does with each of the runtime's topics: its samples, made once, put on every face."""
+
+        def put(samples: Callable[[Any], list[tuple[str, str | bytes]]]) -> Callable[[Any], None]:
+            def handler(message: Any) -> None:
+                faces = self._faces
+                if self._closed or not faces:
+                    return
+                out = samples(message)
+                for face in faces:  # made once, sent on every face
+                    for key, payload in out:
+                        face.put(key, payload)
+
+            return handler
+
+        return {
+            Topic.STATE: put(self._state_samples),
+            Topic.FRAME: put(_frame_samples),
+            Topic.DEPTH: put(_json_samples("depth")),
+            Topic.PLAN: put(_json_samples("plan")),
+            Topic.MAP: put(_json_samples("map")),
+            Topic.SESSION: put(_json_samples("session")),
+            Topic.PHASE: put(_json_samples("phase")),
+            Topic.EVENT: put(_json_samples("event")),
+            Topic.FAULT: put(_fault_samples),
+        }
+
+    def _state_samples(self, state: RobotStateMessage) -> list[tuple[str, str | bytes]]:
+        fault = self.runtime.fault  # the link's health with it, as GET /api/state gives it
+        return [("state", state.model_copy(update={"fault": fault, "connected": fault is None}).model_dump_json())]
 
     # -- commands ----------------------------------------------------------------------------------
 
@@ -286,26 +272,25 @@ class StateBus:
         """One command: its reply, `{"ok": true, "result": ...}` or `{"ok": false, "status": ..., "detail": ...}`.
         `client` names who asked, for the login throttle (a face's own name)."""
         try:
-            command = COMMANDS.get(name)
+            command = BUS_COMMANDS.get(name)
             if command is None and name not in DESK_COMMANDS:
-                known = ", ".join(sorted([*COMMANDS, *DESK_COMMANDS]))
+                known = ", ".join(sorted([*BUS_COMMANDS, *DESK_COMMANDS]))
                 raise BusCommandError(422, f"unknown command {name[:64]!r}; known: {known}")
             envelope = parse_envelope(payload)
             if command is None:
                 result = to_jsonable_python(self._desk_command(name, envelope, client))
                 return {"ok": True, "result": result}
-            if command.needs_control:
+            if command.access == Access.CONTROL:
                 operator = self.desk.require_control(envelope.session_token)
-            elif command.needs_login:
+            elif command.access == Access.LOGIN:
                 operator = self.desk.who(envelope.session_token)
             else:
                 operator = self.desk.peek(envelope.session_token)
             try:
-                body = command.model.model_validate(envelope.command)
+                body = command.request.model_validate(envelope.command)
             except ValidationError as error:
                 raise BusCommandError(422, validation_detail(error)) from None
-            extra = (operator.name if operator else "someone on the bus",) if command.by_operator else ()
-            result = to_jsonable_python(command.run(self.runtime, body, *extra))
+            result = to_jsonable_python(command.run(Call(self.runtime, self.desk, operator, body)))
             json.dumps(result, allow_nan=False)  # a result JSON cannot carry is a failure, not a reply
             return {"ok": True, "result": result}
         except BusCommandError as error:
@@ -321,30 +306,15 @@ class StateBus:
             return {"ok": False, "status": 500, "detail": f"{type(error).__name__}: {error}"[:MAX_ERROR_DETAIL_CHARS]}
 
     def _desk_command(self, name: str, envelope: Envelope, client: str) -> BaseModel | dict:
-        """login, logout, control, release_control, control_status: the API's routes of the same job."""
+        """login and logout: the API's routes of the same job."""
         desk = self.desk
         try:
             if name == "login":
                 body = LoginRequest.model_validate(envelope.command)
                 operator = desk.login(body.token, body.name, replacing=envelope.session_token, client=client)
                 return LoginReply(session_token=operator.session_token, name=operator.name)
-            if name != "control":
-                Empty.model_validate(envelope.command)
-            if name == "logout":
-                return {"logged_out": desk.logout(envelope.session_token).name}
-            if name == "control":
-                body = TakeControl.model_validate(envelope.command)
-                you = desk.take(envelope.session_token or "", takeover=body.takeover)
-                return ControlStatus(controller=you.name, you=you.name, you_control=True)
-            you = desk.who(envelope.session_token)
-            if name == "release_control":
-                desk.release(you.session_token)
-            holder = desk.controller()
-            return ControlStatus(
-                controller=None if holder is None else holder.name,
-                you=you.name,
-                you_control=holder is not None and holder.session_token == you.session_token,
-            )
+            Empty.model_validate(envelope.command)
+            return {"logged_out": desk.logout(envelope.session_token).name}
         except ValidationError as error:
             raise BusCommandError(422, validation_detail(error)) from None
 
@@ -376,7 +346,7 @@ class StateBus:
             endpoints=endpoints,
             user=watcher.credentials.user,
             password=watcher.credentials.password,
-            commands=sorted(COMMANDS),
+            commands=sorted(BUS_COMMANDS),
             zenoh_config=client_config(endpoints, watcher.credentials, self._root_ca_pem),
         )
 
@@ -422,7 +392,7 @@ class StateBus:
             "connect": list(app.bus_connect),
             "multicast": app.bus_multicast,
             "zid": str(self.session.zid()) if self.session is not None and not self._closed else None,
-            "commands": sorted([*COMMANDS, *DESK_COMMANDS]),
+            "commands": sorted([*BUS_COMMANDS, *DESK_COMMANDS]),
             "router_user": self.router_credentials.user if self.router_credentials else None,
             "router_links": self.router_links,
             "links_lost": self.links_lost,
@@ -446,8 +416,6 @@ class StateBus:
                 log.debug("state bus: undeclaring the liveliness token failed", exc_info=True)
         if self.router_face is not None:
             self.router_face.close()
-        if self._uplink is not None:
-            self._uplink.close()
 
     def close(self) -> None:
         with self._close_lock:
@@ -457,8 +425,6 @@ class StateBus:
         if self._unsubscribe is not None:
             self._unsubscribe()
         self._keeper.join(timeout=2.0)
-        if self.directory is not None:
-            self.directory.close()
         self._executor.shutdown(wait=True, cancel_futures=True)
         self._close_faces()
         log.info("state bus closed")
@@ -468,7 +434,7 @@ class StateBus:
 
 
 def _answered_inline(name: str) -> bool:
-    command = COMMANDS.get(name)
+    command = BUS_COMMANDS.get(name)
     return command is not None and command.inline
 
 
@@ -489,6 +455,14 @@ def _topics() -> dict[str, tuple[zenoh.Encoding, zenoh.Priority]]:
         topics[f"camera/{camera}/jpeg"] = (jpeg, zenoh.Priority.DATA_LOW)
         topics[f"camera/{camera}/info"] = (json_, zenoh.Priority.DATA_LOW)
     return topics
+
+
+def _json_samples(key: str) -> Callable[[BaseModel], list[tuple[str, str | bytes]]]:
+    return lambda message: [(key, message.model_dump_json())]
+
+
+def _fault_samples(fault: Fault) -> list[tuple[str, str | bytes]]:
+    return [("fault", json.dumps({"fault": fault.message}))]
 
 
 def _frame_samples(packet: FramePacket) -> list[tuple[str, str | bytes]]:

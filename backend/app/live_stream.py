@@ -8,7 +8,7 @@ only its latest message (events keep the last EVENT_BACKLOG) until the socket ha
 Messages, server to page:
 
 - text: `{"topic": "state" | "plan" | "map" | "event" | "record" | "fault", "data": ...}` (the API's models
-  as JSON; `record` is a phase or session record);
+  as JSON; `record` is a phase or session record, `fault` is `{"fault": message or null}`);
 - binary: a camera frame, `<4-byte big-endian length of the header><header JSON><JPEG bytes>`, the header
   being `CameraFrameInfo` (with the planner's boxes) and `sent_wall_s`, the server's clock at sending.
 
@@ -27,13 +27,15 @@ import logging
 import struct
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 from fastapi import FastAPI
 from pydantic import BaseModel
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from backend.app.runtime import FramePacket
+from backend.app.feed import FramePacket, Topic
+from backend.app.schemas import RobotStateMessage
 from backend.app.socket_race import CloseReason, first_to_end
 from backend.app.viewer_proxy import credentials_of, message_size, origin_allowed
 from backend.errors import PepperGraspError
@@ -44,7 +46,9 @@ STREAM_PATH = "/api/stream"
 STREAM_LOGIN_WATCH_S = 0.5
 PLAN_REFRESH_TICKS = 2  # the plan is also sent every this many login checks
 EVENT_BACKLOG = 200
-LATEST_ONLY = ("state", "frame", "plan", "map", "fault")  # a newer one makes the older worthless
+# A newer one makes the older worthless: only the newest is sent.
+LATEST_ONLY = (Topic.STATE, Topic.FRAME, Topic.PLAN, Topic.MAP, Topic.FAULT)
+BACKLOG = (Topic.EVENT, Topic.PHASE, Topic.SESSION)  # each is sent, the newest EVENT_BACKLOG of them
 
 
 def frame_message(packet: FramePacket, sent_wall_s: float) -> bytes:
@@ -59,29 +63,54 @@ def text_message(topic: str, message: Any) -> str:
     return json.dumps({"topic": topic, "data": data}, separators=(",", ":"))
 
 
+def encoders(runtime: Any) -> dict[Topic, Callable[[Any], str | bytes]]:
+    """How each streamed topic goes to the page, encoded as it is sent (a frame's `sent_wall_s`, the state's
+    fault are those of that moment)."""
+
+    def state(message: RobotStateMessage) -> str:  # the link's health with it, as GET /api/state gives it
+        fault = runtime.fault
+        return text_message("state", message.model_copy(update={"fault": fault, "connected": fault is None}))
+
+    def record(message: Any) -> str:  # the page's one name for phase and session records
+        return text_message("record", message)
+
+    return {
+        Topic.STATE: state,
+        Topic.FRAME: lambda packet: frame_message(packet, time.time()),
+        Topic.PLAN: lambda plan: text_message("plan", plan),
+        Topic.MAP: lambda snapshot: text_message("map", snapshot),
+        Topic.FAULT: lambda fault: text_message("fault", {"fault": fault.message}),
+        Topic.EVENT: lambda event: text_message("event", event),
+        Topic.PHASE: record,
+        Topic.SESSION: record,
+    }
+
+
 class _Mailbox:
     """What one socket has yet to send: the newest of each latest-only topic, and a bounded event backlog.
     Filled from the runtime's threads, emptied by the socket's coroutine."""
 
     def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
         self._loop = loop
-        self._latest: dict[str, Any] = {}
-        self._events: deque[tuple[str, Any]] = deque(maxlen=EVENT_BACKLOG)
+        self._latest: dict[Topic, Any] = {}
+        self._events: deque[tuple[Topic, Any]] = deque(maxlen=EVENT_BACKLOG)
         self._ready = asyncio.Event()
 
-    def put(self, topic: str, message: Any) -> None:  # any thread
+    def keep_latest(self, topic: Topic, message: Any) -> None:  # any thread
         def store() -> None:
-            if topic in LATEST_ONLY:
-                self._latest[topic] = message
-            elif topic in ("event", "record"):
-                self._events.append((topic, message))
-            else:
-                return
+            self._latest[topic] = message
             self._ready.set()
 
         self._loop.call_soon_threadsafe(store)
 
-    async def take(self) -> list[tuple[str, Any]]:
+    def queue(self, topic: Topic, message: Any) -> None:  # any thread
+        def store() -> None:
+            self._events.append((topic, message))
+            self._ready.set()
+
+        self._loop.call_soon_threadsafe(store)
+
+    async def take(self) -> list[tuple[Topic, Any]]:
         await self._ready.wait()
         self._ready.clear()
         items = list(self._events) + list(self._latest.items())
@@ -106,29 +135,26 @@ async def stream(socket: WebSocket) -> None:
     await socket.accept()
     runtime = app.state.runtime
     mailbox = _Mailbox(asyncio.get_running_loop())
-    unsubscribe = runtime.subscribe(mailbox.put)
+    unsubscribe_latest = runtime.feed.subscribe(LATEST_ONLY, mailbox.keep_latest)
+    unsubscribe_backlog = runtime.feed.subscribe(BACKLOG, mailbox.queue)
     # What the page needs before the first change: the plan, the map, the newest frame (the state comes
     # within a feed period).
-    for topic, current in (("plan", runtime.plan), ("map", runtime.world_map)):
+    for topic, current in ((Topic.PLAN, runtime.sessions.plan), (Topic.MAP, runtime.sessions.world_map)):
         with contextlib.suppress(Exception):
-            mailbox.put(topic, current())
-    if runtime.latest_frame() is not None:
-        mailbox.put("frame", runtime.latest_frame())
+            mailbox.keep_latest(topic, current())
+    if runtime.loops.latest_frame is not None:
+        mailbox.keep_latest(Topic.FRAME, runtime.loops.latest_frame)
     limit = runtime.settings.app.max_websocket_message_bytes
+    encode = encoders(runtime)
 
     async def send() -> tuple[int, str]:
         while True:
             for topic, message in await mailbox.take():
-                if topic == "frame":
-                    await socket.send_bytes(frame_message(message, time.time()))
-                elif topic == "fault":
-                    await socket.send_text(text_message("fault", {"fault": message}))
-                elif topic == "state":  # the link's health with it, as GET /api/state gives it
-                    fault = runtime.fault
-                    state = message.model_copy(update={"fault": fault, "connected": fault is None})
-                    await socket.send_text(text_message("state", state))
+                wire = encode[topic](message)
+                if isinstance(wire, bytes):
+                    await socket.send_bytes(wire)
                 else:
-                    await socket.send_text(text_message(topic, message))
+                    await socket.send_text(wire)
 
     async def receive() -> tuple[int, str]:
         while True:
@@ -147,13 +173,14 @@ async def stream(socket: WebSocket) -> None:
             ticks += 1
             if ticks % PLAN_REFRESH_TICKS == 0:  # what changes without an event (a target set between phases)
                 with contextlib.suppress(Exception):
-                    mailbox.put("plan", await asyncio.to_thread(runtime.plan))
+                    mailbox.keep_latest(Topic.PLAN, await asyncio.to_thread(runtime.sessions.plan))
 
     close: CloseReason = (1000, "")
     try:
         close = await first_to_end((send, receive, login_watch), (WebSocketDisconnect, RuntimeError), "stream")
     finally:
-        unsubscribe()
+        unsubscribe_latest()
+        unsubscribe_backlog()
         with contextlib.suppress(Exception):
             await socket.close(code=close[0], reason=close[1])
 

@@ -2,7 +2,7 @@
 
 The shell holds what every page shares: the head, the top bar (brand, nav, whoami, log-out, e-stop), the
 login card, the panel that holds the page's own part, and the toasts. A page file holds only that part,
-after a comment giving its title, its `data-page` (which picks its code in app.js) and the nav link that
+after a comment giving its title, its `data-page` (which picks its code in web/js/main.js) and the nav link that
 is marked aria-current="page" on it:
 
     <!--
@@ -14,8 +14,9 @@ is marked aria-current="page" on it:
 
 The shell's {{title}}, {{page}} and {{content}} are filled in once, so what is served is plain HTML: the
 login card and every id are there before any script runs. Requests only look the finished pages up by
-name; no request path reaches the files or the assembly. The rest of web/ (app.js, app.css) is served as
-files, as before, but the shell and page files are not.
+name; no request path reaches the files or the assembly. The rest of web/ (the ES modules in js/, app.css) is served as
+files, as before, but the shell and page files are not. `/commands.js` is generated from the command table
+(`backend.app.commands`): the page's client imports it, so no path or phase list is copied into web/.
 """
 
 from __future__ import annotations
@@ -29,9 +30,11 @@ from starlette.responses import HTMLResponse, Response
 from starlette.staticfiles import StaticFiles
 from starlette.types import Scope
 
+from backend.app.commands import commands_module
 from backend.util.markup import html_text
 
 SHELL = "shell.html"
+COMMANDS_MODULE = "commands.js"
 PAGES_DIR = "pages"
 FIELDS = ("title", "page", "nav")
 _HEADER = re.compile(r"\A<!--\r?\n(.*?)\r?\n-->\r?\n", re.S)
@@ -94,6 +97,8 @@ class WebFiles(StaticFiles):
     def __init__(self, directory: Path) -> None:
         super().__init__(directory=directory, html=True)
         self.pages = assemble_pages(Path(directory))
+        # Generated, not kept in web/: the command table as the page's client imports it.
+        self.modules = {COMMANDS_MODULE: commands_module()}
         self._root = Path(os.path.realpath(directory))
         # Hidden by file identity, not by name: an alias (/%2e%2e/web/shell.html, /Shell.html on a
         # case-insensitive disk) opens the same file and is refused all the same.
@@ -103,6 +108,8 @@ class WebFiles(StaticFiles):
         name = "index.html" if path == "." else path
         if scope["method"] in ("GET", "HEAD") and name in self.pages:
             return HTMLResponse(self.pages[name])
+        if scope["method"] in ("GET", "HEAD") and name in self.modules:
+            return Response(self.modules[name], media_type="text/javascript")
         return await super().get_response(path, scope)
 
     def lookup_path(self, path: str) -> tuple[str, os.stat_result | None]:

@@ -1,6 +1,6 @@
 """What crosses the operator API and the state bus: one set of pydantic models for both.
 
-Session, phase and event records are the session store's own (`backend.planner.records`); the rest
+Session, phase and event records, and the plan view, are the planner's own (`backend.planner.records`); the rest
 are the robot's state, what the cameras and perception produced, and the operator's commands. Every
 command is validated here (finite numbers, ranges, known names) before it reaches the robot, so a
 malformed request changes nothing.
@@ -21,7 +21,7 @@ from backend.planner.records import (
     LookRecord,
     Phase,
     PhaseRecord,
-    ReachPreview,
+    PlanInfo,
     RunMode,
     SessionEvent,
     SessionRecord,
@@ -116,24 +116,6 @@ class CameraFrameInfo(_Message):
     target: DetectionInfo | None = None
     look_age_s: float | None = None  # how long before this frame the look the boxes come from was taken
     captured_wall_s: float | None = None  # the capture on the server's wall clock (for glass-to-page delays)
-
-
-class PlanInfo(_Message):
-    """What the planner is doing and means to do: for the page and bus listeners."""
-
-    session_id: str | None = None
-    status: str | None = None
-    mode: RunMode | None = None
-    running_phase: Phase | None = None
-    next_phase: Phase | None = None
-    target_base_m: list[float] | None = None
-    target_uncertainty_m: float | None = None
-    hand: str | None = None
-    preview_pending: bool = False
-    preview: ReachPreview | None = None  # the reach preview: hand, target, IK joint solutions
-    phases: list[PhaseRecord] = Field(default_factory=list)
-    # The base's planned way in, (x, y) waypoints in the base frame now: here, the stand-off, the stance.
-    base_path_base_m: list[list[float]] = Field(default_factory=list)
 
 
 class LoginRequest(_Message):

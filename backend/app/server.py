@@ -1,26 +1,25 @@
-"""`pepper-grasp serve`: one uvicorn process whose lifespan opens the robot, the planner's runtime, the
-state bus and the 3D view, and closes them on SIGINT/SIGTERM.
-
-    app = create_app(settings, robot="sim")   # for tests: starts nothing until its lifespan runs
+"""The robot's app as FastAPI serves it: a lifespan that opens the robot's runtime and the parts beside the API
+(each started in order, closed in reverse), the API, the live stream, the bus and Foxglove doors, and the pages.
+Which parts and extra routes it carries is the caller's choice: `backend.served_app` puts the whole product
+together, `pepper-grasp serve` runs that.
 """
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Sequence
 from contextlib import asynccontextmanager
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, TypeVar
 
-from fastapi import Depends, FastAPI, HTTPException, Request, Response
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request, Response
 from fastapi.security import HTTPAuthorizationCredentials
 
 from backend.app.api import SESSION_COOKIE, build_router, install_error_handlers
+from backend.app.bus import StateBus
 from backend.app.control import ControlDesk
 from backend.app.guard import RequestGuard
-from backend.app.http_server import OTHER_OPEN_FILES, raise_open_files_limit, server_config
 from backend.app.live_stream import install_stream
 from backend.app.login_routes import BEARER
 from backend.app.pages import WebFiles
@@ -29,12 +28,15 @@ from backend.app.schemas import BusAccess
 from backend.app.token_strength import require_strong_token
 from backend.config import AppSettings, Settings
 from backend.errors import BusCommandError
-from backend.fleet.remote_api import RemoteLogins, build_robots_router
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 WEB_DIR = Path(__file__).resolve().parents[2] / "web"
 TOKEN_ENV = "PEPPER_GRASP_TOKEN"
 STARTUP_FAILURE = 3  # the exit status uvicorn gives a server that could not start
+# A part beside the API (the bus, the 3D view...): started with the app, the runtime and the settings once the
+# robot is open; None when its settings turn it off. Whatever it returns is closed when the app stops.
+PartStarter = Callable[[FastAPI, AppRuntime, Settings], Any]
 
 
 def resolve_token(settings: Settings) -> tuple[str, bool]:
@@ -57,7 +59,7 @@ def trusted_hosts(app_settings: AppSettings) -> tuple[str, ...]:
     return tuple(app_settings.allowed_hosts) + extra
 
 
-def create_app(
+def build_app(
     settings: Settings,
     robot: str = "sim",
     scenario: str | None = None,
@@ -66,6 +68,8 @@ def create_app(
     password: str | None = None,
     token: str | None = None,
     on_ready: Callable[[FastAPI], None] | None = None,
+    parts: Sequence[PartStarter] = (),
+    routers: Sequence[APIRouter] = (),
 ) -> FastAPI:
     token = token or resolve_token(settings)[0]
 
@@ -77,7 +81,7 @@ def create_app(
         app.state.extras = []
         runtime.open()
         try:
-            for start in _extras(settings):
+            for start in parts:
                 extra = start(app, runtime, settings)
                 if extra is not None:
                     app.state.extras.append(extra)
@@ -103,15 +107,8 @@ def create_app(
     )
     app.include_router(build_router(lambda request: request.app.state.runtime, lambda request: request.app.state.desk))
     install_stream(app)
-    app.state.remote_logins = RemoteLogins()
-    app.include_router(
-        build_robots_router(
-            lambda request: getattr(_bus_of(request.app), "directory", None),
-            lambda request: request.app.state.desk,
-            lambda request: request.app.state.remote_logins,
-            lambda request: settings.app.robot_id,
-        )
-    )
+    for router in routers:
+        app.include_router(router)
 
     def require_login(request: Request, bearer: HTTPAuthorizationCredentials | None) -> None:
         """An AuthError (401) unless the bearer token or the session cookie is a live login."""
@@ -131,7 +128,7 @@ def create_app(
         token = bearer.credentials if bearer else request.cookies.get(SESSION_COOKIE)
         request.app.state.desk.who(token)
         response.headers["Cache-Control"] = "no-store"  # a password: no copy in any cache
-        bus = _bus_of(request.app)
+        bus = part_of(request.app, StateBus)
         if bus is None:
             raise HTTPException(404, "the state bus is off ([app] bus_enabled = false)")
         try:
@@ -139,75 +136,11 @@ def create_app(
         except BusCommandError as error:
             raise HTTPException(error.status, str(error)) from None
 
-    @app.post("/api/foxglove/ticket")
-    def foxglove_ticket(
-        request: Request, response: Response, bearer: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]
-    ) -> dict:
-        """A URL for Foxglove's "open connection": the live streams, read-only, while this login lasts."""
-        token = bearer.credentials if bearer else request.cookies.get(SESSION_COOKIE)
-        request.app.state.desk.who(token)
-        response.headers["Cache-Control"] = "no-store"
-        server = next((e for e in request.app.state.extras if type(e).__name__ == "FoxgloveServer"), None)
-        if server is None:
-            raise HTTPException(404, "the Foxglove WebSocket is off (serve --foxglove, [app] foxglove_enabled)")
-        return {"url": server.url(server.ticket(token)), "subprotocol": "foxglove.websocket.v1"}
-
     if WEB_DIR.is_dir():
         app.mount("/", WebFiles(WEB_DIR), name="web")  # after the API, so /api/... is never shadowed
     return app
 
 
-def _bus_of(app: FastAPI) -> Any | None:
-    return next((e for e in getattr(app.state, "extras", ()) if type(e).__name__ == "StateBus"), None)
-
-
-def _extras(settings: Settings) -> list[Callable[[FastAPI, AppRuntime, Settings], Any]]:
-    """The parts beside the API: the state bus and the 3D view, each optional by configuration."""
-    starters: list[Callable[[FastAPI, AppRuntime, Settings], Any]] = []
-    try:
-        from backend.app.bus import start_bus
-
-        starters.append(start_bus)
-    except ImportError:
-        pass
-    if settings.app.foxglove_enabled:
-        from backend.foxglove.live_server import start_foxglove
-
-        starters.append(start_foxglove)
-    if not settings.app.viewer_enabled:
-        return starters
-    try:
-        from backend.app.viewer import start_viewer
-
-        starters.append(start_viewer)
-    except ImportError:
-        pass
-    return starters
-
-
-def serve(
-    settings: Settings,
-    robot: str,
-    host: str,
-    port: int,
-    scenario: str | None,
-    trial: int,
-    store: Any,
-    password: str | None,
-) -> int:
-    import uvicorn
-
-    token, generated = resolve_token(settings)
-    settings = settings.model_copy(update={"app": settings.app.model_copy(update={"host": host})})
-
-    def ready(app: FastAPI) -> None:
-        print(f"pepper-grasp: serving the {robot} robot at http://{host}:{port}/ (3D view: /view/)", flush=True)
-        if generated:
-            print(f"pepper-grasp: control token for this run: {token}", flush=True)
-
-    app = create_app(settings, robot, scenario, trial, store, password, token, on_ready=ready)
-    raise_open_files_limit(settings.app.max_connections + OTHER_OPEN_FILES)
-    server = uvicorn.Server(server_config(app, settings, host, port))
-    with contextlib.suppress(KeyboardInterrupt):
-        server.run()
-    return 0 if server.started else STARTUP_FAILURE
+def part_of(app: FastAPI, kind: type[T]) -> T | None:
+    """The running part of that class, or None."""
+    return next((e for e in getattr(app.state, "extras", ()) if isinstance(e, kind)), None)

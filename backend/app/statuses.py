@@ -7,9 +7,12 @@ from backend.errors import (
     AppCommandError,
     AuthError,
     ControlError,
+    InvalidRequestError,
     LoginThrottledError,
     MixedScriptNameError,
     NameTakenError,
+    NotFoundError,
+    NotReadyError,
     PepperGraspError,
     RobotError,
     SessionStateError,
@@ -24,6 +27,9 @@ ERROR_STATUS: dict[type[Exception], int] = {
     SessionStateError: 409,
     NameTakenError: 409,
     LoginThrottledError: 429,  # too many wrong tokens from this client: wait (Retry-After)
+    NotFoundError: 404,  # no such session, frame or report
+    InvalidRequestError: 422,
+    NotReadyError: 503,  # nothing to show yet
     TargetRejected: 422,  # a target the planner cannot use
     MixedScriptNameError: 422,  # a name that could pass for another's
     RobotError: 503,  # the robot is not answering

@@ -63,7 +63,7 @@ def running_app(settings: Settings) -> Iterator[tuple[str, object]]:
     import uvicorn
 
     from backend.app.http_server import server_config
-    from backend.app.server import create_app
+    from backend.served_app import create_app
 
     port = free_port()
     app = create_app(settings, token=TOKEN)

@@ -15,7 +15,6 @@ from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from typing import Annotated
 
-import zenoh
 from fastapi import Depends, FastAPI, Request
 
 from backend.app.api import install_error_handlers
@@ -27,28 +26,12 @@ from backend.app.pages import WebFiles
 from backend.app.schemas import ControlStatus
 from backend.app.server import WEB_DIR, resolve_token, trusted_hosts
 from backend.config import Settings
-from backend.fleet.directory import RobotDirectory
 from backend.fleet.remote_api import RemoteLogins, build_robots_router
+from backend.fleet.router_link import RouterLink
 from backend.transport.zenoh_setup import router_client_config
 
 log = logging.getLogger(__name__)
 CONSOLE_USER = "console"
-
-
-class Console:
-    """The console's zenoh session and the directory of robots it feeds."""
-
-    def __init__(self, settings: Settings) -> None:
-        self.settings = settings
-        self.session = zenoh.open(router_client_config(settings, CONSOLE_USER))
-        app = settings.app
-        self.directory = RobotDirectory(
-            self.session, app.bus_key_prefix, app.robot_unreachable_after_s, app.remote_command_timeout_s
-        )
-
-    def close(self) -> None:
-        self.directory.close()
-        self.session.close()
 
 
 def create_console_app(
@@ -59,7 +42,7 @@ def create_console_app(
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         app.state.desk = ControlDesk.for_app(token, settings.app)
-        app.state.console = Console(settings)
+        app.state.console = RouterLink(settings, CONSOLE_USER)
         try:
             if on_ready is not None:
                 on_ready(app)

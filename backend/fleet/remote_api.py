@@ -22,34 +22,18 @@ import anyio.to_thread
 from fastapi import APIRouter, Depends, HTTPException, Request, Response
 from pydantic import BaseModel
 
-from backend.app.bus_commands import COMMANDS
+from backend.app.commands import BUS_COMMANDS
 from backend.app.control import SESSION_COOKIE, ControlDesk, Operator
 from backend.app.login_routes import bearer_token
 from backend.app.schemas import CameraFrameInfo, ControlStatus, LoginRequest, RobotStateMessage, TakeControl
 from backend.errors import BusCommandError
 from backend.fleet.directory import RobotDirectory, RobotSummary
 
-# The robot's API paths (POST) and the bus command each one is.
+# The robot's commands by their API path (POST), from the command table; control and the e-stop have routes
+# of their own below (one robot controlled at a time; the e-stop needs no robot login).
+OWN_ROUTES = ("control", "estop")
 POST_COMMANDS: dict[str, str] = {
-    "teleop/jog": "jog",
-    "teleop/head": "head",
-    "teleop/arm": "arm",
-    "teleop/hand": "hand",
-    "camera": "camera",
-    "estop/release": "release",
-    "robot/wake": "wake",
-    "robot/rest": "rest",
-    "sessions": "session",
-    "phases/run": "phase",
-    "preview": "approve",
-    "target/point": "target_point",
-    "target/mapped": "target_mapped",
-    "target/pixel": "target_pixel",
-    "session/pause": "pause",
-    "session/resume": "resume",
-    "session/take-over": "take_over",
-    "session/autonomous": "autonomous",
-    "session/stop": "estop",
+    c.path: c.name for c in BUS_COMMANDS.values() if c.robot and c.method == "POST" and c.name not in OWN_ROUTES
 }
 
 
@@ -239,11 +223,11 @@ def build_robots_router(
             raise HTTPException(404, f"no command at /api/robots/{{id}}/{path}")
         raw = await request.body()
         try:
-            body = COMMANDS[name].model.model_validate_json(raw or b"{}")
+            body = BUS_COMMANDS[name].request.model_validate_json(raw or b"{}")
         except ValueError as error:  # pydantic's ValidationError: the message only, never the input
             detail = "; ".join(e["msg"] for e in getattr(error, "errors", lambda: [])()) or "malformed command"
             raise HTTPException(422, detail) from None
-        token = robot_token(request, you, robot_id) if name != "estop" else None
+        token = robot_token(request, you, robot_id)
         return await anyio.to_thread.run_sync(
             lambda: send(request, robot_id, name, body.model_dump(mode="json"), token)
         )

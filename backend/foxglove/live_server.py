@@ -15,6 +15,7 @@ Channels: /camera/{top,bottom}/image (foxglove.CompressedImage), /camera/{top,bo
 from __future__ import annotations
 
 import asyncio
+import functools
 import json
 import logging
 import secrets
@@ -22,6 +23,7 @@ import struct
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
@@ -32,7 +34,10 @@ from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
 from backend.app.control import ControlDesk
+from backend.app.feed import FramePacket, Topic
+from backend.app.schemas import PlanInfo, RobotStateMessage
 from backend.foxglove import schemas as fx
+from backend.mapping.world_map import MapSnapshot
 from backend.pepper import CAMERAS
 
 log = logging.getLogger(__name__)
@@ -69,40 +74,57 @@ def advertisement() -> dict[str, Any]:
     return {"op": "advertise", "channels": channels}
 
 
-def messages_of(topic: str, message: Any) -> list[tuple[int, float, dict[str, Any]]]:
-    """The runtime's news as (channel id, time s, Foxglove message)."""
+Found = list[tuple[int, float, dict[str, Any]]]  # the runtime's news as (channel id, time s, Foxglove message)
+
+
+def frame_messages(packet: FramePacket) -> Found:
+    """A camera frame: its image, its calibration, its camera's pose on the base, and the planner's boxes."""
+    info = packet.info
+    camera = info.camera if info.camera in CAMERAS else None
+    if camera is None:
+        return []
+    t = info.captured_wall_s or time.time()
+    offset = 0 if camera == "top" else 1
+    found = [
+        (1 + offset, t, fx.compressed_image(t, camera, packet.jpeg)),
+        (
+            3 + offset,
+            t,
+            fx.camera_calibration(
+                t, camera, info.width_px, info.height_px, info.fx_px, info.fy_px, info.cx_px, info.cy_px
+            ),
+        ),  # fmt: skip
+        (5, t, fx.frame_transform(t, fx.BASE_FRAME, f"camera_{camera}", np.asarray(info.T_base_camera))),
+    ]
+    if info.detections:
+        found.append((9, t, {"camera": camera, "detections": [d.model_dump(mode="json") for d in info.detections]}))
+    return found
+
+
+def state_messages(state: RobotStateMessage) -> Found:
     now = time.time()
-    if topic == "frame":
-        info = message.info
-        camera = info.camera if info.camera in CAMERAS else None
-        if camera is None:
-            return []
-        t = info.captured_wall_s or now
-        offset = 0 if camera == "top" else 1
-        found = [
-            (1 + offset, t, fx.compressed_image(t, camera, message.jpeg)),
-            (
-                3 + offset,
-                t,
-                fx.camera_calibration(
-                    t, camera, info.width_px, info.height_px, info.fx_px, info.fy_px, info.cx_px, info.cy_px
-                ),
-            ),  # fmt: skip
-            (5, t, fx.frame_transform(t, fx.BASE_FRAME, f"camera_{camera}", np.asarray(info.T_base_camera))),
-        ]
-        if info.detections:
-            found.append((9, t, {"camera": camera, "detections": [d.model_dump(mode="json") for d in info.detections]}))
-        return found
-    if topic == "state":
-        return [
-            (7, now, message.model_dump(mode="json")),
-            (5, now, fx.frame_transform(now, fx.ODOM_FRAME, fx.BASE_FRAME, fx.base_in_odom(message.base_odometry))),
-        ]
-    if topic == "map":
-        return [(6, now, fx.map_scene(now, message.model_dump(mode="json")))]
-    if topic == "plan":
-        return [(8, now, message.model_dump(mode="json"))]
-    return []
+    return [
+        (7, now, state.model_dump(mode="json")),
+        (5, now, fx.frame_transform(now, fx.ODOM_FRAME, fx.BASE_FRAME, fx.base_in_odom(state.base_odometry))),
+    ]
+
+
+def map_messages(snapshot: MapSnapshot) -> Found:
+    now = time.time()
+    return [(6, now, fx.map_scene(now, snapshot.model_dump(mode="json")))]
+
+
+def plan_messages(plan: PlanInfo) -> Found:
+    return [(8, time.time(), plan.model_dump(mode="json"))]
+
+
+# What each topic of the runtime's feed becomes; the others have no channel.
+CONVERTERS: dict[Topic, Callable[[Any], Found]] = {
+    Topic.FRAME: frame_messages,
+    Topic.STATE: state_messages,
+    Topic.MAP: map_messages,
+    Topic.PLAN: plan_messages,
+}
 
 
 @dataclass(eq=False)  # one per connection, kept in a set by identity
@@ -128,7 +150,9 @@ class FoxgloveServer:
         if not self._ready.wait(10.0) or self._server is None:
             raise RuntimeError(f"the Foxglove server could not listen on {host}:{port}")
         self.host, self.port = host, self._server.sockets[0].getsockname()[1]
-        self._unsubscribe = runtime.subscribe(self._on_runtime)
+        self._unsubscribe = runtime.feed.subscribe_each(
+            {topic: functools.partial(self._on_runtime, topic, convert) for topic, convert in CONVERTERS.items()}
+        )
         log.info("Foxglove WebSocket on ws://%s:%d/", self.host, self.port)
 
     # -- tickets ---------------------------------------------------------------------------------
@@ -253,14 +277,14 @@ class FoxgloveServer:
 
     # -- the runtime's news ----------------------------------------------------------------------
 
-    def _on_runtime(self, topic: str, message: Any) -> None:
+    def _on_runtime(self, topic: Topic, convert: Callable[[Any], Found], message: Any) -> None:
         with self._lock:
             clients = list(self._clients)
         wanted = {cid for c in clients for cid in c.subscriptions.values()}
         if not wanted:
             return
         try:
-            found = [(cid, t, m) for cid, t, m in messages_of(topic, message) if cid in wanted]
+            found = [(cid, t, m) for cid, t, m in convert(message) if cid in wanted]
         except Exception:
             log.exception("Foxglove server: converting %s failed", topic)
             return

@@ -12,9 +12,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-# An edge measured this much rotated from the last is a different goal, not noise on the same one.
-EDGE_TURN_NEW_GOAL_RAD = 0.15
-
 
 @dataclass(frozen=True)
 class RefineGoal:
@@ -23,7 +20,9 @@ class RefineGoal:
     hand: str
     edge_heading_rad: float | None = None
 
-    def differs_from(self, other: RefineGoal | None) -> bool:
+    def differs_from(self, other: RefineGoal | None, new_goal_turn_rad: float) -> bool:
+        """Whether `other` is another goal: another hand, an edge measured or lost, or the edge turned by more
+        than `new_goal_turn_rad`."""
         if other is None or self.hand != other.hand:
             return True
         if (self.edge_heading_rad is None) != (other.edge_heading_rad is None):
@@ -31,18 +30,19 @@ class RefineGoal:
         if self.edge_heading_rad is None or other.edge_heading_rad is None:
             return False
         turn = math.remainder(self.edge_heading_rad - other.edge_heading_rad, math.tau)
-        return abs(turn) > EDGE_TURN_NEW_GOAL_RAD
+        return abs(turn) > new_goal_turn_rad
 
 
 @dataclass
 class ConvergenceWatch:
     """Counts the looks in a row that bring the target no closer to the stance; `stalled` once that is
     `stall_looks`. A look that improves the best position error by `min_progress_m`, or the best heading
-    error by `min_progress_rad`, is progress."""
+    error by `min_progress_rad`, is progress; an edge turned by more than `new_goal_turn_rad` is a new goal."""
 
     min_progress_m: float
     min_progress_rad: float
     stall_looks: int
+    new_goal_turn_rad: float
     goal: RefineGoal | None = None
     best_position_m: float = math.inf
     best_heading_rad: float = math.inf
@@ -52,7 +52,7 @@ class ConvergenceWatch:
         """Record one look; True when the refine has stopped converging."""
         if not (math.isfinite(position_error_m) and math.isfinite(heading_error_rad)):
             raise ValueError("refine errors must be finite")
-        if goal.differs_from(self.goal):
+        if goal.differs_from(self.goal, self.new_goal_turn_rad):
             self.goal = goal
             self.best_position_m = self.best_heading_rad = math.inf
             self.looks_without_progress = 0

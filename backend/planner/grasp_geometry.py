@@ -20,8 +20,6 @@ from backend.kinematics.cameras import T_base_camera
 from backend.kinematics.urdf_model import RobotModel
 from backend.pepper import HEAD_PITCH_LIMITS_RAD, HEAD_YAW_LIMITS_RAD
 
-STANDOFF_REACHED_M = 0.05  # the approach ends this close to its stand-off
-
 
 @dataclass(frozen=True)
 class BaseMove:
@@ -32,9 +30,6 @@ class BaseMove:
     @property
     def distance_m(self) -> float:
         return math.hypot(self.x_m, self.y_m)
-
-
-MIN_GRASP_X_M = 0.25  # nearer than this ahead of the base centre, the hand has no room beside the body
 
 
 def ideal_grasp_point(hand: str, x_m: float, lateral_m: float) -> NDArray[np.float64]:
@@ -83,30 +78,34 @@ def stance_for(
     there, the target `edge_inside_m` beyond the edge) the base faces square across it, standing
     `edge_clearance_m` back from it; without one, it keeps facing the target. `closer_m` brings the stance
     that much nearer the target (a reach that needed more lean than the balance allows), down to
-    MIN_GRASP_X_M ahead.
+    `min_grasp_x_m` ahead.
     """
     if edge_normal_odom is None:
-        x = max(grasp.ideal_grasp_x_m - closer_m, MIN_GRASP_X_M)
+        x = max(grasp.ideal_grasp_x_m - closer_m, grasp.min_grasp_x_m)
         return ideal_grasp_point(hand, x, grasp.ideal_grasp_lateral_m), None, None
     n = np.asarray(edge_normal_odom, dtype=float)
     c, s = math.cos(base_heading_rad), math.sin(base_heading_rad)
     normal = np.array([c * n[0] + s * n[1], -s * n[0] + c * n[1]])  # rotated into the base frame
     x = min(max(edge_inside_m + grasp.edge_clearance_m, grasp.ideal_grasp_x_m), grasp.max_grasp_x_m)
-    x = max(x - closer_m, MIN_GRASP_X_M)
+    x = max(x - closer_m, grasp.min_grasp_x_m)
     facing = math.atan2(-normal[1], -normal[0])
     return ideal_grasp_point(hand, x, grasp.ideal_grasp_lateral_m), facing, normal
 
 
 def planned_base_path(
-    target_base: ArrayLike, wanted_xy: ArrayLike, theta_rad: float | None, standoff_m: float | None
+    target_base: ArrayLike,
+    wanted_xy: ArrayLike,
+    theta_rad: float | None,
+    standoff_m: float | None,
+    reached_m: float,
 ) -> list[tuple[float, float]]:
     """The base's planned way in, as (x, y) waypoints in the base frame: here, the approach's stand-off
-    (`standoff_m` short of the target, when it is farther than that; None once the approach is over),
-    and the grasp stance that puts the target at `wanted_xy` (heading change `theta_rad`)."""
+    (`standoff_m` short of the target, when it is farther than that by more than `reached_m`; None once
+    the approach is over), and the grasp stance that puts the target at `wanted_xy` (heading change `theta_rad`)."""
     t = np.asarray(target_base, dtype=float)[:2]
     points = [(0.0, 0.0)]
     distance = float(np.linalg.norm(t))
-    if standoff_m is not None and distance > standoff_m + STANDOFF_REACHED_M:
+    if standoff_m is not None and distance > standoff_m + reached_m:
         points.append(tuple(float(v) for v in t * (1.0 - standoff_m / distance)))
     stance = move_placing_target(target_base, wanted_xy, theta_rad)
     points.append((stance.x_m, stance.y_m))

@@ -22,15 +22,23 @@ from typing import Any
 
 import numpy as np
 
-from backend.config import Settings
-from backend.errors import MapError, ObjectCutOff, PepperGraspError, PhaseFailure, SessionStateError, TargetRejected
+from backend.config import GraspSettings, Settings
+from backend.errors import (
+    MapError,
+    ObjectCutOff,
+    PepperGraspError,
+    PhaseFailure,
+    RobotError,
+    SessionStateError,
+    TargetRejected,
+)
 from backend.geometry.transforms import apply, invert
 from backend.kinematics.ik import Kinematics
 from backend.kinematics.urdf_model import RobotModel, load_urdf
 from backend.mapping.world_map import MapSnapshot, WorldMap
 from backend.pepper import CAMERAS, URDF_PATH
 from backend.planner.context import GraspPlan, PhaseContext, ReachPlan, RecordingAdapter, run_guarded
-from backend.planner.grasp_geometry import aim_head
+from backend.planner.grasp_geometry import aim_head, choose_hand, planned_base_path, stance_for
 from backend.planner.perceiver import Perceiver
 from backend.planner.phases import PHASE_BODIES, recover_arm
 from backend.planner.records import (
@@ -40,6 +48,7 @@ from backend.planner.records import (
     Phase,
     PhaseOutcome,
     PhaseRecord,
+    PlanInfo,
     RunMode,
     SessionEvent,
     SessionRecord,
@@ -49,11 +58,9 @@ from backend.planner.records import (
 from robot_adapters.interface import ReflexEvent, RobotAdapter
 
 Listener = Callable[[SessionRecord | PhaseRecord | SessionEvent | LookRecord], None]
+# Not a tunable: how often a wait (a pause, the reach preview's approval) checks for the operator's word; no
+# robot or room changes it. The [grasp] settings hold the tunables.
 APPROVAL_POLL_S = 0.05
-RETRY_BACK_OFF_M = 0.05  # after an IK failure: a small step back before refining again
-LOOK_LOWER_TRIES = 3  # a clicked object cut off by the image's edge: centre the head on it, this often
-CLICK_LOOK_DISTANCE_M = 1.5  # how far along the click's ray the head is aimed
-HEAD_MOVE_S = 0.4
 ENDING_CAUSES = (
     FailureCause.STOPPED_BY_OPERATOR,
     FailureCause.LINK_LOST,
@@ -271,7 +278,7 @@ class GraspMachine:
                 # Something beside the target is in this arm's way: the other hand comes from the other side.
                 self.plan.hand = "left" if self.plan.hand == "right" else "right"
                 ctx.observe({"recovery": f"switching to the {self.plan.hand} hand"})
-            back_off = RETRY_BACK_OFF_M if phase == Phase.REACH else g.backoff_after_miss_m
+            back_off = g.backoff_after_failed_reach_m if phase == Phase.REACH else g.backoff_after_miss_m
             recovery_cause, message = run_guarded(lambda: recover_arm(ctx, back_off))
             if recovery_cause is not None:
                 ctx.observe({"recovery_failed": message})
@@ -397,20 +404,62 @@ class GraspMachine:
         if not (np.isfinite(u) and np.isfinite(v) and 0 <= u < width and 0 <= v < height):
             raise TargetRejected(f"pixel {pixel} is outside the {width}x{height} {camera} image")
         pixel = (float(u), float(v))
-        for _ in range(LOOK_LOWER_TRIES):
+        g = self.settings.grasp
+        for _ in range(g.click_cut_off_tries):
             try:
                 point = self.perceiver.point_from_pixel(frame, pixel)
                 break
             except ObjectCutOff:
                 # Centre the head on what was clicked, so that the object's foot comes into view.
-                along = frame.point_base(pixel, CLICK_LOOK_DISTANCE_M)
+                along = frame.point_base(pixel, g.click_look_distance_m)
                 yaw, pitch = aim_head(self.model, self.adapter.state().joints_rad, camera, along)
-                self.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [yaw, pitch], HEAD_MOVE_S)
+                self.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [yaw, pitch], g.click_look_head_move_s)
                 frame = self.perceiver.capture(camera)
                 pixel = frame.image_px(along)
         else:
             raise TargetRejected("the object under that pixel stays cut off by the image's edge: pick its foot")
         return self.set_target_point(point)
+
+    # -- the plan view -------------------------------------------------------------------------
+
+    def plan_info(self, grasp: GraspSettings | None = None) -> PlanInfo:
+        """What the session is doing and means to do, for the page and the bus: its phases, the target, the
+        reach preview and the base's planned way in. `grasp`: the [grasp] settings to draw the way in with
+        (the session's own unless told)."""
+        target = self.perceiver.target_in_base() if self.adapter is not None else None
+        preview = self.pending_preview or self.plan.reach
+        return PlanInfo(
+            session_id=self.session.id,
+            status=self.session.status.value,
+            mode=self.session.mode,
+            running_phase=self.running_phase,
+            next_phase=self.next_phase,
+            target_base_m=None if target is None else [round(float(v), 4) for v in target],
+            target_uncertainty_m=self.perceiver.target_uncertainty_m() if target is not None else None,
+            hand=self.plan.hand,
+            preview_pending=self.pending_preview is not None,
+            preview=None if preview is None else preview.preview(),
+            phases=list(self.phases),
+            base_path_base_m=self._planned_path(target, grasp or self.settings.grasp),
+        )
+
+    def _planned_path(self, target: np.ndarray | None, g: GraspSettings) -> list[list[float]]:
+        """Where the base means to go while the approach or refine lies ahead; nothing once it stands (or while
+        the robot does not answer)."""
+        phase = self.running_phase or self.next_phase
+        if target is None or phase not in (Phase.SEARCH, Phase.APPROACH, Phase.REFINE):
+            return []
+        heading = 0.0
+        if self.plan.edge_normal_odom is not None:
+            try:
+                heading = self.adapter.state().base_odometry.theta_rad
+            except RobotError:
+                return []
+        hand = self.plan.hand or choose_hand(target, g.hand)
+        wanted, facing, _ = stance_for(hand, g, self.plan.edge_normal_odom, self.plan.edge_inside_m, heading)
+        standoff = g.approach_standoff_m if phase in (Phase.SEARCH, Phase.APPROACH) else None
+        path = planned_base_path(target, wanted, facing, standoff, g.standoff_reached_m)
+        return [[round(x, 4), round(y, 4)] for x, y in path]
 
     # -- internals ----------------------------------------------------------------------------
 

@@ -32,10 +32,7 @@ from robot_adapters.interface import BasePose, CameraFrame, RobotAdapter
 
 log = logging.getLogger(__name__)
 
-HISTORY_LOOKS = 6  # per camera: enough for a baseline, few enough that the odometry between them is fresh
-OPERATOR_POINT_UNCERTAINTY_M = 0.01
 OTHER_LABELS_FOR_TABLES = ("table", "desk")
-CUT_OFF_MARGIN_PX = 2  # a box this close to the image's bottom edge is cut off by it
 
 
 @dataclass(frozen=True)
@@ -139,7 +136,8 @@ class Perceiver:
             elif estimate.support_height_m is not None:  # this look measured the plane
                 self.support.measure(estimate.support_height_m, estimate.uncertainty_m)
         if not refused:  # a later two-view estimate pairs its box with this one: never with another object's
-            self._history.setdefault(camera, deque(maxlen=HISTORY_LOOKS)).append(Observation(frame, target))
+            kept = self._history.setdefault(camera, deque(maxlen=self.settings.grasp.history_looks))
+            kept.append(Observation(frame, target))
         gap = None if gap_m is None or math.isinf(gap_m) else gap_m
         self._map(frame, result, target, estimate, refused, [(box, e) for box, e, _ in measured])
         return Sighting(frame, result, target, estimate, error, gap, refused)
@@ -248,7 +246,7 @@ class Perceiver:
 
     def target_uncertainty_m(self) -> float:
         if self.operator_point_odom is not None:
-            return OPERATOR_POINT_UNCERTAINTY_M
+            return self.settings.grasp.operator_point_uncertainty_m
         return self.track.uncertainty_m
 
     def set_operator_point(self, point_base: NDArray[np.float64]) -> None:
@@ -267,7 +265,7 @@ class Perceiver:
         try:
             if under:
                 box = min(under, key=lambda d: d.width_px * d.height_px)
-                if box.box_xyxy_px[3] >= frame.image_rgb.shape[0] - CUT_OFF_MARGIN_PX:
+                if box.box_xyxy_px[3] >= frame.image_rgb.shape[0] - self.settings.grasp.cut_off_margin_px:
                     # The box ends at the image's edge, not where the object stands: no distance from it.
                     raise ObjectCutOff("the object under that pixel runs off the bottom of the image")
                 return plane.estimate(frame, box).point_base_m

@@ -162,6 +162,24 @@ class SessionRecord(_Record):
     frames_dir: str | None = None  # where its key frames are, relative to the store's folder
 
 
+class PlanInfo(_Record):
+    """What the planner is doing and means to do: for the page and bus listeners."""
+
+    session_id: str | None = None
+    status: str | None = None
+    mode: RunMode | None = None
+    running_phase: Phase | None = None
+    next_phase: Phase | None = None
+    target_base_m: list[float] | None = None
+    target_uncertainty_m: float | None = None
+    hand: str | None = None
+    preview_pending: bool = False
+    preview: ReachPreview | None = None  # the reach preview: hand, target, IK joint solutions
+    phases: list[PhaseRecord] = Field(default_factory=list)
+    # The base's planned way in, (x, y) waypoints in the base frame now: here, the stand-off, the stance.
+    base_path_base_m: list[list[float]] = Field(default_factory=list)
+
+
 def jsonable(value: Any) -> Any:
     """Dataclasses, numpy values, tuples and enums as plain JSON values; non-finite floats as None."""
     if dataclasses.is_dataclass(value) and not isinstance(value, type):

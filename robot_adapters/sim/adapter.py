@@ -5,6 +5,11 @@ the world in step with the wall clock (the app); with 0 the world advances only
 while a call waits for something (tests and benchmarks run as fast as the CPU
 allows). Either way one control step is 20 ms of robot time: setpoints, base
 motion with collision protection, physics, grasp bookkeeping.
+
+The adapter keeps the clock, the lock, the joints and the latches (stopped, resting, tipped); each other
+concern is a helper it owns and calls under its lock: the base (`base_drive`), the collision reflexes and
+their events (`reflex_monitor`), the hands' stalls and grasps (`hands`), the cameras (`camera_feed`) and
+the lasers and sonars (`floor_readings`).
 """
 
 from __future__ import annotations
@@ -13,10 +18,7 @@ import contextlib
 import math
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-
-import numpy as np
 
 from backend.config import SimSettings
 from backend.errors import (
@@ -27,13 +29,9 @@ from backend.errors import (
     RobotTippedError,
 )
 from backend.geometry.camera import PinholeCamera
-from backend.geometry.transforms import wrap_angle
-from backend.kinematics.cameras import optical_frame
-from backend.kinematics.urdf_model import RobotModel, load_urdf
-from backend.pepper import ARMS, CAMERA_HFOV_DEG, CAMERA_VFOV_DEG, HAND_JOINTS, URDF_PATH
+from backend.pepper import HAND_JOINTS
 from robot_adapters import floor_sensors
 from robot_adapters.interface import (
-    MAX_BASE_SPEED_MPS,
     BasePose,
     CameraFrame,
     HandCommand,
@@ -53,19 +51,17 @@ from robot_adapters.interface import (
     hand_joint,
 )
 from robot_adapters.postures import posture
-from robot_adapters.sim.lens import through_lens, true_intrinsics, true_mounting
-from robot_adapters.sim.motion import BaseController, BaseLimits, JointSetpoints, integrate_pose
-from robot_adapters.sim.reflexes import arm_speed_fraction, security_breach
+from robot_adapters.sim.base_drive import BaseDrive
+from robot_adapters.sim.camera_feed import CameraFeed
+from robot_adapters.sim.floor_readings import FloorReadings
+from robot_adapters.sim.hands import HAND_CLOSED, HAND_OPEN, HandGrasps
+from robot_adapters.sim.motion import JointSetpoints
+from robot_adapters.sim.reflex_monitor import ReflexMonitor
 from robot_adapters.sim.tipping import BalanceMonitor
 from robot_adapters.sim.world import SimWorld
 from robot_adapters.watchdog import CommandWatchdog
 
-HAND_OPEN = 0.98
-HAND_CLOSED = 0.02
 MOVING_RAD_S = 0.02  # a joint slower than this counts as still
-ARM_CHAINS = {"right": "RArm", "left": "LArm"}
-CLIP_EVENT_PERIOD_S = 0.5  # a clipped arm raises its event at most this often
-MAX_REFLEX_EVENTS = 256  # kept until read
 
 
 class SimRobotAdapter(RobotAdapter):
@@ -79,12 +75,10 @@ class SimRobotAdapter(RobotAdapter):
         calibration: Mapping[str, PinholeCamera] | None = None,  # per camera, from `pepper-grasp calibrate camera`
     ) -> None:
         self._world = world
-        self._calibration = dict(calibration or {})
         self._settings = settings
-        self._model: RobotModel = load_urdf(URDF_PATH)
+        self._cameras = CameraFeed(world, settings, calibration)
         self._lock = lock or threading.RLock()
         self._tick = threading.Condition(self._lock)
-        self._rng = np.random.default_rng([seed, 7])
         self._substeps = max(1, round(settings.control_dt_s / settings.physics_dt_s))
         self._dt = self._substeps * settings.physics_dt_s
         self._time_s = 0.0
@@ -93,12 +87,7 @@ class SimRobotAdapter(RobotAdapter):
         self._awake = True
         self._stopped = False
         self._stop_requested = False
-        self._odometry = (0.0, 0.0, 0.0)
-        self._camera = "top"
-        self._resolution = (320, 240)
-        self._camera_ready_s = 0.0
-        self._floor_values: tuple[float, list[float]] | None = None  # (robot time, FLOOR_KEYS values)
-        self._frame_slot_s = -math.inf  # the camera's clock: the slot of its last frame, on a grid of 1/fps
+        self._floor = FloorReadings(world)
         self.last_capture_epoch_s: float | None = None  # wall clock at the last frame's exposure
         self._thread: threading.Thread | None = None
         start = posture("StandInit")
@@ -106,22 +95,9 @@ class SimRobotAdapter(RobotAdapter):
         world.reset_joints(start)
         self._joints = JointSetpoints(world.max_speed, start)
         self._measured = dict(start)
-        self._closing_hands: dict[str, float] = {}  # side -> robot time the paddles last moved
-        self._base = BaseController(
-            BaseLimits(
-                settings.base_speed_mps,
-                settings.base_yaw_rate_rad_s,
-                settings.base_accel_mps2,
-                settings.base_yaw_accel_rad_s2,
-                settings.move_position_tolerance_m,
-                settings.move_yaw_tolerance_rad,
-            )
-        )
-        self._base_blocked = False
-        self._base_has_moved = False  # in the current move: MoveFailed's status 1 (stopped) rather than 0
-        self._arm_protection = True
-        self._reflex_events: deque[ReflexEvent] = deque(maxlen=MAX_REFLEX_EVENTS)
-        self._last_clip_event_s: dict[str, float] = {}
+        self._hands = HandGrasps(world, settings)
+        self._reflexes = ReflexMonitor(world, settings)
+        self._base = BaseDrive(world, settings, self._reflexes, seed)
         self._watchdog_timeout_s = watchdog_timeout_s
         self._watchdog: CommandWatchdog | None = None
         self._fault: str | None = None
@@ -247,16 +223,16 @@ class SimRobotAdapter(RobotAdapter):
             self._halt()
             self._stop_requested = False
         self._time_s += dt
-        self._step_base(dt)
+        self._base.step(dt, self._time_s)
         # A copy: the thumbs mirror their hand here, in what is sent, not in the controller's own setpoints
         # (its goals for them never change, so writing there would leave the joints "moving" for ever).
-        setpoints = dict(self._joints.step(dt, self._arm_speed_share()))
+        setpoints = dict(self._joints.step(dt, self._reflexes.arm_speed_share(self._joints, self._time_s)))
         setpoints["RHandThumb"], setpoints["LHandThumb"] = -setpoints["RHand"], -setpoints["LHand"]
         w.apply_setpoints(setpoints, motors_on=self._awake)
         w.step_physics(self._substeps)
         before = self._measured
         self._measured = w.joint_positions()
-        self._update_grasps(before)
+        self._hands.update(self._joints.goal, self._measured, before, self._time_s)
         self._watch_balance()
 
     def _watch_balance(self) -> None:
@@ -269,106 +245,21 @@ class SimRobotAdapter(RobotAdapter):
             self._halt()
             self._awake = False
 
-    def _step_base(self, dt: float) -> None:
-        if not self._base.active:
-            return
-        velocity = self._base.step(self._odometry, dt)
-        if not any(velocity):
-            return
-        # The world moves by the command plus actuation error; odometry reads it with its own error.
-        noise = self._world.spec.actuation_noise
-        actual = tuple(v * (1 + noise * self._rng.standard_normal()) for v in velocity) if noise else velocity
-        target = integrate_pose(self._world.true_pose, actual, dt)
-        breach = self._security_breach(target, actual)
-        where = breach.point_xyz if breach is not None else self._world.base_blocked_at(target)
-        if where is not None:
-            self._base.halt()
-            self._base_blocked = True
-            self._record("MoveFailed", "Base", "Safety", int(self._base_has_moved), where)
-            return
-        self._base_has_moved = True
-        self._world.place_base(target)
-        odo_noise = self._world.spec.odometry_noise
-        sensed = tuple(v * (1 + odo_noise * self._rng.standard_normal()) for v in actual) if odo_noise else actual
-        self._odometry = integrate_pose(self._odometry, sensed, dt)
-
-    def _security_breach(self, target: tuple[float, float, float], velocity):
-        """The obstacle inside the base's speed-dependent security zone at `target`, if any."""
-        s = self._settings
-        yaw = self._world.true_pose[2]
-        c, sn = math.cos(yaw), math.sin(yaw)
-        world_velocity = (c * velocity[0] - sn * velocity[1], sn * velocity[0] + c * velocity[1])
-        reach = max(s.orthogonal_security_distance_m, s.tangential_security_distance_m)
-        points = self._world.security_points(target, reach)
-        return security_breach(
-            points,
-            world_velocity,
-            s.tangential_security_distance_m,
-            s.orthogonal_security_distance_m,
-            MAX_BASE_SPEED_MPS,
-        )
-
-    def _arm_speed_share(self) -> dict[str, float]:
-        """Per arm joint, the share of its speed left by the arm protection (absent: full speed)."""
-        if not self._arm_protection:
-            return {}
-        s = self._settings
-        share: dict[str, float] = {}
-        for side, chain in ARM_CHAINS.items():
-            joints = ARMS[side].joints
-            if self._joints.settled(joints):
-                continue
-            nearest = self._world.arm_obstacle(side, s.arm_clip_full_speed_distance_m)
-            if nearest is None:
-                continue
-            fraction = arm_speed_fraction(nearest[0], s.arm_clip_full_speed_distance_m, s.arm_clip_floor_fraction)
-            share.update(dict.fromkeys(joints, fraction))
-            if self._time_s - self._last_clip_event_s.get(chain, -math.inf) >= CLIP_EVENT_PERIOD_S:
-                self._last_clip_event_s[chain] = self._time_s
-                self._record("ChainVelocityClipped", chain, f"{fraction:.2f}", 0, nearest[1])
-        return share
-
-    def _record(self, kind, chain: str, detail: str, status: int, point_world) -> None:
-        x, y, yaw = self._world.true_pose
-        dx, dy = point_world[0] - x, point_world[1] - y
-        c, s = math.cos(yaw), math.sin(yaw)
-        obstacle = (c * dx + s * dy, -s * dx + c * dy, float(point_world[2]))
-        self._reflex_events.append(ReflexEvent(self._time_s, kind, chain, detail, status, obstacle))
+    # ---------------------------------------------------------- reflexes --
 
     def reflex_events(self) -> list[ReflexEvent]:
         with self._lock:
-            events = list(self._reflex_events)
-            self._reflex_events.clear()
-            return events
+            return self._reflexes.drain()
 
     def set_arm_protection(self, enabled: bool) -> bool:
         self._require_connected()
         with self._lock:
-            if not enabled and not self._settings.arm_protection_can_be_disabled:
-                return False
-            self._arm_protection = bool(enabled)
-            return True
-
-    def _update_grasps(self, before: dict[str, float]) -> None:
-        w = self._world
-        for side, joint in (("right", "RHand"), ("left", "LHand")):
-            closing = self._joints.goal[joint] < self._measured[joint] - 1e-4
-            opening = self._joints.goal[joint] > self._measured[joint] + 1e-3
-            if side in self._closing_hands and abs(self._measured[joint] - before[joint]) > 1e-4:
-                self._closing_hands[side] = self._time_s
-            if opening and side in w.attachments:
-                w.detach(side)
-            if self._settings.grasp_mode == "attach" and closing and side not in w.attachments:
-                for body in w.held_by_both_paddles(side):
-                    # Heavier than the hand can lift: it slips out instead of being held.
-                    if w.mass_of(body) <= self._settings.hand_payload_kg:
-                        w.attach(side, body)
-                        break
+            return self._reflexes.set_arm_protection(enabled)
 
     def _halt(self) -> None:
         self._base.halt()
         self._joints.freeze(self._measured, keep=HAND_JOINTS)  # a stop must not drop what a hand holds
-        self._closing_hands.clear()
+        self._hands.clear()
 
     # -------------------------------------------------------------- state --
 
@@ -379,7 +270,7 @@ class SimRobotAdapter(RobotAdapter):
             return RobotState(
                 time_s=self._time_s,
                 joints_rad=self._public_joints(),
-                base_odometry=BasePose(*self._odometry),
+                base_odometry=BasePose(*self._base.odometry),
                 hand_opening={"right": self._measured["RHand"], "left": self._measured["LHand"]},
                 awake=self._awake,
                 stopped=self._stopped,
@@ -406,52 +297,12 @@ class SimRobotAdapter(RobotAdapter):
         sees its surroundings now; a new set every LASER_PERIOD_S of robot time, as the lasers refresh."""
         self._require_connected()
         with self._lock:
-            cached = self._floor_values
-            if cached is not None and self._time_s - cached[0] < floor_sensors.LASER_PERIOD_S - 1e-9:
-                return list(cached[1])
-            values = self._world.run(self._read_floor_sensors)
-            self._floor_values = (self._time_s, values)
-            return list(values)
-
-    def _read_floor_sensors(self) -> list[float]:
-        fs = floor_sensors
-        origins, directions, sonar_rays = [], [], []
-        for mount in fs.LASER_MOUNTS.values():
-            for segment in range(1, fs.LASER_SEGMENTS + 1):
-                angle = mount.yaw_rad + fs.segment_angle_rad(segment)
-                origins.append((mount.x_m, mount.y_m, mount.z_m))
-                directions.append((math.cos(angle), math.sin(angle), 0.0))
-        half_cone = fs.SONAR_CONE_RAD / 2 * 0.8  # rays just inside the cone's edge
-        for mount in fs.SONAR_MOUNTS.values():
-            # The cone sampled by a fan of rays, level and along the sonar's upward tilt (the lower half of
-            # the cone, which would meet the floor, is left out: the echo of the floor is filtered on the
-            # robot); the sonar reports the nearest echo.
-            for yaw in (-half_cone, 0.0, half_cone):
-                for pitch in (0.0, mount.pitch_up_rad):
-                    sonar_rays.append(len(origins))
-                    a, c = mount.yaw_rad + yaw, math.cos(pitch)
-                    origins.append((mount.x_m, mount.y_m, mount.z_m))
-                    directions.append((c * math.cos(a), c * math.sin(a), math.sin(pitch)))
-        distances = self._world.ray_distances(np.array(origins), np.array(directions), fs.LASER_NO_RETURN_M)
-        values: list[float] = []
-        for i in range(len(fs.LASER_MOUNTS)):
-            for segment in range(1, fs.LASER_SEGMENTS + 1):
-                d = distances[i * fs.LASER_SEGMENTS + segment - 1]
-                d = fs.LASER_NO_RETURN_M if not math.isfinite(d) else float(d)
-                angle = fs.segment_angle_rad(segment)
-                values += [d * math.cos(angle), d * math.sin(angle)]  # in the laser's own frame
-        for k in range(len(fs.SONAR_MOUNTS)):
-            echo = float(np.min(distances[sonar_rays[6 * k : 6 * k + 6]]))
-            if not math.isfinite(echo) or echo >= fs.SONAR_MAX_M:
-                values.append(fs.SONAR_MAX_M)  # nothing within range
-            else:
-                values.append(max(fs.SONAR_MIN_M, round(echo / fs.SONAR_RESOLUTION_M) * fs.SONAR_RESOLUTION_M))
-        return values
+            return self._floor.values_at(self._time_s)
 
     def floor_scan(self) -> floor_sensors.FloorScan:
         with self._lock:
             values = self.floor_memory_values()
-            return floor_sensors.floor_scan_from_memory(self._floor_values[0], values)
+            return floor_sensors.floor_scan_from_memory(self._floor.read_at_s, values)
 
     # ------------------------------------------------------------ cameras --
 
@@ -459,57 +310,32 @@ class SimRobotAdapter(RobotAdapter):
         size = check_camera(camera, resolution)
         self._require_connected()
         with self._lock:
-            if (camera, size) != (self._camera, self._resolution):
-                self._camera, self._resolution = camera, size
-                self._camera_ready_s = self._time_s + self._settings.camera_switch_s
+            self._cameras.select(camera, size, self._time_s)
 
     def camera_frame(self, timeout_s: float = 2.0) -> CameraFrame:
         self._require_connected()
-        period = 1.0 / self._settings.camera_fps
         with self._lock:
             # Frames come at the camera's rate, after any camera switch has settled.
-            next_slot = max(self._camera_ready_s, self._frame_slot_s + period)
+            next_slot = self._cameras.next_slot()
         if not self._advance_until(lambda: self._time_s >= next_slot - 1e-9, timeout_s):
             raise RobotTimeoutError(f"no camera frame within {timeout_s} s")
         with self._lock:
             self.last_capture_epoch_s = time.time()  # the shutter, on the wall clock (a virtual Pepper's stamp)
-            nominal = PinholeCamera.from_fov(*self._resolution, CAMERA_HFOV_DEG, CAMERA_VFOV_DEG)
-            T_base_camera = self._model.fk(optical_frame(self._camera), self._measured)
-            # Rendered as the camera really is; reported as the software believes it (nominal, or calibrated).
-            true = self._world.spec.cameras[self._camera]
-            T_world_camera = self._world.T_world_base() @ T_base_camera @ true_mounting(true)
-            lens = true_intrinsics(nominal, true)
-            # The scene at the shutter, drawn after the lock is let go (by the render twin), or drawn now.
-            poses = self._world.poses_for_twin()
-            if poses is None:
-                image, segmentation = through_lens(lens, lambda pinhole: self._world.render(pinhole, T_world_camera))
-            camera, capture_time_s = self._camera, self._time_s
-            believed = self._believed_intrinsics(camera, nominal)
-            joints, odometry = self._public_joints(), BasePose(*self._odometry)
-            # The camera runs on its own clock, not the 50 Hz control step: the next frame is due a period after
-            # this one's slot (the latest slot passed: a frame not fetched is gone), whenever the step lands.
-            missed = max(0, math.floor((capture_time_s - next_slot) / period + 1e-9))
-            self._frame_slot_s = next_slot + missed * period
-        if poses is not None:
-            image, segmentation = through_lens(
-                lens, lambda pinhole: self._world.render_posed(poses, pinhole, T_world_camera)
-            )
+            shot = self._cameras.expose(self._measured, self._time_s, next_slot)
+            joints, odometry = self._public_joints(), BasePose(*self._base.odometry)
+        # Drawn by the render twin, with the lock let go, unless it was drawn at the shutter.
+        image, segmentation = self._cameras.develop(shot)
         with self._lock:
-            self._world.last_segmentation = (capture_time_s, camera, segmentation)
+            self._world.last_segmentation = (shot.capture_time_s, shot.camera, segmentation)
         return CameraFrame(
-            camera=camera,
+            camera=shot.camera,
             image_rgb=image,
-            intrinsics=believed,
-            capture_time_s=capture_time_s,
+            intrinsics=shot.believed,
+            capture_time_s=shot.capture_time_s,
             joints_rad=joints,
             base_odometry=odometry,
-            T_base_camera=T_base_camera,
+            T_base_camera=shot.T_base_camera,
         )
-
-    def _believed_intrinsics(self, camera: str, nominal: PinholeCamera) -> PinholeCamera:
-        """What the robot's software holds for this camera: its calibration where one was loaded."""
-        calibrated = self._calibration.get(camera) if self._calibration else None
-        return nominal if calibrated is None else calibrated.scaled_to(nominal.width_px, nominal.height_px)
 
     # --------------------------------------------------------------- base --
 
@@ -520,28 +346,21 @@ class SimRobotAdapter(RobotAdapter):
         cap = check_speed_cap(speed_mps)
         with self._lock:
             self._require_motion_allowed()
-            t0, start = self._time_s, self._odometry
-            c, s = math.cos(start[2]), math.sin(start[2])
-            goal = (start[0] + c * x_m - s * y_m, start[1] + s * x_m + c * y_m, wrap_angle(start[2] + theta_rad))
-            self._base_blocked = False
-            self._base_has_moved = False
-            self._base.go_to(goal, cap)
-        finished = self._advance_until(
-            lambda: self._base.goal is None or self._stopped or self._base_blocked, timeout_s
-        )
+            t0 = self._time_s
+            start = self._base.go_to(x_m, y_m, theta_rad, cap)
+        finished = self._advance_until(lambda: self._base.move_ended() or self._stopped, timeout_s)
         with self._lock:
             if not finished:
                 self._base.halt()
-            done = finished and self._base.at_goal(self._odometry) and not self._stopped and not self._base_blocked
-            dx, dy = self._odometry[0] - start[0], self._odometry[1] - start[1]
-            achieved = BasePose(c * dx + s * dy, -s * dx + c * dy, wrap_angle(self._odometry[2] - start[2]))
+            done = finished and self._base.at_goal() and not self._stopped and not self._base.blocked
+            achieved = self._base.achieved_since(start)
             return MoveCommand(
                 x_m=float(x_m),
                 y_m=float(y_m),
                 theta_rad=float(theta_rad),
                 completed=done,
                 interrupted=self._stopped,
-                blocked_by_obstacle=self._base_blocked,
+                blocked_by_obstacle=self._base.blocked,
                 timed_out=not finished,
                 achieved=achieved,
                 duration_s=self._time_s - t0,
@@ -551,8 +370,6 @@ class SimRobotAdapter(RobotAdapter):
         command = clamp_base_velocity(vx_mps, vy_mps, wz_rad_s)
         with self._lock:
             self._require_motion_allowed()
-            self._base_blocked = False
-            self._base_has_moved = False
             self._base.drive(command.vx_mps, command.vy_mps, command.wz_rad_s)
             if command.vx_mps or command.vy_mps or command.wz_rad_s:
                 self._arm()
@@ -620,17 +437,17 @@ class SimRobotAdapter(RobotAdapter):
         with self._lock:
             self._require_motion_allowed()
             self._joints.head_for({joint: opening}, 1.0)
-            self._closing_hands[side] = self._time_s
+            self._hands.started(side, self._time_s)
 
         def finished() -> bool:
             if self._stopped or abs(self._measured[joint] - opening) <= self._settings.joint_settled_rad:
                 return True
             # Paddles that stopped on an object: done once they have not moved for a while.
-            return self._time_s - self._closing_hands.get(side, self._time_s) >= self._settings.hand_stall_s
+            return self._hands.stalled(side, self._time_s)
 
         done = self._advance_until(finished, timeout_s)
         with self._lock:
-            self._closing_hands.pop(side, None)
+            self._hands.stop_tracking(side)
             return HandCommand(side, opening, self._measured[joint], completed=done and not self._stopped)
 
     def open_hand(self, side: str, timeout_s: float = 3.0) -> HandCommand:

@@ -164,13 +164,13 @@ def quiet_robot(runtime: Any, timeout_s: float = 30.0) -> None:
     """No session running, no phase on the worker, no latched stop: what every test starts from."""
     machine = runtime.machine
     if machine is not None and not machine.finished:
-        runtime.estop()
-    worker = runtime._worker
+        runtime.safety.estop()
+    worker = runtime.sessions.worker
     if worker is not None:
         worker.join(timeout=timeout_s)
         assert not worker.is_alive(), "the session worker did not end"
-    if runtime.latest_state().stopped:
-        runtime.release_stop()
+    if runtime.link.latest_state().stopped:
+        runtime.safety.release_stop()
     runtime.adapter.move_toward(0.0, 0.0, 0.0)
 
 

@@ -4,19 +4,21 @@ feed, so a frame is decoded and annotated once however many browsers show it."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from backend.app.runtime import FramePacket
+from backend.app.feed import FramePacket, Topic
 from backend.app.schemas import CameraFrameInfo, PlanInfo, RobotStateMessage
 from backend.app.viewer.pictures import annotate, phase_markdown
 from backend.mapping.world_map import MapSnapshot
 from backend.perception.depth_cloud import DepthCloud
 from backend.util.markup import Markdown
 
-TOPICS = ("state", "plan", "frame", "cloud", "map")  # drawn in this order: the plan's target needs the base pose
+# Drawn in this order: the plan's target needs the base pose.
+TOPICS = (Topic.STATE, Topic.PLAN, Topic.FRAME, Topic.CLOUD, Topic.MAP)
 
 
 @dataclass(frozen=True)
@@ -41,19 +43,43 @@ class RobotFeed:
         self._phase_list: tuple[PlanInfo | None, Markdown] | None = None
         self._bus: dict[str, Any] = {}  # what the bus last carried, per topic: only a change is validated again
         self.preview_began = False  # the newest plan opened a reach preview the one before did not
+        self._keepers: dict[Topic, Callable[[Any], bool]] = {
+            Topic.STATE: self._keep_state,
+            Topic.PLAN: self._keep_plan,
+            Topic.FRAME: self._keep_frame,
+            Topic.CLOUD: self._keep_cloud,
+            Topic.MAP: self._keep_map,
+        }
 
-    def update(self, topic: str, message: Any) -> bool:
-        """Keep the newest `message` of `topic`; False when there is nothing to draw (no plan yet)."""
-        if topic == "frame":
-            self.frames[message.info.camera] = message
-            self.latest_camera = message.info.camera
-            return True
-        if message is None and topic in ("plan", "state"):
+    def update(self, topic: Topic, message: Any) -> bool:
+        """Keep the newest `message` of `topic` (one of TOPICS); False when there is nothing to draw (no plan yet)."""
+        return self._keepers[topic](message)
+
+    def _keep_state(self, state: RobotStateMessage | None) -> bool:
+        if state is None:
             return False
-        if topic == "plan":
-            was_pending = self.plan is not None and self.plan.preview_pending
-            self.preview_began = message.preview_pending and not was_pending
-        setattr(self, topic, message)
+        self.state = state
+        return True
+
+    def _keep_plan(self, plan: PlanInfo | None) -> bool:
+        if plan is None:
+            return False
+        was_pending = self.plan is not None and self.plan.preview_pending
+        self.preview_began = plan.preview_pending and not was_pending
+        self.plan = plan
+        return True
+
+    def _keep_frame(self, packet: FramePacket) -> bool:
+        self.frames[packet.info.camera] = packet
+        self.latest_camera = packet.info.camera
+        return True
+
+    def _keep_cloud(self, cloud: DepthCloud | None) -> bool:
+        self.cloud = cloud
+        return True
+
+    def _keep_map(self, snapshot: MapSnapshot | None) -> bool:
+        self.map = snapshot
         return True
 
     def picture(self, camera: str) -> Picture | None:
@@ -78,7 +104,7 @@ class RobotFeed:
             self._phase_list = (self.plan, phase_markdown(self.plan))
         return self._phase_list[1]
 
-    def pull(self, directory: Any) -> list[str]:
+    def pull(self, directory: Any) -> list[Topic]:
         """The robot's newest state, frame, plan and map from its bus keys (backend/fleet/directory.py): the
         topics that changed. The directory keeps each sample it validated, so an unchanged one is the same
         object and is neither validated nor drawn again."""
@@ -88,16 +114,16 @@ class RobotFeed:
             state = directory.state(self.robot_id)
         except BusCommandError:
             return []
-        changed = ["state"] if state is not self.state and self.update("state", state) else []
+        changed = [Topic.STATE] if state is not self.state and self.update(Topic.STATE, state) else []
         try:
             frame = directory.frame(self.robot_id, state.camera)
             shown = self.frames.get(frame.info.camera)
             if shown is None or shown.info.capture_time_s != frame.info.capture_time_s:
-                self.update("frame", FramePacket(info=frame.info, jpeg=frame.jpeg))
-                changed.append("frame")
+                self.update(Topic.FRAME, FramePacket(info=frame.info, jpeg=frame.jpeg))
+                changed.append(Topic.FRAME)
         except BusCommandError:
             pass
-        for topic, model in (("plan", PlanInfo), ("map", MapSnapshot)):
+        for topic, model in ((Topic.PLAN, PlanInfo), (Topic.MAP, MapSnapshot)):
             try:
                 raw = directory.latest(self.robot_id, topic)
             except BusCommandError:

@@ -74,21 +74,26 @@ class _Panel:
             return handle
 
         self.estop = button("E-STOP", "login", self._estop, color="red", icon=Icon.HAND_STOP)
-        release = _said(self.runtime.release_stop, "the robot may move again")
+        release = _said(self.runtime.safety.release_stop, "the robot may move again")
         button("release stop", "control", release, icon=Icon.LOCK_OPEN)
         button("take control", "login", self._take_control, icon=Icon.KEY)
 
         with gui.add_folder("Session"):
             self.phases = add_markdown(gui, phase_markdown(None))
             button("start step-through session", "control", self._start_step, icon=Icon.PLAYER_PLAY)
-            button("run next phase", "control", lambda: self._ran(self.runtime.run_phase(None)))
+            button("run next phase", "control", lambda: self._ran(self.runtime.sessions.run_phase(None)))
             button("retry last phase", "control", self._retry, icon=Icon.REFRESH)
-            approve = _said(lambda: self.runtime.approve(True), "the reach goes ahead")
+            approve = _said(lambda: self.runtime.sessions.approve(True), "the reach goes ahead")
             button("approve preview", "control", approve, color="green", icon=Icon.CHECK)
-            button("reject preview", "control", _said(lambda: self.runtime.approve(False), "rejected"), icon=Icon.X)
+            button(
+                "reject preview",
+                "control",
+                _said(lambda: self.runtime.sessions.approve(False), "rejected"),
+                icon=Icon.X,
+            )
             button("run autonomously", "control", self._autonomous, icon=Icon.PLAYER_TRACK_NEXT)
-            button("pause", "control", _said(self.runtime.pause, "paused"), icon=Icon.PLAYER_PAUSE)
-            button("resume", "control", _said(self.runtime.resume_session, "resumed"), icon=Icon.PLAYER_PLAY)
+            button("pause", "control", _said(self.runtime.sessions.pause, "paused"), icon=Icon.PLAYER_PAUSE)
+            button("resume", "control", _said(self.runtime.sessions.resume, "resumed"), icon=Icon.PLAYER_PLAY)
 
         with gui.add_folder("Target"):
             self.image = gui.add_image(np.zeros((24, 32, 3), dtype=np.uint8), label="camera (no frame yet)")
@@ -226,7 +231,7 @@ class _Panel:
         """This app's robot always stops; the robot on show too, over the bus, when it is another one."""
         shown = self.remote
         try:
-            latency = self.runtime.estop()
+            latency = self.runtime.safety.estop()
         except PepperGraspError:
             if shown is not None:
                 with contextlib.suppress(PepperGraspError):  # still stop it; the local failure is what to tell
@@ -286,29 +291,29 @@ class _Panel:
         return f"{operator.name} controls the robot"
 
     def _start_step(self) -> str:
-        session = self.runtime.start_session(RunMode.STEP)
+        session = self.runtime.sessions.start_session(RunMode.STEP)
         return f"session {session.id} started: run its phases one by one"
 
     def _ran(self, phase: Any) -> str:
         return f"running {phase.value}"
 
     def _retry(self) -> str:
-        plan = self.runtime.plan()
+        plan = self.runtime.sessions.plan()
         if not plan.phases:
             raise ViewerCommandError("no phase has run yet in this session")
-        return self._ran(self.runtime.run_phase(plan.phases[-1].phase))
+        return self._ran(self.runtime.sessions.run_phase(plan.phases[-1].phase))
 
     def _autonomous(self) -> str:
         machine = self.runtime.machine
         if machine is None or machine.finished:
-            session = self.runtime.start_session(RunMode.AUTONOMOUS)
+            session = self.runtime.sessions.start_session(RunMode.AUTONOMOUS)
             return f"session {session.id} runs by itself"
-        self.runtime.continue_autonomously()
+        self.runtime.sessions.continue_autonomously()
         return "the session goes on by itself"
 
     def _pick_pixel(self) -> str:
         command = TargetPixelCommand(camera=self.pick_camera.value, u_px=self.pick_u.value, v_px=self.pick_v.value)
-        point = self.runtime.set_target_pixel(command.camera, (command.u_px, command.v_px))
+        point = self.runtime.sessions.set_target_pixel(command.camera, (command.u_px, command.v_px))
         self.viewer.mark_pick(self.client.client_id, point)
         return f"{command.camera} pixel ({command.u_px:.0f}, {command.v_px:.0f}) → {fmt_point(point)} m (base frame)"
 
@@ -319,7 +324,7 @@ class _Panel:
 
             def send() -> dict:
                 command = BaseJogCommand(vx_mps=vx * speed, vy_mps=vy * speed, wz_rad_s=wz * yaw_rate)
-                return self.runtime.jog(command.vx_mps, command.vy_mps, command.wz_rad_s)
+                return self.runtime.teleop.jog(command.vx_mps, command.vy_mps, command.wz_rad_s)
 
             self.run(label, "control", send)
 
@@ -331,14 +336,14 @@ class _Panel:
 
         def send() -> dict:
             command = HeadCommand(yaw_rad=self.head_yaw.value, pitch_rad=self.head_pitch.value, duration_s=HEAD_MOVE_S)
-            return self.runtime.head(command.yaw_rad, command.pitch_rad, command.duration_s)
+            return self.runtime.teleop.head(command.yaw_rad, command.pitch_rad, command.duration_s)
 
         self.run("head", "control", send)
 
     def _hand(self, side: str, action: str) -> Callable[[], str]:
         def move() -> str:
             command = HandAction(side=side, action=action)  # type: ignore[arg-type]
-            sent = self.runtime.hand(command.side, command.action)
+            sent = self.runtime.teleop.hand(command.side, command.action)
             return f"{side} hand {action}: opening {sent['opening']:.2f}"
 
         return move

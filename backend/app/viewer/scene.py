@@ -3,11 +3,12 @@ with the robot that browser shows.
 
 Each browser (viser client) has its own panel (`panel.py`), its own scene (`client_scene.py`) and its own
 choice of robot: this app's, or another the router joins. Robots are fed once (`feeds.py`): the runtime's
-listeners hand this app's feeds over, the bus's keys give the others', and the worker draws each change
+feed hands this app's over, the bus's keys give the others', and the worker draws each change
 into the scenes of the browsers showing that robot."""
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
@@ -18,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from backend.app.control import ControlDesk
+from backend.app.feed import Fault, Topic
 from backend.app.runtime import AppRuntime
 from backend.app.schemas import PlanInfo, TargetPixelCommand
 from backend.app.viewer.client_scene import ClientScene, SceneAssets
@@ -57,8 +59,8 @@ class Viewer:
         self._notified: set[tuple] = set()
         # Handed to the worker, under _cond.
         self._cond = threading.Condition()
-        self._pending: dict[str, Any] = {}  # this app's feeds: only the newest of each counts
-        self._notes: deque[tuple[str, Any]] = deque(maxlen=100)
+        self._pending: dict[Topic, Any] = {}  # this app's feeds: only the newest of each counts
+        self._notes: deque[tuple[Callable[[Any], None], Any]] = deque(maxlen=100)  # (how to tell, what)
         self._picks: list[tuple[int, list[float]]] = []  # (client id, the point it picked, base frame)
         self._woken = False  # a browser picked a robot: draw it now
         self.server = start_viser_server(settings.app.viewer_port)
@@ -74,9 +76,9 @@ class Viewer:
             self.server.on_client_connect(self._on_connect)
             self.server.on_client_disconnect(self._on_disconnect)
             scene.on_click()(self._on_scene_click)
-            self._unsubscribe = runtime.subscribe(self._listen)
-            self._pending["plan"] = runtime.plan()
-            self._pending["map"] = runtime.world_map()
+            self._unsubscribe = runtime.feed.subscribe_each(self._feed_handlers())
+            self._pending[Topic.PLAN] = runtime.sessions.plan()
+            self._pending[Topic.MAP] = runtime.sessions.world_map()
             self._worker = threading.Thread(target=self._work, name="viewer", daemon=True)
             self._worker.start()
             self.proxy = ViewerProxy(
@@ -117,16 +119,25 @@ class Viewer:
         """The scene a connected browser is drawn, once the worker has built it."""
         return self._scenes.get(client_id)
 
-    # -- feeds: the runtime's listeners hand over, the worker draws ---------------------------
+    # -- feeds: the runtime's feed hands over, the worker draws ---------------------------
 
-    def _listen(self, topic: str, message: Any) -> None:
+    def _feed_handlers(self) -> dict[Topic, Callable[[Any], None]]:
+        """The drawn topics' newest for the worker; phase and session outcomes and faults, told to every browser."""
+        notes = {Topic.PHASE: self._notify_phase, Topic.SESSION: self._notify_session, Topic.FAULT: self._notify_fault}
+        return {
+            **{topic: functools.partial(self._keep, topic) for topic in TOPICS},
+            **{topic: functools.partial(self._note, notify) for topic, notify in notes.items()},
+        }
+
+    def _keep(self, topic: Topic, message: Any) -> None:
+        """The newest of one of the drawn TOPICS, for the worker to draw."""
         with self._cond:
-            if topic in TOPICS:
-                self._pending[topic] = message
-            elif topic in ("record", "fault"):
-                self._notes.append((topic, message))
-            else:
-                return
+            self._pending[topic] = message
+            self._cond.notify()
+
+    def _note(self, notify: Callable[[Any], None], message: Any) -> None:
+        with self._cond:
+            self._notes.append((notify, message))
             self._cond.notify()
 
     def _wake(self) -> None:
@@ -150,17 +161,17 @@ class Viewer:
             if time.monotonic() > next_refresh:
                 next_refresh = time.monotonic() + PLAN_REFRESH_S
                 self._guard(self._refresh_robot_choices)
-                if "plan" not in pending and self.runtime.machine is not None:
-                    pending["plan"] = self._guarded_plan()  # the machine does not publish every change
+                if Topic.PLAN not in pending and self.runtime.machine is not None:
+                    pending[Topic.PLAN] = self._guarded_plan()  # the machine does not publish every change
             self._guard(self._draw, pending)
             for client_id, point in picks:
                 scene = self._scenes.get(client_id)
                 if scene is not None:
                     self._guard(scene.mark_pick, point)
-            for topic, message in notes:
-                self._guard(self._notify_about, topic, message)
+            for notify, message in notes:
+                self._guard(notify, message)
 
-    def _draw(self, pending: dict[str, Any]) -> None:
+    def _draw(self, pending: dict[Topic, Any]) -> None:
         """This app's new feeds and the other robots' newest, into the scenes of the browsers that show them."""
         panels = {p.client.client_id: p for p in self._panel_list()}
         for client_id in [c for c in self._scenes if c not in panels]:
@@ -191,15 +202,15 @@ class Viewer:
         if picture is not None:
             panel.show_image(picture.info.camera, picture.image, picture.info)
 
-    def _show_changes(self, scene: ClientScene, panel: _Panel, feed: RobotFeed, topics: list[str]) -> None:
+    def _show_changes(self, scene: ClientScene, panel: _Panel, feed: RobotFeed, topics: list[Topic]) -> None:
         for topic in topics:
             scene.show(topic, feed)
-        if "plan" in topics:
+        if Topic.PLAN in topics:
             panel.show_plan(feed.phase_list())
             if feed.preview_began:
                 text = "The translucent arm shows the grasp posture: approve or reject."
                 panel.notify("Reach preview", text, "yellow")
-        picture = feed.latest_picture() if "frame" in topics else None
+        picture = feed.latest_picture() if Topic.FRAME in topics else None
         if picture is not None:
             panel.show_image(picture.info.camera, picture.image, picture.info)
 
@@ -238,7 +249,7 @@ class Viewer:
 
     def _guarded_plan(self) -> PlanInfo | None:
         try:
-            return self.runtime.plan()
+            return self.runtime.sessions.plan()
         except Exception:  # the robot is not answering: the fault says so
             return None
 
@@ -250,35 +261,35 @@ class Viewer:
 
     # -- notifications about this app's robot, to every browser ----------------------------------------
 
-    def _notify_about(self, topic: str, message: Any) -> None:
-        if topic == "fault":
-            if message is None:
-                self._broadcast("Robot answering again", "The state feed is back.", "green")
-            else:
-                self._broadcast("Robot fault", str(message), "red")
+    def _notify_fault(self, fault: Fault) -> None:
+        if fault.message is None:
+            self._broadcast("Robot answering again", "The state feed is back.", "green")
+        else:
+            self._broadcast("Robot fault", str(fault.message), "red")
+
+    def _notify_phase(self, message: PhaseRecord) -> None:
+        key = ("phase", message.session_id, message.seq)
+        if message.outcome is None or key in self._notified:
             return
-        if isinstance(message, PhaseRecord) and message.outcome is not None:
-            key = ("phase", message.session_id, message.seq)
-            if key in self._notified:
-                return
-            self._notified.add(key)
-            body = message.outcome.value
-            if message.cause is not None:
-                body += f" ({message.cause.value})"
-            if message.message:
-                body += f": {message.message}"
-            color = {"succeeded": "green", "failed": "red"}.get(message.outcome.value, "gray")
-            self._broadcast(f"{message.phase.value} {message.outcome.value}", body, color)
-        elif isinstance(message, SessionRecord) and message.status != SessionStatus.RUNNING:
-            key = ("session", message.id, message.status.value)
-            if key in self._notified:
-                return
-            self._notified.add(key)
-            body = message.message or message.status.value
-            if message.cause is not None:
-                body = f"{message.cause.value}: {body}"
-            color = "green" if message.status == SessionStatus.SUCCEEDED else "red"
-            self._broadcast(f"Session {message.status.value}", body, color)
+        self._notified.add(key)
+        body = message.outcome.value
+        if message.cause is not None:
+            body += f" ({message.cause.value})"
+        if message.message:
+            body += f": {message.message}"
+        color = {"succeeded": "green", "failed": "red"}.get(message.outcome.value, "gray")
+        self._broadcast(f"{message.phase.value} {message.outcome.value}", body, color)
+
+    def _notify_session(self, message: SessionRecord) -> None:
+        key = ("session", message.id, message.status.value)
+        if message.status == SessionStatus.RUNNING or key in self._notified:
+            return
+        self._notified.add(key)
+        body = message.message or message.status.value
+        if message.cause is not None:
+            body = f"{message.cause.value}: {body}"
+        color = "green" if message.status == SessionStatus.SUCCEEDED else "red"
+        self._broadcast(f"Session {message.status.value}", body, color)
 
     def _broadcast(self, title: str, body: str, color: str) -> None:
         for panel in self._panel_list():
@@ -351,7 +362,7 @@ class Viewer:
 
     def pick_mapped(self, client_id: int, object_id: int) -> str:
         """Make a mapped object the target."""
-        result = self.runtime.set_target_mapped(object_id)
+        result = self.runtime.sessions.set_target_mapped(object_id)
         self.mark_pick(client_id, result)
         return f"mapped object #{object_id} → {fmt_point(result)} m (base frame)"
 
@@ -363,11 +374,11 @@ class Viewer:
         what, where, height = hit
         if what == "plane":
             point_base = apply(invert(base_pose_matrix(scene.state)), where)
-            result = self.runtime.set_target_point(tuple(float(v) for v in point_base))
+            result = self.runtime.sessions.set_target_point(tuple(float(v) for v in point_base))
             label = f"point on the {height:.2f} m plane"
         else:
             command = TargetPixelCommand(camera=what, u_px=where[0], v_px=where[1])
-            result = self.runtime.set_target_pixel(command.camera, (command.u_px, command.v_px))
+            result = self.runtime.sessions.set_target_pixel(command.camera, (command.u_px, command.v_px))
             label = f"{what} camera pixel ({where[0]:.0f}, {where[1]:.0f})"
         self.mark_pick(client_id, result)
         return f"{label} → {fmt_point(result)} m (base frame)"
@@ -376,16 +387,15 @@ class Viewer:
         """Mark the pick in that browser's scene, and draw the plan it changed."""
         with self._cond:
             self._picks.append((client_id, point_base))
-        self._listen("plan", self.runtime.plan())
+        self._keep(Topic.PLAN, self.runtime.sessions.plan())
 
 
-def start_viewer(app: Any, runtime: AppRuntime, settings: Settings) -> Viewer | None:
-    """The 3D view, or None (logged as an error) when viser's server cannot be gated: an ungated viewer
-    would show the robot to, and take commands from, anything on this machine."""
+def start_viewer(app: Any, runtime: AppRuntime, settings: Settings, directory: Any | None = None) -> Viewer | None:
+    """The 3D view (with the other robots of `directory`, when the app joins routers), or None (logged as an
+    error) when viser's server cannot be gated: an ungated viewer would show the robot to, and take commands
+    from, anything on this machine."""
     try:
-        extras = getattr(getattr(app, "state", None), "extras", ())
-        bus = next((e for e in extras if type(e).__name__ == "StateBus"), None)
-        return Viewer(app, runtime, settings, getattr(bus, "directory", None))
+        return Viewer(app, runtime, settings, directory)
     except ViewerGateError as error:
         log.error("the 3D view is not served: %s", error)
         return None

@@ -264,7 +264,7 @@ def _bench_serve(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from backend.operator_console import run_from_console
+    from backend.cli.operator_console import run_from_console
 
     return run_from_console(args, load_settings(args.config), _store(args))
 
@@ -285,8 +285,8 @@ def _with_bus(settings, args: argparse.Namespace):
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from backend.app.server import serve
     from backend.robot_password import robot_password
+    from backend.served_app import serve
 
     settings = _with_bus(load_settings(args.config), args)
     host = args.host or settings.app.host
@@ -316,7 +316,7 @@ def _console(args: argparse.Namespace) -> int:
 
 
 def _sessions(args: argparse.Namespace) -> int:
-    from backend.sessions.cli import run_sessions
+    from backend.cli.sessions import run_sessions
 
     return run_sessions(args)
 
@@ -441,7 +441,7 @@ def build_parser() -> argparse.ArgumentParser:
     console.add_argument("--bus-connect", action="append", metavar="ENDPOINT", help="the router, e.g. tls/HOST:7447")
     console.set_defaults(run=_console)
 
-    from backend.sessions.cli import add_sessions_parser
+    from backend.cli.sessions import add_sessions_parser
 
     add_sessions_parser(commands).set_defaults(run=_sessions)
 

@@ -1,0 +1,101 @@
+"""ALMotion's reflexes as NAOqi reports them in ALMemory: the external-collision events (the base's move
+refused, an arm's speed clipped), kept until read, and the fall manager's fall, latched until a new
+connection. ALMemory keeps an event's last value: a value that changed since the last read is a new firing.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+from backend.errors import RobotCommandError, RobotReplyError
+from robot_adapters.interface import ReflexEvent
+
+if TYPE_CHECKING:
+    from robot_adapters.naoqi.connection import NaoqiLink
+
+# ALMemory keys of the external-collision reflexes.
+MOVE_FAILED_KEY = "ALMotion/MoveFailed"
+VELOCITY_CLIPPED_KEY = "ALMotion/Safety/ChainVelocityClipped"
+# ALMotion's fall manager raises this ALMemory event when the robot has fallen (NAOqi 2.5 docs, ALMotion
+# reflexes: fall manager); Pepper is then down and its motors off until a person stands it up.
+FALLEN_KEY = "robotHasFallen"
+FALLEN_MESSAGE = "tipped: NAOqi reports the robot has fallen (ALMemory robotHasFallen); stand it up and restart it"
+MAX_REFLEX_EVENTS = 256
+
+
+def parse_reflex_value(key: str, value: Any, time_s: float) -> list[ReflexEvent]:
+    """ALMemory's value of a reflex event -> our events (MoveFailed: [cause, status, [x, y, z]];
+    ChainVelocityClipped: [[chain, [x, y, z]], ...])."""
+
+    def point(xyz: Any) -> tuple[float, float, float]:
+        x, y, z = (float(v) for v in list(xyz)[:3])
+        if not all(math.isfinite(v) for v in (x, y, z)):
+            raise ValueError("non-finite obstacle position")
+        return x, y, z
+
+    if key == MOVE_FAILED_KEY:
+        cause, status, where = value[0], int(value[1]), value[2]
+        return [ReflexEvent(time_s, "MoveFailed", "Base", str(cause), status, point(where))]
+    return [
+        ReflexEvent(time_s, "ChainVelocityClipped", str(chain), "clipped", 0, point(where)) for chain, where in value
+    ]
+
+
+class ReflexMonitor:
+    """The reflexes' ALMemory events, read through the link; `now` stamps the events (the adapter's clock)."""
+
+    def __init__(self, link: NaoqiLink, now: Callable[[], float]) -> None:
+        self._link = link
+        self._now = now
+        self._events: deque[ReflexEvent] = deque(maxlen=MAX_REFLEX_EVENTS)
+        self._seen_values: dict[str, Any] = {}
+        self._fallen = False
+
+    def value(self, key: str) -> Any:
+        try:
+            return self._link.call("ALMemory", "getData", key)
+        except RobotCommandError:  # never raised since boot: ALMemory has no such key yet
+            return None
+
+    def take_baseline(self) -> None:
+        """On connecting: the events' values now are old firings, and the fall latch starts clear."""
+        self._seen_values = {key: self.value(key) for key in (MOVE_FAILED_KEY, VELOCITY_CLIPPED_KEY, FALLEN_KEY)}
+        self._fallen = False
+
+    def has_fallen(self) -> bool:
+        """Has the fall manager raised its event since we connected? Latched until a new connection. (ALMemory
+        keeps an event's last value: a fall before we connected is the baseline, not a new one.)"""
+        if not self._fallen:
+            value = self.value(FALLEN_KEY)
+            self._fallen = bool(value) and value != self._seen_values.get(FALLEN_KEY)
+        return self._fallen
+
+    def collect(self) -> None:
+        """Read the reflexes' ALMemory events; a value that changed since the last read is a new firing."""
+        now = self._now()
+        for key in (MOVE_FAILED_KEY, VELOCITY_CLIPPED_KEY):
+            value = self.value(key)
+            if value is None or value == self._seen_values.get(key):
+                continue
+            self._seen_values[key] = value
+            try:
+                self._events.extend(parse_reflex_value(key, value, now))
+            except (TypeError, ValueError, IndexError):
+                raise RobotReplyError(f"malformed {key} event: {value!r:.200}") from None
+
+    def take_events(self) -> list[ReflexEvent]:
+        """Collect, then hand out and forget the events kept so far (the caller holds the adapter's lock)."""
+        self.collect()
+        events = list(self._events)
+        self._events.clear()
+        return events
+
+    def set_arm_protection(self, enabled: bool) -> bool:
+        """NAOqi 2.5 allows it (for a client the robot's owner trusts); 2.9 through its gateway does not."""
+        try:
+            return bool(self._link.call("ALMotion", "setExternalCollisionProtectionEnabled", "Arms", bool(enabled)))
+        except RobotCommandError:
+            return False

@@ -1,0 +1,83 @@
+"""ALMemory backed by the simulated Pepper: the reflexes' events, the fall, and the lasers' and sonars' keys."""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+from backend.errors import NaoqiCallError
+from robot_adapters.floor_sensors import FLOOR_KEYS
+from robot_adapters.interface import ReflexEvent, RobotAdapter
+from robot_adapters.qi_runtime import load_qi
+from robot_adapters.virtual_naoqi.arguments import _string
+
+qi = load_qi()
+
+MOVE_FAILED_KEY = "ALMotion/MoveFailed"
+FALLEN_KEY = "robotHasFallen"
+VELOCITY_CLIPPED_KEY = "ALMotion/Safety/ChainVelocityClipped"
+FLOOR_KEY_INDEX = {key: i for i, key in enumerate(FLOOR_KEYS)}
+MAX_LIST_KEYS = 1000
+
+
+@qi.multiThreaded()
+class ALMemory:
+    """The reflexes' events, as ALMemory keeps them: getData answers an event's last value.
+
+    Layouts (NAOqi's ALMotion event docs and what naoqi_driver publishes from them):
+    ALMotion/MoveFailed = [cause, status (0 not started, 1 stopped), [x, y, z] obstacle in FRAME_ROBOT];
+    ALMotion/Safety/ChainVelocityClipped = [[chain name, [x, y, z] obstacle in FRAME_ROBOT], ...];
+    robotHasFallen = True once the robot has tipped over (ALMotion's fall manager).
+    The lasers' and sonars' keys (`robot_adapters/floor_sensors.py`) answer what the body sees now.
+    """
+
+    def __init__(self, robot: RobotAdapter) -> None:
+        self._robot = robot
+        self._lock = threading.Lock()
+        self._values: dict[str, Any] = {}
+
+    def _collect(self) -> None:
+        for event in self._robot.reflex_events():
+            self._values[_event_key(event)] = _event_value(event)
+        fault = self._robot.heartbeat().fault
+        if fault is not None and fault.startswith("tipped"):
+            self._values[FALLEN_KEY] = True  # the fall manager's event
+
+    def _value(self, method: str, name: str) -> Any:
+        if name in FLOOR_KEY_INDEX:  # the lasers and sonars, as the body sees its surroundings now
+            return self._robot.floor_memory_values()[FLOOR_KEY_INDEX[name]]
+        self._collect()
+        if name not in self._values:
+            raise NaoqiCallError(f"{method}: there is no data for {name!r}")
+        return self._values[name]
+
+    @qi.bind(qi.Dynamic, (qi.String,))
+    def getData(self, key: Any) -> Any:
+        name = _string("ALMemory.getData", "key", key)
+        with self._lock:
+            return self._value("ALMemory.getData", name)
+
+    @qi.bind(qi.List(qi.Dynamic), (qi.Dynamic,))
+    def getListData(self, keys: Any) -> list:
+        """Several keys' values at once, in order (one sensor reading for all the floor keys)."""
+        if not isinstance(keys, (list, tuple)) or len(keys) > MAX_LIST_KEYS:
+            raise NaoqiCallError(f"ALMemory.getListData: keys must be a list of at most {MAX_LIST_KEYS} strings")
+        names = [_string("ALMemory.getListData", "key", k) for k in keys]
+        with self._lock:
+            if any(n in FLOOR_KEY_INDEX for n in names):
+                floor = self._robot.floor_memory_values()
+            return [
+                floor[FLOOR_KEY_INDEX[n]] if n in FLOOR_KEY_INDEX else self._value("ALMemory.getListData", n)
+                for n in names
+            ]
+
+
+def _event_key(event: ReflexEvent) -> str:
+    return MOVE_FAILED_KEY if event.kind == "MoveFailed" else VELOCITY_CLIPPED_KEY
+
+
+def _event_value(event: ReflexEvent) -> list:
+    where = [float(v) for v in event.obstacle_xyz]
+    if event.kind == "MoveFailed":
+        return [event.detail, event.status, where]
+    return [[event.chain, where]]

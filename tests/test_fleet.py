@@ -133,7 +133,7 @@ def test_commanding_a_robot_needs_its_own_login_and_control_of_one_robot_at_a_ti
     moved = site.post("/api/robots/a/teleop/head", {"yaw_rad": 0.3, "pitch_rad": 0.0, "duration_s": 0.5})
     assert moved.status_code == 200, moved.text
     runtime_a = site.robots["a"][1].state.runtime
-    assert wait_for(lambda: abs(runtime_a.latest_state().joints_rad["HeadYaw"] - 0.3) < 0.05, 5.0)
+    assert wait_for(lambda: abs(runtime_a.link.latest_state().joints_rad["HeadYaw"] - 0.3) < 0.05, 5.0)
     # Taking robot b releases robot a: one robot at a time.
     assert site.post("/api/robots/b/control", {}).json()["you_control"] is True
     assert site.get("/api/robots/a/control").json()["you_control"] is False
@@ -149,8 +149,8 @@ def test_any_console_stops_any_robot_without_its_login(site: Site):
     reply = site.post("/api/robots/b/estop")
     assert reply.status_code == 200 and reply.json()["stopped"] is True
     assert wait_for(lambda: site.get("/api/robots/b/state").json()["stopped"], 5.0)
-    assert runtime_b.latest_state().stopped
-    runtime_b.release_stop()
+    assert runtime_b.link.latest_state().stopped
+    runtime_b.safety.release_stop()
 
 
 def test_a_robot_publishes_under_its_own_name_only_and_a_console_publishes_nothing(site: Site):
@@ -224,8 +224,8 @@ def test_each_3d_view_shows_the_robot_its_own_browser_picked_and_its_estop_stops
             watcher.panel.robot.value = "b"  # what the watcher's pick in the robot menu runs
             with pytest.raises(ViewerCommandError, match="no robot"):
                 viewer.show_robot(watcher.client_id, "nobody")
-            runtime_b.head(0.5, 0.0, 0.3)
-            runtime_a.head(-0.4, 0.0, 0.3)
+            runtime_b.teleop.head(0.5, 0.0, 0.3)
+            runtime_a.teleop.head(-0.4, 0.0, 0.3)
             head = lambda view: view.scene.joint_configuration()["HeadYaw"]  # noqa: E731
             assert wait_for(lambda: abs(head(watcher) - 0.5) < 0.02, 10.0), "b is not drawn for the watcher"
             assert wait_for(lambda: abs(head(operator) + 0.4) < 0.02, 10.0), "a is not drawn for the operator"
@@ -236,18 +236,18 @@ def test_each_3d_view_shows_the_robot_its_own_browser_picked_and_its_estop_stops
 
             # The operator's E-STOP stops the robot its view shows, this app's: not b.
             assert operator.panel.run("E-STOP", "login", operator.panel._estop).startswith("stopped")
-            assert wait_for(lambda: runtime_a.latest_state().stopped, 3.0)
-            assert not runtime_b.latest_state().stopped
-            runtime_a.release_stop()
+            assert wait_for(lambda: runtime_a.link.latest_state().stopped, 3.0)
+            assert not runtime_b.link.latest_state().stopped
+            runtime_a.safety.release_stop()
             # The watcher's stops both: this app's robot, and b, on show.
             said = watcher.panel.run("E-STOP", "login", watcher.panel._estop)
             assert said is not None and said.startswith("a stopped") and said.endswith("b stopped"), said
-            assert wait_for(lambda: runtime_a.latest_state().stopped and runtime_b.latest_state().stopped, 5.0)
+            assert wait_for(lambda: runtime_a.link.latest_state().stopped and runtime_b.link.latest_state().stopped, 5.0)
             # Back to its own robot, the watcher's view draws a again.
-            runtime_a.release_stop()
-            runtime_b.release_stop()
+            runtime_a.safety.release_stop()
+            runtime_b.safety.release_stop()
             watcher.panel.robot.value = "a"
-            runtime_a.head(-0.2, 0.0, 0.3)
+            runtime_a.teleop.head(-0.2, 0.0, 0.3)
             assert wait_for(lambda: watcher.scene.robot_id == "a" and abs(head(watcher) + 0.2) < 0.02, 10.0)
     finally:
         for runtime in (runtime_a, runtime_b):
@@ -301,10 +301,10 @@ def test_a_robots_bus_access_reaches_its_own_keys_only_and_relays_nothing_to_the
         assert len(replies) == 1  # a's own face answers (a stop needs no login); nobody else hears it
         time.sleep(1.0)
         assert heard and all(key.startswith("pepper-grasp/a/") for key in heard), set(heard)
-        assert runtime_a.latest_state().stopped and not runtime_b.latest_state().stopped
+        assert runtime_a.link.latest_state().stopped and not runtime_b.link.latest_state().stopped
     finally:
         watcher.close()
-        runtime_a.release_stop()
+        runtime_a.safety.release_stop()
         httpx.post(f"{base_a}/api/logout", headers=headers, timeout=10)
 
 

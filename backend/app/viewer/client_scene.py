@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from backend.app.feed import Topic
 from backend.app.schemas import CameraFrameInfo, PlanInfo, RobotStateMessage
 from backend.app.viewer.feeds import Picture, RobotFeed
 from backend.app.viewer.geometry import base_pose_matrix, pixel_on_frustum, ray_meets_height, vertical_fov, wxyz_of
@@ -148,16 +149,22 @@ class ClientScene:
         self.show_cloud(feed.cloud)
         self.show_map(feed.map)
 
-    def show(self, topic: str, feed: RobotFeed) -> None:
+    def show(self, topic: Topic, feed: RobotFeed) -> None:
         """One topic of the feed this scene shows, just changed."""
-        if topic == "frame":
-            for picture in feed.pictures():
-                if self.frustum_info.get(picture.info.camera) is not picture.info:
-                    self.show_frame(picture)
-        elif topic == "state" and feed.state is not None:
-            self.show_state(feed.state)
-        else:
-            getattr(self, f"show_{topic}")(getattr(feed, topic))
+        match topic:
+            case Topic.FRAME:
+                for picture in feed.pictures():
+                    if self.frustum_info.get(picture.info.camera) is not picture.info:
+                        self.show_frame(picture)
+            case Topic.STATE:
+                if feed.state is not None:
+                    self.show_state(feed.state)
+            case Topic.PLAN:
+                self.show_plan(feed.plan)
+            case Topic.CLOUD:
+                self.show_cloud(feed.cloud)
+            case Topic.MAP:
+                self.show_map(feed.map)
 
     def _forget_robot(self) -> None:
         """What the robot shown before left: its images, paths, map, cloud, the pick."""

@@ -242,7 +242,8 @@ def test_each_3d_view_shows_the_robot_its_own_browser_picked_and_its_estop_stops
             # The watcher's stops both: this app's robot, and b, on show.
             said = watcher.panel.run("E-STOP", "login", watcher.panel._estop)
             assert said is not None and said.startswith("a stopped") and said.endswith("b stopped"), said
-            assert wait_for(lambda: runtime_a.link.latest_state().stopped and runtime_b.link.latest_state().stopped, 5.0)
+            both = (runtime_a.link, runtime_b.link)
+            assert wait_for(lambda: all(link.latest_state().stopped for link in both), 5.0)
             # Back to its own robot, the watcher's view draws a again.
             runtime_a.safety.release_stop()
             runtime_b.safety.release_stop()

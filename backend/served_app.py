@@ -14,7 +14,7 @@ from typing import Any
 from fastapi import FastAPI
 
 from backend.app.http_server import OTHER_OPEN_FILES, raise_open_files_limit, server_config
-from backend.app.runtime import AppRuntime
+from backend.app.live.runtime import AppRuntime
 from backend.app.server import STARTUP_FAILURE, PartStarter, build_app, part_of, resolve_token
 from backend.config import Settings
 from backend.fleet.remote_api import RemoteLogins, build_robots_router
@@ -43,7 +43,7 @@ def create_app(settings: Settings, robot: str = "sim", **options: Any) -> FastAP
 
 def _parts(settings: Settings) -> list[PartStarter]:
     """The parts beside the API, in the order they start: the bus, the other robots, Foxglove, the 3D view."""
-    from backend.app.bus import start_bus
+    from backend.app.bus.state_bus import start_bus
 
     parts: list[PartStarter] = [start_bus, start_router_link]
     if settings.app.foxglove_enabled:

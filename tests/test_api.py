@@ -12,7 +12,7 @@ pytest.importorskip("fastapi")
 from fastapi.testclient import TestClient  # noqa: E402
 
 from backend.app.calibration_status import camera_calibration_status  # noqa: E402
-from backend.app.control import SESSION_COOKIE  # noqa: E402
+from backend.app.logins.control import SESSION_COOKIE  # noqa: E402
 from backend.config import Settings  # noqa: E402
 from backend.geometry.camera import PinholeCamera  # noqa: E402
 from backend.geometry.camera_file import CameraCalibration, save_camera_calibration  # noqa: E402

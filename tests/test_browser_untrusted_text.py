@@ -20,7 +20,7 @@ from typing import Any
 
 import pytest
 
-from backend.app.feed import Fault, Topic
+from backend.app.live.feed import Fault, Topic
 from backend.app.schemas import PlanInfo
 from backend.fleet.router import Router
 from backend.mapping.world_map import MappedObjectRecord, MapSnapshot

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from backend.app.bus_face import TokenBucket
+from backend.app.bus.face import TokenBucket
 
 
 class Clock:

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from backend.app.feed import Topic
+from backend.app.live.feed import Topic
 from backend.errors import DepthCloudError, DepthError
 from backend.geometry.camera import PinholeCamera
 from backend.geometry.transforms import apply, planar_transform
@@ -99,7 +99,7 @@ def test_an_estimator_that_measures_the_target_only_has_no_dense_map():
 @pytest.mark.slow
 def test_the_app_publishes_the_simulated_cameras_dense_depth_as_a_cloud_for_the_3d_view(tmp_path):
     pytest.importorskip("transformers")
-    from backend.app.runtime import AppRuntime
+    from backend.app.live.runtime import AppRuntime
     from backend.config import Settings
     from tests.support.tiny_models import tiny_depth_anything
 
@@ -135,7 +135,7 @@ def test_the_app_publishes_the_simulated_cameras_dense_depth_as_a_cloud_for_the_
 
 @pytest.mark.slow
 def test_a_missing_depth_model_folder_leaves_the_app_serving_frames_without_a_cloud(tmp_path, caplog):
-    from backend.app.runtime import AppRuntime
+    from backend.app.live.runtime import AppRuntime
     from backend.config import Settings
 
     settings = Settings()

@@ -6,7 +6,7 @@ import logging
 
 import pytest
 
-from backend.app.feed import MESSAGE_TYPE, Fault, Feed, Topic
+from backend.app.live.feed import MESSAGE_TYPE, Fault, Feed, Topic
 from backend.planner.records import PlanInfo
 
 

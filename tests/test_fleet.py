@@ -14,7 +14,7 @@ import httpx
 import pytest
 import zenoh
 
-from backend.app.bus import StateBus
+from backend.app.bus.state_bus import StateBus
 from backend.errors import BusConfigError, ViewerCommandError
 from backend.fleet.console_app import create_console_app
 from backend.fleet.router import Router, read_users, router_access_control

@@ -19,11 +19,11 @@ import pytest
 
 pytest.importorskip("fastapi")
 
-from backend.app.control import ControlDesk  # noqa: E402
-from backend.app.login_throttle import LoginThrottle  # noqa: E402
-from backend.app.operator_names import mixed_scripts, name_skeleton  # noqa: E402
+from backend.app.logins.control import ControlDesk  # noqa: E402
+from backend.app.logins.operator_names import mixed_scripts, name_skeleton  # noqa: E402
+from backend.app.logins.throttle import LoginThrottle  # noqa: E402
+from backend.app.logins.token_strength import MIN_TOKEN_BITS, token_bits  # noqa: E402
 from backend.app.server import TOKEN_ENV, resolve_token  # noqa: E402
-from backend.app.token_strength import MIN_TOKEN_BITS, token_bits  # noqa: E402
 from backend.config import Settings  # noqa: E402
 from backend.errors import (  # noqa: E402
     AuthError,
@@ -208,7 +208,7 @@ def test_the_log_and_the_takeover_record_use_the_normalised_name(clock, caplog):
     bea = desk.login(TOKEN, "  Ｂｅａ   Ｌｕｚ ")
     assert (ana.name, bea.name) == ("Ana", "Bea Luz")
     desk.take(ana.session_token)
-    with caplog.at_level(logging.WARNING, logger="backend.app.control"):
+    with caplog.at_level(logging.WARNING, logger="backend.app.logins.control"):
         desk.take(bea.session_token, takeover=True)
     assert "Bea Luz took control over from Ana" in caplog.text
     assert desk.log[-1]["action"] == "taken over"

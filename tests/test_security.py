@@ -25,8 +25,8 @@ pytest.importorskip("fastapi")
 from fastapi import FastAPI  # noqa: E402
 from fastapi.testclient import TestClient  # noqa: E402
 
-from backend.app.control import ControlDesk  # noqa: E402
 from backend.app.guard import RequestGuard, host_name  # noqa: E402
+from backend.app.logins.control import ControlDesk  # noqa: E402
 from backend.benchmarks.serve_bench import TOKEN  # noqa: E402  (the browser helpers log in with it)
 from backend.config import Settings  # noqa: E402
 from backend.errors import (  # noqa: E402

@@ -21,11 +21,11 @@ import zenoh
 from fastapi.testclient import TestClient
 from pydantic import ValidationError  # noqa: E402
 
-from backend.app.bus import StateBus, start_bus
+from backend.app.bus.state_bus import StateBus, start_bus
 from backend.app.commands import BUS_COMMANDS, COMMANDS, Access, commands_module
-from backend.app.control import ControlDesk
-from backend.app.feed import Topic
-from backend.app.runtime import AppRuntime
+from backend.app.live.feed import Topic
+from backend.app.live.runtime import AppRuntime
+from backend.app.logins.control import ControlDesk
 from backend.app.schemas import BusAccess, CameraFrameInfo, DepthEstimateInfo, RobotStateMessage
 from backend.config import Settings
 from backend.errors import BusConfigError

@@ -30,7 +30,7 @@ from websockets.sync.client import ClientConnection  # noqa: E402
 from websockets.sync.client import connect as ws_connect  # noqa: E402
 
 from backend.app import viewer_proxy  # noqa: E402
-from backend.app.feed import FramePacket, Topic  # noqa: E402
+from backend.app.live.feed import FramePacket, Topic  # noqa: E402
 from backend.app.schemas import CameraFrameInfo, DetectionInfo, PlanInfo  # noqa: E402
 from backend.app.viewer import (  # noqa: E402
     FRUSTUM_SCALE,

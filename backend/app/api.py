@@ -1,7 +1,7 @@
 """The operator's HTTP API (FastAPI; the OpenAPI schema at /openapi.json, docs at /docs).
 
 Reading (state, camera, plan, sessions, config) needs a login; commanding needs control (one operator
-at a time, `backend.app.control`). The e-stop needs only a login: anyone watching may stop the robot.
+at a time, `backend.app.logins.control`). The e-stop needs only a login: anyone watching may stop the robot.
 Waking the robot (it stands up) and putting it to rest are commands too: nothing wakes it unasked.
 Errors are JSON `{"detail": message}`: 401 not logged in, 403 someone else controls, 409 not now
 (a phase is running, no session...), 422 a malformed or out-of-range request, 429 too many wrong tokens
@@ -22,8 +22,8 @@ from pydantic import BaseModel, ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from backend.app.commands import COMMANDS, Access, Call, Command, Empty
-from backend.app.control import SESSION_COOKIE, ControlDesk, Operator
-from backend.app.login_routes import bearer_token, build_login_router
+from backend.app.logins.control import SESSION_COOKIE, ControlDesk, Operator
+from backend.app.logins.routes import bearer_token, build_login_router
 from backend.app.statuses import ERROR_STATUS
 from backend.app.stored_files import FileReply
 from backend.util.bounded_text import MAX_ERROR_DETAIL_CHARS, MAX_ERROR_ITEMS, bounded_detail

@@ -34,7 +34,7 @@ from fastapi import FastAPI
 from pydantic import BaseModel
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from backend.app.feed import FramePacket, Topic
+from backend.app.live.feed import FramePacket, Topic
 from backend.app.schemas import RobotStateMessage
 from backend.app.socket_race import CloseReason, first_to_end
 from backend.app.viewer_proxy import credentials_of, message_size, origin_allowed

@@ -14,7 +14,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from backend.app.operator_names import normalise_name
+from backend.app.logins.operator_names import normalise_name
 from backend.pepper import HEAD_PITCH_LIMITS_RAD, HEAD_YAW_LIMITS_RAD, CameraName
 from backend.planner.records import (
     BoxRecord,

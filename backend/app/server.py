@@ -17,15 +17,15 @@ from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request, Respons
 from fastapi.security import HTTPAuthorizationCredentials
 
 from backend.app.api import SESSION_COOKIE, build_router, install_error_handlers
-from backend.app.bus import StateBus
-from backend.app.control import ControlDesk
+from backend.app.bus.state_bus import StateBus
 from backend.app.guard import RequestGuard
+from backend.app.live.runtime import AppRuntime
 from backend.app.live_stream import install_stream
-from backend.app.login_routes import BEARER
+from backend.app.logins.control import ControlDesk
+from backend.app.logins.routes import BEARER
+from backend.app.logins.token_strength import require_strong_token
 from backend.app.pages import WebFiles
-from backend.app.runtime import AppRuntime
 from backend.app.schemas import BusAccess
-from backend.app.token_strength import require_strong_token
 from backend.config import AppSettings, Settings
 from backend.errors import BusCommandError
 

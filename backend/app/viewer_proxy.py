@@ -41,7 +41,7 @@ from starlette.routing import BaseRoute, Mount, Route, WebSocketRoute
 from starlette.websockets import WebSocket, WebSocketDisconnect
 from websockets.asyncio.client import connect
 
-from backend.app.control import SESSION_COOKIE, ControlDesk, Operator
+from backend.app.logins.control import SESSION_COOKIE, ControlDesk, Operator
 from backend.app.socket_race import CloseReason, first_to_end
 from backend.errors import PepperGraspError
 

@@ -18,10 +18,10 @@ from typing import Annotated
 from fastapi import Depends, FastAPI, Request
 
 from backend.app.api import install_error_handlers
-from backend.app.control import SESSION_COOKIE, ControlDesk, Operator
 from backend.app.guard import RequestGuard
 from backend.app.http_server import OTHER_OPEN_FILES, raise_open_files_limit, server_config
-from backend.app.login_routes import bearer_token, build_login_router
+from backend.app.logins.control import SESSION_COOKIE, ControlDesk, Operator
+from backend.app.logins.routes import bearer_token, build_login_router
 from backend.app.pages import WebFiles
 from backend.app.schemas import ControlStatus
 from backend.app.server import WEB_DIR, resolve_token, trusted_hosts

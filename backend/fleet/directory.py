@@ -1,5 +1,5 @@
 """The robots a console can see through its zenoh session: each one's newest state, frames, map and plan, and
-whether it is reachable, fed by the robots' own bus keys (see backend/app/bus.py).
+whether it is reachable, fed by the robots' own bus keys (see backend/app/bus/state_bus.py).
 
 A robot is listed once its liveliness token (`{prefix}/<id>/alive`) or a state arrives. It is reachable
 while its token lives and its state is fresher than `robot_unreachable_after_s`; the router drops the token

@@ -23,8 +23,8 @@ from fastapi import APIRouter, Depends, HTTPException, Request, Response
 from pydantic import BaseModel
 
 from backend.app.commands import BUS_COMMANDS
-from backend.app.control import SESSION_COOKIE, ControlDesk, Operator
-from backend.app.login_routes import bearer_token
+from backend.app.logins.control import SESSION_COOKIE, ControlDesk, Operator
+from backend.app.logins.routes import bearer_token
 from backend.app.schemas import CameraFrameInfo, ControlStatus, LoginRequest, RobotStateMessage, TakeControl
 from backend.errors import BusCommandError
 from backend.fleet.directory import RobotDirectory, RobotSummary

@@ -33,8 +33,8 @@ from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
-from backend.app.control import ControlDesk
-from backend.app.feed import FramePacket, Topic
+from backend.app.live.feed import FramePacket, Topic
+from backend.app.logins.control import ControlDesk
 from backend.app.schemas import PlanInfo, RobotStateMessage
 from backend.foxglove import schemas as fx
 from backend.mapping.world_map import MapSnapshot

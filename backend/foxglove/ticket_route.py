@@ -5,8 +5,8 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, HTTPException, Request, Response
 
-from backend.app.control import SESSION_COOKIE
-from backend.app.login_routes import bearer_token
+from backend.app.logins.control import SESSION_COOKIE
+from backend.app.logins.routes import bearer_token
 from backend.app.server import part_of
 from backend.foxglove.live_server import FoxgloveServer
 

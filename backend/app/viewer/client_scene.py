@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.app.feed import Topic
+from backend.app.live.feed import Topic
 from backend.app.schemas import CameraFrameInfo, PlanInfo, RobotStateMessage
 from backend.app.viewer.feeds import Picture, RobotFeed
 from backend.app.viewer.geometry import base_pose_matrix, pixel_on_frustum, ray_meets_height, vertical_fov, wxyz_of

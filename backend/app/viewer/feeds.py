@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.app.feed import FramePacket, Topic
+from backend.app.live.feed import FramePacket, Topic
 from backend.app.schemas import CameraFrameInfo, PlanInfo, RobotStateMessage
 from backend.app.viewer.pictures import annotate, phase_markdown
 from backend.mapping.world_map import MapSnapshot

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.app.feed import FramePacket
+from backend.app.live.feed import FramePacket
 from backend.app.schemas import (
     PlanInfo,
 )

@@ -18,9 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from backend.app.control import ControlDesk
-from backend.app.feed import Fault, Topic
-from backend.app.runtime import AppRuntime
+from backend.app.live.feed import Fault, Topic
+from backend.app.live.runtime import AppRuntime
+from backend.app.logins.control import ControlDesk
 from backend.app.schemas import PlanInfo, TargetPixelCommand
 from backend.app.viewer.client_scene import ClientScene, SceneAssets
 from backend.app.viewer.feeds import TOPICS, RobotFeed

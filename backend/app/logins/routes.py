@@ -9,7 +9,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Request, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from backend.app.control import SESSION_COOKIE, ControlDesk, Operator
+from backend.app.logins.control import SESSION_COOKIE, ControlDesk, Operator
 from backend.app.schemas import LoginReply, LoginRequest
 
 UNKNOWN_CLIENT = "unknown"  # an ASGI server that does not say who is connected: all such share one throttle

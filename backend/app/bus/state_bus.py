@@ -1,6 +1,6 @@
 """The state bus: the robot's state, camera frames and planner news on zenoh, and the operator's commands.
 
-The bus speaks through faces (backend/app/bus_face.py), zenoh sessions in peer mode that each carry the robot's
+The bus speaks through faces (backend/app/bus/face.py), zenoh sessions in peer mode that each carry the robot's
 keys and answer its commands: one per login that asked GET /api/bus, listening on the hosts of `bus_listen`
 (loopback unless told otherwise; each face on a free port of its own), and one towards the routers of
 `bus_connect`, which listens nowhere. Faces are not linked: nothing said on one reaches another, or the
@@ -63,12 +63,12 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 from pydantic_core import to_jsonable_python
 
-from backend.app.bus_commands import DESK_COMMANDS, Envelope, parse_envelope, validation_detail
-from backend.app.bus_face import BusFace
+from backend.app.bus.envelope import DESK_COMMANDS, Envelope, parse_envelope, validation_detail
+from backend.app.bus.face import BusFace
 from backend.app.commands import BUS_COMMANDS, Access, Call, Empty
-from backend.app.control import ControlDesk
-from backend.app.feed import Fault, FramePacket, Topic
-from backend.app.runtime import AppRuntime
+from backend.app.live.feed import Fault, FramePacket, Topic
+from backend.app.live.runtime import AppRuntime
+from backend.app.logins.control import ControlDesk
 from backend.app.schemas import (
     BusAccess,
     LoginReply,

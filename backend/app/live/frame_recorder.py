@@ -9,7 +9,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from backend.app.feed import FramePacket
+from backend.app.live.feed import FramePacket
 from backend.app.schemas import RobotStateMessage
 from backend.config import Settings
 from backend.errors import PepperGraspError

@@ -1,5 +1,5 @@
 """The query payload of a command on the state bus, `{"session_token": "...", "command": {...}}`, and how it is
-read. The commands themselves are the command table's (`backend.app.commands`); backend/app/bus.py answers
+read. The commands themselves are the command table's (`backend.app.commands`); backend/app/bus/state_bus.py answers
 them on its faces."""
 
 from __future__ import annotations

@@ -14,8 +14,8 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-from backend.app.feed import Fault, Feed, Topic
-from backend.app.robot_link import RobotLink
+from backend.app.live.feed import Fault, Feed, Topic
+from backend.app.live.robot_link import RobotLink
 from backend.app.schemas import DepthEstimateInfo
 from backend.config import Settings
 from backend.errors import AppCommandError, PepperGraspError, SessionStateError

@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from typing import Any, TypeVar
 
-from backend.app.feed import Fault, Feed, Topic
+from backend.app.live.feed import Fault, Feed, Topic
 from backend.app.schemas import RobotStateMessage
 from backend.config import Settings
 from backend.errors import AppCommandError, PepperGraspError, RobotAsleepError, RobotError

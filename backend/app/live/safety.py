@@ -11,9 +11,9 @@ from __future__ import annotations
 import logging
 import time
 
-from backend.app.robot_link import RobotLink, changes_the_robot
-from backend.app.session_control import SessionControl
-from backend.app.teleop import Teleop
+from backend.app.live.robot_link import RobotLink, changes_the_robot
+from backend.app.live.session_control import SessionControl
+from backend.app.live.teleop import Teleop
 from backend.errors import AppCommandError
 from backend.planner.records import FailureCause
 

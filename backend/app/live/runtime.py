@@ -18,13 +18,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from backend.app.feed import Feed
-from backend.app.feed_loops import FeedLoops
-from backend.app.frame_recorder import FrameRecorder
-from backend.app.robot_link import RobotLink
-from backend.app.safety import Safety
-from backend.app.session_control import SessionControl
-from backend.app.teleop import Teleop
+from backend.app.live.feed import Feed
+from backend.app.live.feed_loops import FeedLoops
+from backend.app.live.frame_recorder import FrameRecorder
+from backend.app.live.robot_link import RobotLink
+from backend.app.live.safety import Safety
+from backend.app.live.session_control import SessionControl
+from backend.app.live.teleop import Teleop
 from backend.config import Settings
 from backend.planner.machine import GraspMachine
 from robot_adapters.interface import RobotAdapter

@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from backend.app.feed import Feed, FramePacket, Topic
-from backend.app.robot_link import RobotLink
+from backend.app.live.feed import Feed, FramePacket, Topic
+from backend.app.live.robot_link import RobotLink
 from backend.app.schemas import CameraFrameInfo, DetectionInfo
 from backend.config import Settings
 from backend.errors import PepperGraspError, RobotError

@@ -13,8 +13,8 @@ import threading
 import time
 from collections.abc import Callable
 
-from backend.app.robot_link import RobotLink, changes_the_robot, motion
-from backend.app.session_control import SessionControl
+from backend.app.live.robot_link import RobotLink, changes_the_robot, motion
+from backend.app.live.session_control import SessionControl
 from backend.config import Settings
 from backend.errors import AppCommandError
 

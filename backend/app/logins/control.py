@@ -5,10 +5,10 @@ watch; commanding needs control. Control is taken when nobody holds it, released
 taken over explicitly, which is logged. A controller that has not been heard from for
 `idle_release_s` loses control, so a closed browser does not lock the robot away; a login not used for
 `login_idle_timeout_s` ends, and `logout` ends one at once. Names are unique among the logged-in
-operators, compared without case and look-alikes counted as one (`backend.app.operator_names`), so the takeover
+operators, compared without case and look-alikes counted as one (`backend.app.logins.operator_names`), so the takeover
 log always says who took the robot from whom.
 
-Guessing the token is slowed per client (`backend.app.login_throttle`), and at most `max_logins` are live: a
+Guessing the token is slowed per client (`backend.app.logins.throttle`), and at most `max_logins` are live: a
 new one beyond that ends the login unused longest, never the controller's. Logins are kept in the order of
 their last use, so looking one up, and ending those unused too long (from the front), costs the same with
 thousands of logins as with one.
@@ -26,8 +26,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from backend.app.login_throttle import LoginThrottle
-from backend.app.operator_names import mixed_scripts, name_skeleton, normalise_name
+from backend.app.logins.operator_names import mixed_scripts, name_skeleton, normalise_name
+from backend.app.logins.throttle import LoginThrottle
 from backend.errors import AuthError, ControlError, MixedScriptNameError, NameTakenError
 
 if TYPE_CHECKING:

@@ -338,3 +338,23 @@ def test_pepper_refuses_manual_stiffness_on_its_legs_and_leaves_them_be_for_the_
         assert motion.robotIsWakeUp() is False
     finally:
         session.close()
+
+
+def test_arm_protection_answered_with_nothing_is_read_back_and_switched_on_again_at_close(endpoint):
+    """NAOqi 2.5's setExternalCollisionProtectionEnabled is void: the adapter reads the outcome back, and a
+    protection it left off is on again once it closes, whatever the planner did."""
+    session = qi.Session()
+    session.connect(endpoint[1])
+    motion = session.service("ALMotion")
+    try:
+        assert motion.setExternalCollisionProtectionEnabled("Arms", True) is None  # void, as on the robot
+        robot = NaoqiRobotAdapter(endpoint[1], settings=FAST)
+        robot.connect()
+        try:
+            assert robot.set_arm_protection(False) is True
+            assert motion.getExternalCollisionProtectionEnabled("Arms") is False
+        finally:
+            robot.close()
+        assert motion.getExternalCollisionProtectionEnabled("Arms") is True
+    finally:
+        session.close()

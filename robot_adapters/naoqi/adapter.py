@@ -126,6 +126,8 @@ class NaoqiRobotAdapter(RobotAdapter):
             if self._link.connected and self._link.dropped is None:
                 try:
                     self._link.call("ALMotion", "stopMove")
+                    if self._reflexes.protection_left_off:  # never leave a robot unprotected behind us
+                        self._reflexes.set_arm_protection(True)
                     self._camera.unsubscribe()
                 except (RobotConnectionError, RobotTimeoutError, RobotReplyError, RobotCommandError):
                     pass

@@ -53,6 +53,7 @@ class ReflexMonitor:
         self._events: deque[ReflexEvent] = deque(maxlen=MAX_REFLEX_EVENTS)
         self._seen_values: dict[str, Any] = {}
         self._fallen = False
+        self.protection_left_off = False  # we switched the arms' protection off and have not switched it back
 
     def value(self, key: str) -> Any:
         try:
@@ -94,8 +95,16 @@ class ReflexMonitor:
         return events
 
     def set_arm_protection(self, enabled: bool) -> bool:
-        """NAOqi 2.5 allows it (for a client the robot's owner trusts); 2.9 through its gateway does not."""
+        """Whether the arms' protection is now as asked. NAOqi 2.5 allows switching it (for a client the robot's
+        owner trusts) and answers nothing (the method is void), so the outcome is read back; 2.9 through its
+        gateway refuses the call, and its protection stays on."""
         try:
-            return bool(self._link.call("ALMotion", "setExternalCollisionProtectionEnabled", "Arms", bool(enabled)))
+            self._link.call("ALMotion", "setExternalCollisionProtectionEnabled", "Arms", bool(enabled))
+        except RobotCommandError:
+            pass  # refused: what the robot reports next says how the protection stands
+        try:
+            on = bool(self._link.call("ALMotion", "getExternalCollisionProtectionEnabled", "Arms"))
         except RobotCommandError:
             return False
+        self.protection_left_off = not on
+        return on == bool(enabled)

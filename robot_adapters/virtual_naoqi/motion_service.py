@@ -275,10 +275,14 @@ class ALMotion:
             T = T_world_robot @ T
         return [*map(float, T[:3, 3]), *matrix_to_rpy(T[:3, :3])]
 
-    @qi.bind(qi.Bool, (qi.String, qi.Bool))
-    def setExternalCollisionProtectionEnabled(self, name: Any, enable: Any) -> bool:
-        """NAOqi 2.5 lets a client switch the arms' protection off; on 2.9 the call is not reachable (field
-        report: the reference thesis' robot). The base's protection stays on in this model either way."""
+    @qi.bind(qi.Void, (qi.String, qi.Bool))
+    def setExternalCollisionProtectionEnabled(self, name: Any, enable: Any) -> None:
+        """NAOqi 2.5 lets a client switch the arms' protection off, and answers nothing: the method is void
+        (`void setExternalCollisionProtectionEnabled(const std::string& name, const bool& enable)`, ALMotion's
+        reflexes API, doc.aldebaran.com/2-5/naoqi/motion/reflexes-external-collision-api.html, and the 2.5 C++
+        SDK's almotionproxy.h); a client reads the outcome with getExternalCollisionProtectionEnabled. On 2.9
+        the call is not reachable (field report: the reference thesis' robot). The base's protection stays on
+        in this model either way."""
         method = "ALMotion.setExternalCollisionProtectionEnabled"
         part = _string(method, "name", name)
         if self._version != "2.5":
@@ -287,7 +291,6 @@ class ALMotion:
             raise NaoqiCallError(f"{method}: name must be Arms, Move or All")
         if part == "Arms" and _guard(method, lambda: self._robot.set_arm_protection(bool(enable))):
             self._collision_protection["Arms"] = bool(enable)
-        return self._collision_protection[part] == bool(enable)
 
     @qi.bind(qi.Void, (qi.String, qi.Bool))
     def setBreathEnabled(self, pChain: Any, pIsEnabled: Any) -> None:

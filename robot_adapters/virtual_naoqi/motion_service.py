@@ -277,12 +277,11 @@ class ALMotion:
 
     @qi.bind(qi.Void, (qi.String, qi.Bool))
     def setExternalCollisionProtectionEnabled(self, name: Any, enable: Any) -> None:
-        """NAOqi 2.5 lets a client switch the arms' protection off, and answers nothing: the method is void
-        (`void setExternalCollisionProtectionEnabled(const std::string& name, const bool& enable)`, ALMotion's
-        reflexes API, doc.aldebaran.com/2-5/naoqi/motion/reflexes-external-collision-api.html, and the 2.5 C++
-        SDK's almotionproxy.h); a client reads the outcome with getExternalCollisionProtectionEnabled. On 2.9
-        the call is not reachable (field report: the reference thesis' robot). The base's protection stays on
-        in this model either way."""
+        """NAOqi 2.5 lets a client switch the arms' protection off, and answers nothing: NAOqi 2.5's C++
+        `ALMotionProxy` declares the method void, and the robot's metaobject reports no return value (field
+        report); a client reads the outcome with getExternalCollisionProtectionEnabled. On 2.9 the call is not
+        reachable (field report: the reference thesis' robot). The base's protection stays on in this model
+        either way."""
         method = "ALMotion.setExternalCollisionProtectionEnabled"
         part = _string(method, "name", name)
         if self._version != "2.5":

@@ -72,6 +72,19 @@ def test_the_twin_draws_what_the_world_would_draw_itself(twinned: SimSession):
         assert (seg_a == seg_b).mean() > 0.999  # the same body ids where they show
 
 
+@pytest.mark.parametrize("render_process", ["never", "always"])
+def test_the_first_frames_of_a_world_or_a_twin_are_lit_as_every_later_one(render_process):
+    sim = session(render_process)
+    try:
+        if render_process == "always":
+            assert twin_up(sim), "the render twin did not come up"
+        images = [sim.adapter.camera_frame().image_rgb.astype(int) for _ in range(4)]  # the robot stands still
+    finally:
+        sim.close()
+    for image in images[1:]:  # before, the first two were brighter by up to 32 levels over a tenth of the view
+        assert (np.abs(image - images[0]).max(axis=2) > 3).mean() < 0.001  # an edge pixel or two may move
+
+
 def test_the_world_draws_a_body_the_twin_lacks(twinned: SimSession):
     before = twinned.adapter.camera_frame().image_rgb
     frame = twinned.adapter.camera_frame()

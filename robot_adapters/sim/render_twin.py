@@ -27,7 +27,7 @@ import numpy as np
 
 from backend.geometry.camera import PinholeCamera
 from backend.util.quiet_import import import_quietly, silenced_stdio
-from robot_adapters.sim.rendering import Lights, load_egl, render
+from robot_adapters.sim.rendering import Lights, load_egl, render, warm_up
 from robot_adapters.sim.scenario import WorldSpec
 
 log = logging.getLogger(__name__)
@@ -79,13 +79,14 @@ def _pose_scene(client: int, poses: ScenePoses) -> None:
 def _serve(conn: Connection) -> None:
     """The twin's process: build the bodies of the spec it is sent, then draw each request until the world
     hangs up."""
-    from robot_adapters.sim.world import spawn_scene  # here: the world module imports this one
+    from robot_adapters.sim.world import lights_of, spawn_scene  # here: the world module imports this one
 
     spec, renderer, asset_dir = conn.recv()
     pybullet = import_quietly("pybullet")
     client = pybullet.connect(pybullet.DIRECT)
     use_egl = renderer in ("auto", "egl") and load_egl(client) is not None  # before any body
     spawn_scene(client, spec, asset_dir)
+    warm_up(client, lights_of(spec), use_egl)
     conn.send(("ready", use_egl, body_ids(client)))
     while True:
         try:

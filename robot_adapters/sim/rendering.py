@@ -69,6 +69,20 @@ def load_egl(client: int) -> int | None:
     return plugin
 
 
+# pybullet's OpenGL renderer (EGL) lights the first two frames a client draws differently from every later one
+# (up to 32 levels brighter in the lower half of a view; with or without shadows); from the third draw on, one
+# view of one scene is the same image every time. Frames drawn by two clients agree only once both are past it.
+WARM_UP_DRAWS = 2
+_WARM_UP_CAMERA = PinholeCamera(16, 12, 10.0, 10.0, 8.0, 6.0)
+
+
+def warm_up(client: int, lights: Lights, use_egl: bool) -> None:
+    """Draw and drop the frames that a new client lights differently (call once its bodies exist)."""
+    for _ in range(WARM_UP_DRAWS if use_egl else 0):
+        with silenced_stdio():  # the EGL plugin names its GL vendor on stdout now and then
+            render(client, _WARM_UP_CAMERA, np.eye(4), lights, use_egl=True)
+
+
 def render(
     client: int,
     camera: PinholeCamera,

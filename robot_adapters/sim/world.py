@@ -28,7 +28,7 @@ from backend.pepper import LEG_JOINTS, URDF_PATH
 from backend.util.quiet_import import import_quietly, silenced_stdio
 from robot_adapters.sim import props, reflexes
 from robot_adapters.sim.render_twin import TWIN_START_TIMEOUT_S, RenderTwin, ScenePoses, body_ids, scene_poses
-from robot_adapters.sim.rendering import Lights, load_egl, render
+from robot_adapters.sim.rendering import Lights, load_egl, render, warm_up
 from robot_adapters.sim.scenario import WorldSpec
 
 pybullet = import_quietly("pybullet")
@@ -84,6 +84,10 @@ def spawn_scene(client: int, spec: WorldSpec, asset_dir: Path) -> SceneBodies:
     return SceneBodies(floor, walls, table_bodies, bottle, distractors, robot)
 
 
+def lights_of(spec: WorldSpec) -> Lights:
+    return Lights(spec.lighting.direction, spec.lighting.ambient, spec.lighting.diffuse, spec.lighting.specular)
+
+
 def in_world_thread(method: Callable[..., T]) -> Callable[..., T]:
     """Run a SimWorld method on the world's own thread (directly when already there)."""
 
@@ -126,11 +130,10 @@ class SimWorld:
             self.use_egl = load_egl(c) is not None
         pybullet.setGravity(0, 0, -9.81, physicsClientId=c)
         pybullet.setTimeStep(settings.physics_dt_s, physicsClientId=c)
-        self.lights = Lights(
-            spec.lighting.direction, spec.lighting.ambient, spec.lighting.diffuse, spec.lighting.specular
-        )
+        self.lights = lights_of(spec)
 
         scene = spawn_scene(c, spec, asset_dir)
+        warm_up(c, self.lights, self.use_egl)
         self.floor, self.walls, self.table_bodies = scene.floor, scene.walls, scene.table_bodies
         self.bottle, self.distractors, self.robot = scene.bottle, scene.distractors, scene.robot
         self.objects = [self.bottle.body, *(d.body for d in self.distractors)]  # what a hand can pick up

@@ -7,6 +7,7 @@ import dataclasses
 import pytest
 
 from backend.benchmarks.scripted_grasp import run_episode
+from backend.benchmarks.sim_runs import NOT_HELD_DESPITE_SUCCESS, WRONG_OBJECT, Verdict, judged
 from backend.config import SimSettings
 from backend.kinematics.ik import Kinematics
 from backend.kinematics.ik_problem import SIDE_GRASP, IkRequest
@@ -90,3 +91,27 @@ def test_an_estop_keeps_the_grip_on_a_lifted_bottle(kinematics, tmp_path, grasp_
         sim.adapter.wait(2.0)
         assert sim.truth.held_by() == "right"
         assert sim.truth.bottle_height_above_table_m() > 0.05
+
+
+def test_a_hand_holding_a_look_alike_is_told_apart_from_one_holding_the_bottle(tmp_path):
+    world = _world(trial=2)
+    assert world.distractors, "the trial needs a distractor"
+    with SimSession(world, STEPPED, tmp_path) as sim:
+        sim.adapter.connect()
+        assert not sim.truth.holds_another_object()
+        sim.world.attach("right", sim.world.distractors[0].body)
+        assert sim.truth.holds_another_object() and sim.truth.held_by() is None
+
+
+@pytest.mark.parametrize(
+    ("said_success", "verdict", "expected"),
+    [
+        (True, Verdict(0.10, "right"), (True, None)),
+        (True, Verdict(0.10, None, holds_another_object=True), (False, WRONG_OBJECT)),
+        (True, Verdict(0.0, None), (False, NOT_HELD_DESPITE_SUCCESS)),
+        (True, Verdict(0.01, "right"), (False, NOT_HELD_DESPITE_SUCCESS)),  # held, but not lifted
+        (False, Verdict(0.0, None, holds_another_object=True), (False, "grasp_missed")),  # the session's own cause
+    ],
+)
+def test_a_trial_is_judged_by_the_truth_not_by_what_the_session_said(said_success, verdict, expected):
+    assert judged(said_success, None if said_success else "grasp_missed", verdict) == expected

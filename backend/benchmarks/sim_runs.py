@@ -37,6 +37,7 @@ PERCEPTION_PRESETS: dict[str, dict[str, str]] = {
     "oracle-depth": {"depth_top": "sim-oracle", "depth_bottom": "sim-oracle"},  # detected boxes, true depth
 }
 NOT_HELD_DESPITE_SUCCESS = "not_held"  # the session said "lifted" but no hand holds the object
+WRONG_OBJECT = "wrong_object"  # the session said "lifted", and a hand holds another object than the target
 
 
 @dataclass(frozen=True)
@@ -110,6 +111,7 @@ def run_sim_session(
             sim.truth.held_by(),
             sim.truth.robot_pose(),
             (odometry.x_m, odometry.y_m, odometry.theta_rad),
+            sim.truth.holds_another_object(),
         )
     return trial_result(machine, trial, verdict, wall0, world=sim.truth.world_spec)
 
@@ -157,6 +159,7 @@ class Verdict:
     # they place the odometry frame (and the map) in the world.
     robot_pose_world: tuple[float, float, float] | None = None
     odometry: tuple[float, float, float] | None = None
+    holds_another_object: bool = False
 
     def T_world_odom(self) -> NDArray[np.float64] | None:
         if self.robot_pose_world is None or self.odometry is None:
@@ -183,6 +186,16 @@ def map_figures(
     return error, mapped
 
 
+def judged(said_success: bool, session_cause: str | None, verdict: Verdict) -> tuple[bool, str | None]:
+    """(success, cause) of a trial: what the session said, checked against the simulator's truth."""
+    success = said_success and verdict.held_by is not None and verdict.lifted_m >= LIFTED_SUCCESS_M
+    if not said_success or success:
+        return success, session_cause
+    if verdict.held_by is None and verdict.holds_another_object:
+        return False, WRONG_OBJECT
+    return False, NOT_HELD_DESPITE_SUCCESS
+
+
 def trial_result(
     machine: GraspMachine,
     trial: int,
@@ -193,10 +206,7 @@ def trial_result(
 ) -> TrialResult:
     session = machine.session
     said_success = session.status == SessionStatus.SUCCEEDED
-    success = said_success and verdict.held_by is not None and verdict.lifted_m >= LIFTED_SUCCESS_M
-    cause = session.cause.value if session.cause is not None else None
-    if said_success and not success:
-        cause = NOT_HELD_DESPITE_SUCCESS
+    success, cause = judged(said_success, session.cause.value if session.cause is not None else None, verdict)
     times: dict[str, float] = defaultdict(float)
     for record in machine.phases:
         if record.ended_robot_s is not None:

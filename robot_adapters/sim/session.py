@@ -106,6 +106,14 @@ class GroundTruth:
                     return side
         return None
 
+    def holds_another_object(self) -> bool:
+        """Whether a hand holds something other than the bottle: the grasp took a look-alike."""
+        with self._lock:
+            others = {d.body for d in self._world.distractors}
+            if any(attachment.body in others for attachment in self._world.attachments.values()):
+                return True
+            return any(others & self._world.held_by_both_paddles(side) for side in ("right", "left"))
+
     def last_segmentation(self) -> tuple[float, str, np.ndarray] | None:
         """(capture time, camera, body-id mask) of the last frame the adapter rendered."""
         with self._lock:

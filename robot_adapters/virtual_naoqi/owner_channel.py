@@ -30,6 +30,7 @@ def _judge(pepper: VirtualPepper, arguments: list[str]) -> dict[str, Any]:
     return {
         "lifted_m": truth.bottle_height_above_table_m(),
         "held_by": truth.held_by(),
+        "holds_another_object": truth.holds_another_object(),
         "robot_pose_world": truth.robot_pose(),
         "odometry": (odometry.x_m, odometry.y_m, odometry.theta_rad),
     }

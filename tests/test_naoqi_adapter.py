@@ -9,6 +9,7 @@ import signal
 import socket
 import threading
 import time
+from contextlib import contextmanager
 
 import pytest
 
@@ -18,24 +19,51 @@ from backend.config import NaoqiSettings  # noqa: E402
 from backend.errors import RobotAsleepError, RobotConnectionError, RobotReplyError, RobotTimeoutError  # noqa: E402
 from robot_adapters.naoqi.adapter import NaoqiRobotAdapter, decode_image_reply  # noqa: E402
 from tests.contract.adapter_contract import AdapterContract, WatchdogContract  # noqa: E402
-from tests.support.virtual_pepper import virtual_pepper  # noqa: E402
+from tests.support.virtual_pepper import StartedAhead, virtual_pepper  # noqa: E402
 
 FAST = NaoqiSettings(call_timeout_s=1.0, connect_timeout_s=5.0)
 
 
-@pytest.fixture
-def endpoint():
+@pytest.fixture(scope="module")
+def ahead():
+    """Each test's robot is started while the test before it runs (a fresh one each, all the same)."""
+    started = StartedAhead()
+    yield started
+    started.close()
+
+
+@contextmanager
+def woken_robot():
+    """(process, URL, adapter) of a fresh virtual Pepper with the adapter connected and the robot awake."""
     with virtual_pepper() as (process, url):
-        yield process, url
+        robot = NaoqiRobotAdapter(url, settings=FAST)
+        robot.connect()
+        try:
+            robot.wake_up()  # connecting leaves Pepper in rest (Autonomous Life disabled)
+            yield process, url, robot
+        finally:
+            robot.close()
 
 
 @pytest.fixture
-def adapter(endpoint):
-    robot = NaoqiRobotAdapter(endpoint[1], settings=FAST)
-    robot.connect()
-    robot.wake_up()  # connecting leaves Pepper in rest (Autonomous Life disabled)
-    yield robot
-    robot.close()
+def woken(ahead):
+    with ahead.take("woken", woken_robot) as made:
+        yield made
+
+
+@pytest.fixture
+def adapter(woken):
+    return woken[2]
+
+
+@pytest.fixture
+def endpoint(request, ahead):
+    """(process, URL) of a fresh virtual Pepper; in a test that also has `adapter`, the adapter's robot."""
+    if "adapter" in request.fixturenames:
+        yield request.getfixturevalue("woken")[:2]
+        return
+    with ahead.take("endpoint", virtual_pepper) as made:
+        yield made
 
 
 @pytest.mark.slow

@@ -196,6 +196,22 @@ class DepthCalibration(_Section):
     offset_m: float = Field(0.0, ge=-1.0, le=1.0)
 
 
+class TextReadingSettings(_Section):
+    """Reading the text printed on objects (`backend/perception/text_reader.py`): PP-OCR's networks through
+    RapidOCR, from its package, on the CPU."""
+
+    reader: Literal["rapidocr", "none"] = "rapidocr"
+    # The text detector sees each image with its short side scaled to this (up for a QVGA frame, whose small
+    # print it would miss, down for a photograph), and never more than max_megapixels.
+    detect_side_px: int = Field(720, ge=32, le=4096)
+    max_megapixels: float = Field(4.0, gt=0, le=40)
+    min_read_score: float = Field(0.5, gt=0, lt=1)  # the recogniser's confidence below which a read is dropped
+    # A wanted text matches an object's text when at most this share of its letters must change (text_match.py).
+    match_min_similarity: float = Field(0.6, gt=0, le=1)
+    upside_down: bool = True  # also read text turned half round (a box lying either way)
+    threads: int = Field(2, ge=1, le=64)
+
+
 class PerceptionSettings(_Section):
     """Which detector and depth method run, and their thresholds. sim-oracle is for tests and ablations."""
 
@@ -239,6 +255,7 @@ class PerceptionSettings(_Section):
     depth_anything_input_size_px: int = Field(252, ge=14, le=2048)
     depth_calibration_top: DepthCalibration = DepthCalibration()
     depth_calibration_bottom: DepthCalibration = DepthCalibration()
+    text: TextReadingSettings = TextReadingSettings()
 
 
 class MappingSettings(_Section):

@@ -99,6 +99,10 @@ class DetectorConfigError(PepperGraspError, ValueError):
     """A detector set up with a model, label map or label filter that do not fit together."""
 
 
+class TextReaderError(PepperGraspError):
+    """The text reader could not be built (its package or model files missing) or could not read an image."""
+
+
 class DepthError(PepperGraspError):
     """No depth for this detection: the geometry cannot support one (the message says why)."""
 

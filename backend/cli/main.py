@@ -11,6 +11,7 @@ from pathlib import Path
 import pydantic
 
 from backend.cli.calibrate import add_calibrate_parser
+from backend.cli.perceive import add_perceive_parser
 from backend.config import load_settings
 from backend.errors import PepperGraspError
 
@@ -431,6 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
     doctor.set_defaults(run=_doctor)
 
     add_calibrate_parser(commands, PASSWORD_HELP)
+    add_perceive_parser(commands)
     return parser
 
 

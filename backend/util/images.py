@@ -175,14 +175,19 @@ def _read_exactly(file: BinaryIO, count: int, kind: str) -> bytes:
 
 
 def read_image(path: Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB from an image file; InvalidImageError if it is too large or not an image."""
+    """(H, W, 3) uint8 RGB from an image file; InvalidImageError if it is no plain file, too large or not an
+    image (a device or a pipe is never read: it may not end)."""
     path = Path(path)
-    size = path.stat().st_size
-    if size > MAX_IMAGE_FILE_BYTES:
-        raise InvalidImageError(
-            f"{path.name} is {size} bytes; an image file is at most {MAX_IMAGE_FILE_BYTES >> 20} MiB"
-        )
-    return decode_image(path.read_bytes())
+    if not path.is_file():
+        raise InvalidImageError(f"{path}: no such image file" if not path.exists() else f"{path}: not a plain file")
+    with open(path, "rb") as file:
+        data = file.read(MAX_IMAGE_FILE_BYTES + 1)
+    if len(data) > MAX_IMAGE_FILE_BYTES:
+        raise InvalidImageError(f"{path.name}: an image file is at most {MAX_IMAGE_FILE_BYTES >> 20} MiB")
+    try:
+        return decode_image(data)
+    except InvalidImageError as error:
+        raise InvalidImageError(f"{path.name}: {error}") from None
 
 
 def resize(image: np.ndarray, size_wh_px: tuple[int, int], cubic: bool = False) -> np.ndarray:

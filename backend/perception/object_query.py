@@ -1,0 +1,96 @@
+"""Which object in an image an operator asks for: a class of the detector, the text printed on it, or both.
+
+"Box" that says "Ibuprofen" is the detector's boxes of class Box, each with the texts read inside it, the one
+whose texts hold "Ibuprofen" best (`text_match`). A text with no class is looked for on every detected object,
+and where no detected object carries it, the text's own box is the match (an object no class covers, found by
+its print). Matching is a pure function of the detections and the texts read: no model runs here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from backend.errors import DetectorConfigError
+from backend.perception.detection import Detection
+from backend.perception.text_match import MAX_TEXT_CHARS, best_similarity, fold
+from backend.perception.text_reader import TextRead
+
+MAX_LABEL_CHARS = 100
+
+
+@dataclass(frozen=True)
+class ObjectQuery:
+    """What to fetch: `label`, a class of the detector's label map (None: any), and/or `text` printed on it."""
+
+    label: str | None = None
+    text: str | None = None
+
+    def __post_init__(self) -> None:
+        for name, value, limit in (("label", self.label, MAX_LABEL_CHARS), ("text", self.text, MAX_TEXT_CHARS)):
+            if value is None:
+                continue
+            if not isinstance(value, str) or not value.strip() or len(value) > limit or not value.isprintable():
+                raise DetectorConfigError(f"a target's {name} is 1 to {limit} printable characters, got {value!r}")
+        if self.label is None and self.text is None:
+            raise DetectorConfigError("a target needs a class, a text printed on it, or both")
+        if self.text is not None and not fold(self.text):
+            raise DetectorConfigError(f"a target's text needs a letter or a digit, got {self.text!r}")
+
+    def resolved(self, labels: Sequence[str]) -> ObjectQuery:
+        """The query with its class spelt as the detector's label map spells it, or DetectorConfigError listing
+        the classes there are."""
+        if self.label is None:
+            return self
+        for known in labels:
+            if known.casefold() == self.label.strip().casefold():
+                return ObjectQuery(known, self.text)
+        raise DetectorConfigError(f"the detector has no class {self.label!r}; it knows {sorted(set(labels))}")
+
+    def label_matches(self, label: str) -> bool:
+        return self.label is None or label.casefold() == self.label.strip().casefold()
+
+
+@dataclass(frozen=True)
+class ObjectMatch:
+    label: str | None  # None: an object found by its text alone, that no detected box holds
+    text: str  # what was read on it (its reads joined), "" when nothing was
+    score: float  # the detector's score times the text's similarity (where a text was asked for)
+    box_xyxy_px: tuple[float, float, float, float]
+
+
+def texts_on(box: Detection, reads: Sequence[TextRead]) -> list[TextRead]:
+    """The texts read inside a detection's box, in reading order (top to bottom, then left to right)."""
+    inside = [r for r in reads if box.contains(r.centre_px)]
+    return sorted(inside, key=lambda r: (r.box_xyxy_px[1], r.box_xyxy_px[0]))
+
+
+def select(
+    query: ObjectQuery, detections: Sequence[Detection], reads: Sequence[TextRead], min_similarity: float
+) -> ObjectMatch | None:
+    """The object the query asks for, the best of those that qualify, or None."""
+    best: ObjectMatch | None = None
+    for detection in detections:
+        if not query.label_matches(detection.label):
+            continue
+        on_it = texts_on(detection, reads)
+        score = detection.score
+        if query.text is not None:
+            similarity = best_similarity(query.text, [r.text for r in on_it])
+            if similarity < min_similarity:
+                continue
+            score *= similarity
+        candidate = ObjectMatch(
+            detection.label, " ".join(r.text for r in on_it), round(score, 4), detection.box_xyxy_px
+        )
+        if best is None or candidate.score > best.score:
+            best = candidate
+    if best is not None or query.label is not None or query.text is None:
+        return best
+    # A text asked for with no class, on no detected object: the text itself, where it is printed.
+    scored = [(best_similarity(query.text, [r.text]), r) for r in reads]
+    fitting = [(s * r.score, r) for s, r in scored if s >= min_similarity]
+    if not fitting:
+        return None
+    score, read = max(fitting, key=lambda pair: pair[0])
+    return ObjectMatch(None, read.text, round(score, 4), read.box_xyxy_px)

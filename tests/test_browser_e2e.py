@@ -484,13 +484,24 @@ def test_the_estop_button_stops_a_running_phase(server: Served, operator: Operat
 
 def test_an_autonomous_session_started_from_the_page_lifts_the_bottle(server: Served, operator: OperatorPage):
     """The operator switches perception to the simulator's oracle (true boxes and depth, through the
-    config API) so that the run is fast and deterministic, then presses Start autonomous."""
+    config API) so that the run is fast and deterministic, names the class to fetch, then presses Start
+    autonomous."""
     page = operator
     before = {key: getattr(server.runtime.settings.perception, key) for key in ORACLE_PERCEPTION}
     changed = page.fetch("PATCH", "/api/config", {"section": "perception", "values": ORACLE_PERCEPTION})
     assert changed["status"] == 200, changed
     try:
+        # The "Fetch" field completes with the classes of the detector the page found at its start (the SSD's).
+        page.wait(
+            lambda d: {"Bottle", "Mug", "Box"}
+            <= {o.get_attribute("value") for o in d.find_elements(By.CSS_SELECTOR, "#target-classes option")},
+            10.0,
+            "the Fetch field does not offer the detector's classes",
+        )
+        page.el("target-label").send_keys("BOTTLE")
         session_id = start_session(page, server, "start-autonomous", "autonomous")
+        assert server.watcher.plan()["target"] == {"label": "Bottle"}
+        page.wait_text("session-target", "Bottle")
         page.wait(
             lambda _: page.phase_state("lift") == "succeeded" or server.watcher.plan()["status"] != "running",
             90.0,

@@ -27,6 +27,7 @@ from backend.planner.records import (
     SessionEvent,
     SessionRecord,
     SessionStatus,
+    SessionTarget,
 )
 from backend.sessions.store import DB_NAME, INTERRUPTED_MESSAGE, SessionStore
 from backend.util.images import JPEG_MAGIC, read_image
@@ -70,6 +71,37 @@ def test_a_session_reads_back_as_written_with_its_parameters_and_outcome(store):
     )
     store.create_session(record)
     assert store.get_session("s1") == record
+
+
+def test_a_sessions_target_reads_back_as_written(store):
+    record = _session(target=SessionTarget(label="Coffee cup"))
+    store.create_session(record)
+    assert store.get_session("s1").target == SessionTarget(label="Coffee cup")
+
+
+V1_SESSIONS = """CREATE TABLE sessions (id TEXT PRIMARY KEY, started_wall_s REAL NOT NULL, ended_wall_s REAL,
+    mode TEXT NOT NULL, robot TEXT NOT NULL, scenario TEXT, seed INTEGER, trial INTEGER, parameters TEXT NOT NULL,
+    status TEXT NOT NULL, cause TEXT, message TEXT NOT NULL, robot_time_s REAL, frames_dir TEXT, pid INTEGER,
+    hostname TEXT, process_token TEXT, frame_count INTEGER NOT NULL DEFAULT 0)"""
+
+
+def test_a_store_of_the_first_schema_opens_with_its_sessions_and_takes_targets_from_then_on(tmp_path):
+    folder = tmp_path / "store"
+    folder.mkdir()
+    with sqlite3.connect(folder / DB_NAME) as db:  # as the first schema left it: sessions without targets
+        db.execute(V1_SESSIONS)
+        db.execute(
+            "INSERT INTO sessions (id, started_wall_s, ended_wall_s, mode, robot, parameters, status, message) "
+            "VALUES ('old', 1.0, 2.0, 'autonomous', 'sim', '{}', 'succeeded', 'lifted')"
+        )
+        db.execute("PRAGMA user_version=1")
+    with SessionStore(folder) as store:
+        old = store.get_session("old")
+        assert old.status == SessionStatus.SUCCEEDED and old.message == "lifted" and old.target is None
+        store.create_session(_session("new", target=SessionTarget(label="Mug")))
+        assert store.get_session("new").target.label == "Mug"
+    with sqlite3.connect(folder / DB_NAME) as db:
+        assert db.execute("PRAGMA user_version").fetchone()[0] == 2
 
 
 def test_update_session_replaces_the_whole_record_and_inserts_a_new_one(store):

@@ -48,15 +48,17 @@ from backend.app.schemas import (
     SessionRequest,
     StopReply,
     TakeControl,
+    TargetClasses,
     TargetMappedCommand,
     TargetPixelCommand,
     TargetPointCommand,
 )
 from backend.app.settings_update import update_settings
-from backend.config import shown_settings
+from backend.config import PerceptionSettings, shown_settings
 from backend.errors import NotReadyError
 from backend.mapping.world_map import MapSnapshot
 from backend.pepper import CAMERAS, CameraName
+from backend.perception.factory import detector_labels
 from backend.planner.records import PHASE_ORDER
 
 if TYPE_CHECKING:
@@ -154,6 +156,12 @@ async def _state(c: Call) -> RobotStateMessage:
     if fed is not None:
         return runtime.link.with_health(fed)
     return await asyncio.to_thread(_state_now, runtime)
+
+
+def target_classes(perception: PerceptionSettings) -> TargetClasses:
+    return TargetClasses(
+        detector=perception.detector, labels=detector_labels(perception), default=perception.target_label
+    )
 
 
 def _frame(c: Call):
@@ -276,8 +284,12 @@ COMMANDS: dict[str, Command] = dict(
                  doc="Rest posture, motors off: sessions, phases and teleop are refused (409) until a wake-up."),
         # -- grasp sessions
         _command("session", "POST", "sessions",
-                 lambda c: c.runtime.sessions.start_session(c.body.mode, c.body.unattended), SessionRequest,
-                 SessionRecord),
+                 lambda c: c.runtime.sessions.start_session(c.body.mode, c.body.unattended, c.body.target_label),
+                 SessionRequest, SessionRecord,
+                 doc="Start a grasp session. 422 names the detector's classes when `target_label` is none of them."),
+        _command("targets", "GET", "targets", lambda c: target_classes(c.runtime.settings.perception),
+                 reply=TargetClasses, **_APP_READ,
+                 doc="The classes the active detector knows: what a session may be asked to fetch."),
         _command("phase", "POST", "phases/run", lambda c: {"running": c.runtime.sessions.run_phase(c.body.phase).value},
                  PhaseRequest),
         _command("approve", "POST", "preview", _then_plan(lambda s, b: s.approve(b.approved)), ApproveCommand,

@@ -156,9 +156,18 @@ class ControlStatus(_Message):
 
 class SessionRequest(_Message):
     mode: RunMode = RunMode.STEP
+    # The class to fetch, from the active detector's label map (`GET /api/targets`), in any case; None: the
+    # configured `[perception] target_label`.
+    target_label: str | None = Field(None, min_length=1, max_length=100, pattern=r"^[^\x00-\x1f\x7f]+$")
     # An autonomous session that goes on with nobody holding control; else it pauses after
     # `[app] unattended_pause_s` without a controller.
     unattended: bool = False
+
+
+class TargetClasses(_Message):
+    detector: str  # the active detector, `[perception] detector`
+    labels: list[str]  # the classes it knows, as its label map spells them: what a session may be asked to fetch
+    default: str  # the class a session fetches when none is named (`[perception] target_label`)
 
 
 class PhaseRequest(_Message):

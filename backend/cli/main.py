@@ -181,7 +181,13 @@ def _bench_serve(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from backend.cli.operator_console import run_from_console
 
-    return run_from_console(args, load_settings(args.config), _store(args))
+    settings = load_settings(args.config)
+    if args.target is not None:  # the session spells it as the detector does, or refuses it naming the classes
+        perception = type(settings.perception).model_validate(
+            {**settings.perception.model_dump(), "target_label": args.target}
+        )
+        settings = settings.model_copy(update={"perception": perception})
+    return run_from_console(args, settings, _store(args))
 
 
 def _with_bus(settings, args: argparse.Namespace):
@@ -319,6 +325,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--store", metavar="DIR", help="session store folder (default: the user cache)")
     run.add_argument("--password-file", metavar="FILE", help=PASSWORD_HELP)
     run.add_argument("--wake", action="store_true", help="wake the robot first; it stands up")
+    run.add_argument(
+        "--target",
+        metavar="NAME",
+        help="the class to fetch, from the detector's label map (any case; default [perception] target_label)",
+    )
     run.set_defaults(run=_run)
 
     serve = commands.add_parser(

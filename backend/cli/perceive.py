@@ -17,8 +17,6 @@ from backend.errors import TextReaderError
 from backend.perception.object_query import ObjectQuery, select
 from backend.util.images import read_image
 
-BACKGROUND_LABELS = frozenset({"???", "background"})  # label-map entries that are no class
-
 
 def _box(box) -> list[float]:
     return [round(float(v), 1) for v in box]
@@ -26,7 +24,7 @@ def _box(box) -> list[float]:
 
 def perceive(path: Path, query: ObjectQuery | None, settings: Settings) -> dict:
     """The detections, texts and match of one image file, as the command prints them with --json."""
-    from backend.perception.factory import build_detector
+    from backend.perception.factory import BACKGROUND_LABELS, build_detector
     from backend.perception.text_reader import build_text_reader
 
     image = read_image(path)

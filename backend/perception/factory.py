@@ -36,9 +36,38 @@ def _needs_truth(truth: GroundTruthSource | None, what: str) -> GroundTruthSourc
 
 def _resolve_label(labels: list[str], wanted: str) -> str:
     for label in labels:
-        if label.casefold() == wanted.casefold():
+        if label.casefold() == wanted.strip().casefold():
             return label
-    raise DetectorConfigError(f"the model has no label {wanted!r}; it knows {sorted(set(labels))}")
+    raise DetectorConfigError(f"the detector has no class {wanted!r}; it knows {sorted(set(labels))}")
+
+
+BACKGROUND_LABELS = frozenset({"???", "background"})  # label-map entries that are no class
+ORACLE_LABELS = ("Bottle",)  # what the simulator's truth boxes
+_LABELS: dict[tuple[str, str], list[str]] = {}
+
+
+def detector_labels(settings: PerceptionSettings) -> list[str]:
+    """The classes the configured detector knows, as its label map spells them: what a session may fetch. The
+    simulator's oracle knows the one kind its truth tracks."""
+    if settings.detector == "sim-oracle":
+        return list(ORACLE_LABELS)
+    key = (settings.detector, settings.detector_model_path)
+    with _SHARED_LOCK:
+        if key not in _LABELS:
+            if settings.detector == "ssd-oidv4":  # the label map ships beside the weights: no model loaded
+                from backend.perception.ssd_mobilenet import MODEL_NAME
+                from models.registry import load_label_map
+
+                labels = load_label_map(MODEL_NAME)
+            else:
+                labels = list(getattr(build_detector(settings), "labels", ()))
+            _LABELS[key] = [label for label in labels if label not in BACKGROUND_LABELS]
+        return list(_LABELS[key])
+
+
+def resolve_target_label(settings: PerceptionSettings, wanted: str) -> str:
+    """`wanted` spelt as the detector's label map spells it (any case), or DetectorConfigError listing the classes."""
+    return _resolve_label(detector_labels(settings), wanted)
 
 
 def build_detector(

@@ -54,6 +54,7 @@ from backend.planner.records import (
     SessionEvent,
     SessionRecord,
     SessionStatus,
+    SessionTarget,
     jsonable,
 )
 from robot_adapters.interface import ReflexEvent, RobotAdapter
@@ -109,6 +110,7 @@ class GraspMachine:
             seed=seed,
             trial=trial,
             parameters=settings.grasp.model_dump(mode="json"),
+            target=SessionTarget(label=settings.perception.target_label),
         )
         self._lock = threading.RLock()
         self._running_phase: Phase | None = None
@@ -126,11 +128,17 @@ class GraspMachine:
         settings: Settings,
         store: Any | None = None,
         truth: Any | None = None,  # the simulator's ground truth, only for sim-oracle perception
+        target_label: str | None = None,  # a class of the detector's label map, in any case; None: the configured
         **kwargs: Any,
     ) -> GraspMachine:
-        from backend.perception.factory import build_depth, build_look
+        from backend.perception.factory import build_depth, build_look, resolve_target_label
         from backend.perception.support_plane import SupportPlane
 
+        # The session's target: named for it, else the configured one; spelt as the detector's label map does.
+        label = resolve_target_label(settings.perception, target_label or settings.perception.target_label)
+        settings = settings.model_copy(
+            update={"perception": settings.perception.model_copy(update={"target_label": label})}
+        )
         look = build_look(settings.perception, truth)
         support = SupportPlane(settings.perception.support_height_m)  # one plane for both cameras and the phases
         depth = {camera: build_depth(settings.perception, camera, truth, support=support) for camera in CAMERAS}
@@ -454,6 +462,7 @@ class GraspMachine:
             session_id=self.session.id,
             status=self.session.status.value,
             mode=self.session.mode,
+            target=self.session.target,
             running_phase=self.running_phase,
             next_phase=self.next_phase,
             target_base_m=None if target is None else [round(float(v), 4) for v in target],

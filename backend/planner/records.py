@@ -148,6 +148,12 @@ class SessionEvent(_Record):
     data: dict[str, Any] = Field(default_factory=dict)
 
 
+class SessionTarget(_Record):
+    """What a session fetches: a class of the detector's label map, spelt as the map spells it."""
+
+    label: str
+
+
 class SessionRecord(_Record):
     id: str
     started_wall_s: float
@@ -163,6 +169,7 @@ class SessionRecord(_Record):
     message: str = ""
     robot_time_s: float | None = None  # from start to the end (lifted, on success)
     frames_dir: str | None = None  # where its key frames are, relative to the store's folder
+    target: SessionTarget | None = None  # None in sessions recorded before targets were named (bottles)
 
 
 class PlanInfo(_Record):
@@ -171,6 +178,7 @@ class PlanInfo(_Record):
     session_id: str | None = None
     status: str | None = None
     mode: RunMode | None = None
+    target: SessionTarget | None = None
     running_phase: Phase | None = None
     next_phase: Phase | None = None
     target_base_m: list[float] | None = None

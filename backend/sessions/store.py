@@ -35,7 +35,7 @@ from backend.util.images import JPEG_MAGIC, encode_jpeg
 
 DB_NAME = "sessions.sqlite3"
 FRAMES_DIR = "frames"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 JPEG_QUALITY = 85
 INTERRUPTED_MESSAGE = "the process ended while the session ran"
 EXPORT_FORMAT = "pepper-grasp-session"
@@ -62,7 +62,8 @@ CREATE TABLE IF NOT EXISTS sessions (
     pid INTEGER,
     hostname TEXT,
     process_token TEXT,
-    frame_count INTEGER NOT NULL DEFAULT 0
+    frame_count INTEGER NOT NULL DEFAULT 0,
+    target TEXT
 );
 CREATE INDEX IF NOT EXISTS sessions_by_start ON sessions (started_wall_s);
 CREATE INDEX IF NOT EXISTS sessions_by_status ON sessions (status);
@@ -96,10 +97,20 @@ CREATE INDEX IF NOT EXISTS events_by_session ON events (session_id, event_id);
 """
 
 
+# What each schema version adds to a store written by the one before it.
+_MIGRATIONS = {2: ("ALTER TABLE sessions ADD COLUMN target TEXT",)}
+
+
+def _stored_as_json(annotation: Any) -> bool:
+    """Dicts, lists and records (or None) are kept as JSON text."""
+    if typing.get_origin(annotation) in (dict, list):
+        return True
+    kinds = (annotation, *typing.get_args(annotation))
+    return any(isinstance(kind, type) and issubclass(kind, pydantic.BaseModel) for kind in kinds)
+
+
 def _json_fields(model: type[pydantic.BaseModel]) -> frozenset[str]:
-    return frozenset(
-        name for name, field in model.model_fields.items() if typing.get_origin(field.annotation) in (dict, list)
-    )
+    return frozenset(name for name, field in model.model_fields.items() if _stored_as_json(field.annotation))
 
 
 _SESSION_FIELDS = tuple(SessionRecord.model_fields)
@@ -198,6 +209,10 @@ class SessionStore:
         db.execute("PRAGMA foreign_keys=ON")
         db.execute("BEGIN IMMEDIATE")
         try:
+            if version > 0:  # a store of an earlier schema: brought up to this one, nothing lost
+                for step in range(version + 1, SCHEMA_VERSION + 1):
+                    for statement in _MIGRATIONS[step]:
+                        db.execute(statement)
             for statement in filter(str.strip, _SCHEMA.split(";")):
                 db.execute(statement)
             db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
@@ -233,7 +248,10 @@ class SessionStore:
     def _read(self, model: type[pydantic.BaseModel], row: sqlite3.Row) -> Any:
         json_fields = _JSON_FIELDS[model]
         try:
-            values = {name: json.loads(row[name]) if name in json_fields else row[name] for name in model.model_fields}
+            values = {
+                name: json.loads(row[name]) if name in json_fields and row[name] is not None else row[name]
+                for name in model.model_fields
+            }
             return model.model_validate(values)
         except (ValueError, TypeError) as error:  # pydantic.ValidationError and bad JSON are ValueErrors
             raise SessionStoreError(f"a {model.__name__} in {self.path} does not read back: {error}") from error

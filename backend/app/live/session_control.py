@@ -18,8 +18,15 @@ from backend.app.live.feed import Fault, Feed, Topic
 from backend.app.live.robot_link import RobotLink
 from backend.app.schemas import DepthEstimateInfo
 from backend.config import Settings
-from backend.errors import AppCommandError, PepperGraspError, SessionStateError
+from backend.errors import (
+    AppCommandError,
+    DetectorConfigError,
+    InvalidRequestError,
+    PepperGraspError,
+    SessionStateError,
+)
 from backend.mapping.world_map import MapSnapshot
+from backend.perception.factory import resolve_target_label
 from backend.planner.machine import GraspMachine
 from backend.planner.records import (
     LookRecord,
@@ -102,11 +109,17 @@ class SessionControl:
 
     # -- starting and stepping -------------------------------------------------------------------
 
-    def start_session(self, mode: RunMode, unattended: bool = False) -> SessionRecord:
+    def start_session(self, mode: RunMode, unattended: bool = False, target_label: str | None = None) -> SessionRecord:
         """`unattended`: an autonomous session that goes on with nobody holding control (else it pauses after
-        `[app] unattended_pause_s` without a controller: see `robot_watch`)."""
+        `[app] unattended_pause_s` without a controller: see `robot_watch`). `target_label`: the class to fetch
+        (the detector's label map, any case); None: the configured one."""
         self.link.require_awake()
         link = self.link
+        if target_label is not None:
+            try:
+                resolve_target_label(self._settings().perception, target_label)
+            except DetectorConfigError as error:  # the operator's word, not the server's configuration
+                raise InvalidRequestError(str(error)) from None
         with self._lock:
             if self.machine is not None and not self.machine.finished:
                 raise AppCommandError(f"session {self.machine.session.id} is still running: stop it first")
@@ -115,6 +128,7 @@ class SessionControl:
                 self._settings(),
                 self.store,
                 truth=link.truth,
+                target_label=target_label,
                 mode=mode,
                 robot_name=link.robot if "://" not in link.robot else link.robot.split("@")[-1],
                 scenario=link.scenario,

@@ -3,7 +3,7 @@
  * the page's buttons may do now. */
 import { ApiError, api } from "../api.js";
 import { auth } from "../auth.js";
-import { $, setEnabled, show } from "../dom.js";
+import { $, el, setEnabled, show } from "../dom.js";
 import { toast } from "../toast.js";
 import { enableTeleop } from "./teleop.js";
 import { command, lastRecord, onClick, ui } from "./ui.js";
@@ -63,6 +63,23 @@ export function updateButtons() {
   $("retry").textContent = last && live ? `Retry ${last.phase}` : "Retry last phase";
 }
 
+/** A session's start: its mode, and the class typed in "Fetch" (none: the server's configured one). */
+function sessionRequest(mode) {
+  const label = $("target-label").value.trim();
+  return label ? { mode, target_label: label } : { mode };
+}
+
+/** The detector's classes, offered as the "Fetch" field's completions. */
+export async function loadTargetClasses() {
+  try {
+    const classes = await api.call("targets", { quiet: true });
+    $("target-classes").replaceChildren(...classes.labels.map((label) => el("option", { value: label })));
+    $("target-label").placeholder = classes.default;
+  } catch (_) {
+    // no completions: the field still takes a class, and the server names the ones there are
+  }
+}
+
 /** Wire the control bar's and the session card's buttons, and the stop's release. */
 export function wireButtons() {
   onClick("take-control", () => api.call("control", { takeover: false }), renderControl);
@@ -76,11 +93,11 @@ export function wireButtons() {
     });
   });
 
-  onClick("start-step", () => api.call("session", { mode: "step" }), (s) =>
-    toast(`Session ${s.id} started: step through it with “Run next phase”`, "success"),
+  onClick("start-step", () => api.call("session", sessionRequest("step")), (s) =>
+    toast(`Session ${s.id} started for ${s.target?.label ?? "its target"}: step through it with “Run next phase”`, "success"),
   );
-  onClick("start-autonomous", () => api.call("session", { mode: "autonomous" }), (s) =>
-    toast(`Session ${s.id} started autonomously`, "success"),
+  onClick("start-autonomous", () => api.call("session", sessionRequest("autonomous")), (s) =>
+    toast(`Session ${s.id} started autonomously for ${s.target?.label ?? "its target"}`, "success"),
   );
   onClick("run-next", () => api.call("phase", {}), (r) => toast(`Running ${r.running}…`));
   onClick(

@@ -3,7 +3,7 @@
  * pollers, which stand aside while the live stream pushes the same. */
 import { poll } from "../auth.js";
 import { openStream } from "../stream.js";
-import { loadControl, wireButtons } from "./buttons.js";
+import { loadControl, loadTargetClasses, wireButtons } from "./buttons.js";
 import { loadCalibration, loadCamera, showCamera, wireCamera } from "./camera.js";
 import { drawMap, loadMap, wireMap } from "./map.js";
 import { loadPlan, showPlan } from "./phases.js";
@@ -38,6 +38,7 @@ export function controlPage() {
       ui.planSeen = false;
       ui.headTouched = false;
       loadConfig();
+      loadTargetClasses();
       poll(generation, 60000, loadCalibration); // its age ticks on; a new calibration shows within a minute
       poll(generation, 2000, loadControl);
       poll(generation, 700, loadPlan);

@@ -333,6 +333,41 @@ def test_a_running_session_keeps_the_live_camera_at_the_recording_rate(app, clie
         assert client.post("/api/estop/release", headers=alice).status_code == 200
 
 
+def test_the_classes_a_session_may_fetch_are_the_detectors_and_need_a_login(client, alice):
+    assert client.get("/api/targets").status_code == 401
+    classes = client.get("/api/targets", headers=alice).json()
+    assert classes["detector"] == "ssd-oidv4" and classes["default"] == "bottle"
+    assert {"Bottle", "Box", "Mug", "Coffee cup", "Book", "Computer mouse"} <= set(classes["labels"])
+    assert "???" not in classes["labels"]  # the label map's background is no class
+
+
+def test_a_session_fetches_the_class_it_is_started_for_spelt_as_the_detector_does(client, alice):
+    started = client.post("/api/sessions", json={"mode": "step", "target_label": "coffee CUP"}, headers=alice)
+    assert started.status_code == 200, started.text
+    assert started.json()["target"] == {"label": "Coffee cup"}
+    assert client.get("/api/plan", headers=alice).json()["target"] == {"label": "Coffee cup"}
+    stored = client.get(f"/api/sessions/{started.json()['id']}", headers=alice).json()["session"]
+    assert stored["target"] == {"label": "Coffee cup"}
+    assert client.post("/api/session/stop", headers=alice).status_code == 200
+    assert client.post("/api/estop/release", headers=alice).status_code == 200
+    started = client.post("/api/sessions", json={"mode": "step"}, headers=alice)  # none named: the configured one
+    assert started.json()["target"] == {"label": "Bottle"}
+    assert client.post("/api/session/stop", headers=alice).status_code == 200
+    assert client.post("/api/estop/release", headers=alice).status_code == 200
+
+
+@pytest.mark.parametrize("label", ["spoon", "", "x" * 101, "Bottle\n", "<img src=x onerror=alert(1)>"])
+def test_a_session_for_a_class_the_detector_lacks_is_refused_naming_the_classes_and_nothing_starts(
+    client, alice, label
+):
+    before = client.get("/api/plan", headers=alice).json()["session_id"]
+    reply = client.post("/api/sessions", json={"mode": "step", "target_label": label}, headers=alice)
+    assert reply.status_code == 422
+    if label == "spoon":
+        assert "no class 'spoon'" in reply.json()["detail"] and "Bottle" in reply.json()["detail"]
+    assert client.get("/api/plan", headers=alice).json()["session_id"] == before
+
+
 def test_the_config_is_readable_without_the_token_and_updates_are_validated(client, alice):
     config = client.get("/api/config", headers=alice).json()
     assert config["app"]["token"] == "********" and TOKEN not in str(config)
@@ -413,38 +448,3 @@ def test_a_schema_driven_fuzz_finds_no_server_error(app, alice):
     import collections
 
     assert len(calls) > 100 and sum(code == 200 for code in calls) > 20, collections.Counter(calls)
-
-
-def test_the_classes_a_session_may_fetch_are_the_detectors_and_need_a_login(client, alice):
-    assert client.get("/api/targets").status_code == 401
-    classes = client.get("/api/targets", headers=alice).json()
-    assert classes["detector"] == "ssd-oidv4" and classes["default"] == "bottle"
-    assert {"Bottle", "Box", "Mug", "Coffee cup", "Book", "Computer mouse"} <= set(classes["labels"])
-    assert "???" not in classes["labels"]  # the label map's background is no class
-
-
-def test_a_session_fetches_the_class_it_is_started_for_spelt_as_the_detector_does(client, alice):
-    started = client.post("/api/sessions", json={"mode": "step", "target_label": "coffee CUP"}, headers=alice)
-    assert started.status_code == 200, started.text
-    assert started.json()["target"] == {"label": "Coffee cup"}
-    assert client.get("/api/plan", headers=alice).json()["target"] == {"label": "Coffee cup"}
-    stored = client.get(f"/api/sessions/{started.json()['id']}", headers=alice).json()["session"]
-    assert stored["target"] == {"label": "Coffee cup"}
-    assert client.post("/api/session/stop", headers=alice).status_code == 200
-    assert client.post("/api/estop/release", headers=alice).status_code == 200
-    started = client.post("/api/sessions", json={"mode": "step"}, headers=alice)  # none named: the configured one
-    assert started.json()["target"] == {"label": "Bottle"}
-    assert client.post("/api/session/stop", headers=alice).status_code == 200
-    assert client.post("/api/estop/release", headers=alice).status_code == 200
-
-
-@pytest.mark.parametrize("label", ["spoon", "", "x" * 101, "Bottle\n", "<img src=x onerror=alert(1)>"])
-def test_a_session_for_a_class_the_detector_lacks_is_refused_naming_the_classes_and_nothing_starts(
-    client, alice, label
-):
-    before = client.get("/api/plan", headers=alice).json()["session_id"]
-    reply = client.post("/api/sessions", json={"mode": "step", "target_label": label}, headers=alice)
-    assert reply.status_code == 422
-    if label == "spoon":
-        assert "no class 'spoon'" in reply.json()["detail"] and "Bottle" in reply.json()["detail"]
-    assert client.get("/api/plan", headers=alice).json()["session_id"] == before

@@ -493,8 +493,10 @@ def test_an_autonomous_session_started_from_the_page_lifts_the_bottle(server: Se
     try:
         # The "Fetch" field completes with the classes of the detector the page found at its start (the SSD's).
         page.wait(
-            lambda d: {"Bottle", "Mug", "Box"}
-            <= {o.get_attribute("value") for o in d.find_elements(By.CSS_SELECTOR, "#target-classes option")},
+            lambda d: (
+                {"Bottle", "Mug", "Box"}
+                <= {o.get_attribute("value") for o in d.find_elements(By.CSS_SELECTOR, "#target-classes option")}
+            ),
             10.0,
             "the Fetch field does not offer the detector's classes",
         )

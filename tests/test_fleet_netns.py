@@ -59,5 +59,6 @@ def test_a_robot_whose_cable_is_pulled_is_shown_unreachable_stops_and_keeps_its_
             assert [e.kind for e in store.events(session_id, kinds=["session_started"])] == ["session_started"]
 
         # The e-stop still reaches robot b from the console, without b's login.
-        assert post("/api/robots/b/estop").json()["stopped"] is True
+        stopped = post("/api/robots/b/estop")
+        assert stopped.status_code == 200 and stopped.json()["stopped"] is True, stopped.text
         assert wait_for(lambda: site.robot_get("b", "/api/state")["stopped"], 10.0)

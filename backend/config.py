@@ -210,6 +210,18 @@ class TextReadingSettings(_Section):
     match_min_similarity: float = Field(0.6, gt=0, le=1)
     upside_down: bool = True  # also read text turned half round (a box lying either way)
     threads: int = Field(2, ge=1, le=64)
+    # Reading one object: its box widened by this share of its size each side (print runs to the edges), then
+    # enlarged as a whole image would be. A drug name 12 px tall in a VGA frame is read this way, and missed
+    # when the whole frame is read.
+    object_margin_fraction: float = Field(0.15, ge=0, le=1)
+    # The crop's short side is scaled to this for the text detector: about 3x for a carton in a VGA frame.
+    # Measured on the label bench (seeds 11 and 12, 74 scenes): 240 px read 69 names exactly, 480 px 65.
+    object_detect_side_px: int = Field(240, ge=32, le=4096)
+    object_min_side_px: int = Field(16, ge=4, le=256)  # a box smaller than this on a side holds nothing legible
+    # An image is read whole, then around each of at most object_reads_max detected objects (best first) whose
+    # box covers no more than object_max_area_fraction of it (a larger one is read well enough whole).
+    object_reads_max: int = Field(6, ge=0, le=32)
+    object_max_area_fraction: float = Field(0.25, gt=0, le=1)
 
 
 class PerceptionSettings(_Section):

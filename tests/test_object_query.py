@@ -74,3 +74,22 @@ def test_a_class_is_spelt_as_the_detector_spells_it_and_an_unknown_one_names_the
 def test_a_query_with_nothing_to_look_for_or_out_of_bounds_is_refused(label, text):
     with pytest.raises(DetectorConfigError):
         ObjectQuery(label, text)
+
+
+def test_a_name_is_printed_on_the_innermost_object_that_holds_it_not_on_a_box_drawn_round_several():
+    group = Detection("Box", 0.95, (0, 0, 320, 120))  # one detection round both cartons, scoring best
+    for query in (ObjectQuery("Box", "paracetamol"), ObjectQuery(text="paracetamol")):
+        match = select(query, [group, LEFT_BOX, RIGHT_BOX], READS, MIN)
+        assert match.box_xyxy_px == RIGHT_BOX.box_xyxy_px
+    # With only the group detected, it is what holds the name.
+    assert select(ObjectQuery("Box", "paracetamol"), [group], READS, MIN).box_xyxy_px == group.box_xyxy_px
+
+
+def test_a_text_with_no_class_is_never_looked_for_on_the_furniture_the_objects_stand_on():
+    table = Detection("Table", 0.9, (0, 0, 700, 400))
+    # The carton that says Aspirin is not detected: its print is the match, not the table round it.
+    match = select(ObjectQuery(text="aspirin"), [table, LEFT_BOX], READS, MIN)
+    assert match.label is None and match.box_xyxy_px == (600, 300, 660, 320)
+    assert select(ObjectQuery(text="ibuprofen"), [table, LEFT_BOX], READS, MIN).box_xyxy_px == LEFT_BOX.box_xyxy_px
+    # Asked for by class, the table is a candidate like any other object.
+    assert select(ObjectQuery("table", "aspirin"), [table], READS, MIN).label == "Table"

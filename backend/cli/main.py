@@ -118,6 +118,15 @@ def _bench_perception(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_labels(args: argparse.Namespace) -> int:
+    from backend.benchmarks.label_bench import run_label_bench
+
+    names = tuple(n.strip() for n in args.names.split(",") if n.strip()) if args.names else None
+    report = run_label_bench(_scenario(args), load_settings(args.config), args.scenes, names, quiet=args.json)
+    print(json.dumps(report) if args.json else json.dumps(report, indent=2))
+    return 0
+
+
 def _models(args: argparse.Namespace) -> int:
     from models.registry import MODELS, cache_path, fetch, is_cached
 
@@ -279,6 +288,14 @@ def build_parser() -> argparse.ArgumentParser:
     perception.add_argument("--plot", metavar="OUT.png", help="also draw depth RMSE against distance")
     perception.add_argument("--json", action="store_true", help="print one JSON object")
     perception.set_defaults(run=_bench_perception)
+
+    labels = benches.add_parser("labels", help="drug names read off cartons at 0.4-0.8 m; the named one picked")
+    labels.add_argument("--scenario", help="scenario spec (JSON); default: the built-in one, with look-alike cartons")
+    labels.add_argument("--seed", type=int, help="override the scenario's seed")
+    labels.add_argument("--scenes", type=int, default=40, help="scenes (default 40)")
+    labels.add_argument("--names", metavar="A,B,...", help="the names printed on the cartons instead of the scenario's")
+    labels.add_argument("--json", action="store_true", help="print one JSON object")
+    labels.set_defaults(run=_bench_labels)
 
     grasp = benches.add_parser("grasp", help="autonomous grasp sessions on seeded simulated worlds")
     grasp.add_argument("--trials", type=int, default=20, help="sessions, one world each (default 20)")

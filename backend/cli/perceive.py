@@ -15,6 +15,7 @@ from pathlib import Path
 from backend.config import Settings
 from backend.errors import TextReaderError
 from backend.perception.object_query import ObjectQuery, select
+from backend.perception.object_text import read_scene
 from backend.util.images import read_image
 
 
@@ -39,7 +40,8 @@ def perceive(path: Path, query: ObjectQuery | None, settings: Settings) -> dict:
     t0 = time.perf_counter()
     detections = detector.detect(image)
     t1 = time.perf_counter()
-    reads = reader.read(image) if reader is not None else []
+    objects = [d for d in detections if d.label not in BACKGROUND_LABELS]
+    reads = read_scene(reader, image, objects, perception.text) if reader is not None else []
     t2 = time.perf_counter()
     match = select(query, detections, reads, perception.text.match_min_similarity) if query is not None else None
     return {

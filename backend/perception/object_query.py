@@ -17,6 +17,9 @@ from backend.perception.text_match import MAX_TEXT_CHARS, best_similarity, fold
 from backend.perception.text_reader import TextRead
 
 MAX_LABEL_CHARS = 100
+# Furniture things stand on, in the label maps of the detectors offered (OpenImages, COCO): a text asked for with
+# no class is looked for on what stands on them, never on them, unless the class itself is asked for.
+SUPPORT_LABELS = frozenset({"table", "desk", "chair", "dining table", "bed", "couch", "bench", "shelf"})
 
 
 @dataclass(frozen=True)
@@ -65,13 +68,27 @@ def texts_on(box: Detection, reads: Sequence[TextRead]) -> list[TextRead]:
     return sorted(inside, key=lambda r: (r.box_xyxy_px[1], r.box_xyxy_px[0]))
 
 
+def _encloses(outer: tuple[float, float, float, float], inner: tuple[float, float, float, float]) -> bool:
+    """Whether `outer` holds all of `inner` and is larger: a table holds the box on it, a group box its parts."""
+    return (
+        outer[0] <= inner[0] and outer[1] <= inner[1] and outer[2] >= inner[2] and outer[3] >= inner[3]
+    ) and outer != inner
+
+
 def select(
     query: ObjectQuery, detections: Sequence[Detection], reads: Sequence[TextRead], min_similarity: float
 ) -> ObjectMatch | None:
-    """The object the query asks for, the best of those that qualify, or None."""
-    best: ObjectMatch | None = None
+    """The object the query asks for, the best of those that qualify, or None.
+
+    Text is printed on the innermost object that holds it: where a box that carries the wanted text holds
+    another that carries it too (a box drawn round two cartons, a bag and the carton in it), the inner one is
+    the candidate and the outer one is not. A text with no class is never looked for on furniture.
+    """
+    candidates: list[ObjectMatch] = []
     for detection in detections:
         if not query.label_matches(detection.label):
+            continue
+        if query.label is None and detection.label.casefold() in SUPPORT_LABELS:
             continue
         on_it = texts_on(detection, reads)
         score = detection.score
@@ -80,11 +97,12 @@ def select(
             if similarity < min_similarity:
                 continue
             score *= similarity
-        candidate = ObjectMatch(
-            detection.label, " ".join(r.text for r in on_it), round(score, 4), detection.box_xyxy_px
+        candidates.append(
+            ObjectMatch(detection.label, " ".join(r.text for r in on_it), round(score, 4), detection.box_xyxy_px)
         )
-        if best is None or candidate.score > best.score:
-            best = candidate
+    if query.text is not None:
+        candidates = [c for c in candidates if not any(_encloses(c.box_xyxy_px, o.box_xyxy_px) for o in candidates)]
+    best = max(candidates, key=lambda c: c.score, default=None)
     if best is not None or query.label is not None or query.text is None:
         return best
     # A text asked for with no class, on no detected object: the text itself, where it is printed.

@@ -49,8 +49,9 @@ class TextRead:
 class TextReader(Protocol):
     name: str
 
-    def read(self, image_rgb: np.ndarray) -> list[TextRead]:
-        """The texts in `image_rgb` ((H, W, 3) uint8 RGB), best first."""
+    def read(self, image_rgb: np.ndarray, short_side_px: int | None = None) -> list[TextRead]:
+        """The texts in `image_rgb` ((H, W, 3) uint8 RGB), best first; the text detector sees the image scaled
+        to `short_side_px` on its short side (None: the configured detect_side_px)."""
         ...
 
 
@@ -98,12 +99,15 @@ class RapidOcrReader:
             }
         )
 
-    def read(self, image_rgb: np.ndarray) -> list[TextRead]:
+    def read(self, image_rgb: np.ndarray, short_side_px: int | None = None) -> list[TextRead]:
         import cv2
 
         image = check_image(image_rgb)
         height, width = image.shape[:2]
-        scale = self._settings.detect_side_px / min(height, width)
+        side = self._settings.detect_side_px if short_side_px is None else int(short_side_px)
+        if not 32 <= side <= 4096:
+            raise TextReaderError(f"a text detector's image side must be 32-4096 px, got {short_side_px}")
+        scale = side / min(height, width)
         scale = min(scale, (self._settings.max_megapixels * 1e6 / (height * width)) ** 0.5)
         scaled = cv2.resize(image, (max(1, round(width * scale)), max(1, round(height * scale))))
         with self._lock:

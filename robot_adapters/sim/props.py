@@ -17,6 +17,7 @@ import numpy as np
 
 from backend.util.quiet_import import import_quietly
 from robot_adapters.sim import meshes
+from robot_adapters.sim.meshes.cartons import CartonPrint, write_carton
 from robot_adapters.sim.scenario import Furniture, Placed, TableWorld
 
 pybullet = import_quietly("pybullet")
@@ -27,6 +28,8 @@ TABLE_TOP_THICKNESS_M = 0.03
 TABLE_LEG_SIZE_M = 0.05
 TABLE_LEG_INSET_M = 0.06
 OBJECT_FRICTION = 0.9
+CARTON_STRENGTHS = ("100 mg", "200 mg", "250 mg", "400 mg", "500 mg", "20 mg", "5 mg")
+CARTON_COUNTS = ("14 tablets", "20 tablets", "24 tablets", "28 tablets", "30 capsules", "16 caplets")
 
 
 @dataclass(frozen=True)
@@ -139,10 +142,27 @@ def spawn_bottle(client: int, bottle: Placed, asset_dir: Path) -> Prop:
     return Prop(body, "bottle", (0.0, 0.0, com_z))
 
 
-def spawn_distractor(client: int, item: Placed, asset_dir: Path) -> Prop:
-    obj, com_z = meshes.write_distractor(
-        asset_dir, item.kind, item.height_m, item.width_m, _rgb255(item.colour), item.texture_seed
+def carton_print(item: Placed) -> CartonPrint:
+    """What a carton of the scenario has printed on it: its name, and a strength and count drawn from its seed."""
+    rng = np.random.default_rng(item.texture_seed)
+    return CartonPrint(
+        name=item.label_text,
+        strength=CARTON_STRENGTHS[int(rng.integers(len(CARTON_STRENGTHS)))],
+        count=CARTON_COUNTS[int(rng.integers(len(CARTON_COUNTS)))],
+        font=item.font,
+        board_rgb=_rgb255(item.colour),
+        ink_rgb=_rgb255(item.ink_colour),
+        band_rgb=_rgb255(item.label_colour),
     )
+
+
+def spawn_distractor(client: int, item: Placed, asset_dir: Path) -> Prop:
+    if item.kind == "carton":
+        obj, com_z = write_carton(asset_dir, carton_print(item), (item.depth_m, item.width_m, item.height_m))
+    else:
+        obj, com_z = meshes.write_distractor(
+            asset_dir, item.kind, item.height_m, item.width_m, _rgb255(item.colour), item.texture_seed
+        )
     body = _mesh_body(client, obj, item.mass_kg, item.position_m, item.yaw_rad, com_z)
     pybullet.changeDynamics(body, -1, lateralFriction=OBJECT_FRICTION, physicsClientId=client)
     return Prop(body, item.kind, (0.0, 0.0, com_z))

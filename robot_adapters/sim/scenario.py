@@ -24,8 +24,41 @@ BOTTLE_MAX_MASS_KG = 0.2
 DISTRACTOR_KINDS = ("cup", "mug", "vase", "box", "book")
 DISTRACTOR_MASS_KG = {"cup": 0.25, "mug": 0.35, "vase": 0.6, "box": 0.3, "book": 0.5}
 BOTTLE_SHAPE_NAMES = ("water", "soda", "flask", "slim")
+# Generic (WHO INN) names of common tablets, printed on the simulated medicine cartons.
+DRUG_NAMES = (
+    "Ibuprofen",
+    "Paracetamol",
+    "Aspirin",
+    "Amoxicillin",
+    "Omeprazole",
+    "Metformin",
+    "Atorvastatin",
+    "Simvastatin",
+    "Lisinopril",
+    "Amlodipine",
+    "Cetirizine",
+    "Loratadine",
+    "Diclofenac",
+    "Naproxen",
+    "Ramipril",
+    "Bisoprolol",
+    "Levothyroxine",
+    "Furosemide",
+    "Pantoprazole",
+    "Sertraline",
+    "Citalopram",
+    "Tramadol",
+    "Prednisolone",
+    "Montelukast",
+    "Losartan",
+    "Metoprolol",
+    "Allopurinol",
+    "Clopidogrel",
+)
+PRINT_FONT_NAMES = ("sans", "sans-bold", "serif", "serif-bold")
 START_CLEARANCE_M = 0.4  # robot start to any obstacle: Pepper's 0.225 m skirt plus room to turn
 CAMERA_STREAM = 1  # the cameras draw from their own stream of each trial's seed
+CARTON_STREAM = 2  # and so do the medicine cartons: worlds without cartons stay as they were
 
 Rgb = tuple[float, float, float]
 
@@ -116,6 +149,61 @@ class DistractorSpec(_Ranges):
         return v
 
 
+class CartonSpec(_Ranges):
+    """Medicine cartons on the table, each printed with a drug's name (none unless a scenario asks).
+
+    A carton stands on its long edge near the edge the robot faces, its broad printed faces turned within
+    `yaw_spread_deg` of facing the room. The default sizes span small to large blister-pack cartons (a chosen
+    range, not a measured catalogue); a carton with its blisters weighs a few tens of grams. With
+    `look_alike` every carton of a world shares its size, colours and font, so only the names tell them apart.
+    """
+
+    count: tuple[int, int] = (0, 0)
+    names: tuple[str, ...] = DRUG_NAMES
+    thickness_m: tuple[float, float] = _range(0.018, 0.035)
+    width_m: tuple[float, float] = _range(0.085, 0.125)
+    height_m: tuple[float, float] = _range(0.05, 0.075)
+    mass_kg: tuple[float, float] = _range(0.02, 0.08)
+    look_alike: bool = True
+    yaw_spread_deg: tuple[float, float] = _range(-35.0, 35.0)
+    edge_offset_m: tuple[float, float] = _range(0.04, 0.10)  # the carton's centre from the robot-facing edge
+    fonts: tuple[str, ...] = PRINT_FONT_NAMES
+    board_colours: tuple[Rgb, ...] = ((0.96, 0.96, 0.94), (0.98, 0.95, 0.86), (0.9, 0.93, 0.97))
+    band_colours: tuple[Rgb, ...] = ((0.12, 0.35, 0.67), (0.75, 0.12, 0.14), (0.1, 0.5, 0.3), (0.95, 0.6, 0.1))
+    ink_colours: tuple[Rgb, ...] = ((0.09, 0.11, 0.16), (0.1, 0.2, 0.5), (0.45, 0.05, 0.1))
+    min_gap_m: float = Field(0.03, ge=0)  # between two cartons' footprints
+    # Every carton after the first stands within this of it along the edge, so look-alikes share a view.
+    cluster_m: float = Field(0.3, gt=0, le=2.0)
+
+    @field_validator("names")
+    @classmethod
+    def _printable_names(cls, v):
+        bad = [
+            n for n in v if not (isinstance(n, str) and n.strip() and n.isascii() and n.isprintable() and len(n) <= 24)
+        ]
+        if bad or len(set(v)) != len(v):
+            raise ValueError(
+                f"carton names must be distinct printable ASCII words of 1-24 characters, got {bad or list(v)}"
+            )
+        return v
+
+    @field_validator("fonts")
+    @classmethod
+    def _known_fonts(cls, v):
+        unknown = [f for f in v if f not in PRINT_FONT_NAMES]
+        if unknown or not v:
+            raise ValueError(f"carton fonts must be a non-empty subset of {list(PRINT_FONT_NAMES)}, got {list(v)}")
+        return v
+
+    @model_validator(mode="after")
+    def _enough_names(self):
+        if not 0 <= self.count[0] <= self.count[1] <= 6:
+            raise ValueError(f"carton count must be within [0, 6], got {list(self.count)}")
+        if self.count[1] > len(self.names):
+            raise ValueError(f"carton count up to {self.count[1]} needs as many names, got {len(self.names)}")
+        return self
+
+
 class LightingSpec(_Ranges):
     ambient: tuple[float, float] = _range(0.45, 0.7)
     diffuse: tuple[float, float] = _range(0.4, 0.7)
@@ -176,6 +264,7 @@ class ScenarioSpec(_Spec):
     table: TableSpec = TableSpec()
     bottle: BottleSpec = BottleSpec()
     distractors: DistractorSpec = DistractorSpec()
+    cartons: CartonSpec = CartonSpec()
     lighting: LightingSpec = LightingSpec()
     robot: RobotStartSpec = RobotStartSpec()
     noise: NoiseSpec = NoiseSpec()
@@ -200,6 +289,11 @@ class Placed:
     label_colour: Rgb = (1.0, 1.0, 1.0)
     cap_colour: Rgb = (1.0, 1.0, 1.0)
     texture_seed: int = 0
+    # Printed cartons: the name on them, their thickness (width_m is along their broad face), print and ink.
+    label_text: str = ""
+    depth_m: float = 0.0
+    font: str = ""
+    ink_colour: Rgb = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -350,6 +444,7 @@ def generate_world(spec: ScenarioSpec, trial: int) -> WorldSpec:
                 )
                 break
 
+    distractors += _cartons(spec.cartons, spec.seed, trial, table, bottle, distractors)
     furniture = _furniture(rng, spec.room_size_m)
 
     li = spec.lighting
@@ -419,6 +514,67 @@ def draw_cameras(spread: CameraSpreadSpec, seed: int, trial: int) -> dict[str, T
             mount_rpy_rad=(tilt[0], tilt[1], tilt[2]),
         )
     return cameras
+
+
+def _cartons(
+    spec: CartonSpec, seed: int, trial: int, table: TableWorld, bottle: Placed, others: list[Placed]
+) -> list[Placed]:
+    """The trial's cartons along the robot-facing edge, clear of the bottle, the other objects and each other."""
+    rng = np.random.default_rng([seed, trial, CARTON_STREAM])
+    count = int(rng.integers(spec.count[0], spec.count[1] + 1))
+    if count == 0:
+        return []
+    names = [spec.names[i] for i in rng.permutation(len(spec.names))[:count]]
+    edge_normal = np.array([math.cos(table.yaw_rad), math.sin(table.yaw_rad)])
+    edge_dir = np.array([-edge_normal[1], edge_normal[0]])
+    edge_mid = np.array(table.centre_m) + edge_normal * table.depth_m / 2
+
+    def draw_look():
+        return dict(
+            depth_m=_uniform(rng, spec.thickness_m),
+            width_m=_uniform(rng, spec.width_m),
+            height_m=_uniform(rng, spec.height_m),
+            colour=_choice(rng, spec.board_colours),
+            label_colour=_choice(rng, spec.band_colours),
+            ink_colour=_choice(rng, spec.ink_colours),
+            font=_choice(rng, spec.fonts),
+        )
+
+    shared = draw_look()
+    placed: list[Placed] = []
+    first_along = None
+    for name in names:
+        look = shared if spec.look_alike else draw_look()
+        radius = 0.5 * math.hypot(look["width_m"], look["depth_m"])
+        lo, hi = -table.width_m / 2 + radius + 0.02, table.width_m / 2 - radius - 0.02
+        if first_along is not None:
+            lo, hi = max(lo, first_along - spec.cluster_m), min(hi, first_along + spec.cluster_m)
+        for _attempt in range(40):
+            along = float(rng.uniform(lo, hi)) if hi > lo else lo
+            xy = edge_mid - edge_normal * _uniform(rng, spec.edge_offset_m) + edge_dir * along
+            clear_of_bottle = np.linalg.norm(xy - np.array(bottle.position_m[:2])) >= radius + bottle.width_m / 2 + 0.08
+            clear_of_others = all(
+                np.linalg.norm(xy - np.array(o.position_m[:2]))
+                >= radius + 0.5 * max(o.width_m, math.hypot(o.width_m, o.depth_m)) + spec.min_gap_m
+                for o in [*others, *placed]
+            )
+            if clear_of_bottle and clear_of_others:
+                first_along = along if first_along is None else first_along
+                # Either broad face may face the room: both are printed alike.
+                yaw = table.yaw_rad + math.radians(_uniform(rng, spec.yaw_spread_deg)) + math.pi * int(rng.integers(2))
+                placed.append(
+                    Placed(
+                        kind="carton",
+                        position_m=(float(xy[0]), float(xy[1]), table.height_m),
+                        yaw_rad=math.atan2(math.sin(yaw), math.cos(yaw)),
+                        mass_kg=_uniform(rng, spec.mass_kg),
+                        label_text=name,
+                        texture_seed=int(rng.integers(1 << 30)),
+                        **look,
+                    )
+                )
+                break
+    return placed
 
 
 def _furniture(rng: np.random.Generator, room_size_m: tuple[float, float]) -> tuple[Furniture, ...]:

@@ -47,6 +47,20 @@ class GroundTruth:
     def bottle_body(self) -> int:
         return self._world.bottle.body
 
+    def printed_objects(self) -> dict[int, str]:
+        """The body id of every object with text printed on it (the medicine cartons), and that text."""
+        printed = zip(self._world.distractors, self._world.spec.distractors, strict=True)
+        return {prop.body: placed.label_text for prop, placed in printed if placed.label_text}
+
+    def object_centre_in_base(self, body: int) -> np.ndarray:
+        """The centre of a table object (not the bottle) half its height above its base, in the true base frame."""
+        with self._lock:
+            for prop, placed in zip(self._world.distractors, self._world.spec.distractors, strict=True):
+                if prop.body == body:
+                    centre = self._world.prop_pose(prop) @ np.array([0.0, 0.0, placed.height_m / 2, 1.0])
+                    return apply(invert(self._world.T_world_base()), centre[:3])
+        raise KeyError(f"no table object has body id {body}")
+
     def robot_pose(self) -> tuple[float, float, float]:
         """True (x, y, yaw) of base_footprint in the world (odometry may differ)."""
         with self._lock:

@@ -211,7 +211,7 @@ def floor_texture(seed: int, rgb: Sequence[int] = (176, 170, 158), tiles: int = 
     rng = np.random.default_rng(seed)
     rows, cols = BOX_TEXTURE_SIZE_PX
     image = colour * (1.0 + 0.03 * _smooth_noise(rng, (rows, cols), (16, 24)))[..., None]
-    top = _cell("+z", image.shape)
+    top = atlas_cell("+z", image.shape)
     h, w = top[0].stop - top[0].start, top[1].stop - top[1].start
     tone = 1.0 + rng.uniform(-0.04, 0.04, (tiles, tiles)).astype(np.float32)
     ty = np.minimum(np.arange(h) * tiles // h, tiles - 1)
@@ -225,7 +225,7 @@ def floor_texture(seed: int, rgb: Sequence[int] = (176, 170, 158), tiles: int = 
     return _to_uint8(image)
 
 
-def _cell(face: str, shape: tuple[int, ...]) -> tuple[slice, slice]:
+def atlas_cell(face: str, shape: tuple[int, ...]) -> tuple[slice, slice]:
     """Image rows and columns of a box face's atlas cell (without the inset)."""
     rows, cols = shape[:2]
     u0, v0, u1, v1 = BOX_FACE_UV_REGIONS[face]
@@ -261,7 +261,7 @@ def book_texture(cover_rgb: Sequence[int], seed: int, size_px: tuple[int, int] =
     accent = np.array(rng.permutation(cover), dtype=np.float32) * 0.6 + ink * 0.4
     dark = np.array([30.0, 30.0, 34.0], np.float32)
 
-    front = _cell("+z", image.shape)
+    front = atlas_cell("+z", image.shape)
     image[_sub(front, 0.12, 0.62, 0.88, 0.86)] = ink  # title block
     for y0, y1 in ((0.76, 0.81), (0.67, 0.72)):
         image[_sub(front, 0.2, y0, 0.8 if y0 > 0.7 else 0.64, y1)] = cover * 0.5 if _luminance(ink) > 150 else cover
@@ -272,7 +272,7 @@ def book_texture(cover_rgb: Sequence[int], seed: int, size_px: tuple[int, int] =
     image[art][disc] = accent
     image[_sub(front, 0.3, 0.08, 0.7, 0.13)] = ink  # author line
 
-    back = _cell("-z", image.shape)
+    back = atlas_cell("-z", image.shape)
     panel = _sub(back, 0.1, 0.35, 0.9, 0.9)
     image[panel] = cover * 0.85 + ink * 0.15
     _text_rows(image, rng, panel[0], slice(panel[1].start + 4, panel[1].stop - 4), ink, wrap=False)
@@ -282,7 +282,7 @@ def book_texture(cover_rgb: Sequence[int], seed: int, size_px: tuple[int, int] =
     bars = bar_cols[rng.random(bar_cols.size) < 0.45]
     image[barcode[0].start + 2 : barcode[0].stop - 3, bars] = dark
 
-    spine = _cell("-x", image.shape)
+    spine = atlas_cell("-x", image.shape)
     image[spine] = cover * 0.85
     image[_sub(spine, 0.04, 0.0, 0.07, 1.0)] = accent
     image[_sub(spine, 0.93, 0.0, 0.96, 1.0)] = accent
@@ -291,7 +291,7 @@ def book_texture(cover_rgb: Sequence[int], seed: int, size_px: tuple[int, int] =
 
     paper = np.array([236.0, 230.0, 212.0], np.float32)
     for face in ("+x", "+y", "-y"):
-        cell = _cell(face, image.shape)
+        cell = atlas_cell(face, image.shape)
         block = _sub(cell, 0.0, 0.1, 1.0, 0.9)  # between the boards
         h = block[0].stop - block[0].start
         lines = 1.0 - 0.08 * (rng.random(h) < 0.3)
@@ -326,7 +326,7 @@ def box_texture(
     image = board * tone[..., None]
     white = np.array([238.0, 236.0, 228.0], np.float32)
     for face in ("+x", "-x", "+y", "-y"):
-        cell = _cell(face, image.shape)
+        cell = atlas_cell(face, image.shape)
         panel = _sub(cell, 0.12, 0.18, 0.88, 0.82)
         image[panel] = white
         image[_sub(cell, 0.18, 0.55, 0.5, 0.76)] = ink  # logo block
@@ -335,7 +335,7 @@ def box_texture(
         image[_sub(cell, 0.0, 0.0, 1.0, 0.05)] *= 0.85  # edge where the flaps fold
     tape = board * 0.55 + np.array([214.0, 190.0, 140.0], np.float32) * 0.45 + 18.0
     for face in ("+z", "-z"):
-        cell = _cell(face, image.shape)
+        cell = atlas_cell(face, image.shape)
         image[_sub(cell, 0.40, 0.0, 0.60, 1.0)] = tape
         image[_sub(cell, 0.495, 0.0, 0.505, 1.0)] *= 0.7  # the gap between the flaps shows through
     return _to_uint8(image)

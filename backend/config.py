@@ -186,7 +186,7 @@ class SimSettings(_Section):
 
 
 DepthBackend = Literal["fused", "support-plane", "two-view", "depth-anything-v2", "sim-oracle"]
-DetectorBackend = Literal["ssd-oidv4", "yolo", "yolo-onnx", "sim-oracle"]
+DetectorBackend = Literal["ssd-oidv4", "centernet-coco", "yolo", "yolo-onnx", "sim-oracle"]
 
 
 class DepthCalibration(_Section):
@@ -228,7 +228,8 @@ class PerceptionSettings(_Section):
     """Which detector and depth method run, and their thresholds. sim-oracle is for tests and ablations."""
 
     detector: DetectorBackend = "ssd-oidv4"
-    # yolo: a .pt file (ultralytics) ; yolo-onnx: an .onnx export; ssd-oidv4: empty = the cached default.
+    # yolo: a .pt file (ultralytics) ; yolo-onnx: an .onnx export; ssd-oidv4 and centernet-coco: empty = the
+    # cached default (a centernet-coco path names its model.json, its weight file beside it).
     detector_model_path: str = Field("", max_length=4096, json_schema_extra=START_ONLY)
     # Matched case-insensitively against the model's label map ("Bottle" in OpenImages, "bottle" in COCO).
     target_label: str = Field("bottle", min_length=1, max_length=100)

@@ -93,3 +93,14 @@ def test_a_text_with_no_class_is_never_looked_for_on_the_furniture_the_objects_s
     assert select(ObjectQuery(text="ibuprofen"), [table, LEFT_BOX], READS, MIN).box_xyxy_px == LEFT_BOX.box_xyxy_px
     # Asked for by class, the table is a candidate like any other object.
     assert select(ObjectQuery("table", "aspirin"), [table], READS, MIN).label == "Table"
+
+
+def test_a_name_is_on_the_smallest_box_that_holds_it_and_a_box_far_wider_than_a_name_alone_is_not_its_object():
+    stray = Detection("Box", 0.9, (50, 0, 250, 120))  # half over the right carton, scoring best
+    match = select(ObjectQuery(text="paracetamol"), [stray, RIGHT_BOX], READS, MIN)
+    assert match.box_xyxy_px == RIGHT_BOX.box_xyxy_px
+    scene_wide = Detection("Box", 0.5, (0, 0, 640, 480))  # the name spans an eighth of it
+    alone = select(ObjectQuery(text="paracetamol"), [scene_wide], READS, MIN)
+    assert alone.label is None and alone.box_xyxy_px == (205, 40, 295, 60)  # the print itself
+    # Asked for as a Box, the wide box is still a box that carries the name.
+    assert select(ObjectQuery("Box", "paracetamol"), [scene_wide], READS, MIN).box_xyxy_px == (0, 0, 640, 480)

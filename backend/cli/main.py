@@ -133,7 +133,7 @@ def _models(args: argparse.Namespace) -> int:
     if args.action == "list":
         for spec in MODELS.values():
             where = cache_path(spec) if is_cached(spec) else "not fetched"
-            size_mb = spec.size_bytes / 1e6
+            size_mb = (spec.size_bytes + sum(size for _, _, size in spec.companions)) / 1e6
             print(f"{spec.name:<12} {spec.kind:<9} {size_mb:6.1f} MB  {spec.licence:<11} {where}")
             print(f"{'':<12} {spec.description}")
         return 0

@@ -59,6 +59,10 @@ def detector_labels(settings: PerceptionSettings) -> list[str]:
                 from models.registry import load_label_map
 
                 labels = load_label_map(MODEL_NAME)
+            elif settings.detector == "centernet-coco":
+                from backend.perception.centernet import COCO_LABELS
+
+                labels = list(COCO_LABELS)
             else:
                 labels = list(getattr(build_detector(settings), "labels", ()))
             _LABELS[key] = [label for label in labels if label not in BACKGROUND_LABELS]
@@ -86,6 +90,10 @@ def build_detector(
             score_threshold=score,
             tiles=settings.tiles if tiles is None else tiles,
         )
+    if settings.detector == "centernet-coco":
+        from backend.perception.centernet import CenterNetDetector
+
+        return CenterNetDetector(model_path=Path(path).expanduser() if path else None, score_threshold=score)
     if settings.detector == "sim-oracle":
         from backend.perception.oracles import SegmentationDetector
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from backend.errors import DetectorConfigError
 from backend.perception.detection import Detection
-from backend.perception.text_match import MAX_TEXT_CHARS, best_similarity, fold
+from backend.perception.text_match import MAX_TEXT_CHARS, best_similarity, fold, text_similarity
 from backend.perception.text_reader import TextRead
 
 MAX_LABEL_CHARS = 100
@@ -68,11 +68,21 @@ def texts_on(box: Detection, reads: Sequence[TextRead]) -> list[TextRead]:
     return sorted(inside, key=lambda r: (r.box_xyxy_px[1], r.box_xyxy_px[0]))
 
 
-def _encloses(outer: tuple[float, float, float, float], inner: tuple[float, float, float, float]) -> bool:
-    """Whether `outer` holds all of `inner` and is larger: a table holds the box on it, a group box its parts."""
-    return (
-        outer[0] <= inner[0] and outer[1] <= inner[1] and outer[2] >= inner[2] and outer[3] >= inner[3]
-    ) and outer != inner
+# A text asked for with no class is taken to name the object it is printed on only where it spans this share of
+# the object's width: a drug name spans 0.6-0.9 of its carton's seen face on, and a detection three times wider
+# than the name is a group of objects or a stray box (the label bench's wrong picks), where the print itself
+# locates the object better.
+MIN_TEXT_WIDTH_SHARE = 0.4
+
+
+def _area(box: tuple[float, float, float, float]) -> float:
+    return max(box[2] - box[0], 0.0) * max(box[3] - box[1], 0.0)
+
+
+def _width_share(query_text: str, on_it: Sequence[TextRead], box: Detection, min_similarity: float) -> float:
+    matched = [r for r in on_it if text_similarity(query_text, r.text) >= min_similarity] or list(on_it)
+    left, right = min(r.box_xyxy_px[0] for r in matched), max(r.box_xyxy_px[2] for r in matched)
+    return (right - left) / max(box.width_px, 1e-9)
 
 
 def select(
@@ -80,9 +90,10 @@ def select(
 ) -> ObjectMatch | None:
     """The object the query asks for, the best of those that qualify, or None.
 
-    Text is printed on the innermost object that holds it: where a box that carries the wanted text holds
-    another that carries it too (a box drawn round two cartons, a bag and the carton in it), the inner one is
-    the candidate and the outer one is not. A text with no class is never looked for on furniture.
+    A class alone picks its best-scoring object. A text is printed on the smallest object that holds it: of the
+    boxes that carry the wanted text (a carton, a box drawn round it and its neighbours, a stray box half on it),
+    the smallest is the match. A text with no class is never looked for on furniture, nor on a box it spans
+    less than MIN_TEXT_WIDTH_SHARE of; where no box carries it, the print itself is the match.
     """
     candidates: list[ObjectMatch] = []
     for detection in detections:
@@ -96,12 +107,17 @@ def select(
             similarity = best_similarity(query.text, [r.text for r in on_it])
             if similarity < min_similarity:
                 continue
+            if (
+                query.label is None
+                and _width_share(query.text, on_it, detection, min_similarity) < MIN_TEXT_WIDTH_SHARE
+            ):
+                continue
             score *= similarity
         candidates.append(
             ObjectMatch(detection.label, " ".join(r.text for r in on_it), round(score, 4), detection.box_xyxy_px)
         )
-    if query.text is not None:
-        candidates = [c for c in candidates if not any(_encloses(c.box_xyxy_px, o.box_xyxy_px) for o in candidates)]
+    if query.text is not None and candidates:
+        return min(candidates, key=lambda c: _area(c.box_xyxy_px))
     best = max(candidates, key=lambda c: c.score, default=None)
     if best is not None or query.label is not None or query.text is None:
         return best

@@ -48,8 +48,10 @@ class GroundTruth:
         return self._world.bottle.body
 
     def printed_objects(self) -> dict[int, str]:
-        """The body id of every object with text printed on it (the medicine cartons), and that text."""
-        printed = zip(self._world.distractors, self._world.spec.distractors, strict=True)
+        """The body id of every object with text printed on it (a named bottle, its look-alikes, the medicine
+        cartons), and that text."""
+        spec = self._world.spec
+        printed = zip([self._world.bottle, *self._world.distractors], [spec.bottle, *spec.distractors], strict=True)
         return {prop.body: placed.label_text for prop, placed in printed if placed.label_text}
 
     def object_centre_in_base(self, body: int) -> np.ndarray:

@@ -127,6 +127,14 @@ def _bench_labels(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_click(args: argparse.Namespace) -> int:
+    from backend.benchmarks.click_bench import run_click_bench
+
+    report = run_click_bench(_scenario(args), load_settings(args.config), args.scenes, quiet=args.json)
+    print(json.dumps(report) if args.json else json.dumps(report, indent=2))
+    return 0
+
+
 def _models(args: argparse.Namespace) -> int:
     from models.registry import MODELS, cache_path, fetch, is_cached
 
@@ -296,6 +304,13 @@ def build_parser() -> argparse.ArgumentParser:
     labels.add_argument("--names", metavar="A,B,...", help="the names printed on the cartons instead of the scenario's")
     labels.add_argument("--json", action="store_true", help="print one JSON object")
     labels.set_defaults(run=_bench_labels)
+
+    click = benches.add_parser("click", help="objects cut out under a click, with no class, against the truth")
+    click.add_argument("--scenario", help="scenario spec (JSON); default: the built-in one, with cartons added")
+    click.add_argument("--seed", type=int, help="override the scenario's seed")
+    click.add_argument("--scenes", type=int, default=30, help="scenes (default 30)")
+    click.add_argument("--json", action="store_true", help="print one JSON object")
+    click.set_defaults(run=_bench_click)
 
     grasp = benches.add_parser("grasp", help="autonomous grasp sessions on seeded simulated worlds")
     grasp.add_argument("--trials", type=int, default=20, help="sessions, one world each (default 20)")

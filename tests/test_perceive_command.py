@@ -130,3 +130,17 @@ def test_a_bad_file_is_a_clear_one_line_error_not_a_traceback(tmp_path, capsys, 
 def test_a_query_with_nothing_to_look_for_is_refused(boxes_photo, capsys, bad):
     code, _, err = perceive(capsys, str(boxes_photo), *bad)
     assert code == 2 and "target" in err
+
+
+def test_a_click_cuts_out_the_object_under_it_with_no_class_and_a_bad_click_is_a_clear_error(tmp_path, capsys):
+    image = np.full((240, 320, 3), (130, 90, 50), np.uint8)
+    image[90:150, 100:140] = (40, 60, 170)  # an object no detector names
+    path = tmp_path / "object.png"
+    path.write_bytes(encode_png(image))
+    code, out, _ = perceive(capsys, str(path), "--click", "120,120", "--json")
+    assert code == 0
+    cut = json.loads(out)["click"]
+    assert cut["box_xyxy_px"] == [100.0, 90.0, 140.0, 150.0] and cut["area_px"] == 40 * 60
+    for bad in ("120", "a,b", "999,10", "nan,10"):
+        code, out, err = perceive(capsys, str(path), "--click", bad)
+        assert code == 2 and out == "" and len(err.strip().splitlines()) == 1

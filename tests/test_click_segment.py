@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
 
 from backend.config import Settings
 from backend.errors import TargetRejected
+from backend.geometry.rays import intersect_plane
 from backend.perception.click_segment import plane_window, segment_at
 from backend.perception.detection import box_iou
+from backend.perception.oracles import BODY_ID_MASK
+from tests.support.grasp_sim import grasp_sim, world_before_bottle
 
 CLICK = Settings().perception.click
 
@@ -72,3 +76,26 @@ def test_bench_click_cuts_out_the_objects_of_a_simulated_table_and_prints_figure
     overall = report["figures"]["all"]
     assert overall["clicks"] >= 3 and "bottle" in report["figures"]
     assert overall["found"] >= 0.6 and overall["box_iou_mean"] > 0.5
+
+
+def test_a_click_on_an_object_no_detector_boxes_places_it_at_its_foot_not_where_its_ray_meets_the_table():
+    # The sim-oracle detector boxes the bottle only: the cup beside it is an object of no class.
+    with grasp_sim(world_before_bottle(trial=0, distance_m=0.9)) as (sim, machine):
+        # The table's height as a look at it measures it (two views give it to about a centimetre).
+        machine.perceiver.support.measure(sim.truth.support_height_m() + 0.005, 0.01)
+        p = sim.truth.bottle_in_base()
+        tilt = math.atan2(1.15 - p[2], math.hypot(p[0], p[1]))
+        sim.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [math.atan2(p[1], p[0]), tilt], 0.4)
+        frame = machine.perceiver.capture("top")
+        _, _, mask = sim.truth.last_segmentation()
+        cups = [prop.body for prop in sim.world.distractors if prop.kind == "cup"]
+        visible = [body for body in cups if ((mask & BODY_ID_MASK) == body).sum() >= 100]
+        assert visible, "world 0 shows a cup beside the bottle"
+        rows, cols = np.nonzero((mask & BODY_ID_MASK) == visible[0])
+        click = (float(np.median(cols)), float(np.median(rows)))
+        truth = sim.truth.object_centre_in_base(visible[0])
+        point = machine.perceiver.point_from_pixel(frame, click)
+        behind, _ = intersect_plane(frame.ray_base(click), (0, 0, sim.truth.support_height_m()), (0, 0, 1))
+    off = float(np.linalg.norm(point[:2] - truth[:2]))
+    assert off <= 0.04
+    assert off < 0.5 * float(np.linalg.norm(behind[:2] - truth[:2]))

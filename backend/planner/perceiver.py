@@ -22,6 +22,7 @@ from backend.geometry.rays import intersect_plane
 from backend.geometry.transforms import apply, invert
 from backend.mapping.looks import seen_in_look
 from backend.mapping.world_map import WorldMap
+from backend.perception.click_segment import plane_window, segment_at
 from backend.perception.depth import DepthEstimate, DepthEstimator, Observation, SupportPlaneDepth
 from backend.perception.detection import Detection
 from backend.perception.look import LookResult, TargetLook
@@ -33,6 +34,7 @@ from robot_adapters.interface import BasePose, CameraFrame, RobotAdapter
 log = logging.getLogger(__name__)
 
 OTHER_LABELS_FOR_TABLES = ("table", "desk")
+CLICKED_LABEL = "clicked"  # an object cut out under the operator's click, which no class names
 
 
 @dataclass(frozen=True)
@@ -259,12 +261,14 @@ class Perceiver:
         return self.support.height_m
 
     def point_from_pixel(self, frame: CameraFrame, pixel: tuple[float, float]) -> NDArray[np.float64]:
-        """An operator's click: the detected box under it on the support plane, else the click's ray on that plane."""
+        """An operator's click: the object under it on the support plane, its box the smallest detected one that
+        holds the click, else the object cut out round the click with no class (`click_segment`); the click's ray
+        on that plane when nothing stands out there."""
         plane = SupportPlaneDepth(self.support_height_m())  # taken as known: a click names its plane
         under = [d for d in self.look.look(frame.image_rgb).detections if d.contains(pixel)]
         try:
-            if under:
-                box = min(under, key=lambda d: d.width_px * d.height_px)
+            box = min(under, key=lambda d: d.width_px * d.height_px) if under else self._cut_at(frame, pixel)
+            if box is not None:
                 if box.box_xyxy_px[3] >= frame.image_rgb.shape[0] - self.settings.grasp.cut_off_margin_px:
                     # The box ends at the image's edge, not where the object stands: no distance from it.
                     raise ObjectCutOff("the object under that pixel runs off the bottom of the image")
@@ -273,3 +277,15 @@ class Perceiver:
         except (DepthError, GeometryError) as exc:
             raise TargetRejected(f"no target under that pixel: {exc}") from None
         return np.asarray(point, dtype=float)
+
+    def _cut_at(self, frame: CameraFrame, pixel: tuple[float, float]) -> Detection | None:
+        """The object under the click cut out of the frame, as a box with no class; None when nothing is cut."""
+        click = self.settings.perception.click
+        window = plane_window(frame, pixel, self.support_height_m(), click)
+        if window is None:
+            return None
+        try:
+            cut = segment_at(frame.image_rgb, pixel, click, window)
+        except TargetRejected:
+            return None
+        return Detection(CLICKED_LABEL, 1.0, cut.box_xyxy_px)

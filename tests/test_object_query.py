@@ -95,10 +95,14 @@ def test_a_text_with_no_class_is_never_looked_for_on_the_furniture_the_objects_s
     assert select(ObjectQuery("table", "aspirin"), [table], READS, MIN).label == "Table"
 
 
-def test_a_name_is_on_the_smallest_box_that_holds_it_and_a_box_far_wider_than_a_name_alone_is_not_its_object():
+def test_a_name_is_on_the_box_that_holds_its_print_whole_and_a_box_far_wider_than_a_name_alone_is_not_its_object():
     stray = Detection("Box", 0.9, (50, 0, 250, 120))  # half over the right carton, scoring best
     match = select(ObjectQuery(text="paracetamol"), [stray, RIGHT_BOX], READS, MIN)
     assert match.box_xyxy_px == RIGHT_BOX.box_xyxy_px
+    # The carton behind, its box overlapping the named one's and smaller, holds only part of the name.
+    behind = Detection("Box", 0.95, (240, 5, 338, 100))
+    for query in (ObjectQuery(text="paracetamol"), ObjectQuery("Box", "paracetamol")):
+        assert select(query, [behind, RIGHT_BOX], READS, MIN).box_xyxy_px == RIGHT_BOX.box_xyxy_px
     scene_wide = Detection("Box", 0.5, (0, 0, 640, 480))  # the name spans an eighth of it
     alone = select(ObjectQuery(text="paracetamol"), [scene_wide], READS, MIN)
     assert alone.label is None and alone.box_xyxy_px == (205, 40, 295, 60)  # the print itself

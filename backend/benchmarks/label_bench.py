@@ -10,8 +10,9 @@ VGA frame and one QVGA frame. Scored, per distance band:
   simulator's segmentation), at VGA and at QVGA; and read from the whole VGA frame, the single-pass figure.
 - `right_object`: asked for the name, which carton `object_query.select` picks, among the true boxes of every
   carton in view (the reader's part alone) and among the embedded detector's boxes (the product's pipeline:
-  detect, read the frame and around each box, select). A pick is right when its box's centre falls in the
-  named carton's box, wrong in another carton's, none when nothing matched.
+  detect, read the frame and around each box, select). A pick is right when the carton whose true box it
+  overlaps most is the named one, wrong when that is another carton or it overlaps none, none when nothing
+  matched.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from tqdm import tqdm
 
 from backend.config import Settings
 from backend.pepper import HEAD_PITCH_LIMITS_RAD
-from backend.perception.detection import Detection
+from backend.perception.detection import Detection, box_iou
 from backend.perception.factory import BACKGROUND_LABELS, build_detector
 from backend.perception.object_query import ObjectQuery, select
 from backend.perception.object_text import read_on_box, read_scene
@@ -126,14 +127,14 @@ def make_label_scene(spec: ScenarioSpec, trial: int, rng: np.random.Generator, s
 
 
 def _pick(match, boxes: dict[int, tuple[float, float, float, float]], target: int) -> str:
-    """right, wrong or none: where the picked box's centre falls among the cartons' true boxes."""
+    """right, wrong or none: the carton whose true box overlaps the picked box most (wrong when none does)."""
     if match is None:
         return "none"
-    centre = Detection("", 1.0, match.box_xyxy_px).centre_px
-    for body, box in boxes.items():
-        if Detection("", 1.0, box).contains(centre):
-            return "right" if body == target else "wrong"
-    return "wrong"  # a pick on no carton at all
+    bodies = list(boxes)
+    overlaps = box_iou(match.box_xyxy_px, [boxes[b] for b in bodies])
+    if not bodies or float(overlaps.max()) <= 0.0:
+        return "wrong"  # a pick on no carton at all
+    return "right" if bodies[int(np.argmax(overlaps))] == target else "wrong"
 
 
 def score_scene(scene: LabelScene, reader: TextReader, detector, settings: Settings) -> dict:

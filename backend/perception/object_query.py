@@ -11,6 +11,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from backend.errors import DetectorConfigError
 from backend.perception.detection import Detection
 from backend.perception.text_match import MAX_TEXT_CHARS, best_similarity, fold, text_similarity
@@ -73,16 +75,29 @@ def texts_on(box: Detection, reads: Sequence[TextRead]) -> list[TextRead]:
 # than the name is a group of objects or a stray box (the label bench's wrong picks), where the print itself
 # locates the object better.
 MIN_TEXT_WIDTH_SHARE = 0.4
+HELD_SHARE_TIE = 0.05  # two boxes holding this nearly as much of the print hold it alike
 
 
-def _area(box: tuple[float, float, float, float]) -> float:
-    return max(box[2] - box[0], 0.0) * max(box[3] - box[1], 0.0)
+def _encloses(outer: tuple[float, float, float, float], inner: tuple[float, float, float, float]) -> bool:
+    """Whether `outer` holds all of `inner` and is larger: a box drawn round several objects holds each of theirs."""
+    return (outer[0] <= inner[0] and outer[1] <= inner[1] and outer[2] >= inner[2] and outer[3] >= inner[3]) and tuple(
+        outer
+    ) != tuple(inner)
 
 
-def _width_share(query_text: str, on_it: Sequence[TextRead], box: Detection, min_similarity: float) -> float:
+def _matched(query_text: str, on_it: Sequence[TextRead], min_similarity: float) -> tuple[float, float, float, float]:
+    """The box of the reads on an object that hold the wanted text (all of them when only their join does)."""
     matched = [r for r in on_it if text_similarity(query_text, r.text) >= min_similarity] or list(on_it)
-    left, right = min(r.box_xyxy_px[0] for r in matched), max(r.box_xyxy_px[2] for r in matched)
-    return (right - left) / max(box.width_px, 1e-9)
+    boxes = np.array([r.box_xyxy_px for r in matched], dtype=float)
+    return (*boxes[:, :2].min(axis=0), *boxes[:, 2:].max(axis=0))
+
+
+def _held_share(text_box: Sequence[float], box: Sequence[float]) -> float:
+    """How much of the print's box lies inside the object's box."""
+    width = min(text_box[2], box[2]) - max(text_box[0], box[0])
+    height = min(text_box[3], box[3]) - max(text_box[1], box[1])
+    area = (text_box[2] - text_box[0]) * (text_box[3] - text_box[1])
+    return max(width, 0.0) * max(height, 0.0) / area if area > 0 else 1.0
 
 
 def select(
@@ -90,12 +105,14 @@ def select(
 ) -> ObjectMatch | None:
     """The object the query asks for, the best of those that qualify, or None.
 
-    A class alone picks its best-scoring object. A text is printed on the smallest object that holds it: of the
-    boxes that carry the wanted text (a carton, a box drawn round it and its neighbours, a stray box half on it),
-    the smallest is the match. A text with no class is never looked for on furniture, nor on a box it spans
+    A class alone picks its best-scoring object. A text is printed on its object, so of the boxes that carry it
+    the match holds the print most wholly (a stray box half over the carton, or a neighbour's box overlapping
+    it, holds only part of the name), then is the innermost (a box drawn round several cartons holds each of
+    theirs), then scores best. A text with no class is never looked for on furniture, nor on a box it spans
     less than MIN_TEXT_WIDTH_SHARE of; where no box carries it, the print itself is the match.
     """
     candidates: list[ObjectMatch] = []
+    held: list[float] = []  # per candidate, the share of the wanted print inside its box
     for detection in detections:
         if not query.label_matches(detection.label):
             continue
@@ -107,17 +124,18 @@ def select(
             similarity = best_similarity(query.text, [r.text for r in on_it])
             if similarity < min_similarity:
                 continue
-            if (
-                query.label is None
-                and _width_share(query.text, on_it, detection, min_similarity) < MIN_TEXT_WIDTH_SHARE
-            ):
+            printed = _matched(query.text, on_it, min_similarity)
+            if query.label is None and (printed[2] - printed[0]) < MIN_TEXT_WIDTH_SHARE * detection.width_px:
                 continue
+            held.append(_held_share(printed, detection.box_xyxy_px))
             score *= similarity
         candidates.append(
             ObjectMatch(detection.label, " ".join(r.text for r in on_it), round(score, 4), detection.box_xyxy_px)
         )
     if query.text is not None and candidates:
-        return min(candidates, key=lambda c: _area(c.box_xyxy_px))
+        most = max(held)
+        wholly = [c for c, h in zip(candidates, held, strict=True) if h >= most - HELD_SHARE_TIE]
+        candidates = [c for c in wholly if not any(_encloses(c.box_xyxy_px, o.box_xyxy_px) for o in wholly)]
     best = max(candidates, key=lambda c: c.score, default=None)
     if best is not None or query.label is not None or query.text is None:
         return best

@@ -80,9 +80,8 @@ HELD_SHARE_TIE = 0.05  # two boxes holding this nearly as much of the print hold
 
 def _encloses(outer: tuple[float, float, float, float], inner: tuple[float, float, float, float]) -> bool:
     """Whether `outer` holds all of `inner` and is larger: a box drawn round several objects holds each of theirs."""
-    return (outer[0] <= inner[0] and outer[1] <= inner[1] and outer[2] >= inner[2] and outer[3] >= inner[3]) and tuple(
-        outer
-    ) != tuple(inner)
+    holds = outer[0] <= inner[0] and outer[1] <= inner[1] and outer[2] >= inner[2] and outer[3] >= inner[3]
+    return holds and tuple(outer) != tuple(inner)
 
 
 def _matched(query_text: str, on_it: Sequence[TextRead], min_similarity: float) -> tuple[float, float, float, float]:

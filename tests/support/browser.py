@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import re
 import time
 from collections.abc import Callable, Iterator
@@ -22,6 +23,10 @@ import httpx
 
 from backend.benchmarks.serve_bench import CHROMEDRIVER, CHROMIUM, TOKEN, running_app
 from backend.config import Settings
+
+# The suite runs on two workers (pytest-xdist): a browser then shares the cores with another test, and pages
+# start and draw more slowly. Waits are for conditions, so a longer bound costs nothing when they come soon.
+WAIT_SCALE = 3.0 if os.environ.get("PYTEST_XDIST_WORKER") else 1.0
 
 HEADLESS_ARGS = (
     "--headless=new",
@@ -150,7 +155,7 @@ def chromium() -> Iterator[Any]:
 
 def wait_until(condition: Callable[[], Any], timeout_s: float, period_s: float = 0.02, message: str = "") -> Any:
     """Poll `condition` (a Python call: the API, the app in this process) until it is truthy."""
-    deadline = time.monotonic() + timeout_s
+    deadline = time.monotonic() + WAIT_SCALE * timeout_s
     while True:
         value = condition()
         if value:
@@ -193,7 +198,10 @@ class OperatorPage:
         from selenium.webdriver.support.ui import WebDriverWait
 
         return WebDriverWait(
-            self.driver, timeout_s, poll_frequency=0.05, ignored_exceptions=(StaleElementReferenceException,)
+            self.driver,
+            WAIT_SCALE * timeout_s,
+            poll_frequency=0.05,
+            ignored_exceptions=(StaleElementReferenceException,),
         ).until(condition, message)
 
     def wait_shown(self, element_id: str, timeout_s: float = 10.0) -> Any:

@@ -153,16 +153,20 @@ def calibrate(url: str, *extra: str) -> tuple[int, str, str]:
 @pytest.mark.parametrize("delay_ms", [100, 150])
 def test_calibrate_timing_finds_the_virtual_peppers_image_delay_within_5_ms(tmp_path, delay_ms):
     pytest.importorskip("qi")
-    from robot_adapters.virtual_naoqi.process import running_virtual_pepper
+    from robot_adapters.virtual_naoqi.process import running_virtual_pepper, tell
 
     link_mbps = Settings().sim.image_link_mbit_s
-    truth_s = delay_ms / 1000 + QVGA_YUV422_BYTES * 8 / (link_mbps * 1e6)  # N, then the bytes over the link
+    nominal_s = delay_ms / 1000 + QVGA_YUV422_BYTES * 8 / (link_mbps * 1e6)  # N, then the bytes over the link
     file = tmp_path / "pepper.json"
-    with running_virtual_pepper(extra=["--image-delay-ms", str(delay_ms)]) as (_, url):
+    with running_virtual_pepper(extra=["--image-delay-ms", str(delay_ms)], judged=True) as (process, url):
         code, out, err = calibrate(url, "--json", "--write", "--out", str(file))
+        # The truth is what the robot delivered: N and the link, and on a busy machine the time an image takes
+        # to draw beyond N, which a real robot under load has too.
+        truth_s = tell(process, "images")["youngest_answer_s"]["qvga/yuv422"]
     assert code == 0, err
     figures = json.loads(out)
-    assert figures["delay_s"] == pytest.approx(truth_s, abs=0.005), figures
+    assert nominal_s - 0.002 <= truth_s <= nominal_s + 0.03, truth_s
+    assert figures["delay_s"] == pytest.approx(truth_s, abs=0.005), (figures, truth_s)
     assert figures["correlation"] > 0.95 and figures["color_space"] == "yuv422"
     assert load_image_delays(file)["qvga/yuv422"].delay_s == figures["delay_s"]
 

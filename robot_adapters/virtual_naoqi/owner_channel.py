@@ -36,6 +36,12 @@ def _judge(pepper: VirtualPepper, arguments: list[str]) -> dict[str, Any]:
     }
 
 
+def _images(pepper: VirtualPepper, arguments: list[str]) -> dict[str, Any]:
+    """How late this robot's images really came: per "resolution/colour space" (as `qvga/yuv422`), the youngest
+    image an answer of getImageRemote carried, capture to answer, in seconds."""
+    return {"youngest_answer_s": pepper.video.youngest_answers_s()}
+
+
 def _base(pepper: VirtualPepper, arguments: list[str]) -> dict[str, Any]:
     """Whether the base is moving, by the simulator (not what a client was last told), and where it truly is."""
     return {"moving": pepper.sim.adapter.state().base_moving, "robot_pose_world": pepper.sim.truth.robot_pose()}
@@ -100,6 +106,7 @@ HANDLERS: dict[str, Callable[[VirtualPepper, list[str]], dict[str, Any]]] = {
     "set": _set,
     "base": _base,
     "judge": _judge,
+    "images": _images,
 }
 
 

@@ -82,6 +82,11 @@ class VirtualPepper:
             self.url = f"tcp://{host}:{plain_port}"
         self._stopped = threading.Event()
 
+    @property
+    def video(self):
+        """Its ALVideoDevice, for the owner's channel."""
+        return self._services["ALVideoDevice"]
+
     def _leave_stale_subscriptions(self) -> None:
         """What a client of ours that crashed leaves behind: its camera subscriptions, named like ours, which
         NAOqi keeps (past six per name its images are null, so a new client of ours would get none)."""

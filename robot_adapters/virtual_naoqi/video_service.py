@@ -79,6 +79,9 @@ class ALVideoDevice:
         self._stream: tuple[str, str] | None = None  # what the capture thread records
         self._recent: deque[tuple[tuple[str, str], Any, float]] = deque(maxlen=8)  # (stream, frame, stamp)
         self._closed = False
+        # Per "resolution/colour space", the youngest image an answer carried: capture to answer, as this robot
+        # delivered it (longer than the pipeline's delay when drawing an image takes longer on a busy machine).
+        self._youngest_answer_s: dict[str, float] = {}
         self._thread = threading.Thread(target=self._capture_loop, name="virtual-camera", daemon=True)
         self._thread.start()
 
@@ -149,6 +152,11 @@ class ALVideoDevice:
                 self._stream = None
             return removed is not None
 
+    def youngest_answers_s(self) -> dict[str, float]:
+        """For the owner: per "resolution/colour space", the youngest image an answer has carried (seconds)."""
+        with self._lock:
+            return dict(self._youngest_answer_s)
+
     @qi.bind(qi.List(qi.String), ())
     def getSubscribers(self) -> list[str]:
         with self._lock:
@@ -181,6 +189,10 @@ class ALVideoDevice:
         half_v = math.atan(h / 2 / frame.intrinsics.fy_px)
         data = np.ascontiguousarray(image).tobytes()
         time.sleep(self._delay.transfer_s(len(data)))  # the answer's bytes over the robot's link
+        key = f"{resolution}/{COLOR_SPACES[space].lower()}"
+        with self._lock:
+            age = time.time() - stamp
+            self._youngest_answer_s[key] = min(age, self._youngest_answer_s.get(key, math.inf))
         return (
             w,
             h,

@@ -231,8 +231,6 @@ class ClickSegmentSettings(_Section):
     core_share: float = Field(0.3, gt=0, le=1)  # of the window's sides round the click: probably the object
     default_window_share: float = Field(0.4, gt=0, le=1)  # of the short side, round a photograph's click
     iterations: int = Field(8, ge=1, le=20)  # GrabCut's
-    max_grows: int = Field(0, ge=0, le=5)  # times the window grows when the object reaches its edge
-    grow_factor: float = Field(1.6, gt=1, le=4)
     min_area_px: int = Field(30, ge=1)  # a cut smaller than this is no object
     # On the robot, the window is a square this wide where the click's ray meets the support plane: room for an
     # object the hand can take (a bottle is 0.2 m tall) and some of what is round it, whose colours GrabCut learns.

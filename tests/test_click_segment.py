@@ -46,9 +46,12 @@ def test_a_click_off_the_image_is_refused_with_the_reason(click):
         segment_at(table_with_a_mug(), click, CLICK)
 
 
-def test_a_window_that_does_not_hold_the_click_is_refused():
+def test_a_window_that_does_not_hold_the_click_or_leaves_no_background_is_refused():
     with pytest.raises(TargetRejected, match="window"):
         segment_at(table_with_a_mug(), (120, 120), CLICK, (0, 0, 50, 50))
+    all_object = CLICK.model_copy(update={"core_share": 1.0})
+    with pytest.raises(TargetRejected, match="could not be cut out"):
+        segment_at(table_with_a_mug(), (160, 120), all_object, (0, 0, 320, 240))
 
 
 def test_on_the_robot_the_window_is_as_wide_as_a_graspable_object_where_the_click_meets_the_support_plane():

@@ -1,10 +1,10 @@
 """The object under an operator's click, cut out of the image with no class: GrabCut seeded by the click.
 
-The click is on the object, so a small disc round it is certainly object; everything outside a window round
-the click is certainly not, and inside it probably is, until GrabCut's colour models, learnt from both, say
-otherwise, and round the click it is probably object. The window is about what an object Pepper can hold
-covers: on the robot, sized from the support plane's geometry (`plane_window`), for a photograph a share of
-the image. The object is the connected part of the cut that holds the click.
+The click is on the object, so a small disc round it is certainly object and the middle of a window round it
+probably is; the rest of the window probably is not, and everything outside it certainly not. GrabCut's colour
+models, learnt from those, then decide each pixel. The window is about what an object Pepper can hold covers:
+on the robot, sized from the support plane's geometry (`plane_window`), for a photograph a share of the image.
+The object is the connected part of the cut that holds the click.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from backend.perception.detection import check_image
 
 @dataclass(frozen=True)
 class Segment:
-    """The clicked object: its pixels, their box, and how sure the cut is."""
+    """The clicked object: its pixels, their box, and the window it was cut in."""
 
     box_xyxy_px: tuple[float, float, float, float]
     mask: np.ndarray  # (H, W) bool, True on the object
@@ -65,12 +65,6 @@ def _clipped(box, width: int, height: int) -> tuple[int, int, int, int]:
     )
 
 
-def _grown(window, factor: float, width: int, height: int) -> tuple[int, int, int, int]:
-    x0, y0, x1, y1 = window
-    cx, cy, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, factor * (x1 - x0) / 2, factor * (y1 - y0) / 2
-    return _clipped((cx - hw, cy - hh, cx + hw, cy + hh), width, height)
-
-
 def _cut(image: np.ndarray, click: tuple[int, int], window, settings: ClickSegmentSettings) -> np.ndarray:
     import cv2
 
@@ -86,7 +80,10 @@ def _cut(image: np.ndarray, click: tuple[int, int], window, settings: ClickSegme
     cv2.circle(mask, click, settings.seed_radius_px, int(cv2.GC_FGD), -1)
     background, foreground = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
     bgr = np.ascontiguousarray(image[:, :, ::-1])
-    cv2.grabCut(bgr, mask, None, background, foreground, settings.iterations, cv2.GC_INIT_WITH_MASK)
+    try:
+        cv2.grabCut(bgr, mask, None, background, foreground, settings.iterations, cv2.GC_INIT_WITH_MASK)
+    except cv2.error as error:  # a window with no background left to learn from
+        raise TargetRejected(f"the object under the click could not be cut out: {error.msg}") from None
     object_pixels = ((mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)).astype(np.uint8)
     _, labels = cv2.connectedComponents(object_pixels, connectivity=4)
     return labels == labels[click[1], click[0]]
@@ -115,19 +112,8 @@ def segment_at(
     )
     if not (window[0] <= click[0] < window[2] and window[1] <= click[1] < window[3]):
         raise TargetRejected(f"the click {click} lies outside the window {window} it is cut in")
-    for _ in range(settings.max_grows + 1):
-        pixels = _cut(image, click, window, settings)
-        rows, cols = np.nonzero(pixels)
-        x0, y0, x1, y1 = window
-        touches = [
-            cols.min() <= x0 and x0 > 0,
-            rows.min() <= y0 and y0 > 0,
-            cols.max() >= x1 - 1 and x1 < width,
-            rows.max() >= y1 - 1 and y1 < height,
-        ]
-        if not any(touches):
-            break
-        window = _grown(window, settings.grow_factor, width, height)
+    pixels = _cut(image, click, window, settings)
+    rows, cols = np.nonzero(pixels)
     if pixels.sum() < settings.min_area_px:
         raise TargetRejected(f"nothing stands out under the click at {click}: {int(pixels.sum())} px cut")
     box = (float(cols.min()), float(rows.min()), float(cols.max() + 1), float(rows.max() + 1))

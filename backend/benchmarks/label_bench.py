@@ -82,7 +82,8 @@ def _boxes_of(mask: np.ndarray, bodies) -> dict[int, tuple[float, float, float, 
     boxes = {}
     for body in bodies:
         rows, cols = np.nonzero(ids == body)
-        if len(rows) * (4 if mask.shape[1] < 640 else 1) >= MIN_CARTON_PIXELS:
+        qvga_to_vga = 4 if mask.shape[1] < 640 else 1  # the pixel floor is a VGA count
+        if len(rows) * qvga_to_vga >= MIN_CARTON_PIXELS:
             boxes[body] = (float(cols.min()), float(rows.min()), float(cols.max() + 1), float(rows.max() + 1))
     return boxes
 
@@ -131,7 +132,7 @@ def _pick(match, boxes: dict[int, tuple[float, float, float, float]], target: in
     if match is None:
         return "none"
     bodies = list(boxes)
-    overlaps = box_iou(match.box_xyxy_px, [boxes[b] for b in bodies])
+    overlaps = box_iou(match.box_xyxy_px, [boxes[b] for b in bodies]) if bodies else np.zeros(0)
     if not bodies or float(overlaps.max()) <= 0.0:
         return "wrong"  # a pick on no carton at all
     return "right" if bodies[int(np.argmax(overlaps))] == target else "wrong"

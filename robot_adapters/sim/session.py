@@ -48,11 +48,12 @@ class GroundTruth:
         return self._world.bottle.body
 
     def printed_objects(self) -> dict[int, str]:
-        """The body id of every object with text printed on it (a named bottle, its look-alikes, the medicine
-        cartons), and that text."""
-        spec = self._world.spec
-        printed = zip([self._world.bottle, *self._world.distractors], [spec.bottle, *spec.distractors], strict=True)
-        return {prop.body: placed.label_text for prop, placed in printed if placed.label_text}
+        """The body id of every object with text printed on it (the medicine cartons), and that text."""
+        with self._lock:
+            spec = self._world.spec
+            bodies = [self._world.bottle, *self._world.distractors]
+            printed = zip(bodies, [spec.bottle, *spec.distractors], strict=True)
+            return {prop.body: placed.label_text for prop, placed in printed if placed.label_text}
 
     def object_centre_in_base(self, body: int) -> np.ndarray:
         """The centre of a table object (not the bottle) half its height above its base, in the true base frame."""

@@ -73,8 +73,8 @@ def scene_cuts(spec: ScenarioSpec, trial: int, rng: np.random.Generator, setting
         true_box = (float(cols.min()), float(rows.min()), float(cols.max() + 1), float(rows.max() + 1))
         t0 = time.perf_counter()
         try:
-            window = plane_window(frame, click, world.table.height_m, settings.perception.click)
-            segment = segment_at(frame.image_rgb, click, settings.perception.click, window)
+            window, widest_px = plane_window(frame, click, world.table.height_m, settings.perception.click)
+            segment = segment_at(frame.image_rgb, click, settings.perception.click, window, widest_px)
             box_overlap = float(box_iou(segment.box_xyxy_px, [true_box])[0])
             mask_overlap = float((segment.mask & object_pixels).sum() / (segment.mask | object_pixels).sum())
         except TargetRejected:

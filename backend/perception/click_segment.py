@@ -42,17 +42,20 @@ def default_window(click_px: Sequence[float], image_shape: tuple[int, ...], shar
 
 
 def plane_window(frame, click_px: Sequence[float], support_height_m: float, settings: ClickSegmentSettings):
-    """A square round the click as wide as `window_side_m` is where the click's ray meets the support plane (the
-    object stands there or nearer, so it shows at least that large), in `frame` (a CameraFrame); None when the
-    ray does not meet the plane ahead."""
+    """(window, widest object in pixels) for a click in `frame` (a CameraFrame): a square round the click as wide
+    as `window_side_m` is where the click's ray meets the support plane, and how wide `object_max_width_m`
+    shows there (the object stands there or nearer, so it shows at least that large); None when the ray does
+    not meet the plane ahead."""
     try:
         _, range_m = intersect_plane(frame.ray_base(click_px), (0.0, 0.0, support_height_m), (0.0, 0.0, 1.0))
     except GeometryError:
         return None
-    side_px = frame.intrinsics.fy_px * settings.window_side_m / range_m
+    px_per_m = frame.intrinsics.fy_px / range_m
+    side_px = settings.window_side_m * px_per_m
     u, v = (float(c) for c in click_px)
     height, width = frame.image_rgb.shape[:2]
-    return _clipped((u - side_px / 2, v - side_px / 2, u + side_px / 2, v + side_px / 2), width, height)
+    window = _clipped((u - side_px / 2, v - side_px / 2, u + side_px / 2, v + side_px / 2), width, height)
+    return window, settings.object_max_width_m * px_per_m
 
 
 def _clipped(box, width: int, height: int) -> tuple[int, int, int, int]:
@@ -63,6 +66,14 @@ def _clipped(box, width: int, height: int) -> tuple[int, int, int, int]:
         min(width, int(np.ceil(x1))),
         min(height, int(np.ceil(y1))),
     )
+
+
+def _shrunk(window, click: tuple[int, int], factor: float, width: int, height: int) -> tuple[int, int, int, int]:
+    """The window `factor` as large round the click (never smaller than a few pixels), clipped to the image."""
+    x0, y0, x1, y1 = window
+    half_w, half_h = max(4.0, factor * (x1 - x0) / 2), max(4.0, factor * (y1 - y0) / 2)
+    u, v = click
+    return _clipped((u - half_w, v - half_h, u + half_w, v + half_h), width, height)
 
 
 def _cut(image: np.ndarray, click: tuple[int, int], window, settings: ClickSegmentSettings) -> np.ndarray:
@@ -94,11 +105,14 @@ def segment_at(
     click_px: Sequence[float],
     settings: ClickSegmentSettings,
     window_xyxy_px: Sequence[float] | None = None,
+    max_width_px: float | None = None,
 ) -> Segment:
     """The object under `click_px` (u, v), or TargetRejected when the click is off the image or nothing is cut.
 
     `window_xyxy_px`: where the object can be at most (default: `default_window_share` of the image round the
-    click)."""
+    click). `max_width_px`: the widest a holdable object can show (from the support plane's geometry); a cut
+    wider than that has taken in its surroundings, and is made again in a window `shrink_factor` as large, at
+    most `max_shrinks` times."""
     image = check_image(image_rgb)
     height, width = image.shape[:2]
     u, v = (float(c) for c in click_px)
@@ -113,6 +127,12 @@ def segment_at(
     if not (window[0] <= click[0] < window[2] and window[1] <= click[1] < window[3]):
         raise TargetRejected(f"the click {click} lies outside the window {window} it is cut in")
     pixels = _cut(image, click, window, settings)
+    for _ in range(settings.max_shrinks if max_width_px is not None else 0):
+        cols = np.nonzero(pixels.any(axis=0))[0]
+        if cols.max() + 1 - cols.min() <= max_width_px:
+            break
+        window = _shrunk(window, click, settings.shrink_factor, width, height)
+        pixels = _cut(image, click, window, settings)
     rows, cols = np.nonzero(pixels)
     if pixels.sum() < settings.min_area_px:
         raise TargetRejected(f"nothing stands out under the click at {click}: {int(pixels.sum())} px cut")

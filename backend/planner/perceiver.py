@@ -281,11 +281,12 @@ class Perceiver:
     def _cut_at(self, frame: CameraFrame, pixel: tuple[float, float]) -> Detection | None:
         """The object under the click cut out of the frame, as a box with no class; None when nothing is cut."""
         click = self.settings.perception.click
-        window = plane_window(frame, pixel, self.support_height_m(), click)
-        if window is None:
+        placed = plane_window(frame, pixel, self.support_height_m(), click)
+        if placed is None:
             return None
+        window, widest_px = placed
         try:
-            cut = segment_at(frame.image_rgb, pixel, click, window)
+            cut = segment_at(frame.image_rgb, pixel, click, window, widest_px)
         except TargetRejected:
             return None
         return Detection(CLICKED_LABEL, 1.0, cut.box_xyxy_px)

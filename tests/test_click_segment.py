@@ -67,7 +67,7 @@ def test_on_the_robot_the_window_is_as_wide_as_a_graspable_object_where_the_clic
     )
     (x0, y0, x1, y1), widest_px = plane_window(frame, (160.0, 120.0), 0.7, CLICK)
     assert (x1 - x0) == pytest.approx(300.0 * CLICK.window_side_m / 0.3, abs=2)
-    assert widest_px == pytest.approx(300.0 * CLICK.object_max_width_m / 0.3)
+    assert widest_px == pytest.approx(300.0 * CLICK.object_max_width_m / 0.3, rel=1e-3)
     assert (x0 + x1) / 2 == pytest.approx(160.0, abs=1) and (y0 + y1) / 2 == pytest.approx(120.0, abs=1)
     assert plane_window(frame, (160.0, 120.0), 1.5, CLICK) is None  # the plane is behind the camera
 

@@ -1,4 +1,4 @@
-"""Scenario specs (JSON) and the seeded worlds they generate.
+"""Scenario specs (JSON) and the seeded worlds they generate (`world_spec.py` holds what a world is).
 
 A spec gives ranges; `generate_world(spec, trial)` draws one concrete world
 from them with a generator seeded by (spec.seed, trial), so the same spec and
@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +18,16 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from backend.errors import ScenarioError
 from backend.pepper import CAMERAS
 
+# The world's parts (robot_adapters/sim/world_spec.py) are imported from here as well.
+from robot_adapters.sim.world_spec import NOMINAL_CAMERAS as NOMINAL_CAMERAS
+from robot_adapters.sim.world_spec import Furniture as Furniture
+from robot_adapters.sim.world_spec import Lighting as Lighting
+from robot_adapters.sim.world_spec import Placed as Placed
+from robot_adapters.sim.world_spec import Rgb as Rgb
+from robot_adapters.sim.world_spec import TableWorld as TableWorld
+from robot_adapters.sim.world_spec import TrueCamera as TrueCamera
+from robot_adapters.sim.world_spec import WorldSpec as WorldSpec
+
 DEFAULT_SCENARIO_PATH = Path(__file__).with_name("scenarios") / "default.json"
 BOTTLE_MAX_MASS_KG = 0.2
 DISTRACTOR_KINDS = ("cup", "mug", "vase", "box", "book")
@@ -26,41 +35,15 @@ DISTRACTOR_MASS_KG = {"cup": 0.25, "mug": 0.35, "vase": 0.6, "box": 0.3, "book":
 BOTTLE_SHAPE_NAMES = ("water", "soda", "flask", "slim")
 # Generic (WHO INN) names of common tablets, printed on the simulated medicine cartons.
 DRUG_NAMES = (
-    "Ibuprofen",
-    "Paracetamol",
-    "Aspirin",
-    "Amoxicillin",
-    "Omeprazole",
-    "Metformin",
-    "Atorvastatin",
-    "Simvastatin",
-    "Lisinopril",
-    "Amlodipine",
-    "Cetirizine",
-    "Loratadine",
-    "Diclofenac",
-    "Naproxen",
-    "Ramipril",
-    "Bisoprolol",
-    "Levothyroxine",
-    "Furosemide",
-    "Pantoprazole",
-    "Sertraline",
-    "Citalopram",
-    "Tramadol",
-    "Prednisolone",
-    "Montelukast",
-    "Losartan",
-    "Metoprolol",
-    "Allopurinol",
-    "Clopidogrel",
-)
+    "Ibuprofen", "Paracetamol", "Aspirin", "Amoxicillin", "Omeprazole", "Metformin", "Atorvastatin", "Simvastatin",
+    "Lisinopril", "Amlodipine", "Cetirizine", "Loratadine", "Diclofenac", "Naproxen", "Ramipril", "Bisoprolol",
+    "Levothyroxine", "Furosemide", "Pantoprazole", "Sertraline", "Citalopram", "Tramadol", "Prednisolone",
+    "Montelukast", "Losartan", "Metoprolol", "Allopurinol", "Clopidogrel",
+)  # fmt: skip
 PRINT_FONT_NAMES = ("sans", "sans-bold", "serif", "serif-bold")
 START_CLEARANCE_M = 0.4  # robot start to any obstacle: Pepper's 0.225 m skirt plus room to turn
 CAMERA_STREAM = 1  # the cameras draw from their own stream of each trial's seed
 CARTON_STREAM = 2  # and so do the medicine cartons: worlds without cartons stay as they were
-
-Rgb = tuple[float, float, float]
 
 
 class _Spec(BaseModel):
@@ -269,96 +252,6 @@ class ScenarioSpec(_Spec):
     robot: RobotStartSpec = RobotStartSpec()
     noise: NoiseSpec = NoiseSpec()
     camera: CameraSpreadSpec = CameraSpreadSpec()
-
-
-# ------------------------------------------------------------- worlds ---
-
-
-@dataclass(frozen=True)
-class Placed:
-    """An object standing on the table or floor: position of its base centre, yaw, size, colours."""
-
-    kind: str
-    position_m: tuple[float, float, float]
-    yaw_rad: float
-    height_m: float
-    width_m: float  # diameter for round objects
-    mass_kg: float
-    colour: Rgb
-    shape: str = ""
-    label_colour: Rgb = (1.0, 1.0, 1.0)
-    cap_colour: Rgb = (1.0, 1.0, 1.0)
-    texture_seed: int = 0
-    # Printed cartons: the name on them, their thickness (width_m is along their broad face), print and ink.
-    label_text: str = ""
-    depth_m: float = 0.0
-    font: str = ""
-    ink_colour: Rgb = (0.0, 0.0, 0.0)
-
-
-@dataclass(frozen=True)
-class TableWorld:
-    centre_m: tuple[float, float]
-    yaw_rad: float  # the table's +x axis points from its centre towards the edge the robot faces
-    width_m: float
-    depth_m: float
-    height_m: float
-    colour: Rgb
-
-
-@dataclass(frozen=True)
-class Furniture:
-    """A cabinet or shelf standing against a wall: an obstacle for the base and clutter for the cameras."""
-
-    centre_m: tuple[float, float]
-    yaw_rad: float  # its width runs along its local x
-    width_m: float
-    depth_m: float
-    height_m: float
-    colour: Rgb
-
-
-@dataclass(frozen=True)
-class Lighting:
-    ambient: float
-    diffuse: float
-    specular: float
-    direction: tuple[float, float, float]
-
-
-@dataclass(frozen=True)
-class TrueCamera:
-    """One simulated camera as it really is, against the nominal one the software assumes."""
-
-    focal_scale: float = 1.0
-    aspect_scale: float = 1.0
-    centre_offset_px: tuple[float, float] = (0.0, 0.0)  # (cx, cy) at 640x480
-    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)  # OpenCV's k1 k2 p1 p2 k3
-    mount_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)  # about the optical frame's x, y, z
-
-    @property
-    def nominal(self) -> bool:
-        return self == TrueCamera()
-
-
-NOMINAL_CAMERAS = {"top": TrueCamera(), "bottom": TrueCamera()}
-
-
-@dataclass(frozen=True)
-class WorldSpec:
-    scenario: str
-    seed: int
-    trial: int
-    room_size_m: tuple[float, float]
-    table: TableWorld
-    bottle: Placed
-    distractors: tuple[Placed, ...]
-    furniture: tuple[Furniture, ...]
-    lighting: Lighting
-    robot_start: tuple[float, float, float]  # x, y, yaw in the world
-    odometry_noise: float
-    actuation_noise: float
-    cameras: dict[str, TrueCamera] = field(default_factory=lambda: dict(NOMINAL_CAMERAS))
 
 
 def _uniform(rng: np.random.Generator, bounds) -> float:

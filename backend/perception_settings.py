@@ -1,0 +1,117 @@
+"""The perception sections of `backend.config.Settings`: which detector, depth method and text reader run, and
+how a clicked object is cut out."""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import Field
+
+from backend.settings_base import START_ONLY, _Section
+
+DepthBackend = Literal["fused", "support-plane", "two-view", "depth-anything-v2", "sim-oracle"]
+DetectorBackend = Literal["ssd-oidv4", "centernet-coco", "yolo", "yolo-onnx", "sim-oracle"]
+
+
+class DepthCalibration(_Section):
+    """Per camera: calibrated distance = scale * estimated distance + offset_m (`pepper-grasp calibrate depth`)."""
+
+    scale: float = Field(1.0, ge=0.1, le=10.0)
+    offset_m: float = Field(0.0, ge=-1.0, le=1.0)
+
+
+class TextReadingSettings(_Section):
+    """Reading the text printed on objects (`backend/perception/text_reader.py`): PP-OCR's networks through
+    RapidOCR, from its package, on the CPU."""
+
+    reader: Literal["rapidocr", "none"] = "rapidocr"
+    # The text detector sees each image with its short side scaled to this (up for a QVGA frame, whose small
+    # print it would miss, down for a photograph), and never more than max_megapixels.
+    detect_side_px: int = Field(720, ge=32, le=4096)
+    max_megapixels: float = Field(4.0, gt=0, le=40)
+    min_read_score: float = Field(0.5, gt=0, lt=1)  # the recogniser's confidence below which a read is dropped
+    # A wanted text matches an object's text when at most this share of its letters must change (text_match.py).
+    match_min_similarity: float = Field(0.6, gt=0, le=1)
+    upside_down: bool = True  # also read text turned half round (a box lying either way)
+    threads: int = Field(2, ge=1, le=64)
+    # Reading one object: its box widened by this share of its size each side (print runs to the edges), then
+    # enlarged as a whole image would be. A drug name 12 px tall in a VGA frame is read this way, and missed
+    # when the whole frame is read.
+    object_margin_fraction: float = Field(0.15, ge=0, le=1)
+    # The crop's short side is scaled to this for the text detector: about 3x for a carton in a VGA frame.
+    # Measured on the label bench (seeds 11 and 12, 74 scenes): 240 px read 69 names exactly, 480 px 65.
+    object_detect_side_px: int = Field(240, ge=32, le=4096)
+    object_min_side_px: int = Field(16, ge=4, le=256)  # a box smaller than this on a side holds nothing legible
+    # An image is read whole, then around each of at most object_reads_max detected objects (best first) whose
+    # box covers no more than object_max_area_fraction of it (a larger one is read well enough whole).
+    object_reads_max: int = Field(6, ge=0, le=32)
+    object_max_area_fraction: float = Field(0.25, gt=0, le=1)
+
+
+class ClickSegmentSettings(_Section):
+    """Cutting the clicked object out of the image with no class (`backend/perception/click_segment.py`)."""
+
+    seed_radius_px: int = Field(3, ge=1, le=32)  # round the click: certainly the object
+    core_share: float = Field(0.3, gt=0, le=1)  # of the window's sides round the click: probably the object
+    default_window_share: float = Field(0.4, gt=0, le=1)  # of the short side, round a photograph's click
+    iterations: int = Field(8, ge=1, le=20)  # GrabCut's
+    min_area_px: int = Field(30, ge=1)  # a cut smaller than this is no object
+    # On the robot, the window is a square this wide where the click's ray meets the support plane: room for an
+    # object the hand can take (a bottle is 0.2 m tall) and some of what is round it, whose colours GrabCut learns.
+    window_side_m: float = Field(0.3, gt=0, le=2)
+    # A cut wider than this where the click's ray meets the plane, nearly the window's width, has run into what is
+    # round the object (a plank of the table top): it is made again in a window shrink_factor as large, at most
+    # max_shrinks times. The object stands nearer than that point, so it shows wider: 0.2 m cost boxes and books
+    # their cuts on the worked seed, 0.28 m none.
+    object_max_width_m: float = Field(0.28, gt=0, le=2)
+    shrink_factor: float = Field(0.6, gt=0, lt=1)
+    max_shrinks: int = Field(2, ge=0, le=5)
+
+
+class PerceptionSettings(_Section):
+    """Which detector and depth method run, and their thresholds. sim-oracle is for tests and ablations."""
+
+    detector: DetectorBackend = "ssd-oidv4"
+    # yolo: a .pt file (ultralytics) ; yolo-onnx: an .onnx export; ssd-oidv4 and centernet-coco: empty = the
+    # cached default (a centernet-coco path names its model.json, its weight file beside it).
+    detector_model_path: str = Field("", max_length=4096, json_schema_extra=START_ONLY)
+    # Matched case-insensitively against the model's label map ("Bottle" in OpenImages, "bottle" in COCO).
+    target_label: str = Field("bottle", min_length=1, max_length=100)
+    tiles: bool = True  # the SSD also runs on 2x2 overlapping tiles: small, far objects
+    # A candidate needs search_score_min in the frame; it is confirmed when the look score (the mean of
+    # its frame score and its scores in crops zoomed to zoom_factors times its size) reaches
+    # confirm_score_min. Measured: vases reach 0.38 as a look, bottles within 1 m 0.40+.
+    search_score_min: float = Field(0.3, gt=0, lt=1)
+    confirm_score_min: float = Field(0.4, gt=0, lt=1)
+    zoom_factors: tuple[Annotated[float, Field(ge=1.0, le=8.0)], ...] = Field((2.0, 3.0), max_length=6)
+    # Depth per camera. fused = support plane and two views, weighed by their uncertainties. The bottom
+    # camera sees the bottle from 0.3-0.5 m, where a detector's box stops short of the foot and biases the
+    # support plane (4.7 cm RMSE measured, against 1.6 cm for two views alone).
+    depth_top: DepthBackend = "fused"
+    depth_bottom: DepthBackend = "two-view"
+    # Support plane assumed until one is measured (two views measure it): 0 = the floor.
+    support_height_m: float = Field(0.0, ge=0, le=2.0)
+    # Error models the estimators report uncertainties with.
+    tilt_error_rad: float = Field(math.radians(1.0), ge=0, le=0.5)
+    odometry_error_m: float = Field(0.01, ge=0, le=1.0)
+    pixel_error_px: float = Field(1.5, ge=0, le=100)
+    # A second look is taken this far sideways per metre of range (bounded), so two views stay useful far out.
+    baseline_per_range: float = Field(0.15, gt=0, le=1.0)
+    baseline_min_m: float = Field(0.10, gt=0, le=1.0)
+    baseline_max_m: float = Field(0.30, gt=0, le=2.0)
+    # The first bottom-camera look replaces the top camera's track, unless it lands further from it than this
+    # (or the track's 3-sigma gate, if wider): then it is held, and the next bottom look decides (beside it:
+    # the two replace the track; beside the track: the held look was of another object).
+    bottom_handover_gate_m: float = Field(0.15, gt=0, le=2.0)
+    # A look with several confirmed boxes measures up to this many, nearest the track first, for one that agrees.
+    max_boxes_measured: int = Field(3, ge=1, le=10)
+    # Depth Anything V2 (metric indoor, transformers folder); the reference's max_depth: top 20, bottom 13.
+    depth_anything_model_dir: str = Field("", max_length=4096, json_schema_extra=START_ONLY)
+    depth_anything_max_depth_top_m: float = Field(20.0, gt=0, le=100)
+    depth_anything_max_depth_bottom_m: float = Field(13.0, gt=0, le=100)
+    depth_anything_input_size_px: int = Field(252, ge=14, le=2048)
+    depth_calibration_top: DepthCalibration = DepthCalibration()
+    depth_calibration_bottom: DepthCalibration = DepthCalibration()
+    text: TextReadingSettings = TextReadingSettings()
+    click: ClickSegmentSettings = ClickSegmentSettings()

@@ -62,8 +62,8 @@ class ClickSegmentSettings(_Section):
     window_side_m: float = Field(0.3, gt=0, le=2)
     # A cut wider than this where the click's ray meets the plane, nearly the window's width, has run into what is
     # round the object (a plank of the table top): it is made again in a window shrink_factor as large, at most
-    # max_shrinks times. The object stands nearer than that point, so it shows wider: 0.2 m cost boxes and books
-    # their cuts on the worked seed, 0.28 m none.
+    # max_shrinks times. The object stands nearer than that point, so it shows wider: on the worked seed 0.2 m
+    # found 0.6 of boxes and 0.89 of books, 0.28 m 0.8 and 1.0 (one cut at all: 1.0 and 1.0).
     object_max_width_m: float = Field(0.28, gt=0, le=2)
     shrink_factor: float = Field(0.6, gt=0, lt=1)
     max_shrinks: int = Field(2, ge=0, le=5)

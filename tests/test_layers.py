@@ -19,6 +19,7 @@ LAYERS: list[tuple[str, ...]] = [
         "backend.config",
         "backend.settings_base",
         "backend.tool_settings",
+        "backend.perception_settings",
         "backend.robot_password",
     ),
     ("backend.geometry", "backend.kinematics"),

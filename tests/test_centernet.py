@@ -233,12 +233,12 @@ def test_the_coco_detector_names_a_rendered_bottle_a_bottle_at_three_quarters_of
     from robot_adapters.sim.session import SimSession
 
     world = generate_world(load_scenario(), trial)
-    x, y, _ = world.bottle.position_m
+    x, y, _ = world.target.position_m
     facing = world.table.yaw_rad + math.pi
     world = dataclasses.replace(world, robot_start=(x - 0.75 * math.cos(facing), y - 0.75 * math.sin(facing), facing))
     with SimSession(world, Settings().sim.model_copy(update={"realtime_factor": 0.0})) as sim:
         sim.adapter.connect()
-        p = sim.truth.bottle_in_base()
+        p = sim.truth.target_in_base()
         tilt = math.atan2(1.15 - p[2], math.hypot(p[0], p[1]))
         sim.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [math.atan2(p[1], p[0]), tilt], 0.4)
         sim.adapter.select_camera("top")

@@ -87,7 +87,7 @@ def test_a_click_on_an_object_no_detector_boxes_places_it_at_its_foot_not_where_
     with grasp_sim(world_before_bottle(trial=0, distance_m=0.9)) as (sim, machine):
         # The table's height as a look at it measures it (two views give it to about a centimetre).
         machine.perceiver.support.measure(sim.truth.support_height_m() + 0.005, 0.01)
-        p = sim.truth.bottle_in_base()
+        p = sim.truth.target_in_base()
         tilt = math.atan2(1.15 - p[2], math.hypot(p[0], p[1]))
         sim.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [math.atan2(p[1], p[0]), tilt], 0.4)
         frame = machine.perceiver.capture("top")

@@ -30,12 +30,12 @@ from tests.support.grasp_sim import DATASHEET_SCENARIO
 def look(request, tmp_path_factory):
     """A frame of the bottle from `distance` m, its oracle box, and the truth to compare with."""
     world = generate_world(DATASHEET_SCENARIO, 1)
-    bx, by, _ = world.bottle.position_m
+    bx, by, _ = world.target.position_m
     world = dataclasses.replace(world, robot_start=(bx - request.param, by + 0.1, 0.0))  # the table faces -x
     with SimSession(world, SimSettings(realtime_factor=0.0), tmp_path_factory.mktemp("assets")) as sim:
         adapter, truth = sim.adapter, sim.truth
         adapter.connect()
-        bottle = truth.bottle_in_base()
+        bottle = truth.target_in_base()
         adapter.move_to(0.0, 0.0, math.atan2(bottle[1], bottle[0]))
         pitch = math.atan2(1.15 - world.table.height_m, request.param)
         adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [0.0, pitch], 0.5)
@@ -43,7 +43,7 @@ def look(request, tmp_path_factory):
         for step in range(2):
             frame = adapter.camera_frame()
             detections = SegmentationDetector(truth).detect(frame.image_rgb)
-            frames.append((frame, detections[0], truth.bottle_point_in_base(TARGET_HEIGHT_FRACTION)))
+            frames.append((frame, detections[0], truth.target_point_in_base(TARGET_HEIGHT_FRACTION)))
             if step == 0:
                 adapter.move_to(0.0, 0.12, 0.0)  # a sideways step for the second view
         yield frames, world
@@ -55,7 +55,7 @@ def test_the_support_plane_gives_the_bottle_within_two_centimetres(look):
     estimate = SupportPlaneDepth(world.table.height_m).estimate(frame, detection)
     # Exact pose and plane: what is left is the object's shape (a rounded base, a narrower foot).
     assert np.linalg.norm(estimate.point_base_m - truth_point) < 0.02
-    assert estimate.object_height_m == pytest.approx(world.bottle.height_m, abs=0.01)
+    assert estimate.object_height_m == pytest.approx(world.target.height_m, abs=0.01)
     assert 0 < estimate.uncertainty_m < 0.1
 
 
@@ -93,7 +93,7 @@ def test_the_ground_truth_oracle_is_exact_and_can_be_noisy(tmp_path):
     from backend.perception.oracles import GroundTruthDepth
 
     world = generate_world(DATASHEET_SCENARIO, 2)
-    bx, by, _ = world.bottle.position_m
+    bx, by, _ = world.target.position_m
     world = dataclasses.replace(world, robot_start=(bx - 1.0, by, 0.0))
     with SimSession(world, SimSettings(realtime_factor=0.0), tmp_path) as sim:
         sim.adapter.connect()

@@ -281,19 +281,19 @@ def _sim_look(trial: int, camera: str, distance_m: float, lateral_m: float, asse
     """A frame of the bottle from about `distance_m` away, head aimed at it; its box and true distance."""
     world = generate_world(DATASHEET_SCENARIO, trial)
     camera_height = 1.15 if camera == "top" else 1.05
-    drop = camera_height - (world.table.height_m + world.bottle.height_m / 2)
+    drop = camera_height - (world.table.height_m + world.target.height_m / 2)
     horizontal = math.sqrt(max(distance_m**2 - drop**2, 0.0)) + 0.05  # the cameras sit ~5 cm ahead of the base
     facing = world.table.yaw_rad + math.pi
-    bx, by, _ = world.bottle.position_m
+    bx, by, _ = world.target.position_m
     x = bx - horizontal * math.cos(facing) - lateral_m * math.sin(facing)
     y = by - horizontal * math.sin(facing) + lateral_m * math.cos(facing)
     world = dataclasses.replace(world, robot_start=(x, y, facing))
     with SimSession(world, SimSettings(realtime_factor=0.0), asset_dir) as sim:
         adapter, truth = sim.adapter, sim.truth
         adapter.connect()
-        bottle = truth.bottle_in_base()
+        bottle = truth.target_in_base()
         adapter.move_to(0.0, 0.0, math.atan2(bottle[1], bottle[0]))
-        target = truth.bottle_point_in_base(TARGET_HEIGHT_FRACTION)
+        target = truth.target_point_in_base(TARGET_HEIGHT_FRACTION)
         neck_m = 0.820 + 0.1699 + 0.11
         pitch = math.atan2(neck_m - target[2], math.hypot(target[0], target[1])) - CAMERA_PITCH_RAD[camera]
         adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [math.atan2(target[1], target[0]), pitch], 0.4)
@@ -301,7 +301,7 @@ def _sim_look(trial: int, camera: str, distance_m: float, lateral_m: float, asse
         frame = adapter.camera_frame()
         boxes = SegmentationDetector(truth).detect(frame.image_rgb)
         assert boxes, f"the bottle is not in view of the {camera} camera"
-        point = truth.bottle_point_in_base(TARGET_HEIGHT_FRACTION)
+        point = truth.target_point_in_base(TARGET_HEIGHT_FRACTION)
         return frame, boxes[0], float(np.linalg.norm(point - frame.T_base_camera[:3, 3])), world.table.height_m
 
 

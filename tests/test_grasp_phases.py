@@ -38,12 +38,12 @@ def assert_succeeded(record) -> None:
 
 def test_search_finds_the_bottle_behind_the_robot_and_faces_it_with_a_target_within_5_cm():
     with grasp_sim(world_before_bottle(trial=0, distance_m=1.5, heading_rad=math.pi)) as (sim, machine):
-        assert abs(bearing_deg(sim.truth.bottle_point_in_base(MID_HEIGHT))) > 150  # it starts facing away
+        assert abs(bearing_deg(sim.truth.target_point_in_base(MID_HEIGHT))) > 150  # it starts facing away
 
         record = machine.run_phase(Phase.SEARCH)
 
         assert_succeeded(record)
-        truth = sim.truth.bottle_point_in_base(MID_HEIGHT)
+        truth = sim.truth.target_point_in_base(MID_HEIGHT)
         target = machine.perceiver.target_in_base()
         assert target is not None and np.linalg.norm(target - truth) < 0.05
         assert abs(bearing_deg(truth)) < 5  # turned to face it
@@ -65,7 +65,7 @@ def test_a_search_after_the_target_was_lost_looks_first_where_the_map_last_saw_i
         assert any("where the map last saw the target" in n for n in notes)
         looks = [o["look"] for o in record.observations if "look" in o]
         assert looks[0]["target"] is not None  # the first look, at the mapped place, saw it: no scan around
-        truth = sim.truth.bottle_point_in_base(MID_HEIGHT)
+        truth = sim.truth.target_point_in_base(MID_HEIGHT)
         assert abs(bearing_deg(truth)) < 5
 
 
@@ -76,7 +76,7 @@ def test_approach_from_a_metre_and_a_half_ends_at_the_stand_off_facing_the_bottl
         record = machine.run_phase(Phase.APPROACH)
 
         assert_succeeded(record)
-        truth = sim.truth.bottle_point_in_base(MID_HEIGHT)
+        truth = sim.truth.target_point_in_base(MID_HEIGHT)
         assert math.hypot(truth[0], truth[1]) == pytest.approx(G.approach_standoff_m, abs=0.06)
         assert abs(bearing_deg(truth)) < 5
         assert [c["command"] for c in record.commands].count("move_to") >= 2  # legs, then squaring up
@@ -101,7 +101,7 @@ def test_approach_goes_round_a_box_the_lasers_mapped_on_the_straight_way_in():
         notes = [o["note"] for o in record.observations if "note" in o]
         assert any("round it" in n for n in notes), notes
         assert not any("security distance stopped the move" in n for n in notes), notes
-        truth = sim.truth.bottle_point_in_base(MID_HEIGHT)
+        truth = sim.truth.target_point_in_base(MID_HEIGHT)
         assert math.hypot(truth[0], truth[1]) == pytest.approx(G.approach_standoff_m, abs=0.08)
 
 
@@ -116,7 +116,7 @@ def test_refine_from_the_stand_off_puts_the_target_within_max_error_of_the_ideal
         assert last["error_m"] <= G.max_error_m
         assert last["heading_error_rad"] <= G.max_heading_error_rad
         # The simulator agrees: the bottle stands where the grasp wants it.
-        truth = sim.truth.bottle_point_in_base(MID_HEIGHT)
+        truth = sim.truth.target_point_in_base(MID_HEIGHT)
         assert np.linalg.norm(truth[:2] - np.array(last["ideal_base_m"])) <= G.max_error_m + 0.005
         assert machine.plan.hand == "right"  # the configured hand
         assert machine.next_phase is Phase.REACH
@@ -132,7 +132,7 @@ def test_reach_grasp_verify_and_lift_from_a_refined_pose_hold_the_bottle_clear_o
             assert_succeeded(record)
 
         assert sim.truth.held_by() == machine.plan.hand == "right"
-        assert sim.truth.bottle_height_above_table_m() > 0.05
+        assert sim.truth.target_height_above_table_m() > 0.05
         assert machine.session.status is SessionStatus.SUCCEEDED and machine.next_phase is None
         reach = machine.phases[2]
         assert "preview" in reach.observations[0]  # the IK preview came before any motion

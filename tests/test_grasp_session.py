@@ -147,7 +147,7 @@ def test_the_world_map_after_each_phase_is_stored_and_has_the_target_where_the_b
     before_reach = MapSnapshot.model_validate(next(e for e in maps if e.phase is Phase.REFINE).data)
     (mapped,) = [o for o in before_reach.objects if o.is_target]
     world = generate_world(DATASHEET_SCENARIO, ORACLE_TRIAL)
-    truth = apply(invert(planar_transform(*world.robot_start)), world.bottle.position_m)
+    truth = apply(invert(planar_transform(*world.robot_start)), world.target.position_m)
     assert np.linalg.norm(np.array(mapped.point_odom_m[:2]) - truth[:2]) < 0.05
     assert target.label.lower() == "bottle" and target.looks >= 2
 
@@ -205,7 +205,7 @@ def test_a_step_through_reach_waits_for_approval_and_the_phases_follow_the_opera
     ):
         assert machine.run_phase().phase is Phase.SEARCH
         detected = machine.perceiver.target_in_base()
-        picked = sim.truth.bottle_point_in_base(0.5) + np.array([0.0, 0.01, 0.0])  # the operator's own point
+        picked = sim.truth.target_point_in_base(0.5) + np.array([0.0, 0.01, 0.0])  # the operator's own point
         machine.set_target_point(picked)
         with PreviewAnswerer(machine, approve=True) as operator:
             while not machine.finished:
@@ -316,7 +316,7 @@ def test_a_missed_grasp_is_recovered_by_backing_off_refining_and_reaching_again(
         second_reach = [r for r in machine.phases if r.phase is Phase.REACH][1]
         assert second_reach.attempt == 2 and second_reach.inputs["grasp_attempts"] == 1
         assert machine.session.status is SessionStatus.SUCCEEDED, outcomes
-        assert sim.truth.held_by() == "right" and sim.truth.bottle_height_above_table_m() > 0.05
+        assert sim.truth.held_by() == "right" and sim.truth.target_height_above_table_m() > 0.05
 
 
 # -- operator controls on an autonomous run -------------------------------------------------------------

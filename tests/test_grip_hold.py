@@ -30,7 +30,7 @@ def test_a_lifted_bottle_slips_out_of_a_hand_whose_stiffness_is_cut_and_stays_wh
         sim.adapter.wait(1.0)
 
         assert sim.truth.held_by() is None
-        assert sim.truth.bottle_height_above_table_m() < 0.03  # fell back to the table
+        assert sim.truth.target_height_above_table_m() < 0.03  # fell back to the table
 
 
 @pytest.fixture(scope="module")

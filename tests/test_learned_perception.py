@@ -60,11 +60,11 @@ def rendered(tmp_path_factory):
     from robot_adapters.sim.session import SimSession
 
     world = generate_world(load_scenario(), 0)
-    bx, by, _ = world.bottle.position_m
+    bx, by, _ = world.target.position_m
     world = dataclasses.replace(world, robot_start=(bx - 0.7, by, 0.0))
     with SimSession(world, SimSettings(realtime_factor=0.0), tmp_path_factory.mktemp("assets")) as sim:
         sim.adapter.connect()
-        b = sim.truth.bottle_in_base()
+        b = sim.truth.target_in_base()
         sim.adapter.move_to(0.0, 0.0, math.atan2(b[1], b[0]))
         sim.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [0.0, 0.35], 0.5)
         frame = sim.adapter.camera_frame()

@@ -57,7 +57,7 @@ def test_the_simulators_bottles_are_within_the_payload_by_their_perceived_size_a
     with grasp_sim(world_before_bottle(trial=0, distance_m=1.5)) as (sim, machine):
         assert machine.run_phase(Phase.SEARCH).outcome is PhaseOutcome.SUCCEEDED
         size = perceived_size(machine.plan.last_sighting)
-        bottle = sim.truth.world_spec.bottle
+        bottle = sim.truth.world_spec.target
         assert size is not None
         assert 0.6 * bottle.width_m < size.width_m < 1.1 * bottle.width_m
         assert 0.6 * bottle.height_m < size.height_m < 1.2 * bottle.height_m

@@ -74,7 +74,7 @@ def test_scenarios_put_no_cartons_on_the_table_unless_asked_and_cartons_leave_th
     with_cartons = plain.model_copy(update={"cartons": CartonSpec(count=(2, 3))})
     for trial in range(10):
         before, after = generate_world(plain, trial), generate_world(with_cartons, trial)
-        assert after.bottle == before.bottle and after.table == before.table
+        assert after.target == before.target and after.table == before.table
         assert after.robot_start == before.robot_start
         assert after.distractors[: len(before.distractors)] == before.distractors
 
@@ -95,7 +95,7 @@ def test_look_alike_cartons_differ_by_name_only_stand_near_the_edge_and_clear_of
         for c in cartons:
             inside = float((edge - np.array(c.position_m[:2])) @ normal)
             assert spec.cartons.edge_offset_m[0] - 1e-9 <= inside <= spec.cartons.edge_offset_m[1] + 1e-9
-            assert math.dist(c.position_m[:2], world.bottle.position_m[:2]) > 0.1
+            assert math.dist(c.position_m[:2], world.target.position_m[:2]) > 0.1
             assert 0 < c.mass_kg <= 0.08
         along = [float((np.array(c.position_m[:2]) - edge) @ np.array([-normal[1], normal[0]])) for c in cartons]
         assert max(along) - min(along) <= 2 * spec.cartons.cluster_m + 1e-9

@@ -138,20 +138,20 @@ def test_the_same_world_renders_the_same_image(tmp_path):
 
 def test_the_bottle_appears_where_the_camera_model_projects_it(tmp_path):
     world = generate_world(DATASHEET_SCENARIO, 0)
-    bottle_x, bottle_y, _ = world.bottle.position_m
+    bottle_x, bottle_y, _ = world.target.position_m
     world = dataclasses.replace(world, robot_start=(bottle_x - 1.4, bottle_y + 0.2, 0.0))  # the table faces -x
     with SimSession(world, STEPPED, tmp_path) as sim:
         adapter, truth = sim.adapter, sim.truth
         adapter.connect()
-        bottle = truth.bottle_in_base()
+        bottle = truth.target_in_base()
         adapter.move_to(0.0, 0.0, math.atan2(bottle[1], bottle[0]))
         adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [0.0, 0.3], 0.5)  # look down at the table
         adapter.select_camera("top")
         frame = adapter.camera_frame()
-        point = apply(invert(planar_transform(*truth.robot_pose()) @ frame.T_base_camera), truth.bottle_centre_world())
+        point = apply(invert(planar_transform(*truth.robot_pose()) @ frame.T_base_camera), truth.target_centre_world())
         u, v = frame.intrinsics.project(point)
         _, camera, mask = truth.last_segmentation()
-        rows, cols = np.nonzero((mask & ((1 << 24) - 1)) == truth.bottle_body)
+        rows, cols = np.nonzero((mask & ((1 << 24) - 1)) == truth.target_body)
         assert camera == "top" and len(rows) > 20
         assert cols.min() <= u <= cols.max() and rows.min() <= v <= rows.max()
         assert abs(np.median(cols) - u) < 2.0  # the axis of the bottle is where the model says
@@ -188,7 +188,7 @@ def test_both_renderers_draw_the_same_scene(tmp_path):
             if renderer == "egl" and not sim.world.use_egl:
                 pytest.skip("pybullet's EGL renderer does not load on this machine")
             sim.adapter.connect()
-            bottle = sim.truth.bottle_in_base()
+            bottle = sim.truth.target_in_base()
             sim.adapter.move_to(0.0, 0.0, math.atan2(bottle[1], bottle[0]))
             frame = sim.adapter.camera_frame()
             masks[renderer] = sim.truth.last_segmentation()[2] & ((1 << 24) - 1)

@@ -26,7 +26,7 @@ def kinematics():
 
 def _world(trial=1, **bottle_changes):
     world = generate_world(load_scenario(), trial)
-    return dataclasses.replace(world, bottle=dataclasses.replace(world.bottle, **bottle_changes))
+    return dataclasses.replace(world, target=dataclasses.replace(world.target, **bottle_changes))
 
 
 def test_a_scripted_ground_truth_grasp_lifts_the_bottle(kinematics, tmp_path):
@@ -35,7 +35,7 @@ def test_a_scripted_ground_truth_grasp_lifts_the_bottle(kinematics, tmp_path):
         result = run_episode(sim.adapter, sim.truth, kinematics)
         assert result.success, result
         assert sim.truth.held_by() == "right"
-        assert sim.truth.bottle_height_above_table_m() > 0.08
+        assert sim.truth.target_height_above_table_m() > 0.08
         # The paddles stopped on the bottle: an empty hand would close to 0.02.
         assert sim.adapter.state().hand_opening["right"] > 0.2
 
@@ -55,7 +55,7 @@ def _reach_beside_the_bottle(sim, kinematics, offset_m):
 
     sim.adapter.move_to(*_relative(sim.truth, _stand_off_pose(sim.truth, "right")))
     sim.adapter.open_hand("right")
-    target = sim.truth.bottle_in_base() + offset_m
+    target = sim.truth.target_in_base() + offset_m
     start = {n: v for n, v in sim.adapter.state().joints_rad.items() if n in kinematics.limits}
     solution = kinematics.solve(IkRequest("right", tuple(target), SIDE_GRASP, start=start))
     assert solution.reached
@@ -77,7 +77,7 @@ def test_a_bottle_heavier_than_the_hand_can_lift_slips_out(kinematics, tmp_path)
         result = run_episode(sim.adapter, sim.truth, kinematics)
         assert not result.success and result.failure == "grasp_missed"
         assert sim.truth.held_by() is None
-        assert sim.truth.bottle_height_above_table_m() < 0.05  # back on the table (standing or fallen)
+        assert sim.truth.target_height_above_table_m() < 0.05  # back on the table (standing or fallen)
 
 
 @pytest.mark.parametrize("grasp_mode", ["friction", "attach"])
@@ -90,7 +90,7 @@ def test_an_estop_keeps_the_grip_on_a_lifted_bottle(kinematics, tmp_path, grasp_
         sim.adapter.stop()
         sim.adapter.wait(2.0)
         assert sim.truth.held_by() == "right"
-        assert sim.truth.bottle_height_above_table_m() > 0.05
+        assert sim.truth.target_height_above_table_m() > 0.05
 
 
 def test_a_hand_holding_a_look_alike_is_told_apart_from_one_holding_the_bottle(tmp_path):

@@ -27,7 +27,7 @@ def test_the_same_spec_and_seed_give_the_same_worlds(spec):
 def test_every_default_world_is_a_graspable_bottle_near_a_table_edge(spec):
     for trial in range(spec.trials):
         world = generate_world(spec, trial)
-        table, bottle = world.table, world.bottle
+        table, bottle = world.table, world.target
         normal = np.array([math.cos(table.yaw_rad), math.sin(table.yaw_rad)])
         edge = np.array(table.centre_m) + normal * table.depth_m / 2
         inside = float((edge - np.array(bottle.position_m[:2])) @ normal)

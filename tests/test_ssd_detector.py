@@ -328,21 +328,21 @@ def render_scene(trial: int, distance_m: float, facing_away: bool = False) -> Re
     from robot_adapters.sim.session import SimSession
 
     world = generate_world(load_scenario(), trial)
-    bx, by, _ = world.bottle.position_m
+    bx, by, _ = world.target.position_m
     world = dataclasses.replace(world, robot_start=(bx - distance_m, by, 0.0))  # the table edge faces -x
     with SimSession(world, SimSettings(realtime_factor=0.0)) as sim:
         sim.adapter.connect()
-        b = sim.truth.bottle_in_base()
+        b = sim.truth.target_in_base()
         sim.adapter.move_to(0.0, 0.0, math.atan2(b[1], b[0]) + (math.pi if facing_away else 0.0))
         sim.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [0.0, 0.35], 0.5)
         sim.adapter.select_camera("top")
         frame = sim.adapter.camera_frame()
         x_m, y_m, yaw_rad = sim.truth.robot_pose()
-        p_base = apply(invert(planar_transform(x_m, y_m, yaw_rad)), sim.truth.bottle_centre_world())
+        p_base = apply(invert(planar_transform(x_m, y_m, yaw_rad)), sim.truth.target_centre_world())
         p_camera = apply(invert(frame.T_base_camera), p_base)
         centre = frame.intrinsics.project(p_camera) if p_camera[2] > 0 else None
         _, _, body_ids = sim.truth.last_segmentation()
-        ys, xs = np.nonzero(body_ids == sim.truth.bottle_body)
+        ys, xs = np.nonzero(body_ids == sim.truth.target_body)
         box = (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1) if len(xs) else None
     return RenderedScene(frame.image_rgb, centre, box)
 

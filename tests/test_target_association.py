@@ -37,7 +37,7 @@ class LookAlikeDetector:
         check_image(image_rgb)
         _, _, mask = self.truth.last_segmentation()
         found = []
-        for what, body in (("bottle", self.truth.bottle_body), ("look-alike", self.look_alike_body)):
+        for what, body in (("bottle", self.truth.target_body), ("look-alike", self.look_alike_body)):
             rows, cols = np.nonzero((mask & BODY_ID_MASK) == body)
             if what in self.show and len(rows) >= 4:
                 found.append(Detection("Bottle", 0.9, (cols.min(), rows.min(), cols.max() + 1.0, rows.max() + 1.0)))
@@ -47,7 +47,7 @@ class LookAlikeDetector:
 @pytest.fixture()
 def scene():
     world = world_before_bottle(trial=0, distance_m=0.7)
-    x, y, z = world.bottle.position_m
+    x, y, z = world.target.position_m
     mug = Placed("box", (x, y + LOOK_ALIKE_BESIDE_M, z), 0.0, 0.12, 0.08, 0.3, (0.9, 0.9, 0.9))
     world = dataclasses.replace(world, distractors=(mug,))
     with grasp_sim(world) as (sim, machine):
@@ -60,7 +60,7 @@ def scene():
 
 
 def true_target(sim) -> np.ndarray:
-    return sim.truth.bottle_point_in_base(TARGET_HEIGHT_FRACTION)
+    return sim.truth.target_point_in_base(TARGET_HEIGHT_FRACTION)
 
 
 def look(scene, camera: str, shown: set[str]):

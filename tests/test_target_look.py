@@ -106,12 +106,12 @@ def test_the_embedded_look_confirms_a_rendered_bottle(tmp_path):
     from robot_adapters.sim.session import SimSession
 
     world = generate_world(load_scenario(), 1)
-    bx, by, _ = world.bottle.position_m
+    bx, by, _ = world.target.position_m
     world = dataclasses.replace(world, robot_start=(bx - 0.7, by, 0.0))
     look = build_look(PerceptionSettings())
     with SimSession(world, SimSettings(realtime_factor=0.0), tmp_path) as sim:
         sim.adapter.connect()
-        bottle = sim.truth.bottle_in_base()
+        bottle = sim.truth.target_in_base()
         sim.adapter.move_to(0.0, 0.0, math.atan2(bottle[1], bottle[0]))
         sim.adapter.interpolate_angles(["HeadPitch"], [math.atan2(1.15 - world.table.height_m, 0.7)], 0.5)
         result = look.look(sim.adapter.camera_frame().image_rgb)

@@ -43,7 +43,7 @@ def click_point(rows: np.ndarray, cols: np.ndarray) -> tuple[float, float]:
 
 def scene_cuts(spec: ScenarioSpec, trial: int, rng: np.random.Generator, settings: Settings) -> list[dict]:
     world = generate_world(spec, trial % spec.trials)
-    x, y, _ = world.bottle.position_m
+    x, y, _ = world.target.position_m
     facing = world.table.yaw_rad + math.pi + float(rng.uniform(-0.3, 0.3))
     distance = float(rng.uniform(*DISTANCE_M))
     world = dataclasses.replace(
@@ -52,13 +52,13 @@ def scene_cuts(spec: ScenarioSpec, trial: int, rng: np.random.Generator, setting
     with SimSession(world, settings.sim.model_copy(update={"realtime_factor": 0.0})) as sim:
         adapter, truth = sim.adapter, sim.truth
         adapter.connect()
-        p = truth.bottle_in_base()
+        p = truth.target_in_base()
         tilt = math.atan2(1.15 - p[2], math.hypot(p[0], p[1]))
         adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [math.atan2(p[1], p[0]), tilt], 0.4)
         adapter.select_camera("top")
         frame = adapter.camera_frame()
         _, _, mask = truth.last_segmentation()
-        kinds = {truth.bottle_body: "bottle"}
+        kinds = {truth.target_body: "bottle"}
         kinds.update(
             {prop.body: placed.kind for prop, placed in zip(sim.world.distractors, world.distractors, strict=True)}
         )

@@ -1,8 +1,10 @@
 """`pepper-grasp bench grasp`: autonomous grasp sessions on seeded simulated worlds, and what stopped the rest.
 
-Each trial is a fresh world (scenario seed, trial index): table, bottle, distractors, lighting and
-a start 0.5-3 m from the bottle at any heading. Times are simulated robot time from the session's
-start to the object lifted; wall time is what the trial took on this machine.
+Each trial is a fresh world (scenario seed, trial index): table, target, distractors, lighting and
+a start 0.5-3 m from the target at any heading. The target is a bottle unless `--targets` names other kinds
+(a can, a paper cup), one drawn per trial; each session is asked for its kind by the class the active detector
+has for it (`KIND_CLASSES`), and the figures are given per kind as well. Times are simulated robot time from the
+session's start to the object lifted; wall time is what the trial took on this machine.
 
 `--robot sim` drives the simulator directly, stepped as fast as the CPU allows. `--robot virtual` runs
 each trial through the NAOqi adapter against a virtual Pepper process over a real libqi socket, against
@@ -15,6 +17,7 @@ trial robot's cameras from views of a simulated chessboard, as an operator would
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import platform
 import sys
@@ -28,18 +31,62 @@ from tqdm import tqdm
 from backend.benchmarks.sim_calibration import calibrate_simulated_robot
 from backend.benchmarks.sim_runs import TrialResult, run_sim_session, run_virtual_session, with_perception
 from backend.config import Settings
+from backend.perception.factory import detector_labels
 from backend.planner.records import PHASE_ORDER, FailureCause
 from backend.util.markup import html_text
-from robot_adapters.sim.scenario import ScenarioSpec
+from robot_adapters.sim.scenario import TARGET_KINDS, ScenarioSpec, TargetSpec, generate_world
 
 TCPS_EVERY = 10  # trials 0, 10, 20... of a virtual run go through TLS with a password
 ROBOTS = ("sim", "virtual")
 # uncalibrated: the software assumes the datasheet's cameras; calibrated: each trial's robot is calibrated first.
 CAMERA_MODES = ("uncalibrated", "calibrated")
+# What an operator asks for to fetch each kind: the first of these classes the active detector knows (a detector
+# with no class for drink cans sees them as bottles: the SSD and CenterNet both box them "bottle").
+KIND_CLASSES: dict[str, tuple[str, ...]] = {
+    "bottle": ("bottle",),
+    "can": ("tin can", "can", "bottle"),
+    "cup": ("coffee cup", "cup", "mug"),
+}
+
+
+def kind_label(kind: str, labels: list[str]) -> str:
+    """The class of `labels` (a detector's label map) that names `kind`, spelt as the map spells it."""
+    by_fold = {label.casefold(): label for label in labels}
+    for wanted in KIND_CLASSES[kind]:
+        if wanted in by_fold:
+            return by_fold[wanted]
+    raise ValueError(f"the detector has no class for a {kind}: it knows {sorted(set(labels))}")
+
+
+def parse_targets(text: str) -> tuple[str, ...]:
+    """`--targets KIND[,KIND...]` as a tuple of known kinds, or ValueError naming them."""
+    kinds = tuple(dict.fromkeys(k.strip().casefold() for k in text.split(",") if k.strip()))
+    unknown = [k for k in kinds if k not in TARGET_KINDS]
+    if not kinds or unknown:
+        raise ValueError(f"--targets takes kinds among {', '.join(TARGET_KINDS)}, got {text!r}")
+    return kinds
 
 
 def _quantile(values: list[float], q: float, decimals: int = 2) -> float | None:
     return round(float(np.quantile(values, q)), decimals) if values else None
+
+
+def per_kind(results: list[TrialResult]) -> dict[str, dict]:
+    """Success, causes and robot time for each kind of target the trials had."""
+    figures = {}
+    for kind in sorted({r.target_kind for r in results}):
+        group = [r for r in results if r.target_kind == kind]
+        done = [r.robot_time_s for r in group if r.success]
+        figures[kind] = {
+            "label": group[0].target_label,
+            "trials": len(group),
+            "successes": len(done),
+            "success_rate": round(len(done) / len(group), 4),
+            "failure_causes": dict(Counter(r.cause or "unknown" for r in group if not r.success)),
+            "median_time_s": _quantile(done, 0.5),
+            "p90_time_s": _quantile(done, 0.9),
+        }
+    return figures
 
 
 def summarize(results: list[TrialResult], perception: str, spec: ScenarioSpec, robot: str = "sim") -> dict:
@@ -71,13 +118,14 @@ def summarize(results: list[TrialResult], perception: str, spec: ScenarioSpec, r
         "map_trials_with_target": len(target_errors),
         "distractors_mapped_within_10cm": sum(r.distractors_mapped for r in results),
         "distractors": sum(r.distractors for r in results),
+        "per_kind": per_kind(results),
         "robot": robot,
         "links": dict(Counter(r.robot for r in results)),
         "perception": perception,
         "scenario": spec.name,
         "seed": spec.seed,
         "failed_trials": [
-            {"trial": r.trial, "cause": r.cause, "message": r.message, "robot": r.robot}
+            {"trial": r.trial, "kind": r.target_kind, "cause": r.cause, "message": r.message, "robot": r.robot}
             for r in results
             if not r.success
         ],
@@ -95,6 +143,7 @@ def run_grasp_bench(
     store=None,
     robot: str = "sim",
     cameras: str = "uncalibrated",
+    targets: tuple[str, ...] | None = None,
 ) -> dict:
     if cameras not in CAMERA_MODES:
         raise ValueError(f"unknown camera mode {cameras!r}: use {' or '.join(CAMERA_MODES)}")
@@ -104,22 +153,32 @@ def run_grasp_bench(
         raise ValueError("the virtual Pepper is judged from outside its process: only embedded perception runs there")
     settings = with_perception(settings or Settings(), perception)
     spec = spec.model_copy(update={"trials": max(trials, 1)})
+    if targets is not None:
+        spec = spec.model_copy(update={"target": TargetSpec(kinds=targets)})
+    labels = detector_labels(settings.perception)
     results, calibrations = [], []
     with tempfile.TemporaryDirectory(prefix="pepper-grasp-cameras-") as folder:
         for trial in tqdm(range(trials), desc="trials", file=sys.stderr, disable=True if quiet else None, leave=False):
-            trial_settings = settings
+            kind = generate_world(spec, trial).target.kind
+            # A bottle of the scenario's own is fetched as configured; a kind asked for by its class.
+            configured = kind == "bottle" and targets is None
+            label = settings.perception.target_label if configured else kind_label(kind, labels)
+            trial_settings = settings.model_copy(
+                update={"perception": settings.perception.model_copy(update={"target_label": label})}
+            )
             if cameras == "calibrated":
                 # Each trial's robot has cameras of its own: calibrate them first, as an operator would.
                 camera_file, fits = calibrate_simulated_robot(spec, trial, settings, Path(folder) / f"{trial}.json")
                 calibrations.append(fits)
-                trial_settings = settings.model_copy(
+                trial_settings = trial_settings.model_copy(
                     update={"robot": settings.robot.model_copy(update={"camera_file": str(camera_file)})}
                 )
             if robot == "virtual":
                 scheme = "tcps" if trial % TCPS_EVERY == 0 else "tcp"
-                results.append(run_virtual_session(spec, trial, trial_settings, store, scheme))
+                result = run_virtual_session(spec, trial, trial_settings, store, scheme)
             else:
-                results.append(run_sim_session(spec, trial, trial_settings, store))
+                result = run_sim_session(spec, trial, trial_settings, store)
+            results.append(dataclasses.replace(result, target_kind=kind, target_label=label))
     figures = summarize(results, perception, spec, robot)
     figures["cameras"] = cameras
     if calibrations:

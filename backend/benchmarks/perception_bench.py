@@ -90,7 +90,7 @@ class Scene:
 
 
 def _aim_head(adapter, truth, camera: str) -> None:
-    target = truth.bottle_point_in_base(TARGET_HEIGHT_FRACTION)
+    target = truth.target_point_in_base(TARGET_HEIGHT_FRACTION)
     neck_height = 0.820 + 0.1699
     pitch = math.atan2(neck_height + 0.11 - target[2], math.hypot(target[0], target[1])) - CAMERA_PITCH_RAD[camera]
     pitch = min(max(pitch, HEAD_PITCH_LIMITS_RAD[0]), HEAD_PITCH_LIMITS_RAD[1])
@@ -101,7 +101,7 @@ def _capture(adapter, truth, camera: str):
     adapter.select_camera(camera)
     frame = adapter.camera_frame()
     boxes = SegmentationDetector(truth, min_pixels=MIN_BOTTLE_PIXELS).detect(frame.image_rgb)
-    return frame, (boxes[0] if boxes else None), truth.bottle_point_in_base(TARGET_HEIGHT_FRACTION)
+    return frame, (boxes[0] if boxes else None), truth.target_point_in_base(TARGET_HEIGHT_FRACTION)
 
 
 def side_step_m(distance_m: float, settings: Settings) -> float:
@@ -117,10 +117,10 @@ def make_scene(
     world = dataclasses.replace(generate_world(spec, trial % spec.trials), cameras=robot_cameras)
     wanted = float(rng.uniform(*band))
     camera_height = 1.15 if camera == "top" else 1.05
-    drop = camera_height - (world.table.height_m + world.bottle.height_m / 2)
+    drop = camera_height - (world.table.height_m + world.target.height_m / 2)
     horizontal = math.sqrt(max(wanted * wanted - drop * drop, 0.0)) + 0.05  # cameras sit ~5 cm ahead of the base
     facing = world.table.yaw_rad + math.pi
-    bx, by, _ = world.bottle.position_m
+    bx, by, _ = world.target.position_m
     lateral = float(rng.uniform(-0.1, 0.1))
     x = bx - horizontal * math.cos(facing) - lateral * math.sin(facing)
     y = by - horizontal * math.sin(facing) + lateral * math.cos(facing)
@@ -129,7 +129,7 @@ def make_scene(
     with SimSession(world, sim_settings) as sim:
         adapter, truth = sim.adapter, sim.truth
         adapter.connect()
-        target = truth.bottle_in_base()
+        target = truth.target_in_base()
         adapter.move_to(0.0, 0.0, math.atan2(target[1], target[0]))
         _aim_head(adapter, truth, camera)
         frame, box, point = _capture(adapter, truth, camera)

@@ -44,7 +44,7 @@ def _stand_off_pose(truth: GroundTruth, hand: str) -> tuple[float, float, float]
     """World pose in front of the table edge with the bottle at the grasping hand's sweet spot."""
     spec = truth.world_spec
     facing = spec.table.yaw_rad + math.pi  # look across the edge, into the table
-    bottle = truth.bottle_centre_world()
+    bottle = truth.target_centre_world()
     edge_normal = np.array([math.cos(spec.table.yaw_rad), math.sin(spec.table.yaw_rad)])
     edge_point = np.array(spec.table.centre_m) + edge_normal * spec.table.depth_m / 2
     inside = float((edge_point - bottle[:2]) @ edge_normal)  # bottle's distance in from the edge
@@ -66,7 +66,7 @@ def run_episode(adapter: RobotAdapter, truth: GroundTruth, kinematics: Kinematic
     t0 = adapter.state().time_s
 
     def end(failure: str | None) -> EpisodeResult:
-        lifted = truth.bottle_height_above_table_m()
+        lifted = truth.target_height_above_table_m()
         ok = failure is None and truth.held_by() is not None and lifted >= LIFTED_SUCCESS_M
         return EpisodeResult(
             ok, failure if not ok else None, adapter.state().time_s - t0, time.perf_counter() - wall0, lifted
@@ -95,7 +95,7 @@ def run_episode(adapter: RobotAdapter, truth: GroundTruth, kinematics: Kinematic
     prelim = preliminary_posture(hand)
     adapter.interpolate_angles(list(prelim), list(prelim.values()), ARM_SPEED_S)
 
-    target = truth.bottle_in_base()
+    target = truth.target_in_base()
     start = {n: v for n, v in adapter.state().joints_rad.items() if n in kinematics.limits}
     grasp = kinematics.solve(IkRequest(hand, tuple(target), SIDE_GRASP, start=start, use_preliminary_posture=False))
     if not grasp.reached:

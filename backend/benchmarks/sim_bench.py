@@ -114,10 +114,10 @@ def snapshot(spec: ScenarioSpec, trial: int, out: Path, settings: Settings | Non
     with SimSession(generate_world(spec, trial), _stepped(settings)) as sim:
         adapter, truth = sim.adapter, sim.truth
         adapter.connect()
-        bottle = truth.bottle_in_base()
+        bottle = truth.target_in_base()
         adapter.move_to(0.0, 0.0, math.atan2(bottle[1], bottle[0]))
         # Tilt the head so the top camera looks at the bottle (clamped to the joint's range).
-        bottle = truth.bottle_in_base()
+        bottle = truth.target_in_base()
         pitch = math.atan2(1.15 - bottle[2], math.hypot(bottle[0], bottle[1]))
         adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [0.0, pitch], 0.5)
         panels = []
@@ -125,7 +125,7 @@ def snapshot(spec: ScenarioSpec, trial: int, out: Path, settings: Settings | Non
             adapter.select_camera(camera, "vga")
             panels.append((f"{camera} camera", adapter.camera_frame().image_rgb))
         room_x, room_y = spec.room_size_m
-        target = truth.bottle_centre_world()
+        target = truth.target_centre_world()
         eye = (-room_x / 2 + 0.4, -room_y / 2 + 0.4, 2.2)
         overview, _ = sim.world.render(PinholeCamera.from_fov(640, 480, 70.0, 55.0), look_at(eye, target))
         panels.append(("overview", overview))

@@ -62,6 +62,8 @@ class TrialResult:
     map_target_error_m: float | None = None
     distractors_mapped: int = 0
     distractors: int = 0
+    target_kind: str = "bottle"  # what the world's target was (the scenario's `target.kinds`)
+    target_label: str = ""  # the class the session was asked to fetch
 
 
 def with_perception(settings: Settings, preset: str) -> Settings:
@@ -107,7 +109,7 @@ def run_sim_session(
             machine.run()
         odometry = sim.adapter.state().base_odometry
         verdict = Verdict(
-            sim.truth.bottle_height_above_table_m(),
+            sim.truth.target_height_above_table_m(),
             sim.truth.held_by(),
             sim.truth.robot_pose(),
             (odometry.x_m, odometry.y_m, odometry.theta_rad),
@@ -174,7 +176,7 @@ def map_figures(
     if snapshot is None or T_world_odom is None or world is None:
         return None, 0
     placed = [(o, apply(T_world_odom, np.asarray(o.point_odom_m, dtype=float))[:2]) for o in snapshot.objects]
-    bottle = np.asarray(world.bottle.position_m[:2], dtype=float)
+    bottle = np.asarray(world.target.position_m[:2], dtype=float)
     target = next((xy for o, xy in placed if o.is_target), None)
     error = None if target is None else round(float(np.linalg.norm(target - bottle)), 4)
     others = [xy for o, xy in placed if not o.is_target]

@@ -159,7 +159,7 @@ def _store(args: argparse.Namespace):
 
 
 def _bench_grasp(args: argparse.Namespace) -> int:
-    from backend.benchmarks.grasp_bench import run_grasp_bench
+    from backend.benchmarks.grasp_bench import parse_targets, run_grasp_bench
     from robot_adapters.sim.scenario import load_scenario
 
     spec = load_scenario(args.scenarios)
@@ -170,6 +170,11 @@ def _bench_grasp(args: argparse.Namespace) -> int:
         return 2
     if args.robot == "virtual" and args.perception != "embedded":
         print("pepper-grasp: --robot virtual runs the embedded perception only", file=sys.stderr)
+        return 2
+    try:
+        targets = parse_targets(args.targets) if args.targets else None
+    except ValueError as error:
+        print(f"pepper-grasp: {error}", file=sys.stderr)
         return 2
     store = _store(args) if args.store else None
     report = run_grasp_bench(
@@ -182,6 +187,7 @@ def _bench_grasp(args: argparse.Namespace) -> int:
         store=store,
         robot=args.robot,
         cameras=args.cameras,
+        targets=targets,
     )
     print(json.dumps(report) if args.json else json.dumps(report, indent=2))
     return 0
@@ -328,6 +334,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="sim",
         help="sim: the simulator driven directly (default); virtual: through the NAOqi adapter and libqi to a "
         "virtual Pepper process, in real time",
+    )
+    grasp.add_argument(
+        "--targets",
+        metavar="KIND[,KIND...]",
+        help="what the worlds' targets are, one kind drawn per trial: bottle, can, cup (default: the scenario's, "
+        "bottles); each session asks for its kind's class",
     )
     grasp.add_argument("--report", metavar="OUT.html", help="also write an HTML report with a PNG beside it")
     grasp.add_argument("--store", metavar="DIR", help="keep every session in this session store")

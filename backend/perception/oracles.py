@@ -22,17 +22,17 @@ BODY_ID_MASK = (1 << 24) - 1  # pybullet packs the link index above the body id
 class GroundTruthSource(Protocol):
     """What the oracles read of the simulated world."""
 
-    bottle_body: int  # the bottle's body id in the segmentation masks
+    target_body: int  # the bottle's body id in the segmentation masks
 
     def last_segmentation(self) -> tuple[Any, Any, np.ndarray] | None:
         """(camera, capture time, mask) of the frame rendered last, or None before the first."""
         ...
 
-    def bottle_point_in_base(self, height_fraction: float) -> np.ndarray:
+    def target_point_in_base(self, height_fraction: float) -> np.ndarray:
         """A point on the bottle's axis, `height_fraction` of its height above its foot, in the base frame."""
         ...
 
-    def bottle_height_m(self) -> float: ...
+    def target_height_m(self) -> float: ...
 
     def support_height_m(self) -> float:
         """The height of the surface the bottle stands on."""
@@ -54,7 +54,7 @@ class SegmentationDetector:
         if last is None:
             return []
         _, _, mask = last
-        rows, cols = np.nonzero((mask & BODY_ID_MASK) == self._truth.bottle_body)
+        rows, cols = np.nonzero((mask & BODY_ID_MASK) == self._truth.target_body)
         if len(rows) < self._min_pixels:
             return []
         box = (float(cols.min()), float(rows.min()), float(cols.max() + 1), float(rows.max() + 1))
@@ -73,7 +73,7 @@ class GroundTruthDepth:
 
     def estimate(self, frame, detection: Detection, history=()) -> DepthEstimate:
         """For the frame just taken: the truth is read now, so call it before the robot moves on."""
-        point = self._truth.bottle_point_in_base(TARGET_HEIGHT_FRACTION)
+        point = self._truth.target_point_in_base(TARGET_HEIGHT_FRACTION)
         camera = frame.T_base_camera[:3, 3]
         distance = float(np.linalg.norm(point - camera))
         if self._noise_m:
@@ -85,6 +85,6 @@ class GroundTruthDepth:
             distance,
             max(self._noise_m, 1e-3),
             self.name,
-            self._truth.bottle_height_m(),
+            self._truth.target_height_m(),
             self._truth.support_height_m(),
         )

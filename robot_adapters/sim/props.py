@@ -124,22 +124,35 @@ def spawn_table(client: int, table: TableWorld, asset_dir: Path) -> list[int]:
     return bodies
 
 
-def spawn_bottle(client: int, bottle: Placed, asset_dir: Path) -> Prop:
-    obj, com_z = meshes.write_bottle(
-        asset_dir,
-        bottle.shape,
-        bottle.height_m,
-        bottle.width_m,
-        _rgb255(bottle.colour),
-        _rgb255(bottle.label_colour),
-        _rgb255(bottle.cap_colour),
-        bottle.texture_seed,
-    )
-    body = _mesh_body(client, obj, bottle.mass_kg, bottle.position_m, bottle.yaw_rad, com_z)
+def spawn_target(client: int, target: Placed, asset_dir: Path) -> Prop:
+    """The object a session fetches: a bottle, an empty drink can or a paper cup."""
+    if target.kind == "bottle":
+        obj, com_z = meshes.write_bottle(
+            asset_dir,
+            target.shape,
+            target.height_m,
+            target.width_m,
+            _rgb255(target.colour),
+            _rgb255(target.label_colour),
+            _rgb255(target.cap_colour),
+            target.texture_seed,
+        )
+    elif target.kind == "can":
+        obj, com_z = meshes.write_can(
+            asset_dir, target.height_m, target.width_m, _rgb255(target.label_colour), target.texture_seed
+        )
+    elif target.kind == "cup":
+        obj, com_z = meshes.write_distractor(
+            asset_dir, "cup", target.height_m, target.width_m, _rgb255(target.colour), target.texture_seed
+        )
+    else:
+        raise ValueError(f"no target of kind {target.kind!r}: use bottle, can or cup")
+    body = _mesh_body(client, obj, target.mass_kg, target.position_m, target.yaw_rad, com_z)
+    friction = OBJECT_FRICTION if target.friction is None else target.friction
     pybullet.changeDynamics(
-        body, -1, lateralFriction=OBJECT_FRICTION, rollingFriction=0.001, spinningFriction=0.001, physicsClientId=client
+        body, -1, lateralFriction=friction, rollingFriction=0.001, spinningFriction=0.001, physicsClientId=client
     )
-    return Prop(body, "bottle", (0.0, 0.0, com_z))
+    return Prop(body, target.kind, (0.0, 0.0, com_z))
 
 
 def carton_print(item: Placed) -> CartonPrint:

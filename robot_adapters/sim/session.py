@@ -3,7 +3,7 @@
     with SimSession.from_scenario(load_scenario(), trial=3) as sim:
         sim.adapter.connect()
         ...                      # the planner only ever sees sim.adapter
-        sim.truth.bottle_in_base()  # evaluation code only
+        sim.truth.target_in_base()  # evaluation code only
 
 The two share one lock, so that ground truth never reads the world halfway
 through a control step.
@@ -44,15 +44,15 @@ class GroundTruth:
         return self._world.spec
 
     @property
-    def bottle_body(self) -> int:
-        return self._world.bottle.body
+    def target_body(self) -> int:
+        return self._world.target.body
 
     def printed_objects(self) -> dict[int, str]:
         """The body id of every object with text printed on it (the medicine cartons), and that text."""
         with self._lock:
             spec = self._world.spec
-            bodies = [self._world.bottle, *self._world.distractors]
-            printed = zip(bodies, [spec.bottle, *spec.distractors], strict=True)
+            bodies = [self._world.target, *self._world.distractors]
+            printed = zip(bodies, [spec.target, *spec.distractors], strict=True)
             return {prop.body: placed.label_text for prop, placed in printed if placed.label_text}
 
     def object_centre_in_base(self, body: int) -> np.ndarray:
@@ -69,57 +69,57 @@ class GroundTruth:
         with self._lock:
             return self._world.true_pose
 
-    def bottle_pose_world(self) -> np.ndarray:
+    def target_pose_world(self) -> np.ndarray:
         """Frame at the centre of the bottle's base, z along its axis."""
         with self._lock:
-            return self._world.prop_pose(self._world.bottle)
+            return self._world.prop_pose(self._world.target)
 
-    def bottle_point_world(self, height_fraction: float) -> np.ndarray:
+    def target_point_world(self, height_fraction: float) -> np.ndarray:
         """The point on the bottle's axis at this fraction of its height (0 base, 1 top)."""
-        T = self.bottle_pose_world()
-        return apply(T, (0.0, 0.0, height_fraction * self._world.spec.bottle.height_m))
+        T = self.target_pose_world()
+        return apply(T, (0.0, 0.0, height_fraction * self._world.spec.target.height_m))
 
-    def bottle_point_in_base(self, height_fraction: float) -> np.ndarray:
+    def target_point_in_base(self, height_fraction: float) -> np.ndarray:
         """The same point in the robot's true base frame."""
         with self._lock:
             T_world_base = self._world.T_world_base()
-        return apply(invert(T_world_base), self.bottle_point_world(height_fraction))
+        return apply(invert(T_world_base), self.target_point_world(height_fraction))
 
-    def bottle_centre_world(self) -> np.ndarray:
+    def target_centre_world(self) -> np.ndarray:
         """The point a grasp aims at: on the bottle's axis, at 40 % of its height (the body)."""
-        return self.bottle_point_world(GRASP_HEIGHT_FRACTION)
+        return self.target_point_world(GRASP_HEIGHT_FRACTION)
 
-    def bottle_in_base(self) -> np.ndarray:
-        return self.bottle_point_in_base(GRASP_HEIGHT_FRACTION)
+    def target_in_base(self) -> np.ndarray:
+        return self.target_point_in_base(GRASP_HEIGHT_FRACTION)
 
-    def camera_to_bottle_distance(self, camera: str) -> float:
+    def camera_to_target_distance(self, camera: str) -> float:
         """Range from the camera's optical centre to the bottle's grasp point, in metres."""
         with self._lock:
             joints = self._world.joint_positions()
             T_world_camera = self._world.T_world_base() @ self._model.fk(optical_frame(camera), joints)
-        return float(np.linalg.norm(self.bottle_centre_world() - T_world_camera[:3, 3]))
+        return float(np.linalg.norm(self.target_centre_world() - T_world_camera[:3, 3]))
 
-    def bottle_height_m(self) -> float:
-        return float(self._world.spec.bottle.height_m)
+    def target_height_m(self) -> float:
+        return float(self._world.spec.target.height_m)
 
     def support_height_m(self) -> float:
         """The table top the bottle stands on."""
         return float(self._world.spec.table.height_m)
 
-    def bottle_height_above_table_m(self) -> float:
-        return float(self.bottle_pose_world()[2, 3] - self._world.spec.table.height_m)
+    def target_height_above_table_m(self) -> float:
+        return float(self.target_pose_world()[2, 3] - self._world.spec.table.height_m)
 
-    def bottle_upright(self, tolerance_rad: float = math.radians(20)) -> bool:
-        return float(self.bottle_pose_world()[2, 2]) >= math.cos(tolerance_rad)
+    def target_upright(self, tolerance_rad: float = math.radians(20)) -> bool:
+        return float(self.target_pose_world()[2, 2]) >= math.cos(tolerance_rad)
 
     def held_by(self) -> str | None:
         """The hand holding the bottle: fixed to it, or pinched between both of its paddles."""
         with self._lock:
             for side, attachment in self._world.attachments.items():
-                if attachment.body == self._world.bottle.body:
+                if attachment.body == self._world.target.body:
                     return side
             for side in ("right", "left"):
-                if self._world.bottle.body in self._world.held_by_both_paddles(side):
+                if self._world.target.body in self._world.held_by_both_paddles(side):
                     return side
         return None
 

@@ -60,7 +60,7 @@ class SceneBodies:
     floor: int
     walls: list[int]
     table_bodies: list[int]
-    bottle: props.Prop
+    target: props.Prop
     distractors: list[props.Prop]
     robot: int
 
@@ -70,7 +70,7 @@ def spawn_scene(client: int, spec: WorldSpec, asset_dir: Path) -> SceneBodies:
     two clients built from one spec give each body the same id (a render twin's segmentation relies on it)."""
     floor, walls = props.spawn_room(client, spec.room_size_m, spec.furniture, asset_dir, spec.seed)
     table_bodies = props.spawn_table(client, spec.table, asset_dir)
-    bottle = props.spawn_bottle(client, spec.bottle, asset_dir)
+    target = props.spawn_target(client, spec.target, asset_dir)
     distractors = [props.spawn_distractor(client, d, asset_dir) for d in spec.distractors]
     x, y, yaw = spec.robot_start
     robot = pybullet.loadURDF(
@@ -81,7 +81,7 @@ def spawn_scene(client: int, spec: WorldSpec, asset_dir: Path) -> SceneBodies:
         flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
         physicsClientId=client,
     )
-    return SceneBodies(floor, walls, table_bodies, bottle, distractors, robot)
+    return SceneBodies(floor, walls, table_bodies, target, distractors, robot)
 
 
 def lights_of(spec: WorldSpec) -> Lights:
@@ -135,8 +135,8 @@ class SimWorld:
         scene = spawn_scene(c, spec, asset_dir)
         warm_up(c, self.lights, self.use_egl)
         self.floor, self.walls, self.table_bodies = scene.floor, scene.walls, scene.table_bodies
-        self.bottle, self.distractors, self.robot = scene.bottle, scene.distractors, scene.robot
-        self.objects = [self.bottle.body, *(d.body for d in self.distractors)]  # what a hand can pick up
+        self.target, self.distractors, self.robot = scene.target, scene.distractors, scene.robot
+        self.objects = [self.target.body, *(d.body for d in self.distractors)]  # what a hand can pick up
         x, y, yaw = spec.robot_start
         self.joint_index: dict[str, int] = {}
         self.link_index: dict[str, int] = {}

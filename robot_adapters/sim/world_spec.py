@@ -28,6 +28,7 @@ class Placed:
     depth_m: float = 0.0
     font: str = ""
     ink_colour: Rgb = (0.0, 0.0, 0.0)
+    friction: float | None = None  # against the hand and the table; None: the simulator's default
 
 
 @dataclass(frozen=True)
@@ -85,7 +86,7 @@ class WorldSpec:
     trial: int
     room_size_m: tuple[float, float]
     table: TableWorld
-    bottle: Placed
+    target: Placed  # the object a session fetches: a bottle, a can, a cup or a carton
     distractors: tuple[Placed, ...]
     furniture: tuple[Furniture, ...]
     lighting: Lighting

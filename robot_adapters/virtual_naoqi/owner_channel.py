@@ -28,7 +28,7 @@ def _judge(pepper: VirtualPepper, arguments: list[str]) -> dict[str, Any]:
     truth = pepper.sim.truth
     odometry = pepper.sim.adapter.state().base_odometry
     return {
-        "lifted_m": truth.bottle_height_above_table_m(),
+        "lifted_m": truth.target_height_above_table_m(),
         "held_by": truth.held_by(),
         "holds_another_object": truth.holds_another_object(),
         "robot_pose_world": truth.robot_pose(),

@@ -47,7 +47,7 @@ def world_before_bottle(trial: int = 0, distance_m: float = 1.5, heading_rad: fl
     the bottle square to the table; heading pi faces away from it.
     """
     world = generate_world(DATASHEET_SCENARIO, trial)
-    x, y, _ = world.bottle.position_m
+    x, y, _ = world.target.position_m
     return dataclasses.replace(world, robot_start=(x - distance_m, y, heading_rad))
 
 
@@ -81,7 +81,7 @@ def grasp_sim(
 
 def remove_bottle(sim: SimSession) -> None:
     """Take the bottle out of the room: far below the floor, held there (no camera can see it)."""
-    client, body = sim.world.client, sim.truth.bottle_body
+    client, body = sim.world.client, sim.truth.target_body
 
     def away() -> None:
         pybullet.changeDynamics(body, -1, mass=0.0, physicsClientId=client)

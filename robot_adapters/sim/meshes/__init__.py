@@ -58,6 +58,7 @@ _EXPORTS = {
     "write_box_obj": "robot_adapters.sim.meshes.obj_files",
     "load_textured_body": "robot_adapters.sim.meshes.obj_files",
     "write_bottle": "robot_adapters.sim.meshes.objects",
+    "write_can": "robot_adapters.sim.meshes.objects",
     "DISTRACTOR_KINDS": "robot_adapters.sim.meshes.objects",
     "BOX_DEPTH_PER_WIDTH": "robot_adapters.sim.meshes.objects",
     "BOOK_DEPTH_PER_WIDTH": "robot_adapters.sim.meshes.objects",

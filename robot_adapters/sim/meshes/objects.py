@@ -1,4 +1,4 @@
-"""The objects placed in the simulated room, bottles and distractors (cups, mugs, vases, boxes, books): from
+"""The objects placed in the simulated room, bottles, cans and distractors (cups, mugs, vases, boxes, books): from
 kind, size and colour to a written file set and the height of its centre of mass."""
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ from pathlib import Path
 from robot_adapters.sim.meshes.obj_files import write_box_obj, write_lathe_obj
 from robot_adapters.sim.meshes.profiles import (
     bottle_profile,
+    can_profile,
     cup_profile,
     lathe_centroid_z_m,
     mug_profile,
@@ -18,6 +19,7 @@ from robot_adapters.sim.meshes.textures import book_texture, bottle_texture, box
 from robot_adapters.sim.meshes.triangles import DEFAULT_SEGMENTS, mug_handle_mesh
 
 DISTRACTOR_KINDS: tuple[str, ...] = ("cup", "mug", "vase", "box", "book")
+CAN_METAL_RGB = (196, 199, 204)  # bare aluminium
 # Footprints of the box-shaped distractors from (height, width): width is the longest side.
 BOX_DEPTH_PER_WIDTH = 0.75
 BOOK_DEPTH_PER_WIDTH = 0.7  # a book lies flat, its length along y, cover facing up
@@ -42,6 +44,22 @@ def write_bottle(
     texture = bottle_texture(body_rgb, label_rgb, cap_rgb, seed, part_v=profile.part_v_ranges())
     path = write_lathe_obj(directory, f"bottle_{shape}", profile, texture, segments)
     return path, lathe_centroid_z_m(profile)
+
+
+def write_can(
+    directory: Path,
+    height_m: float,
+    diameter_m: float,
+    print_rgb: Sequence[int],
+    seed: int = 0,
+    segments: int = DEFAULT_SEGMENTS,
+) -> tuple[Path, float]:
+    """Write an empty drink can (printed wall, bare aluminium neck and lid); return its .obj path and the height
+    of its centre of mass (empty, the mass is the metal's, spread like the surface: about mid-height)."""
+    profile = can_profile(height_m, diameter_m)
+    texture = bottle_texture(CAN_METAL_RGB, print_rgb, CAN_METAL_RGB, seed, part_v=profile.part_v_ranges())
+    path = write_lathe_obj(directory, "can", profile, texture, segments)
+    return path, profile.height_m / 2
 
 
 def write_distractor(

@@ -27,6 +27,9 @@ CAP_OVERHANG_RANGE_M: tuple[float, float] = (0.0012, 0.0025)
 CAP_BEVEL_M = 0.001
 
 VESSEL_SIZE_RANGE_M: tuple[float, float] = (0.03, 0.40)  # cups, mugs and vases
+# Drink cans: from 150 ml minis (53 x 89 mm) to 500 ml (66 x 168 mm).
+CAN_HEIGHT_RANGE_M: tuple[float, float] = (0.08, 0.18)
+CAN_DIAMETER_RANGE_M: tuple[float, float] = (0.05, 0.075)
 
 # Corners rounded by arcs are sampled at about this angular step.
 ARC_STEP_DEG = 15.0
@@ -350,6 +353,30 @@ def cup_profile(height_m: float = 0.095, diameter_m: float = 0.080) -> LatheProf
     # The tapered wall meets the rim arc just inside the asked radius; pin the rim to it.
     scale = radius / max(radii)
     return LatheProfile(tuple(r * scale for r in radii), tuple(heights), {"body": (0.0, height)})
+
+
+def can_profile(height_m: float = 0.115, diameter_m: float = 0.066) -> LatheProfile:
+    """Closed profile of an aluminium drink can: a domed foot, a straight printed wall, a necked shoulder and
+    the lid's rim. Parts: "body" (the wall), "label" (its printed span) and "cap"
+    (neck, rim and lid: bare metal)."""
+    height = check_size("can height", height_m, CAN_HEIGHT_RANGE_M)
+    diameter = check_size("can diameter", diameter_m, CAN_DIAMETER_RANGE_M)
+    radius = diameter / 2
+    foot_radius = 0.80 * radius  # the stand ring under the dome
+    lid_radius = 0.82 * radius  # a 202 lid on a 211 body (54 mm over 66 mm), the common ratio
+    z_foot, z_neck = 0.010, height - 0.012
+    radii, heights = _round_corners(
+        [
+            (0.0, 0.0, 0.0),
+            (foot_radius, 0.0, 0.002),
+            (radius, z_foot, 0.004),
+            (radius, z_neck, 0.004),
+            (lid_radius, height, 0.001),
+            (0.0, height, 0.0),
+        ]
+    )
+    parts = {"body": (z_foot, z_neck), "label": (z_foot + 0.004, z_neck - 0.004), "cap": (z_neck, height)}
+    return LatheProfile(tuple(radii), tuple(heights), parts)
 
 
 def mug_profile(height_m: float = 0.095, diameter_m: float = 0.082) -> LatheProfile:

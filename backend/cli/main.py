@@ -493,7 +493,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if getattr(args, "targets", 1) < 1:
+    if isinstance(getattr(args, "targets", None), int) and args.targets < 1:  # bench ik's count
         print("pepper-grasp: --targets must be at least 1", file=sys.stderr)
         return 2
     # Bad input (a settings file with a typo, a scenario with impossible ranges, a missing file) ends with

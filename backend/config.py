@@ -222,6 +222,10 @@ class GraspSettings(_Section):
     max_table_approaches: int = Field(3, ge=0, le=20)
     # A bottle seen but not confirmed: drive until it (or, unmeasured, the table it stands on) is this far.
     bottle_look_distance_m: float = Field(0.7, gt=0.3, le=3.0)
+    # The top camera's resolution for the looks after the search drove up to a lead (a table, an unconfirmed
+    # object) and on through the approach: a can or a paper cup a table away spans 10-15 QVGA pixels, too few for
+    # the detector; VGA doubles them (NAOqi serves kVGA at a lower rate; a look is one frame).
+    near_search_resolution: Literal["qvga", "vga"] = "vga"
     lead_max_travel_m: float = Field(1.5, gt=0, le=10.0)  # at most this far towards a table or an unconfirmed bottle
     # A lead's measured distance counts when this certain (one look on an assumed plane is not).
     lead_trust_m: float = Field(0.2, ge=0, le=5.0)

@@ -144,6 +144,9 @@ class GraspPlan:
     table_approaches: int = 0
     blocked_at_table: bool = False
     last_sighting: Sighting | None = None
+    # The top camera's resolution: the search raises it once it has driven up to a lead (`[grasp]
+    # near_search_resolution`), so that small objects a table away get the pixels the detector needs.
+    top_resolution: str = "qvga"
     # The front edge of the surface under the target, once measured (odometry frame).
     edge_point_odom: np.ndarray | None = None
     edge_normal_odom: np.ndarray | None = None

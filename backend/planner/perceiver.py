@@ -92,11 +92,11 @@ class Perceiver:
 
     # -- frames and looks --------------------------------------------------------
 
-    def capture(self, camera: str) -> CameraFrame:
-        self.adapter.select_camera(camera)  # type: ignore[arg-type]
+    def capture(self, camera: str, resolution: str = "qvga") -> CameraFrame:
+        self.adapter.select_camera(camera, resolution)  # type: ignore[arg-type]
         return self.adapter.camera_frame()
 
-    def sight(self, camera: str, measure: bool = True) -> Sighting:
+    def sight(self, camera: str, measure: bool = True, resolution: str = "qvga") -> Sighting:
         """A look from `camera`: the target box (the confirmed box nearest the track whose depth agrees with it,
         else the nearest) and, if asked, its depth, fused into the track.
 
@@ -104,7 +104,7 @@ class Perceiver:
         better; one that lands more than `bottom_handover_gate_m` from it is held instead, since a single
         look can be of a look-alike. The next bottom look decides: beside the held one, the two are the
         target (the top camera's track was of something else); beside the track, the held one was not."""
-        frame = self.capture(camera)
+        frame = self.capture(camera, resolution)
         result = self.look.look(frame.image_rgb)
         boxes = self._by_expected_pixel(frame, result)
         if not boxes or not measure:  # nothing measured: the map learns only what this look did not see

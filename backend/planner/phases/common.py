@@ -111,7 +111,8 @@ def look_at(ctx: PhaseContext, camera: str, point_base: np.ndarray) -> None:
 
 
 def sight(ctx: PhaseContext, camera: str, keep_as: str | None = None) -> Sighting:
-    seen = ctx.perceiver.sight(camera)
+    resolution = ctx.plan.top_resolution if camera == "top" else "qvga"
+    seen = ctx.perceiver.sight(camera, resolution=resolution)
     ctx.observe({"look": seen.record()})
     ctx.plan.last_sighting = seen
     if keep_as is not None:

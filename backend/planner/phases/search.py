@@ -17,7 +17,8 @@ from backend.planner.perceiver import Sighting
 from backend.planner.phases.common import base_move, look_at, sight, sweep, triangulate, turn
 from backend.planner.records import FailureCause
 
-MEASURED_BOTTLE = "measured bottle"  # a search lead: a bottle seen once with its distance, not confirmed again
+MEASURED_LEAD = "measured object"  # a search lead: the target's class seen once with its distance, not confirmed again
+SEEN_LEAD = "object"  # the target's class seen, not confirmed, its distance unknown
 
 
 def run_search(ctx: PhaseContext) -> None:
@@ -29,6 +30,7 @@ def run_search(ctx: PhaseContext) -> None:
         return
     ctx.perceiver.reset_track()
     plan.hand = None
+    plan.top_resolution = "qvga"
     plan.edge_normal_odom = plan.edge_point_odom = None
     drives = lost = 0
     first = look_where_last_mapped(ctx)
@@ -43,20 +45,21 @@ def run_search(ctx: PhaseContext) -> None:
                 break
             lost += 1
             if lost >= g.max_lost_in_search:
-                raise PhaseFailure(FailureCause.LOST_TARGET, f"the bottle vanished {lost} times when turned to")
+                raise PhaseFailure(FailureCause.LOST_TARGET, f"the {wanted(ctx)} vanished {lost} times when turned to")
             # Seen but not confirmed again: far away, most likely. It is ahead now: go closer, to where the
             # detector is sure, when the look measured how far it is.
             if latest.estimate is not None and latest.estimate.uncertainty_m <= g.lead_trust_m:
                 odom = apply(latest.frame.base_odometry.T_odom_base(), latest.estimate.point_base_m)
                 p = apply(invert(ctx.adapter.state().base_odometry.T_odom_base()), odom)  # the base may have stepped
-                lead = (math.atan2(p[1], p[0]), math.hypot(p[0], p[1]), MEASURED_BOTTLE)
+                lead = (math.atan2(p[1], p[0]), math.hypot(p[0], p[1]), MEASURED_LEAD)
             else:
-                lead = (0.0, lead_distance_m(latest, latest.target, g.unknown_lead_distance_m), "bottle")
+                lead = (0.0, lead_distance_m(latest, latest.target, g.unknown_lead_distance_m), SEEN_LEAD)
         if lead is None or drives >= g.max_table_approaches:
-            what = "no bottle confirmed in a full turn" + ("" if lead is not None else ", and no table or lead seen")
+            what = f"no {wanted(ctx)} confirmed in a full turn" + ("" if lead is not None else ", and no table or lead seen")
             raise PhaseFailure(FailureCause.NOT_FOUND, what)
         drives += 1
         plan.table_approaches += 1
+        plan.top_resolution = g.near_search_resolution
         bearing, distance, kind = lead
         end_distance = g.table_look_distance_m if kind == "table" else g.bottle_look_distance_m
         travel = min(max(distance - end_distance, 0.0), g.lead_max_travel_m)
@@ -65,6 +68,11 @@ def run_search(ctx: PhaseContext) -> None:
     point = ctx.target()
     turn(ctx, math.atan2(point[1], point[0]))
     ctx.observe({"target_base_m": [round(float(v), 4) for v in ctx.target()]})
+
+
+def wanted(ctx: PhaseContext) -> str:
+    """What the session fetches, as messages name it: its class."""
+    return ctx.perceiver.look.target_label
 
 
 def look_where_last_mapped(ctx: PhaseContext) -> Sighting | None:
@@ -94,7 +102,7 @@ def face_and_measure(ctx: PhaseContext, found: Sighting) -> tuple[bool, Sighting
     yaw, pitch = aim_head(ctx.model, ctx.adapter.state().joints_rad, "top", turned)
     first = sweep(ctx, "top", yaw, pitch)
     if first is None:
-        ctx.observe({"note": "the bottle was not there after turning to it"})
+        ctx.observe({"note": f"the {wanted(ctx)} was not there after turning to it"})
         return False, found
     second = triangulate(ctx, "top", first, come_back=False, keep_as="search")
     if second.target is None:
@@ -141,7 +149,7 @@ def scan_around(ctx: PhaseContext, near: bool = False) -> tuple[Sighting | None,
     if bottles:
         bearing, distance = polar(max(bottles, key=lambda b: b[0])[1])
         behind = [polar(point) for _, point in tables if abs(wrap_angle(polar(point)[0] - bearing)) < 0.3]
-        return None, (bearing, min((d for _, d in behind), default=distance), "bottle")
+        return None, (bearing, min((d for _, d in behind), default=distance), SEEN_LEAD)
     if tables:
         bearing, distance = polar(max(tables, key=lambda t: t[0])[1])
         return None, (bearing, distance, "table")

@@ -55,7 +55,8 @@ def run_search(ctx: PhaseContext) -> None:
             else:
                 lead = (0.0, lead_distance_m(latest, latest.target, g.unknown_lead_distance_m), SEEN_LEAD)
         if lead is None or drives >= g.max_table_approaches:
-            what = f"no {wanted(ctx)} confirmed in a full turn" + ("" if lead is not None else ", and no table or lead seen")
+            what = f"no {wanted(ctx)} confirmed in a full turn"
+            what += "" if lead is not None else ", and no table or lead seen"
             raise PhaseFailure(FailureCause.NOT_FOUND, what)
         drives += 1
         plan.table_approaches += 1

@@ -19,6 +19,7 @@ from pydantic import BaseModel, Field
 
 from backend.pepper import CAMERA_HFOV_DEG, CAMERA_VFOV_DEG, HEAD_YAW_LIMITS_RAD
 from backend.perception_settings import ClickSegmentSettings as ClickSegmentSettings  # re-exported
+from backend.perception_settings import ClickTrackSettings as ClickTrackSettings
 from backend.perception_settings import DepthBackend as DepthBackend
 from backend.perception_settings import DepthCalibration as DepthCalibration
 from backend.perception_settings import DetectorBackend as DetectorBackend

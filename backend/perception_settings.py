@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from backend.settings_base import START_ONLY, _Section
 
@@ -67,6 +67,30 @@ class ClickSegmentSettings(_Section):
     object_max_width_m: float = Field(0.28, gt=0, le=2)
     shrink_factor: float = Field(0.6, gt=0, lt=1)
     max_shrinks: int = Field(2, ge=0, le=5)
+    # Until the looks have measured the plane the object stands on, the window is sized, and the click's first
+    # estimate made, on a plane this high: a table's (the scenarios' tables stand 0.3-1.0 m; the floor, the
+    # plane assumed otherwise, would put a table-top object several metres off and its window a third as wide).
+    assumed_plane_height_m: float = Field(0.7, ge=0, le=1.5)
+
+
+class ClickTrackSettings(_Section):
+    """Finding a clicked object again in later frames by its appearance (`backend/perception/clicked_object.py`)."""
+
+    # The patch of the last look is matched at these scales (the range changes between looks: an approach
+    # drives from 3 m to 0.6 m, a look from the other camera sees it at another size).
+    match_scales: tuple[float, ...] = Field((0.5, 0.7, 1.0, 1.4, 2.0), min_length=1, max_length=9)
+    match_places: int = Field(3, ge=1, le=10)  # best matches cut out and compared, beside the expected place
+    min_match_score: float = Field(0.3, ge=-1, le=1)  # normalised cross-correlation for a place to be tried
+    # A cut is the object when its colours match the click's this well (1 - Bhattacharyya distance).
+    min_similarity: float = Field(0.55, ge=0, le=1)
+    similarity_tie: float = Field(0.05, ge=0, le=1)  # cuts this close in similarity: the nearer the expected place
+
+    @field_validator("match_scales")
+    @classmethod
+    def _positive(cls, v):
+        if any(not (0.1 <= s <= 10) for s in v):
+            raise ValueError(f"match scales must lie within [0.1, 10], got {list(v)}")
+        return v
 
 
 class PerceptionSettings(_Section):
@@ -115,3 +139,4 @@ class PerceptionSettings(_Section):
     depth_calibration_bottom: DepthCalibration = DepthCalibration()
     text: TextReadingSettings = TextReadingSettings()
     click: ClickSegmentSettings = ClickSegmentSettings()
+    click_track: ClickTrackSettings = ClickTrackSettings()

@@ -144,11 +144,14 @@ def run_grasp_bench(
     robot: str = "sim",
     cameras: str = "uncalibrated",
     targets: tuple[str, ...] | None = None,
+    click: bool = False,
 ) -> dict:
     if cameras not in CAMERA_MODES:
         raise ValueError(f"unknown camera mode {cameras!r}: use {' or '.join(CAMERA_MODES)}")
     if robot not in ROBOTS:
         raise ValueError(f"unknown robot {robot!r}: use {' or '.join(ROBOTS)}")
+    if robot == "virtual" and click:
+        raise ValueError("clicks are made on the simulator's own frames: run --click with --robot sim")
     if robot == "virtual" and perception != "embedded":
         raise ValueError("the virtual Pepper is judged from outside its process: only embedded perception runs there")
     settings = with_perception(settings or Settings(), perception)
@@ -177,10 +180,11 @@ def run_grasp_bench(
                 scheme = "tcps" if trial % TCPS_EVERY == 0 else "tcp"
                 result = run_virtual_session(spec, trial, trial_settings, store, scheme)
             else:
-                result = run_sim_session(spec, trial, trial_settings, store)
-            results.append(dataclasses.replace(result, target_kind=kind, target_label=label))
+                result = run_sim_session(spec, trial, trial_settings, store, click=click)
+            results.append(dataclasses.replace(result, target_kind=kind, target_label="clicked" if click else label))
     figures = summarize(results, perception, spec, robot)
     figures["cameras"] = cameras
+    figures["target_given"] = "click" if click else "class"
     if calibrations:
         figures["calibration_rms_px_max"] = round(max(f["rms_px"] for fits in calibrations for f in fits.values()), 4)
     if report is not None:

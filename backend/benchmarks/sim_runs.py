@@ -20,10 +20,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from backend.config import Settings
+from backend.errors import RobotError, TargetRejected
 from backend.geometry.transforms import apply, invert, planar_transform
 from backend.mapping.world_map import MapSnapshot
 from backend.planner.machine import GraspMachine, Listener
-from backend.planner.records import Phase, RunMode, SessionStatus
+from backend.planner.records import FailureCause, Phase, RunMode, SessionStatus
 from robot_adapters.factory import RobotSpec, open_robot
 from robot_adapters.sim.scenario import ScenarioSpec, WorldSpec, generate_world
 
@@ -81,11 +82,13 @@ def run_sim_session(
     mode: RunMode = RunMode.AUTONOMOUS,
     listeners: Sequence[Listener] = (),
     drive: Callable[[GraspMachine], None] | None = None,
+    click: bool = False,
 ) -> TrialResult:
     """One session in world `trial` of `spec`, stepping the simulator only while the robot works.
 
     `drive` runs a step-through session (it calls `run_phase` as an operator would); autonomous
-    sessions run by themselves.
+    sessions run by themselves. With `click` the target is given as an operator gives an object no class
+    covers: the robot turned to face it first, then a click on it in the top camera's image.
     """
     wall0 = time.perf_counter()
     with open_robot(RobotSpec("sim", spec, trial, realtime_factor=0.0), settings) as sim:
@@ -102,8 +105,13 @@ def run_sim_session(
             trial=trial,
             listeners=tuple(listeners),
         )
+        if click:
+            face_target(sim)
         machine.start()
-        if drive is not None:
+        clicked = click_target(sim, machine) if click else None
+        if clicked is not None:  # the click was refused: the session never had a target
+            machine.stop(FailureCause.NOT_FOUND, clicked)
+        elif drive is not None:
             drive(machine)
         else:
             machine.run()
@@ -116,6 +124,41 @@ def run_sim_session(
             sim.truth.holds_another_object(),
         )
     return trial_result(machine, trial, verdict, wall0, world=sim.truth.world_spec)
+
+
+CLICK_HEAD_MOVE_S = 0.6
+
+
+def face_target(sim) -> None:
+    """What an operator does before clicking an object out of view: turn the robot to it, head aimed at it."""
+    point = sim.truth.target_in_base()
+    sim.adapter.move_to(0.0, 0.0, float(np.arctan2(point[1], point[0])))
+    point = sim.truth.target_in_base()
+    pitch = float(np.arctan2(1.1 - point[2], np.hypot(point[0], point[1])))
+    sim.adapter.interpolate_angles(["HeadYaw", "HeadPitch"], [0.0, min(max(pitch, -0.7), 0.6)], CLICK_HEAD_MOVE_S)
+
+
+def click_target(sim, machine: GraspMachine) -> str | None:
+    """Click the middle of the target in a fresh top-camera frame, as an operator would; None when the session
+    took it, else why not."""
+    from backend.perception.oracles import BODY_ID_MASK
+
+    sim.adapter.select_camera("top")
+    sim.adapter.camera_frame()
+    rendered = sim.truth.last_segmentation()
+    if rendered is None:
+        return "no frame to click on"
+    rows, cols = np.nonzero((rendered[2] & BODY_ID_MASK) == sim.truth.target_body)
+    if len(rows) == 0:
+        return "the target is not in the top camera's view"
+    # The pixel of the target nearest its pixels' median: inside it, whatever its shape.
+    middle = np.array([np.median(cols), np.median(rows)])
+    nearest = int(np.argmin(np.hypot(cols - middle[0], rows - middle[1])))
+    try:
+        machine.set_target_pixel("top", (float(cols[nearest]), float(rows[nearest])))
+    except (TargetRejected, RobotError) as error:  # a refused click ends the trial with the reason
+        return f"the click was refused: {error}"
+    return None
 
 
 def run_virtual_session(

@@ -171,6 +171,9 @@ def _bench_grasp(args: argparse.Namespace) -> int:
     if args.robot == "virtual" and args.perception != "embedded":
         print("pepper-grasp: --robot virtual runs the embedded perception only", file=sys.stderr)
         return 2
+    if args.robot == "virtual" and args.click:
+        print("pepper-grasp: --click runs on the simulator (--robot sim)", file=sys.stderr)
+        return 2
     try:
         targets = parse_targets(args.targets) if args.targets else None
     except ValueError as error:
@@ -188,6 +191,7 @@ def _bench_grasp(args: argparse.Namespace) -> int:
         robot=args.robot,
         cameras=args.cameras,
         targets=targets,
+        click=args.click,
     )
     print(json.dumps(report) if args.json else json.dumps(report, indent=2))
     return 0
@@ -340,6 +344,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KIND[,KIND...]",
         help="what the worlds' targets are, one kind drawn per trial: bottle, can, cup (default: the scenario's, "
         "bottles); each session asks for its kind's class",
+    )
+    grasp.add_argument(
+        "--click",
+        action="store_true",
+        help="give each target as an operator gives one no class covers: the robot turned to it, then a click "
+        "on it in the top camera's image",
     )
     grasp.add_argument("--report", metavar="OUT.html", help="also write an HTML report with a PNG beside it")
     grasp.add_argument("--store", metavar="DIR", help="keep every session in this session store")

@@ -369,6 +369,15 @@ class GraspMachine:
 
     def set_target_point(self, point_base_m: Any) -> np.ndarray:
         """An operator's 3D target in the current base frame; rejected when it is behind the robot or far out."""
+        point = self._checked_target(point_base_m)
+        self.perceiver.set_operator_point(point)
+        self.plan.declared_mass_kg = None  # a new target: what was said of the last one is not said of it
+        self._event("operator", data={"action": "target", "point_base_m": point.round(4).tolist()})
+        return point
+
+    @staticmethod
+    def _checked_target(point_base_m: Any) -> np.ndarray:
+        """A target point in the base frame, or TargetRejected when it is behind the robot or far out."""
         point = np.asarray(point_base_m, dtype=float)
         if point.shape != (3,) or not np.all(np.isfinite(point)):
             raise TargetRejected(f"a target must be three finite coordinates in metres, got {point_base_m!r}")
@@ -382,9 +391,6 @@ class GraspMachine:
                 f"the target ({reach:.2f} m away, {point[2]:.2f} m high) is outside what Pepper can get to "
                 "(within 5 m, 0-1.6 m high)"
             )
-        self.perceiver.set_operator_point(point)
-        self.plan.declared_mass_kg = None  # a new target: what was said of the last one is not said of it
-        self._event("operator", data={"action": "target", "point_base_m": point.round(4).tolist()})
         return point
 
     def declare_target_mass(self, mass_kg: float | None) -> None:
@@ -434,6 +440,9 @@ class GraspMachine:
         g = self.settings.grasp
         for _ in range(g.click_cut_off_tries):
             try:
+                unclassed = self.perceiver.click_unclassed(frame, pixel)
+                if unclassed is not None:
+                    return self._clicked_unclassed(unclassed, camera, pixel)
                 point = self.perceiver.point_from_pixel(frame, pixel)
                 break
             except ObjectCutOff:
@@ -446,6 +455,25 @@ class GraspMachine:
         else:
             raise TargetRejected("the object under that pixel stays cut off by the image's edge: pick its foot")
         return self.set_target_point(point)
+
+    def _clicked_unclassed(self, point: np.ndarray, camera: str, pixel: tuple[float, float]) -> np.ndarray:
+        """The clicked object with no class is the target now: the search measures it, the phases track it."""
+        try:
+            checked = self._checked_target(point)
+        except TargetRejected:
+            self.perceiver.clicked = None
+            raise
+        self.plan.declared_mass_kg = None
+        self._event(
+            "operator",
+            data={
+                "action": "target_clicked",
+                "camera": camera,
+                "pixel": [round(v, 1) for v in pixel],
+                "point_base_m": checked.round(4).tolist(),
+            },
+        )
+        return checked
 
     # -- the plan view -------------------------------------------------------------------------
 

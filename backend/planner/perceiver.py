@@ -22,7 +22,8 @@ from backend.geometry.rays import intersect_plane
 from backend.geometry.transforms import apply, invert
 from backend.mapping.looks import seen_in_look
 from backend.mapping.world_map import WorldMap
-from backend.perception.click_segment import plane_window, segment_at
+from backend.perception.click_segment import Segment, plane_window, segment_at
+from backend.perception.clicked_object import ClickedLook, ClickedObject
 from backend.perception.depth import DepthEstimate, DepthEstimator, Observation, SupportPlaneDepth
 from backend.perception.detection import Detection
 from backend.perception.look import LookResult, TargetLook
@@ -89,6 +90,10 @@ class Perceiver:
     _history: dict[str, deque[Observation]] = field(default_factory=dict)
     _track_has_bottom: bool = False  # whether the track holds a bottom-camera look yet
     _held_handover: NDArray[np.float64] | None = None  # a first bottom look far from the track (odometry frame)
+    # An object the operator clicked that no class covers: found again in each look by its appearance, and
+    # tracked like a detected target (None: the target is the detector's class, or an operator's point).
+    clicked: ClickedLook | None = None
+    clicked_camera: str = "top"  # the camera it was clicked in
 
     # -- frames and looks --------------------------------------------------------
 
@@ -106,6 +111,8 @@ class Perceiver:
         target (the top camera's track was of something else); beside the track, the held one was not."""
         frame = self.capture(camera, resolution)
         result = self.look.look(frame.image_rgb)
+        if self.clicked is not None:
+            result = self._find_clicked(frame, result)
         boxes = self._by_expected_pixel(frame, result)
         if not boxes or not measure:  # nothing measured: the map learns only what this look did not see
             self._map(frame, result, None, None, False, [])
@@ -201,6 +208,21 @@ class Perceiver:
         self._track_has_bottom, self._held_handover = True, None
         return True
 
+    def _find_clicked(self, frame: CameraFrame, result: LookResult) -> LookResult:
+        """The look with the clicked object, found by its appearance, as its one confirmed box."""
+        assert self.clicked is not None
+        found = self.clicked.find(frame, self.expected_pixel(frame), self._window_plane_m(), CLICKED_LABEL)
+        if found is None:
+            return LookResult(result.detections, (), ())
+        box, _ = found
+        return LookResult((*result.detections, box), (box,), (box,))
+
+    def _window_plane_m(self) -> float:
+        """The plane a click's window is sized on: the measured support, else a table's assumed height."""
+        if self.support.measured:
+            return self.support_height_m()
+        return self.settings.perception.click.assumed_plane_height_m
+
     def candidates(self, sighting: Sighting) -> list[Detection]:
         """Target-label boxes seen but not confirmed: leads worth a closer look."""
         return [d for d in sighting.look.candidates if d not in sighting.look.confirmed]
@@ -253,6 +275,7 @@ class Perceiver:
 
     def set_operator_point(self, point_base: NDArray[np.float64]) -> None:
         """An operator's 3D target, in the current base frame; it stands until the track is reset."""
+        self.clicked = None
         pose = self.adapter.state().base_odometry
         self.operator_point_odom = apply(pose.T_odom_base(), np.asarray(point_base, dtype=float))
 
@@ -280,13 +303,42 @@ class Perceiver:
 
     def _cut_at(self, frame: CameraFrame, pixel: tuple[float, float]) -> Detection | None:
         """The object under the click cut out of the frame, as a box with no class; None when nothing is cut."""
+        cut = self._segment_at(frame, pixel)
+        return None if cut is None else Detection(CLICKED_LABEL, 1.0, cut.box_xyxy_px)
+
+    def _segment_at(self, frame: CameraFrame, pixel: tuple[float, float]) -> Segment | None:
         click = self.settings.perception.click
-        placed = plane_window(frame, pixel, self.support_height_m(), click)
+        placed = plane_window(frame, pixel, self._window_plane_m(), click)
         if placed is None:
             return None
         window, widest_px = placed
         try:
-            cut = segment_at(frame.image_rgb, pixel, click, window, widest_px)
+            return segment_at(frame.image_rgb, pixel, click, window, widest_px)
         except TargetRejected:
             return None
-        return Detection(CLICKED_LABEL, 1.0, cut.box_xyxy_px)
+
+    def click_unclassed(self, frame: CameraFrame, pixel: tuple[float, float]) -> NDArray[np.float64] | None:
+        """An operator's click on an object that no detected box holds: it becomes the target, found again in
+        each later look by its appearance and measured as a detected one would be (the track starts afresh).
+        Returns where it stands on the plane assumed (a first guess: the search measures it from two views);
+        None when the click is on a detected box or nothing stands out under it."""
+        if any(d.contains(pixel) for d in self.look.look(frame.image_rgb).detections):
+            return None
+        cut = self._segment_at(frame, pixel)
+        if cut is None:
+            return None
+        if cut.box_xyxy_px[3] >= frame.image_rgb.shape[0] - self.settings.grasp.cut_off_margin_px:
+            raise ObjectCutOff("the object under that pixel runs off the bottom of the image")
+        plane = SupportPlaneDepth(self._window_plane_m())
+        try:
+            point = plane.estimate(frame, Detection(CLICKED_LABEL, 1.0, cut.box_xyxy_px)).point_base_m
+        except DepthError as exc:
+            raise TargetRejected(f"no target under that pixel: {exc}") from None
+        self.reset_track()
+        self.clicked = ClickedLook(
+            ClickedObject.from_segment(frame.image_rgb, cut),
+            self.settings.perception.click,
+            self.settings.perception.click_track,
+        )
+        self.clicked_camera = frame.camera
+        return np.asarray(point, dtype=float)

@@ -29,6 +29,9 @@ def run_search(ctx: PhaseContext) -> None:
         ctx.observe({"note": "the operator gave the target"})
         return
     ctx.perceiver.reset_track()
+    if ctx.perceiver.clicked is not None:
+        measure_clicked(ctx)
+        return
     plan.hand = None
     plan.top_resolution = "qvga"
     plan.edge_normal_odom = plan.edge_point_odom = None
@@ -73,7 +76,24 @@ def run_search(ctx: PhaseContext) -> None:
 
 def wanted(ctx: PhaseContext) -> str:
     """What the session fetches, as messages name it: its class."""
-    return ctx.perceiver.look.target_label
+    return "clicked object" if ctx.perceiver.clicked is not None else ctx.perceiver.look.target_label
+
+
+def measure_clicked(ctx: PhaseContext) -> None:
+    """The operator clicked an object no class covers, in view: find it again where it was clicked (or, after
+    the target was lost, where the map last had it), face it and measure it from two looks."""
+    ctx.plan.hand = None
+    ctx.plan.edge_normal_odom = ctx.plan.edge_point_odom = None
+    camera = ctx.perceiver.clicked_camera
+    found = look_where_last_mapped(ctx) or sight(ctx, camera)
+    if found.target is None:
+        raise PhaseFailure(FailureCause.NOT_FOUND, "the clicked object is not where it was clicked: click it again")
+    measured, _ = face_and_measure(ctx, found)
+    if not measured:
+        raise PhaseFailure(FailureCause.LOST_TARGET, "the clicked object was lost when the robot turned to it")
+    point = ctx.target()
+    turn(ctx, math.atan2(point[1], point[0]))
+    ctx.observe({"target_base_m": [round(float(v), 4) for v in ctx.target()]})
 
 
 def look_where_last_mapped(ctx: PhaseContext) -> Sighting | None:

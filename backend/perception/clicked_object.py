@@ -1,0 +1,144 @@
+"""An object the operator clicked, with no class, found again in later frames by how it looks.
+
+The click's cut (`click_segment`) gives the object's pixels. Its appearance is kept twice: a patch (the pixels
+of its box, for template matching, renewed at every look that finds it again, since range and view change as the
+robot drives in) and a hue-saturation histogram of the first cut (fixed: a renewed patch that drifted onto the
+table or a neighbour no longer matches it). A later frame is searched where the target is expected (the track's
+point, projected) and where the patch matches best at a few scales; each place is cut out again, and the cut
+whose colours match the first cut's best, above `min_similarity`, is the object.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from backend.config import ClickSegmentSettings, ClickTrackSettings
+from backend.errors import TargetRejected
+from backend.perception.click_segment import Segment, plane_window, segment_at
+from backend.perception.detection import Detection
+
+HUE_BINS, SATURATION_BINS = 18, 8
+MIN_VALUE = 30  # darker pixels have no hue worth comparing
+
+
+def colour_histogram(image_rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """The hue-saturation histogram of the masked pixels, summing to 1."""
+    import cv2
+
+    hsv = cv2.cvtColor(np.ascontiguousarray(image_rgb), cv2.COLOR_RGB2HSV)
+    lit = mask & (hsv[:, :, 2] >= MIN_VALUE)
+    if not lit.any():
+        lit = mask
+    hist = cv2.calcHist([hsv], [0, 1], lit.astype(np.uint8), [HUE_BINS, SATURATION_BINS], [0, 180, 0, 256])
+    total = float(hist.sum())
+    return (hist / total).astype(np.float32) if total > 0 else hist.astype(np.float32)
+
+
+def histogram_similarity(a: np.ndarray, b: np.ndarray) -> float:
+    """1 for the same colours, 0 for none shared (one minus the Bhattacharyya distance)."""
+    import cv2
+
+    return float(1.0 - cv2.compareHist(a, b, cv2.HISTCMP_BHATTACHARYYA))
+
+
+def template_peaks(
+    image_rgb: np.ndarray, patch_rgb: np.ndarray, scales: Sequence[float], count: int
+) -> list[tuple[tuple[float, float], float]]:
+    """The `count` best places (centre in pixels, score) where `patch_rgb`, resized by one of `scales`, matches the
+    image (normalised cross-correlation), no two within half a patch of each other."""
+    import cv2
+
+    height, width = image_rgb.shape[:2]
+    found: list[tuple[tuple[float, float], float, float]] = []  # centre, score, patch half-width
+    for scale in scales:
+        ph, pw = int(round(patch_rgb.shape[0] * scale)), int(round(patch_rgb.shape[1] * scale))
+        if ph < 6 or pw < 6 or ph >= height or pw >= width:
+            continue
+        patch = cv2.resize(patch_rgb, (pw, ph), interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+        scores = cv2.matchTemplate(image_rgb, patch, cv2.TM_CCOEFF_NORMED)
+        scores = np.nan_to_num(scores, nan=-1.0)
+        for _ in range(count):
+            _, best, _, (x, y) = cv2.minMaxLoc(scores)
+            found.append(((x + pw / 2, y + ph / 2), float(best), pw / 2))
+            scores[max(0, y - ph // 2) : y + ph // 2 + 1, max(0, x - pw // 2) : x + pw // 2 + 1] = -1.0
+    kept: list[tuple[tuple[float, float], float]] = []
+    for centre, score, half in sorted(found, key=lambda f: -f[1]):
+        if all(np.hypot(centre[0] - c[0], centre[1] - c[1]) > half for c, _ in kept):
+            kept.append((centre, score))
+        if len(kept) == count:
+            break
+    return kept
+
+
+@dataclass
+class ClickedObject:
+    """What the clicked object looks like: the first cut's colours (fixed) and the latest patch (renewed)."""
+
+    histogram: np.ndarray
+    patch_rgb: np.ndarray
+    box_xyxy_px: tuple[float, float, float, float]  # in the frame the patch was taken from
+
+    @classmethod
+    def from_segment(cls, image_rgb: np.ndarray, segment: Segment) -> ClickedObject:
+        return cls(
+            colour_histogram(image_rgb, segment.mask), _patch(image_rgb, segment.box_xyxy_px), segment.box_xyxy_px
+        )
+
+
+def _patch(image_rgb: np.ndarray, box: Sequence[float]) -> np.ndarray:
+    x0, y0, x1, y1 = (int(round(v)) for v in box)
+    return np.ascontiguousarray(image_rgb[y0:y1, x0:x1])
+
+
+class ClickedLook:
+    """Finds the clicked object in a frame (a CameraFrame) by its appearance, as a box with no class."""
+
+    def __init__(self, target: ClickedObject, segment: ClickSegmentSettings, track: ClickTrackSettings) -> None:
+        self.target = target
+        self.segment_settings = segment
+        self.settings = track
+
+    def find(
+        self, frame, expected_px: tuple[float, float] | None, support_height_m: float, label: str
+    ) -> tuple[Detection, float] | None:
+        """The object's box in `frame` and how well its colours match the click's (None when nothing matches)."""
+        image = frame.image_rgb
+        height, width = image.shape[:2]
+        places: list[tuple[float, float]] = []
+        if expected_px is not None and 0 <= expected_px[0] < width and 0 <= expected_px[1] < height:
+            places.append(expected_px)
+        peaks = template_peaks(image, self.target.patch_rgb, self.settings.match_scales, self.settings.match_places)
+        places += [centre for centre, score in peaks if score >= self.settings.min_match_score]
+        best: tuple[float, Segment, float] | None = None  # similarity, cut, distance from the expected pixel
+        for place in places:
+            cut = self._cut(frame, place, support_height_m)
+            if cut is None:
+                continue
+            similarity = histogram_similarity(self.target.histogram, colour_histogram(image, cut.mask))
+            off = 0.0 if expected_px is None else float(np.hypot(place[0] - expected_px[0], place[1] - expected_px[1]))
+            if similarity < self.settings.min_similarity:
+                continue
+            # Among cuts that match about as well, the one where the track expects the object.
+            if (
+                best is None
+                or similarity > best[0] + self.settings.similarity_tie
+                or (similarity > best[0] - self.settings.similarity_tie and off < best[2])
+            ):
+                best = (similarity, cut, off)
+        if best is None:
+            return None
+        similarity, cut, _ = best
+        self.target.patch_rgb = _patch(image, cut.box_xyxy_px)
+        self.target.box_xyxy_px = cut.box_xyxy_px
+        return Detection(label, similarity, cut.box_xyxy_px), similarity
+
+    def _cut(self, frame, place: tuple[float, float], support_height_m: float) -> Segment | None:
+        placed = plane_window(frame, place, support_height_m, self.segment_settings)
+        window, widest = placed if placed is not None else (None, None)
+        try:
+            return segment_at(frame.image_rgb, place, self.segment_settings, window, widest)
+        except TargetRejected:
+            return None

@@ -82,7 +82,7 @@ class ClickTrackSettings(_Section):
     match_places: int = Field(3, ge=1, le=10)  # best matches cut out and compared, beside the expected place
     min_match_score: float = Field(0.3, ge=-1, le=1)  # normalised cross-correlation for a place to be tried
     # A cut is the object when its colours match the click's this well (1 - Bhattacharyya distance).
-    min_similarity: float = Field(0.55, ge=0, le=1)
+    min_similarity: float = Field(0.35, ge=0, le=1)
     similarity_tie: float = Field(0.05, ge=0, le=1)  # cuts this close in similarity: the nearer the expected place
 
     @field_validator("match_scales")

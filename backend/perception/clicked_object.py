@@ -102,16 +102,34 @@ class ClickedLook:
         self.settings = track
 
     def find(
-        self, frame, expected_px: tuple[float, float] | None, support_height_m: float, label: str
+        self,
+        frame,
+        expected_px: tuple[float, float] | None,
+        support_height_m: float,
+        label: str,
+        region_xyxy_px: Sequence[float] | None = None,
     ) -> tuple[Detection, float] | None:
-        """The object's box in `frame` and how well its colours match the click's (None when nothing matches)."""
+        """The object's box in `frame` and how well its colours match the click's (None when nothing matches).
+
+        `expected_px`: where the track puts it; `region_xyxy_px`: where it can be at all (the last look's ray
+        seen from here), the patch matched there only (None: anywhere)."""
         image = frame.image_rgb
         height, width = image.shape[:2]
         places: list[tuple[float, float]] = []
         if expected_px is not None and 0 <= expected_px[0] < width and 0 <= expected_px[1] < height:
             places.append(expected_px)
-        peaks = template_peaks(image, self.target.patch_rgb, self.settings.match_scales, self.settings.match_places)
-        places += [centre for centre, score in peaks if score >= self.settings.min_match_score]
+        left, top = 0, 0
+        searched = image
+        if region_xyxy_px is not None:
+            ph, pw = self.target.patch_rgb.shape[:2]
+            x0, y0, x1, y1 = region_xyxy_px
+            left, top = max(0, int(x0 - pw)), max(0, int(y0 - ph))
+            right, bottom = min(width, int(x1 + pw) + 1), min(height, int(y1 + ph) + 1)
+            searched = np.ascontiguousarray(image[top:bottom, left:right]) if right > left and bottom > top else None
+        if searched is not None:
+            s = self.settings
+            peaks = template_peaks(searched, self.target.patch_rgb, s.match_scales, s.match_places)
+            places += [(u + left, v + top) for (u, v), score in peaks if score >= s.min_match_score]
         best: tuple[float, Segment, float] | None = None  # similarity, cut, distance from the expected pixel
         for place in places:
             cut = self._cut(frame, place, support_height_m)

@@ -27,6 +27,7 @@ from backend.perception.clicked_object import ClickedLook, ClickedObject
 from backend.perception.depth import DepthEstimate, DepthEstimator, Observation, SupportPlaneDepth
 from backend.perception.detection import Detection
 from backend.perception.look import LookResult, TargetLook
+from backend.perception.object_query import SUPPORT_LABELS
 from backend.perception.support_plane import SupportPlane
 from backend.perception.tracking import TargetTrack
 from backend.planner.records import BoxRecord, EstimateRecord, LookRecord
@@ -36,6 +37,7 @@ log = logging.getLogger(__name__)
 
 OTHER_LABELS_FOR_TABLES = ("table", "desk")
 CLICKED_LABEL = "clicked"  # an object cut out under the operator's click, which no class names
+CLICK_RAY_RANGES_M = tuple(float(r) for r in np.geomspace(0.3, 6.0, 16))  # along a look's ray, where it may be
 
 
 @dataclass(frozen=True)
@@ -211,11 +213,36 @@ class Perceiver:
     def _find_clicked(self, frame: CameraFrame, result: LookResult) -> LookResult:
         """The look with the clicked object, found by its appearance, as its one confirmed box."""
         assert self.clicked is not None
-        found = self.clicked.find(frame, self.expected_pixel(frame), self._window_plane_m(), CLICKED_LABEL)
+        found = self.clicked.find(
+            frame, self.expected_pixel(frame), self._window_plane_m(), CLICKED_LABEL, self._last_ray_seen(frame)
+        )
         if found is None:
             return LookResult(result.detections, (), ())
         box, _ = found
         return LookResult((*result.detections, box), (box,), (box,))
+
+    def _last_ray_seen(self, frame: CameraFrame) -> tuple[float, float, float, float] | None:
+        """The box in `frame` that holds the last look's ray through the target, from CLICK_RAY_RANGES_M: where the
+        target can be when its range is not measured yet (None: no look yet, or the ray out of view)."""
+        kept = [o for looks in self._history.values() for o in looks]
+        if not kept:
+            return None
+        last = max(kept, key=lambda o: o.frame.capture_time_s)
+        T_now_then = invert(frame.base_odometry.T_odom_base()) @ last.frame.base_odometry.T_odom_base()
+        height, width = frame.image_rgb.shape[:2]
+        seen = []
+        for range_m in CLICK_RAY_RANGES_M:
+            point = apply(T_now_then, last.frame.point_base(last.detection.centre_px, range_m))
+            if apply(invert(frame.T_base_camera), point)[2] <= 0.05:
+                continue
+            u, v = frame.image_px(point)
+            if -width <= u <= 2 * width and -height <= v <= 2 * height:
+                seen.append((u, v))
+        if not seen:
+            return None
+        us, vs = zip(*seen, strict=True)
+        box = (max(min(us), 0.0), max(min(vs), 0.0), min(max(us), width - 1.0), min(max(vs), height - 1.0))
+        return box if box[2] >= box[0] and box[3] >= box[1] else None
 
     def _window_plane_m(self) -> float:
         """The plane a click's window is sized on: the measured support, else a table's assumed height."""
@@ -288,7 +315,7 @@ class Perceiver:
         holds the click, else the object cut out round the click with no class (`click_segment`); the click's ray
         on that plane when nothing stands out there."""
         plane = SupportPlaneDepth(self.support_height_m())  # taken as known: a click names its plane
-        under = [d for d in self.look.look(frame.image_rgb).detections if d.contains(pixel)]
+        under = self._objects_under(frame, pixel)
         try:
             box = min(under, key=lambda d: d.width_px * d.height_px) if under else self._cut_at(frame, pixel)
             if box is not None:
@@ -300,6 +327,11 @@ class Perceiver:
         except (DepthError, GeometryError) as exc:
             raise TargetRejected(f"no target under that pixel: {exc}") from None
         return np.asarray(point, dtype=float)
+
+    def _objects_under(self, frame: CameraFrame, pixel: tuple[float, float]) -> list[Detection]:
+        """The detected objects whose boxes hold the pixel: not the table or chair everything stands on."""
+        detections = self.look.look(frame.image_rgb).detections
+        return [d for d in detections if d.contains(pixel) and d.label.casefold() not in SUPPORT_LABELS]
 
     def _cut_at(self, frame: CameraFrame, pixel: tuple[float, float]) -> Detection | None:
         """The object under the click cut out of the frame, as a box with no class; None when nothing is cut."""
@@ -322,7 +354,7 @@ class Perceiver:
         each later look by its appearance and measured as a detected one would be (the track starts afresh).
         Returns where it stands on the plane assumed (a first guess: the search measures it from two views);
         None when the click is on a detected box or nothing stands out under it."""
-        if any(d.contains(pixel) for d in self.look.look(frame.image_rgb).detections):
+        if self._objects_under(frame, pixel):
             return None
         cut = self._segment_at(frame, pixel)
         if cut is None:

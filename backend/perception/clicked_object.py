@@ -46,13 +46,13 @@ def histogram_similarity(a: np.ndarray, b: np.ndarray) -> float:
 
 def template_peaks(
     image_rgb: np.ndarray, patch_rgb: np.ndarray, scales: Sequence[float], count: int
-) -> list[tuple[tuple[float, float], float]]:
-    """The `count` best places (centre in pixels, score) where `patch_rgb`, resized by one of `scales`, matches the
-    image (normalised cross-correlation), no two within half a patch of each other."""
+) -> list[tuple[tuple[float, float], float, float]]:
+    """The `count` best places (centre in pixels, score, scale) where `patch_rgb`, resized by one of `scales`,
+    matches the image (normalised cross-correlation), no two within half a patch of each other."""
     import cv2
 
     height, width = image_rgb.shape[:2]
-    found: list[tuple[tuple[float, float], float, float]] = []  # centre, score, patch half-width
+    found: list[tuple[tuple[float, float], float, float, float]] = []  # centre, score, scale, patch half-width
     for scale in scales:
         ph, pw = int(round(patch_rgb.shape[0] * scale)), int(round(patch_rgb.shape[1] * scale))
         if ph < 6 or pw < 6 or ph >= height or pw >= width:
@@ -62,12 +62,12 @@ def template_peaks(
         scores = np.nan_to_num(scores, nan=-1.0)
         for _ in range(count):
             _, best, _, (x, y) = cv2.minMaxLoc(scores)
-            found.append(((x + pw / 2, y + ph / 2), float(best), pw / 2))
+            found.append(((x + pw / 2, y + ph / 2), float(best), scale, pw / 2))
             scores[max(0, y - ph // 2) : y + ph // 2 + 1, max(0, x - pw // 2) : x + pw // 2 + 1] = -1.0
-    kept: list[tuple[tuple[float, float], float]] = []
-    for centre, score, half in sorted(found, key=lambda f: -f[1]):
-        if all(np.hypot(centre[0] - c[0], centre[1] - c[1]) > half for c, _ in kept):
-            kept.append((centre, score))
+    kept: list[tuple[tuple[float, float], float, float]] = []
+    for centre, score, scale, half in sorted(found, key=lambda f: -f[1]):
+        if all(np.hypot(centre[0] - c[0], centre[1] - c[1]) > half for c, _, _ in kept):
+            kept.append((centre, score, scale))
         if len(kept) == count:
             break
     return kept
@@ -80,12 +80,27 @@ class ClickedObject:
     histogram: np.ndarray
     patch_rgb: np.ndarray
     box_xyxy_px: tuple[float, float, float, float]  # in the frame the patch was taken from
+    # Where in its box the cut was seeded, as fractions of the box: a match of the patch is cut out from the same
+    # place (a cup's or a mug's box centre can be the wall behind its opening, not the object).
+    seed_fraction: tuple[float, float] = (0.5, 0.5)
+    width_m: float | None = None  # as wide as the last look that measured its range saw it
 
     @classmethod
-    def from_segment(cls, image_rgb: np.ndarray, segment: Segment) -> ClickedObject:
-        return cls(
-            colour_histogram(image_rgb, segment.mask), _patch(image_rgb, segment.box_xyxy_px), segment.box_xyxy_px
-        )
+    def from_segment(cls, image_rgb: np.ndarray, segment: Segment, seed_px: Sequence[float]) -> ClickedObject:
+        box = segment.box_xyxy_px
+        return cls(colour_histogram(image_rgb, segment.mask), _patch(image_rgb, box), box, _fraction(box, seed_px))
+
+    def seed_in(self, box: Sequence[float]) -> tuple[float, float]:
+        """The seed's place in another box of the object."""
+        fx, fy = self.seed_fraction
+        return box[0] + fx * (box[2] - box[0]), box[1] + fy * (box[3] - box[1])
+
+
+def _fraction(box: Sequence[float], point: Sequence[float]) -> tuple[float, float]:
+    width, height = max(box[2] - box[0], 1e-6), max(box[3] - box[1], 1e-6)
+    fx = min(max((point[0] - box[0]) / width, 0.0), 1.0)
+    fy = min(max((point[1] - box[1]) / height, 0.0), 1.0)
+    return fx, fy
 
 
 def _patch(image_rgb: np.ndarray, box: Sequence[float]) -> np.ndarray:
@@ -108,11 +123,13 @@ class ClickedLook:
         support_height_m: float,
         label: str,
         region_xyxy_px: Sequence[float] | None = None,
+        widest_px: float | None = None,
     ) -> tuple[Detection, float] | None:
         """The object's box in `frame` and how well its colours match the click's (None when nothing matches).
 
         `expected_px`: where the track puts it; `region_xyxy_px`: where it can be at all (the last look's ray
-        seen from here), the patch matched there only (None: anywhere)."""
+        seen from here), the patch matched there only (None: anywhere); `widest_px`: the widest the object can
+        show (from its measured width at the range expected), a wider cut having taken in its neighbours."""
         image = frame.image_rgb
         height, width = image.shape[:2]
         places: list[tuple[float, float]] = []
@@ -128,11 +145,15 @@ class ClickedLook:
             searched = np.ascontiguousarray(image[top:bottom, left:right]) if right > left and bottom > top else None
         if searched is not None:
             s = self.settings
-            peaks = template_peaks(searched, self.target.patch_rgb, s.match_scales, s.match_places)
-            places += [(u + left, v + top) for (u, v), score in peaks if score >= s.min_match_score]
-        best: tuple[float, Segment, float] | None = None  # similarity, cut, distance from the expected pixel
+            ph, pw = self.target.patch_rgb.shape[:2]
+            for (u, v), score, scale in template_peaks(searched, self.target.patch_rgb, s.match_scales, s.match_places):
+                if score >= s.min_match_score:
+                    half_w, half_h = scale * pw / 2, scale * ph / 2
+                    box = (u + left - half_w, v + top - half_h, u + left + half_w, v + top + half_h)
+                    places.append(self.target.seed_in(box))
+        best: tuple[float, Segment, float, tuple[float, float]] | None = None  # similarity, cut, off, place
         for place in places:
-            cut = self._cut(frame, place, support_height_m)
+            cut = self._cut(frame, place, support_height_m, widest_px)
             if cut is None:
                 continue
             similarity = histogram_similarity(self.target.histogram, colour_histogram(image, cut.mask))
@@ -145,17 +166,22 @@ class ClickedLook:
                 or similarity > best[0] + self.settings.similarity_tie
                 or (similarity > best[0] - self.settings.similarity_tie and off < best[2])
             ):
-                best = (similarity, cut, off)
+                best = (similarity, cut, off, place)
         if best is None:
             return None
-        similarity, cut, _ = best
+        similarity, cut, _, place = best
         self.target.patch_rgb = _patch(image, cut.box_xyxy_px)
         self.target.box_xyxy_px = cut.box_xyxy_px
+        self.target.seed_fraction = _fraction(cut.box_xyxy_px, place)
         return Detection(label, similarity, cut.box_xyxy_px), similarity
 
-    def _cut(self, frame, place: tuple[float, float], support_height_m: float) -> Segment | None:
+    def _cut(
+        self, frame, place: tuple[float, float], support_height_m: float, widest_px: float | None
+    ) -> Segment | None:
         placed = plane_window(frame, place, support_height_m, self.segment_settings)
         window, widest = placed if placed is not None else (None, None)
+        if widest_px is not None:
+            widest = widest_px if widest is None else min(widest, widest_px)
         try:
             return segment_at(frame.image_rgb, place, self.segment_settings, window, widest)
         except TargetRejected:

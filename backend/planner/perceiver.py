@@ -37,6 +37,8 @@ log = logging.getLogger(__name__)
 
 OTHER_LABELS_FOR_TABLES = ("table", "desk")
 CLICKED_LABEL = "clicked"  # an object cut out under the operator's click, which no class names
+CLICKED_WIDTH_TRUST_M = 0.05  # a look measures the clicked object's width once the track is this certain
+CLICKED_WIDTH_SLACK = 1.4  # a clicked object's cut may show this much wider than it measured (range errors)
 CLICK_RAY_RANGES_M = tuple(float(r) for r in np.geomspace(0.3, 6.0, 16))  # along a look's ray, where it may be
 
 
@@ -146,6 +148,8 @@ class Perceiver:
                 error = f"refused: {gap_m:.2f} m from where the looks so far put the target"
             elif estimate.support_height_m is not None:  # this look measured the plane
                 self.support.measure(estimate.support_height_m, estimate.uncertainty_m)
+            if not refused and self.clicked is not None and self.track.uncertainty_m <= CLICKED_WIDTH_TRUST_M:
+                self.clicked.target.width_m = target.width_px * estimate.distance_m / frame.intrinsics.fx_px
         if not refused:  # a later two-view estimate pairs its box with this one: never with another object's
             kept = self._history.setdefault(camera, deque(maxlen=self.settings.grasp.history_looks))
             kept.append(Observation(frame, target))
@@ -214,12 +218,27 @@ class Perceiver:
         """The look with the clicked object, found by its appearance, as its one confirmed box."""
         assert self.clicked is not None
         found = self.clicked.find(
-            frame, self.expected_pixel(frame), self._window_plane_m(), CLICKED_LABEL, self._last_ray_seen(frame)
+            frame,
+            self.expected_pixel(frame),
+            self._window_plane_m(),
+            CLICKED_LABEL,
+            self._last_ray_seen(frame),
+            self._clicked_widest_px(frame),
         )
         if found is None:
             return LookResult(result.detections, (), ())
         box, _ = found
         return LookResult((*result.detections, box), (box,), (box,))
+
+    def _clicked_widest_px(self, frame: CameraFrame) -> float | None:
+        """How wide the clicked object can show in `frame`, from its measured width and the track's range (None
+        until a look has measured both): CLICKED_WIDTH_SLACK times as wide."""
+        assert self.clicked is not None
+        width_m, point = self.clicked.target.width_m, self.target_in_base(frame.base_odometry)
+        if width_m is None or point is None:
+            return None
+        range_m = float(np.linalg.norm(point - frame.T_base_camera[:3, 3]))
+        return CLICKED_WIDTH_SLACK * width_m * frame.intrinsics.fx_px / max(range_m, 0.1)
 
     def _last_ray_seen(self, frame: CameraFrame) -> tuple[float, float, float, float] | None:
         """The box in `frame` that holds the last look's ray through the target, from CLICK_RAY_RANGES_M: where the
@@ -368,7 +387,7 @@ class Perceiver:
             raise TargetRejected(f"no target under that pixel: {exc}") from None
         self.reset_track()
         self.clicked = ClickedLook(
-            ClickedObject.from_segment(frame.image_rgb, cut),
+            ClickedObject.from_segment(frame.image_rgb, cut, pixel),
             self.settings.perception.click,
             self.settings.perception.click_track,
         )

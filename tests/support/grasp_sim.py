@@ -79,9 +79,10 @@ def grasp_sim(
         yield sim, machine
 
 
-def remove_bottle(sim: SimSession) -> None:
-    """Take the bottle out of the room: far below the floor, held there (no camera can see it)."""
-    client, body = sim.world.client, sim.truth.target_body
+def remove_bottle(sim: SimSession, body: int | None = None) -> None:
+    """Take the bottle (or another object, `body`) out of the room: far below the floor, held there (no camera
+    can see it)."""
+    client, body = sim.world.client, sim.truth.target_body if body is None else body
 
     def away() -> None:
         pybullet.changeDynamics(body, -1, mass=0.0, physicsClientId=client)

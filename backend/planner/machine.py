@@ -440,9 +440,9 @@ class GraspMachine:
         g = self.settings.grasp
         for _ in range(g.click_cut_off_tries):
             try:
-                unclassed = self.perceiver.click_unclassed(frame, pixel)
-                if unclassed is not None:
-                    return self._clicked_unclassed(unclassed, camera, pixel)
+                clicked = self.perceiver.click_object(frame, pixel)
+                if clicked is not None:
+                    return self._clicked_object(clicked, camera, pixel)
                 point = self.perceiver.point_from_pixel(frame, pixel)
                 break
             except ObjectCutOff:
@@ -456,8 +456,8 @@ class GraspMachine:
             raise TargetRejected("the object under that pixel stays cut off by the image's edge: pick its foot")
         return self.set_target_point(point)
 
-    def _clicked_unclassed(self, point: np.ndarray, camera: str, pixel: tuple[float, float]) -> np.ndarray:
-        """The clicked object with no class is the target now: the search measures it, the phases track it."""
+    def _clicked_object(self, point: np.ndarray, camera: str, pixel: tuple[float, float]) -> np.ndarray:
+        """The clicked object is the target now: the search measures it, the phases track it by its looks."""
         try:
             checked = self._checked_target(point)
         except TargetRejected:

@@ -368,13 +368,11 @@ class Perceiver:
         except TargetRejected:
             return None
 
-    def click_unclassed(self, frame: CameraFrame, pixel: tuple[float, float]) -> NDArray[np.float64] | None:
-        """An operator's click on an object that no detected box holds: it becomes the target, found again in
-        each later look by its appearance and measured as a detected one would be (the track starts afresh).
-        Returns where it stands on the plane assumed (a first guess: the search measures it from two views);
-        None when the click is on a detected box or nothing stands out under it."""
-        if self._objects_under(frame, pixel):
-            return None
+    def click_object(self, frame: CameraFrame, pixel: tuple[float, float]) -> NDArray[np.float64] | None:
+        """An operator's click on an object, of a class or of none: it becomes the target, found again in each
+        later look by its appearance (so that of two look-alikes the one clicked is fetched) and measured as a
+        detected one would be (the track starts afresh). Returns where it stands on the plane assumed (a first
+        guess: the search measures it from two views); None when nothing stands out under the click."""
         cut = self._segment_at(frame, pixel)
         if cut is None:
             return None

@@ -1,11 +1,11 @@
-"""An object the operator clicked, with no class, found again in later frames by how it looks.
+"""An object the operator clicked, of a class or of none, found again in later frames by how it looks.
 
-The click's cut (`click_segment`) gives the object's pixels. Its appearance is kept twice: a patch (the pixels
-of its box, for template matching, renewed at every look that finds it again, since range and view change as the
-robot drives in) and a hue-saturation histogram of the first cut (fixed: a renewed patch that drifted onto the
-table or a neighbour no longer matches it). A later frame is searched where the target is expected (the track's
-point, projected) and where the patch matches best at a few scales; each place is cut out again, and the cut
-whose colours match the first cut's best, above `min_similarity`, is the object.
+The click's cut (`click_segment`) gives the object's pixels. Its appearance is kept as a patch (the pixels of
+its box, for template matching, renewed at every look that finds it again, since range and view change as the
+robot drives in) and as hue-saturation histograms: the first cut's (fixed) and the latest look's. A later frame
+is searched where the target is expected (the track's point, projected) and where the patch matches best at a
+few scales, along the last look's ray; each place is cut out again from where the click was in the object's box,
+no wider than the object measured, and the cut whose colours match best, above `min_similarity`, is the object.
 """
 
 from __future__ import annotations
@@ -80,6 +80,7 @@ class ClickedObject:
     histogram: np.ndarray
     patch_rgb: np.ndarray
     box_xyxy_px: tuple[float, float, float, float]  # in the frame the patch was taken from
+    last_histogram: np.ndarray | None = None  # the colours of the latest look's cut (None: the first cut's)
     # Where in its box the cut was seeded, as fractions of the box: a match of the patch is cut out from the same
     # place (a cup's or a mug's box centre can be the wall behind its opening, not the object).
     seed_fraction: tuple[float, float] = (0.5, 0.5)
@@ -156,7 +157,8 @@ class ClickedLook:
             cut = self._cut(frame, place, support_height_m, widest_px)
             if cut is None:
                 continue
-            similarity = histogram_similarity(self.target.histogram, colour_histogram(image, cut.mask))
+            colours = colour_histogram(image, cut.mask)
+            similarity = self._similarity(colours)
             off = 0.0 if expected_px is None else float(np.hypot(place[0] - expected_px[0], place[1] - expected_px[1]))
             if similarity < self.settings.min_similarity:
                 continue
@@ -170,10 +172,18 @@ class ClickedLook:
         if best is None:
             return None
         similarity, cut, _, place = best
+        self.target.last_histogram = colour_histogram(image, cut.mask)
         self.target.patch_rgb = _patch(image, cut.box_xyxy_px)
         self.target.box_xyxy_px = cut.box_xyxy_px
         self.target.seed_fraction = _fraction(cut.box_xyxy_px, place)
         return Detection(label, similarity, cut.box_xyxy_px), similarity
+
+    def _similarity(self, colours: np.ndarray) -> float:
+        """How well a cut's colours match the object's: the first cut's, or the latest look's where those match
+        better (the light on it changes as the robot drives round it; a cut far off shows it blurred)."""
+        first = histogram_similarity(self.target.histogram, colours)
+        last = self.target.last_histogram
+        return first if last is None else max(first, histogram_similarity(last, colours))
 
     def _cut(
         self, frame, place: tuple[float, float], support_height_m: float, widest_px: float | None

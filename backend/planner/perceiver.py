@@ -37,7 +37,7 @@ log = logging.getLogger(__name__)
 
 OTHER_LABELS_FOR_TABLES = ("table", "desk")
 CLICKED_LABEL = "clicked"  # an object cut out under the operator's click, which no class names
-CLICKED_WIDTH_TRUST_M = 0.05  # a look measures the clicked object's width once the track is this certain
+CLICKED_WIDTH_TRUST_M = 0.15  # a look measures the clicked object's width once the track is this certain
 CLICKED_WIDTH_SLACK = 1.4  # a clicked object's cut may show this much wider than it measured (range errors)
 CLICK_RAY_RANGES_M = tuple(float(r) for r in np.geomspace(0.3, 6.0, 16))  # along a look's ray, where it may be
 

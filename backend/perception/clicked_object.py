@@ -89,7 +89,12 @@ class ClickedObject:
     @classmethod
     def from_segment(cls, image_rgb: np.ndarray, segment: Segment, seed_px: Sequence[float]) -> ClickedObject:
         box = segment.box_xyxy_px
-        return cls(colour_histogram(image_rgb, segment.mask), _patch(image_rgb, box), box, _fraction(box, seed_px))
+        return cls(
+            colour_histogram(image_rgb, segment.mask),
+            _patch(image_rgb, box),
+            box,
+            seed_fraction=_fraction(box, seed_px),
+        )
 
     def seed_in(self, box: Sequence[float]) -> tuple[float, float]:
         """The seed's place in another box of the object."""

@@ -3,17 +3,24 @@ its appearance: the first cut's colours, a patch renewed at each look, along the
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
+from backend.benchmarks.sim_runs import click_target, face_target
+from backend.config import Settings
 from backend.errors import TargetRejected
 from backend.perception.clicked_object import colour_histogram, histogram_similarity, template_peaks
 from backend.perception.detection import box_iou
 from backend.perception.oracles import BODY_ID_MASK
 from backend.planner.perceiver import CLICKED_LABEL
-from tests.support.grasp_sim import grasp_sim, remove_bottle, world_before_bottle
+from backend.planner.records import SessionStatus
+from robot_adapters.sim.scenario import TargetSpec, generate_world
+from tests.support.grasp_sim import DATASHEET_SCENARIO, grasp_sim, remove_bottle, world_before_bottle
+
+CAN_TRIAL = 2  # a can standing clear of its neighbours: a click on it cuts out the can alone
 
 
 def _scene(rng: np.random.Generator) -> np.ndarray:
@@ -105,3 +112,18 @@ def test_a_new_target_point_ends_the_click_and_a_click_behind_the_robot_is_refus
         assert machine.perceiver.clicked is None and machine.perceiver.operator_point_odom is not None
         with pytest.raises(TargetRejected):
             machine.set_target_point((-1.0, 0.0, 0.8))
+
+
+def test_a_can_no_class_covers_is_fetched_from_a_click_on_it():
+    """The whole session on the embedded perception: the SSD has no class for cans; the click is the target."""
+    spec = DATASHEET_SCENARIO.model_copy(update={"target": TargetSpec(kinds=("can",))})
+    world = generate_world(spec, CAN_TRIAL)
+    x, y, _ = world.target.position_m
+    world = dataclasses.replace(world, robot_start=(x - 1.2, y, 0.3))
+    with grasp_sim(world, Settings()) as (sim, machine):
+        face_target(sim)
+        assert click_target(sim, machine) is None
+        assert machine.perceiver.clicked is not None
+        machine.run()
+        assert machine.session.status is SessionStatus.SUCCEEDED, machine.session.message
+        assert sim.truth.held_by() is not None

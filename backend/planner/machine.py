@@ -537,13 +537,19 @@ class GraspMachine:
         finally:
             self.pending_preview = None
 
+    def _target_source(self) -> str:
+        """What the target is: an operator's point, an object clicked (tracked by its looks), or the class."""
+        if self.perceiver.operator_point_odom is not None:
+            return "operator"
+        return "click" if self.perceiver.clicked is not None else "detector"
+
     def _inputs(self) -> dict[str, Any]:
         target = self.perceiver.target_in_base()
         return jsonable(
             {
                 "target_base_m": None if target is None else target.round(4),
                 "target_uncertainty_m": self.perceiver.target_uncertainty_m() if target is not None else None,
-                "target_source": "operator" if self.perceiver.operator_point_odom is not None else "detector",
+                "target_source": self._target_source(),
                 "hand": self.plan.hand,
                 "grasp_attempts": self.plan.grasp_attempts,
                 "searches": self.plan.searches,

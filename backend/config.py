@@ -335,11 +335,6 @@ class GraspSettings(_Section):
     click_look_distance_m: float = Field(1.5, gt=0, le=10.0)
     click_look_head_move_s: float = Field(0.4, gt=0, le=5.0)
     click_cut_off_tries: int = Field(3, ge=1, le=10)
-    # A session's click cuts its object out at most this wide where the click's ray meets the plane: nothing wider
-    # fits the hand (the simulated hand's paddles open 86 mm apart where they close on an object, 4 cm from their
-    # hinges: urdf/generate_pepper_urdf.py; no figure is published for the real hand), so a wider cut has taken in
-    # a neighbour and is made again in a smaller window.
-    click_object_max_width_m: float = Field(0.14, gt=0, le=1.0)
 
 
 class AppSettings(_Section):

@@ -363,8 +363,6 @@ class Perceiver:
         if placed is None:
             return None
         window, widest_px = placed
-        # No wider than the hand could take: the plane's scale is the widest object's pixels per its metres.
-        widest_px *= min(1.0, self.settings.grasp.click_object_max_width_m / click.object_max_width_m)
         try:
             return segment_at(frame.image_rgb, pixel, click, window, widest_px)
         except TargetRejected:

@@ -306,7 +306,9 @@ def test_a_click_on_the_camera_image_picks_the_target(server: Served, operator: 
     page.wait_toast("success", "Target set at")
 
     plan = server.watcher.plan()
-    assert plan["target_base_m"] is not None and plan["target_uncertainty_m"] == pytest.approx(0.01)
+    # What stands out there is the target, tracked by its looks; where nothing does, the point clicked.
+    assert plan["target_base_m"] is not None and plan["target_source"] in ("click", "operator")
+    assert 0.0 < plan["target_uncertainty_m"] < 5.0
     x, y, z = plan["target_base_m"]
     assert 0.05 < x < 5.0 and abs(y) < 5.0 and 0.0 <= z <= 1.6
     page.wait(lambda _: "not found yet" not in page.el("session-info").text, 3.0, "the page shows no target")

@@ -89,6 +89,7 @@ def test_a_clicked_object_of_no_class_is_found_again_after_the_robot_steps_aside
         assert perceiver.clicked is not None and perceiver.operator_point_odom is None
         clicked = [e for e in events if getattr(e, "kind", None) == "operator"]
         assert clicked[-1].data["action"] == "target_clicked"
+        assert machine.plan_info().target_source == "click"  # the page says "fetching: the object clicked"
         first = perceiver.sight("top")
         assert first.target is not None and first.target.label == CLICKED_LABEL
         sim.adapter.move_to(0.0, 0.2, 0.15)  # a side step and a turn: the cup moves across the image
@@ -110,6 +111,7 @@ def test_a_new_target_point_ends_the_click_and_a_click_behind_the_robot_is_refus
         _click_the_cup(sim, machine)
         machine.set_target_point((1.0, 0.0, 0.8))
         assert machine.perceiver.clicked is None and machine.perceiver.operator_point_odom is not None
+        assert machine.plan_info().target_source == "operator"
         with pytest.raises(TargetRejected):
             machine.set_target_point((-1.0, 0.0, 0.8))
 

@@ -462,6 +462,7 @@ class GraspMachine:
             checked = self._checked_target(point)
         except TargetRejected:
             self.perceiver.clicked = None
+            self.perceiver.reset_track()
             raise
         self.plan.declared_mass_kg = None
         self._event(
@@ -491,6 +492,7 @@ class GraspMachine:
             status=self.session.status.value,
             mode=self.session.mode,
             target=self.session.target,
+            target_source=self._target_source(),
             running_phase=self.running_phase,
             next_phase=self.next_phase,
             target_base_m=None if target is None else [round(float(v), 4) for v in target],

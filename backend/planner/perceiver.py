@@ -39,6 +39,7 @@ OTHER_LABELS_FOR_TABLES = ("table", "desk")
 CLICKED_LABEL = "clicked"  # an object cut out under the operator's click, which no class names
 CLICKED_WIDTH_TRUST_M = 0.15  # a look measures the clicked object's width once the track is this certain
 CLICKED_WIDTH_SLACK = 1.4  # a clicked object's cut may show this much wider than it measured (range errors)
+CLICK_PLANE_SIGMA_M = 0.3  # how far off a plane a click assumes may be (tables stand 0.3-1.0 m)
 CLICK_RAY_RANGES_M = tuple(float(r) for r in np.geomspace(0.3, 6.0, 16))  # along a look's ray, where it may be
 
 
@@ -98,6 +99,7 @@ class Perceiver:
     # tracked like a detected target (None: the target is the detector's class, or an operator's point).
     clicked: ClickedLook | None = None
     clicked_camera: str = "top"  # the camera it was clicked in
+    _click_plane_m: float | None = None  # the plane a click on a table assumed (None: the support's)
 
     # -- frames and looks --------------------------------------------------------
 
@@ -264,10 +266,10 @@ class Perceiver:
         return box if box[2] >= box[0] and box[3] >= box[1] else None
 
     def _window_plane_m(self) -> float:
-        """The plane a click's window is sized on: the measured support, else a table's assumed height."""
-        if self.support.measured:
+        """The plane a click's window is sized on: the measured support, else the one the click assumed."""
+        if self.support.measured or self._click_plane_m is None:
             return self.support_height_m()
-        return self.settings.perception.click.assumed_plane_height_m
+        return self._click_plane_m
 
     def candidates(self, sighting: Sighting) -> list[Detection]:
         """Target-label boxes seen but not confirmed: leads worth a closer look."""
@@ -372,22 +374,35 @@ class Perceiver:
         """An operator's click on an object, of a class or of none: it becomes the target, found again in each
         later look by its appearance (so that of two look-alikes the one clicked is fetched) and measured as a
         detected one would be (the track starts afresh). Returns where it stands on the plane assumed (a first
-        guess: the search measures it from two views); None when nothing stands out under the click."""
+        guess, which the track starts from: the search measures it from two views); None when nothing stands
+        out under the click.
+
+        Until a look has measured the plane, a click inside a detected table's box is on a table (`[perception.click]
+        assumed_plane_height_m`), any other on the plane assumed for every object (the floor by default)."""
+        detections = self.look.look(frame.image_rgb).detections
+        on_table = any(d.contains(pixel) and d.label.casefold() in OTHER_LABELS_FOR_TABLES for d in detections)
+        self._click_plane_m = self.settings.perception.click.assumed_plane_height_m if on_table else None
         cut = self._segment_at(frame, pixel)
         if cut is None:
             return None
-        if cut.box_xyxy_px[3] >= frame.image_rgb.shape[0] - self.settings.grasp.cut_off_margin_px:
+        # Placed by the smallest detected box that holds the click, if any (a cut is made in a window sized for
+        # what a hand holds: of a cabinet it takes a drawer), else by the cut; tracked by the cut's looks.
+        under = [d for d in detections if d.contains(pixel) and d.label.casefold() not in SUPPORT_LABELS]
+        box = min(under, key=lambda d: d.width_px * d.height_px).box_xyxy_px if under else cut.box_xyxy_px
+        if box[3] >= frame.image_rgb.shape[0] - self.settings.grasp.cut_off_margin_px:
             raise ObjectCutOff("the object under that pixel runs off the bottom of the image")
-        plane = SupportPlaneDepth(self._window_plane_m())
+        sigma_m = 0.0 if self.support.measured else CLICK_PLANE_SIGMA_M
+        plane = SupportPlaneDepth(self._window_plane_m(), assumed_uncertainty_m=sigma_m)
         try:
-            point = plane.estimate(frame, Detection(CLICKED_LABEL, 1.0, cut.box_xyxy_px)).point_base_m
+            estimate = plane.estimate(frame, Detection(CLICKED_LABEL, 1.0, box))
         except DepthError as exc:
             raise TargetRejected(f"no target under that pixel: {exc}") from None
         self.reset_track()
+        self.track.restart(estimate, frame.base_odometry)
         self.clicked = ClickedLook(
             ClickedObject.from_segment(frame.image_rgb, cut, pixel),
             self.settings.perception.click,
             self.settings.perception.click_track,
         )
         self.clicked_camera = frame.camera
-        return np.asarray(point, dtype=float)
+        return np.asarray(estimate.point_base_m, dtype=float)

@@ -179,6 +179,9 @@ class PlanInfo(_Record):
     status: str | None = None
     mode: RunMode | None = None
     target: SessionTarget | None = None
+    # What stands for the target now: "detector" (its class), "click" (the object clicked, tracked by its
+    # looks) or "operator" (a point the operator gave).
+    target_source: str | None = None
     running_phase: Phase | None = None
     next_phase: Phase | None = None
     target_base_m: list[float] | None = None

@@ -190,6 +190,16 @@ class CartonSpec(_Ranges):
         return self
 
 
+def _sizes_within(what: str, sizes, heights_m: tuple[float, float], widths_m: tuple[float, float]):
+    """`sizes` as (height, width) pairs within the ranges, or a ValueError naming them."""
+    if not sizes or any(not (heights_m[0] <= h <= heights_m[1] and widths_m[0] <= w <= widths_m[1]) for h, w in sizes):
+        raise ValueError(
+            f"{what} sizes must be (height {heights_m[0]}-{heights_m[1]} m, width {widths_m[0]}-{widths_m[1]} m) "
+            f"pairs, got {list(sizes)}"
+        )
+    return sizes
+
+
 class CanSpec(_Spec):
     """Empty aluminium drink cans. Sizes (height, diameter) are the common standard ones (Wikipedia, "Beverage
     can", sizes: 250 ml slim 134 x 53 mm, 330 ml 115 x 66 mm, 330 ml sleek 146 x 58 mm, 355 ml 122 x 66 mm); an
@@ -203,9 +213,7 @@ class CanSpec(_Spec):
     @field_validator("sizes_m")
     @classmethod
     def _sizes(cls, v):
-        if not v or any(not (0.08 <= h <= 0.18 and 0.05 <= d <= 0.075) for h, d in v):
-            raise ValueError(f"can sizes must be (height 0.08-0.18 m, diameter 0.05-0.075 m) pairs, got {list(v)}")
-        return v
+        return _sizes_within("can", v, (0.08, 0.18), (0.05, 0.075))
 
 
 class PaperCupSpec(_Spec):
@@ -220,9 +228,7 @@ class PaperCupSpec(_Spec):
     @field_validator("sizes_m")
     @classmethod
     def _sizes(cls, v):
-        if not v or any(not (0.05 <= h <= 0.15 and 0.05 <= d <= 0.10) for h, d in v):
-            raise ValueError(f"cup sizes must be (height 0.05-0.15 m, rim 0.05-0.10 m) pairs, got {list(v)}")
-        return v
+        return _sizes_within("cup", v, (0.05, 0.15), (0.05, 0.10))
 
 
 class TargetSpec(_Spec):

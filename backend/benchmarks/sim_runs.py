@@ -23,6 +23,7 @@ from backend.config import Settings
 from backend.errors import RobotError, TargetRejected
 from backend.geometry.transforms import apply, invert, planar_transform
 from backend.mapping.world_map import MapSnapshot
+from backend.perception.oracles import BODY_ID_MASK
 from backend.planner.machine import GraspMachine, Listener
 from backend.planner.records import FailureCause, Phase, RunMode, SessionStatus
 from robot_adapters.factory import RobotSpec, open_robot
@@ -141,8 +142,6 @@ def face_target(sim) -> None:
 def click_target(sim, machine: GraspMachine) -> str | None:
     """Click the middle of the target in a fresh top-camera frame, as an operator would; None when the session
     took it, else why not."""
-    from backend.perception.oracles import BODY_ID_MASK
-
     sim.adapter.select_camera("top")
     sim.adapter.camera_frame()
     rendered = sim.truth.last_segmentation()

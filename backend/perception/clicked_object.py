@@ -130,8 +130,8 @@ class ClickedLook:
         label: str,
         region_xyxy_px: Sequence[float] | None = None,
         widest_px: float | None = None,
-    ) -> tuple[Detection, float] | None:
-        """The object's box in `frame` and how well its colours match the click's (None when nothing matches).
+    ) -> Detection | None:
+        """The object's box in `frame`, scored by how well its colours match (None when nothing matches).
 
         `expected_px`: where the track puts it; `region_xyxy_px`: where it can be at all (the last look's ray
         seen from here), the patch matched there only (None: anywhere); `widest_px`: the widest the object can
@@ -157,7 +157,7 @@ class ClickedLook:
                     half_w, half_h = scale * pw / 2, scale * ph / 2
                     box = (u + left - half_w, v + top - half_h, u + left + half_w, v + top + half_h)
                     places.append(self.target.seed_in(box))
-        best: tuple[float, Segment, float, tuple[float, float]] | None = None  # similarity, cut, off, place
+        best: tuple[float, Segment, float, tuple[float, float], np.ndarray] | None = None  # and the cut's colours
         for place in places:
             cut = self._cut(frame, place, support_height_m, widest_px)
             if cut is None:
@@ -173,15 +173,15 @@ class ClickedLook:
                 or similarity > best[0] + self.settings.similarity_tie
                 or (similarity > best[0] - self.settings.similarity_tie and off < best[2])
             ):
-                best = (similarity, cut, off, place)
+                best = (similarity, cut, off, place, colours)
         if best is None:
             return None
-        similarity, cut, _, place = best
-        self.target.last_histogram = colour_histogram(image, cut.mask)
+        similarity, cut, _, place, colours = best
+        self.target.last_histogram = colours
         self.target.patch_rgb = _patch(image, cut.box_xyxy_px)
         self.target.box_xyxy_px = cut.box_xyxy_px
         self.target.seed_fraction = _fraction(cut.box_xyxy_px, place)
-        return Detection(label, similarity, cut.box_xyxy_px), similarity
+        return Detection(label, similarity, cut.box_xyxy_px)
 
     def _similarity(self, colours: np.ndarray) -> float:
         """How well a cut's colours match the object's: the first cut's, or the latest look's where those match

@@ -229,8 +229,7 @@ class Perceiver:
         )
         if found is None:
             return LookResult(result.detections, (), ())
-        box, _ = found
-        return LookResult((*result.detections, box), (box,), (box,))
+        return LookResult((*result.detections, found), (found,), (found,))
 
     def _clicked_widest_px(self, frame: CameraFrame) -> float | None:
         """How wide the clicked object can show in `frame`, from its measured width and the track's range (None

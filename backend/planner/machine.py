@@ -57,6 +57,7 @@ from backend.planner.records import (
     SessionTarget,
     jsonable,
 )
+from backend.planner.target_input import checked_target
 from robot_adapters.interface import ReflexEvent, RobotAdapter
 
 Listener = Callable[[SessionRecord | PhaseRecord | SessionEvent | LookRecord], None]
@@ -369,28 +370,10 @@ class GraspMachine:
 
     def set_target_point(self, point_base_m: Any) -> np.ndarray:
         """An operator's 3D target in the current base frame; rejected when it is behind the robot or far out."""
-        point = self._checked_target(point_base_m)
+        point = checked_target(point_base_m)
         self.perceiver.set_operator_point(point)
         self.plan.declared_mass_kg = None  # a new target: what was said of the last one is not said of it
         self._event("operator", data={"action": "target", "point_base_m": point.round(4).tolist()})
-        return point
-
-    @staticmethod
-    def _checked_target(point_base_m: Any) -> np.ndarray:
-        """A target point in the base frame, or TargetRejected when it is behind the robot or far out."""
-        point = np.asarray(point_base_m, dtype=float)
-        if point.shape != (3,) or not np.all(np.isfinite(point)):
-            raise TargetRejected(f"a target must be three finite coordinates in metres, got {point_base_m!r}")
-        if point[0] <= 0.05:
-            raise TargetRejected(
-                f"the target is behind or beside the robot (x = {point[0]:.2f} m ahead): turn towards it first"
-            )
-        reach = float(np.hypot(point[0], point[1]))
-        if reach > 5.0 or not 0.0 <= point[2] <= 1.6:
-            raise TargetRejected(
-                f"the target ({reach:.2f} m away, {point[2]:.2f} m high) is outside what Pepper can get to "
-                "(within 5 m, 0-1.6 m high)"
-            )
         return point
 
     def declare_target_mass(self, mass_kg: float | None) -> None:
@@ -459,7 +442,7 @@ class GraspMachine:
     def _clicked_object(self, point: np.ndarray, camera: str, pixel: tuple[float, float]) -> np.ndarray:
         """The clicked object is the target now: the search measures it, the phases track it by its looks."""
         try:
-            checked = self._checked_target(point)
+            checked = checked_target(point)
         except TargetRejected:
             self.perceiver.clicked = None
             self.perceiver.reset_track()

@@ -8,18 +8,23 @@ naming the field.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from backend.errors import ScenarioError
 from backend.pepper import CAMERAS
 
 # The world's parts (robot_adapters/sim/world_spec.py) are imported from here as well.
+from robot_adapters.sim.spec_base import _choice, _range, _Ranges, _Spec, _uniform
+from robot_adapters.sim.target_kinds import TARGET_KINDS as TARGET_KINDS
+from robot_adapters.sim.target_kinds import CanSpec as CanSpec
+from robot_adapters.sim.target_kinds import PaperCupSpec as PaperCupSpec
+from robot_adapters.sim.target_kinds import TargetSpec as TargetSpec
+from robot_adapters.sim.target_kinds import target_of_kind
 from robot_adapters.sim.world_spec import NOMINAL_CAMERAS as NOMINAL_CAMERAS
 from robot_adapters.sim.world_spec import Furniture as Furniture
 from robot_adapters.sim.world_spec import Lighting as Lighting
@@ -45,29 +50,6 @@ PRINT_FONT_NAMES = ("sans", "sans-bold", "serif", "serif-bold")
 START_CLEARANCE_M = 0.4  # robot start to any obstacle: Pepper's 0.225 m skirt plus room to turn
 CAMERA_STREAM = 1  # the cameras draw from their own stream of each trial's seed
 CARTON_STREAM = 2  # and so do the medicine cartons: worlds without cartons stay as they were
-TARGET_STREAM = 3  # and a target of another kind than a bottle: a bottle's world stays as it was
-TARGET_KINDS = ("bottle", "can", "cup")  # what a world's target can be
-
-
-class _Spec(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-def _range(lo: float, hi: float):
-    return Field(default=(lo, hi), description="[lower, upper]")
-
-
-class _Ranges(_Spec):
-    @model_validator(mode="after")
-    def _ordered(self):
-        for name, value in self:
-            if isinstance(value, tuple) and len(value) == 2 and all(isinstance(v, (int, float)) for v in value):
-                lo, hi = value
-                if not (math.isfinite(lo) and math.isfinite(hi)):
-                    raise ValueError(f"{name}: bounds must be finite, got {list(value)}")
-                if lo > hi:
-                    raise ValueError(f"{name}: lower bound {lo} is above upper bound {hi}")
-        return self
 
 
 class TableSpec(_Ranges):
@@ -190,61 +172,6 @@ class CartonSpec(_Ranges):
         return self
 
 
-def _sizes_within(what: str, sizes, heights_m: tuple[float, float], widths_m: tuple[float, float]):
-    """`sizes` as (height, width) pairs within the ranges, or a ValueError naming them."""
-    if not sizes or any(not (heights_m[0] <= h <= heights_m[1] and widths_m[0] <= w <= widths_m[1]) for h, w in sizes):
-        raise ValueError(
-            f"{what} sizes must be (height {heights_m[0]}-{heights_m[1]} m, width {widths_m[0]}-{widths_m[1]} m) "
-            f"pairs, got {list(sizes)}"
-        )
-    return sizes
-
-
-class CanSpec(_Spec):
-    """Empty aluminium drink cans. Sizes (height, diameter) are the common standard ones (Wikipedia, "Beverage
-    can", sizes: 250 ml slim 134 x 53 mm, 330 ml 115 x 66 mm, 330 ml sleek 146 x 58 mm, 355 ml 122 x 66 mm); an
-    empty 330-355 ml aluminium can weighs about 13-15 g (same source), a slim one less."""
-
-    sizes_m: tuple[tuple[float, float], ...] = ((0.134, 0.053), (0.115, 0.066), (0.146, 0.058), (0.122, 0.066))
-    mass_kg: tuple[float, float] = _range(0.010, 0.016)
-    print_colours: tuple[Rgb, ...] = ((0.8, 0.05, 0.1), (0.1, 0.25, 0.6), (0.15, 0.55, 0.25), (0.95, 0.75, 0.1))
-    friction: float = Field(0.5, gt=0, le=2.0)  # painted aluminium on the hand's rubber and the table (≈0.5)
-
-    @field_validator("sizes_m")
-    @classmethod
-    def _sizes(cls, v):
-        return _sizes_within("can", v, (0.08, 0.18), (0.05, 0.075))
-
-
-class PaperCupSpec(_Spec):
-    """Empty single-wall paper hot cups. Sizes (height, rim diameter) of 4, 8 and 12 oz cups as foodservice
-    catalogues list them (about 60 x 62, 93 x 80 and 110 x 90 mm); such a cup weighs 5-12 g."""
-
-    sizes_m: tuple[tuple[float, float], ...] = ((0.060, 0.062), (0.093, 0.080), (0.110, 0.090))
-    mass_kg: tuple[float, float] = _range(0.005, 0.012)
-    colours: tuple[Rgb, ...] = ((0.96, 0.96, 0.94), (0.72, 0.56, 0.38), (0.85, 0.2, 0.15), (0.2, 0.35, 0.6))
-    friction: float = Field(0.6, gt=0, le=2.0)  # coated paper on rubber and wood (≈0.5-0.7)
-
-    @field_validator("sizes_m")
-    @classmethod
-    def _sizes(cls, v):
-        return _sizes_within("cup", v, (0.05, 0.15), (0.05, 0.10))
-
-
-class TargetSpec(_Spec):
-    """What each trial's world has the robot fetch: one of `kinds`, drawn per trial (a bottle by default)."""
-
-    kinds: tuple[str, ...] = ("bottle",)
-
-    @field_validator("kinds")
-    @classmethod
-    def _known(cls, v):
-        unknown = [k for k in v if k not in TARGET_KINDS]
-        if unknown or not v:
-            raise ValueError(f"target kinds must be a non-empty subset of {list(TARGET_KINDS)}, got {list(v)}")
-        return v
-
-
 class LightingSpec(_Ranges):
     ambient: tuple[float, float] = _range(0.45, 0.7)
     diffuse: tuple[float, float] = _range(0.4, 0.7)
@@ -315,15 +242,6 @@ class ScenarioSpec(_Spec):
     camera: CameraSpreadSpec = CameraSpreadSpec()
 
 
-def _uniform(rng: np.random.Generator, bounds) -> float:
-    lo, hi = bounds
-    return float(rng.uniform(lo, hi)) if hi > lo else float(lo)
-
-
-def _choice(rng: np.random.Generator, options):
-    return options[int(rng.integers(len(options)))]
-
-
 def generate_world(spec: ScenarioSpec, trial: int) -> WorldSpec:
     """The world of one trial; identical for the same spec, seed and trial."""
     if not 0 <= trial < spec.trials:
@@ -360,7 +278,7 @@ def generate_world(spec: ScenarioSpec, trial: int) -> WorldSpec:
         cap_colour=_choice(rng, b.cap_colours),
         texture_seed=int(rng.integers(1 << 30)),
     )
-    bottle = _target_of_kind(spec, trial, bottle)
+    bottle = target_of_kind(spec.target, spec.can, spec.paper_cup, (spec.seed, trial), bottle)
 
     distractors = []
     d = spec.distractors
@@ -446,48 +364,6 @@ def generate_world(spec: ScenarioSpec, trial: int) -> WorldSpec:
         odometry_noise=spec.noise.odometry_fraction,
         actuation_noise=spec.noise.actuation_fraction,
         cameras=draw_cameras(spec.camera, spec.seed, trial),
-    )
-
-
-def _target_of_kind(spec: ScenarioSpec, trial: int, bottle: Placed) -> Placed:
-    """The trial's target: the bottle drawn, or where it stands an object of another kind, drawn from the target's
-    own stream (the world's other draws do not move)."""
-    kinds = spec.target.kinds
-    if kinds == ("bottle",):
-        return bottle
-    rng = np.random.default_rng([spec.seed, trial, TARGET_STREAM])
-    kind = _choice(rng, kinds)
-    if kind == "bottle":
-        return bottle
-    if kind == "can":
-        c = spec.can
-        height, diameter = _choice(rng, c.sizes_m)
-        return dataclasses.replace(
-            bottle,
-            kind="can",
-            shape="",
-            height_m=height,
-            width_m=diameter,
-            mass_kg=_uniform(rng, c.mass_kg),
-            colour=(0.77, 0.78, 0.8),
-            label_colour=_choice(rng, c.print_colours),
-            cap_colour=(0.77, 0.78, 0.8),
-            friction=c.friction,
-        )
-    cup = spec.paper_cup
-    height, diameter = _choice(rng, cup.sizes_m)
-    colour = _choice(rng, cup.colours)
-    return dataclasses.replace(
-        bottle,
-        kind="cup",
-        shape="",
-        height_m=height,
-        width_m=diameter,
-        mass_kg=_uniform(rng, cup.mass_kg),
-        colour=colour,
-        label_colour=colour,
-        cap_colour=colour,
-        friction=cup.friction,
     )
 
 

@@ -47,6 +47,15 @@ class TextReadingSettings(_Section):
     # box covers no more than object_max_area_fraction of it (a larger one is read well enough whole).
     object_reads_max: int = Field(6, ge=0, le=32)
     object_max_area_fraction: float = Field(0.25, gt=0, le=1)
+    # A session fetching an object by the text on it reads it on the bottom camera's close looks (the refine's),
+    # at this resolution: the label bench read 0.95-1.0 of names exactly around the box at VGA, 0.1-0.25 at QVGA.
+    session_read_resolution: Literal["qvga", "vga"] = "vga"
+    # So many close looks whose boxes bear no print matching the text, and the object the refine came to is
+    # not the named one: its place is set aside and the search goes on elsewhere.
+    max_unread_looks: int = Field(4, ge=1, le=32)
+    # A later look's object this near a place set aside is that same object (look-alikes stand 3 cm or more
+    # apart, edge to edge; a close look measures to 1-2 cm).
+    set_aside_radius_m: float = Field(0.04, gt=0, le=0.5)
 
 
 class ClickSegmentSettings(_Section):
@@ -102,6 +111,9 @@ class PerceptionSettings(_Section):
     detector_model_path: str = Field("", max_length=4096, json_schema_extra=START_ONLY)
     # Matched case-insensitively against the model's label map ("Bottle" in OpenImages, "bottle" in COCO).
     target_label: str = Field("bottle", min_length=1, max_length=100)
+    # The text printed on the target that sessions fetch ("Ibuprofen": the Box that says it), read on the close
+    # looks (`backend/planner/name_check.py`); None: the class alone decides.
+    target_text: str | None = Field(None, min_length=1, max_length=200)
     tiles: bool = True  # the SSD also runs on 2x2 overlapping tiles: small, far objects
     # A candidate needs search_score_min in the frame; it is confirmed when the look score (the mean of
     # its frame score and its scores in crops zoomed to zoom_factors times its size) reaches

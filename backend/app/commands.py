@@ -284,7 +284,9 @@ COMMANDS: dict[str, Command] = dict(
                  doc="Rest posture, motors off: sessions, phases and teleop are refused (409) until a wake-up."),
         # -- grasp sessions
         _command("session", "POST", "sessions",
-                 lambda c: c.runtime.sessions.start_session(c.body.mode, c.body.unattended, c.body.target_label),
+                 lambda c: c.runtime.sessions.start_session(
+                     c.body.mode, c.body.unattended, c.body.target_label, c.body.target_text
+                 ),
                  SessionRequest, SessionRecord,
                  doc="Start a grasp session. 422 names the detector's classes when `target_label` is none of them."),
         _command("targets", "GET", "targets", lambda c: target_classes(c.runtime.settings.perception),

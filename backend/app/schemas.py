@@ -159,6 +159,9 @@ class SessionRequest(_Message):
     # The class to fetch, from the active detector's label map (`GET /api/targets`), in any case; None: the
     # configured `[perception] target_label`.
     target_label: str | None = Field(None, min_length=1, max_length=100, pattern=r"^[^\x00-\x1f\x7f]+$")
+    # The text printed on it ("Ibuprofen"), read on the close looks; None: the configured `[perception]
+    # target_text` (none by default: the class alone decides).
+    target_text: str | None = Field(None, min_length=1, max_length=200, pattern=r"^[^\x00-\x1f\x7f]+$")
     # An autonomous session that goes on with nobody holding control; else it pauses after
     # `[app] unattended_pause_s` without a controller.
     unattended: bool = False

@@ -34,7 +34,7 @@ from backend.config import Settings
 from backend.perception.factory import detector_labels
 from backend.planner.records import PHASE_ORDER, FailureCause
 from backend.util.markup import html_text
-from robot_adapters.sim.scenario import TARGET_KINDS, ScenarioSpec, TargetSpec, generate_world
+from robot_adapters.sim.scenario import TARGET_KINDS, CartonSpec, ScenarioSpec, TargetSpec, generate_world
 
 TCPS_EVERY = 10  # trials 0, 10, 20... of a virtual run go through TLS with a password
 ROBOTS = ("sim", "virtual")
@@ -46,7 +46,11 @@ KIND_CLASSES: dict[str, tuple[str, ...]] = {
     "bottle": ("bottle",),
     "can": ("tin can", "can", "bottle"),
     "cup": ("coffee cup", "cup", "mug"),
+    "carton": ("box", "book"),  # asked for with the name printed on it: "Box" that says "Ibuprofen"
 }
+# A carton target stands among look-alikes (its size, colours and font, other names) unless the scenario has
+# cartons of its own: only the name tells them apart.
+LOOK_ALIKES_OF_TARGET = CartonSpec(count=(1, 2), look_alike=True)
 
 
 def kind_label(kind: str, labels: list[str]) -> str:
@@ -158,17 +162,20 @@ def run_grasp_bench(
     spec = spec.model_copy(update={"trials": max(trials, 1)})
     if targets is not None:
         spec = spec.model_copy(update={"target": TargetSpec(kinds=targets)})
+    if "carton" in spec.target.kinds and spec.cartons.count[1] == 0:
+        spec = spec.model_copy(update={"cartons": LOOK_ALIKES_OF_TARGET})
     labels = detector_labels(settings.perception)
     results, calibrations = [], []
     with tempfile.TemporaryDirectory(prefix="pepper-grasp-cameras-") as folder:
         for trial in tqdm(range(trials), desc="trials", file=sys.stderr, disable=True if quiet else None, leave=False):
-            kind = generate_world(spec, trial).target.kind
-            # A bottle of the scenario's own is fetched as configured; a kind asked for by its class.
+            target = generate_world(spec, trial).target
+            kind = target.kind
+            # A bottle of the scenario's own is fetched as configured; a kind asked for by its class, and a
+            # carton by its class and the name printed on it.
             configured = kind == "bottle" and targets is None
             label = settings.perception.target_label if configured else kind_label(kind, labels)
-            trial_settings = settings.model_copy(
-                update={"perception": settings.perception.model_copy(update={"target_label": label})}
-            )
+            named = {"target_label": label, "target_text": target.label_text or None}
+            trial_settings = settings.model_copy(update={"perception": settings.perception.model_copy(update=named)})
             if cameras == "calibrated":
                 # Each trial's robot has cameras of its own: calibrate them first, as an operator would.
                 camera_file, fits = calibrate_simulated_robot(spec, trial, settings, Path(folder) / f"{trial}.json")

@@ -91,7 +91,7 @@ def _boxes_of(mask: np.ndarray, bodies) -> dict[int, tuple[float, float, float, 
 def make_label_scene(spec: ScenarioSpec, trial: int, rng: np.random.Generator, settings: Settings):
     """One scene, or None when the drawn stance leaves the named carton out of view or out of the bands."""
     world = generate_world(spec, trial % spec.trials)
-    cartons = [d for d in world.distractors if d.kind == "carton"]
+    cartons = [d for d in (world.target, *world.distractors) if d.kind == "carton"]
     if not cartons:
         return None
     named = cartons[int(rng.integers(len(cartons)))]

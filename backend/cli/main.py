@@ -209,10 +209,10 @@ def _run(args: argparse.Namespace) -> int:
     from backend.cli.operator_console import run_from_console
 
     settings = load_settings(args.config)
-    if args.target is not None:  # the session spells it as the detector does, or refuses it naming the classes
-        perception = type(settings.perception).model_validate(
-            {**settings.perception.model_dump(), "target_label": args.target}
-        )
+    named = {"target_label": args.target, "target_text": args.text}
+    named = {key: value for key, value in named.items() if value is not None}
+    if named:  # the session spells the class as the detector does, or refuses it naming the classes
+        perception = type(settings.perception).model_validate({**settings.perception.model_dump(), **named})
         settings = settings.model_copy(update={"perception": perception})
     return run_from_console(args, settings, _store(args))
 
@@ -383,6 +383,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--target",
         metavar="NAME",
         help="the class to fetch, from the detector's label map (any case; default [perception] target_label)",
+    )
+    run.add_argument(
+        "--text",
+        metavar="TEXT",
+        help='the text printed on it ("Ibuprofen"), read on the close looks (default [perception] target_text)',
     )
     run.set_defaults(run=_run)
 

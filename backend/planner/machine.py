@@ -39,6 +39,7 @@ from backend.mapping.world_map import MapSnapshot, WorldMap
 from backend.pepper import CAMERAS, URDF_PATH
 from backend.planner.context import GraspPlan, PhaseContext, ReachPlan, RecordingAdapter, run_guarded
 from backend.planner.grasp_geometry import aim_head, choose_hand, planned_base_path, stance_for
+from backend.planner.name_check import name_check
 from backend.planner.payload import checked_declared_mass
 from backend.planner.perceiver import Perceiver
 from backend.planner.phases import PHASE_BODIES, recover_arm
@@ -130,6 +131,7 @@ class GraspMachine:
         store: Any | None = None,
         truth: Any | None = None,  # the simulator's ground truth, only for sim-oracle perception
         target_label: str | None = None,  # a class of the detector's label map, in any case; None: the configured
+        target_text: str | None = None,  # the text printed on it ("Ibuprofen"); None: the class alone decides
         **kwargs: Any,
     ) -> GraspMachine:
         from backend.perception.factory import build_depth, build_look, resolve_target_label
@@ -144,7 +146,12 @@ class GraspMachine:
         support = SupportPlane(settings.perception.support_height_m)  # one plane for both cameras and the phases
         depth = {camera: build_depth(settings.perception, camera, truth, support=support) for camera in CAMERAS}
         perceiver = Perceiver(adapter, look, depth, settings, support=support, world_map=WorldMap(settings.mapping))
-        return cls(adapter, perceiver, Kinematics(settings.ik), load_urdf(URDF_PATH), settings, store, **kwargs)
+        target_text = target_text if target_text is not None else settings.perception.target_text
+        if target_text is not None:
+            perceiver.names = name_check(settings, target_text)
+        machine = cls(adapter, perceiver, Kinematics(settings.ik), load_urdf(URDF_PATH), settings, store, **kwargs)
+        machine.session.target.text = target_text
+        return machine
 
     # -- lifecycle ---------------------------------------------------------------------
 
@@ -276,7 +283,10 @@ class GraspMachine:
         g = self.settings.grasp
         if cause in ENDING_CAUSES:
             return None
-        if cause == FailureCause.LOST_TARGET and phase in (Phase.APPROACH, Phase.REFINE, Phase.SEARCH):
+        searched_again = cause == FailureCause.TEXT_NOT_FOUND or (
+            cause == FailureCause.LOST_TARGET and phase in (Phase.APPROACH, Phase.REFINE, Phase.SEARCH)
+        )
+        if searched_again:
             if self.plan.searches < g.max_searches:
                 return Phase.SEARCH
             return None

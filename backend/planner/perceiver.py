@@ -30,6 +30,7 @@ from backend.perception.look import LookResult, TargetLook
 from backend.perception.object_query import SUPPORT_LABELS
 from backend.perception.support_plane import SupportPlane
 from backend.perception.tracking import TargetTrack
+from backend.planner.name_check import NameCheck
 from backend.planner.records import BoxRecord, EstimateRecord, LookRecord
 from robot_adapters.interface import BasePose, CameraFrame, RobotAdapter
 
@@ -99,6 +100,8 @@ class Perceiver:
     # tracked like a detected target (None: the target is the detector's class, or an operator's point).
     clicked: ClickedLook | None = None
     clicked_camera: str = "top"  # the camera it was clicked in
+    # The text the target bears, read on the bottom camera's close looks (None: the class alone decides).
+    names: NameCheck | None = None
     _click_plane_m: float | None = None  # the plane a click on a table assumed (None: the support's)
 
     # -- frames and looks --------------------------------------------------------
@@ -115,11 +118,20 @@ class Perceiver:
         better; one that lands more than `bottom_handover_gate_m` from it is held instead, since a single
         look can be of a look-alike. The next bottom look decides: beside the held one, the two are the
         target (the top camera's track was of something else); beside the track, the held one was not."""
+        reading = self.names is not None and camera == "bottom"
+        if reading:
+            resolution = self.settings.perception.text.session_read_resolution
         frame = self.capture(camera, resolution)
         result = self.look.look(frame.image_rgb)
         if self.clicked is not None:
             result = self._find_clicked(frame, result)
         boxes = self._by_expected_pixel(frame, result)
+        readings, bearing = [], []
+        if reading and boxes:  # the print on each box decides which is the named one
+            assert self.names is not None
+            readings = self.names.read(frame.image_rgb, boxes)
+            bearing = self.names.bearing_it(readings)
+            boxes = bearing or boxes
         if not boxes or not measure:  # nothing measured: the map learns only what this look did not see
             self._map(frame, result, None, None, False, [])
             return Sighting(frame, result, boxes[0] if boxes else None)
@@ -130,19 +142,35 @@ class Perceiver:
         agreeing = None
         for box in boxes[: self.settings.perception.max_boxes_measured]:
             try:
-                measured.append((box, self.depth[camera].estimate(frame, box, history), None))
+                estimate = self.depth[camera].estimate(frame, box, history)
             except DepthError as exc:
                 measured.append((box, None, str(exc)))
                 continue
-            if self._agrees(measured[-1][1], pose, handover):
+            if self.names is not None and self.names.is_set_aside(apply(pose.T_odom_base(), estimate.point_base_m)):
+                continue  # read before, and its print is not the named one's
+            measured.append((box, estimate, None))
+            if bearing or self._agrees(estimate, pose, handover):
                 agreeing = measured[-1]
                 break
+        if not measured:
+            self._map(frame, result, None, None, False, [])
+            return Sighting(frame, result, None, None, "every object in view was read before and set aside")
         # The box that agrees, else the one nearest the track (which the track then weighs as a refusal).
         target, estimate, error = agreeing or measured[0]
         gap_m, refused = None, False
+        if reading:
+            assert self.names is not None
+            self.names.looked(readings, bool(bearing) and estimate is not None)
         if estimate is not None:
             gap_m = self.track.gap_m(estimate, pose)
-            if handover:
+            if bearing:
+                # The print says this is the named object: the track takes it, wherever it was (on a look-alike).
+                if handover or not self.track.update(estimate, pose):
+                    if not handover:
+                        self.forget_views()  # the looks kept were of the other object
+                    self.track.restart(estimate, pose)
+                    self._track_has_bottom, self._held_handover = True, None
+            elif handover:
                 refused = not self._hand_over(estimate, pose, agreeing is not None)
             else:
                 refused = not self.track.update(estimate, pose)
@@ -305,6 +333,8 @@ class Perceiver:
         self.operator_point_odom = None
         self.support.reset()
         self.forget_views()
+        if self.names is not None:
+            self.names.restart()
 
     def target_in_base(self, odometry: BasePose | None = None) -> NDArray[np.float64] | None:
         """The target in the current base frame: the operator's point if set, else the track's."""

@@ -45,6 +45,7 @@ class FailureCause(enum.StrEnum):
     TOO_HEAVY = "too_heavy"  # the target weighs more than the hand lifts: refused before the reach
     HATCH_OPEN = "hatch_open"  # the charging hatch is open: NAOqi refuses to drive
     LOW_BATTERY = "low_battery"  # a move stopped with the battery nearly empty
+    TEXT_NOT_FOUND = "text_not_found"  # no object of the class seen close up bore the text asked for
 
 
 class PhaseOutcome(enum.StrEnum):
@@ -149,9 +150,11 @@ class SessionEvent(_Record):
 
 
 class SessionTarget(_Record):
-    """What a session fetches: a class of the detector's label map, spelt as the map spells it."""
+    """What a session fetches: a class of the detector's label map, spelt as the map spells it, and the text
+    printed on it, where one was asked for ("Box" that says "Ibuprofen")."""
 
     label: str
+    text: str | None = None
 
 
 class SessionRecord(_Record):

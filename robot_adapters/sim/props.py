@@ -125,7 +125,7 @@ def spawn_table(client: int, table: TableWorld, asset_dir: Path) -> list[int]:
 
 
 def spawn_target(client: int, target: Placed, asset_dir: Path) -> Prop:
-    """The object a session fetches: a bottle, an empty drink can or a paper cup."""
+    """The object a session fetches: a bottle, an empty drink can, a paper cup or a medicine carton."""
     if target.kind == "bottle":
         obj, com_z = meshes.write_bottle(
             asset_dir,
@@ -145,8 +145,11 @@ def spawn_target(client: int, target: Placed, asset_dir: Path) -> Prop:
         obj, com_z = meshes.write_distractor(
             asset_dir, "cup", target.height_m, target.width_m, _rgb255(target.colour), target.texture_seed
         )
+    elif target.kind == "carton":
+        size = (target.depth_m, target.width_m, target.height_m)
+        obj, com_z = write_carton(asset_dir, carton_print(target), size, target.standing)
     else:
-        raise ValueError(f"no target of kind {target.kind!r}: use bottle, can or cup")
+        raise ValueError(f"no target of kind {target.kind!r}: use bottle, can, cup or carton")
     body = _mesh_body(client, obj, target.mass_kg, target.position_m, target.yaw_rad, com_z)
     friction = OBJECT_FRICTION if target.friction is None else target.friction
     pybullet.changeDynamics(
@@ -171,7 +174,8 @@ def carton_print(item: Placed) -> CartonPrint:
 
 def spawn_distractor(client: int, item: Placed, asset_dir: Path) -> Prop:
     if item.kind == "carton":
-        obj, com_z = write_carton(asset_dir, carton_print(item), (item.depth_m, item.width_m, item.height_m))
+        size = (item.depth_m, item.width_m, item.height_m)
+        obj, com_z = write_carton(asset_dir, carton_print(item), size, item.standing)
     else:
         obj, com_z = meshes.write_distractor(
             asset_dir, item.kind, item.height_m, item.width_m, _rgb255(item.colour), item.texture_seed

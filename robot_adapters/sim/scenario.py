@@ -24,7 +24,7 @@ from robot_adapters.sim.target_kinds import TARGET_KINDS as TARGET_KINDS
 from robot_adapters.sim.target_kinds import CanSpec as CanSpec
 from robot_adapters.sim.target_kinds import PaperCupSpec as PaperCupSpec
 from robot_adapters.sim.target_kinds import TargetSpec as TargetSpec
-from robot_adapters.sim.target_kinds import target_of_kind
+from robot_adapters.sim.target_kinds import carton_look, facing_yaw, target_of_kind
 from robot_adapters.sim.world_spec import NOMINAL_CAMERAS as NOMINAL_CAMERAS
 from robot_adapters.sim.world_spec import Furniture as Furniture
 from robot_adapters.sim.world_spec import Lighting as Lighting
@@ -139,6 +139,7 @@ class CartonSpec(_Ranges):
     board_colours: tuple[Rgb, ...] = ((0.96, 0.96, 0.94), (0.98, 0.95, 0.86), (0.9, 0.93, 0.97))
     band_colours: tuple[Rgb, ...] = ((0.12, 0.35, 0.67), (0.75, 0.12, 0.14), (0.1, 0.5, 0.3), (0.95, 0.6, 0.1))
     ink_colours: tuple[Rgb, ...] = ((0.09, 0.11, 0.16), (0.1, 0.2, 0.5), (0.45, 0.05, 0.1))
+    friction: float = Field(0.5, gt=0, le=2.0)  # coated paperboard on rubber and wood (a typical value, not measured)
     min_gap_m: float = Field(0.03, ge=0)  # between two cartons' footprints
     # Every carton after the first stands within this of it along the edge, so look-alikes share a view.
     cluster_m: float = Field(0.3, gt=0, le=2.0)
@@ -278,7 +279,7 @@ def generate_world(spec: ScenarioSpec, trial: int) -> WorldSpec:
         cap_colour=_choice(rng, b.cap_colours),
         texture_seed=int(rng.integers(1 << 30)),
     )
-    bottle = target_of_kind(spec.target, spec.can, spec.paper_cup, (spec.seed, trial), bottle)
+    bottle = target_of_kind(spec.target, spec.can, spec.paper_cup, spec.cartons, (spec.seed, trial), bottle, table_yaw)
 
     distractors = []
     d = spec.distractors
@@ -392,30 +393,30 @@ def draw_cameras(spread: CameraSpreadSpec, seed: int, trial: int) -> dict[str, T
 def _cartons(
     spec: CartonSpec, seed: int, trial: int, table: TableWorld, bottle: Placed, others: list[Placed]
 ) -> list[Placed]:
-    """The trial's cartons along the robot-facing edge, clear of the bottle, the other objects and each other."""
+    """The trial's cartons along the robot-facing edge, clear of the bottle, the other objects and each other.
+
+    Where the target is itself a carton, the others bear other names, and look-alikes share its look, stand as it
+    does and gather round it."""
     rng = np.random.default_rng([seed, trial, CARTON_STREAM])
     count = int(rng.integers(spec.count[0], spec.count[1] + 1))
     if count == 0:
         return []
-    names = [spec.names[i] for i in rng.permutation(len(spec.names))[:count]]
+    target_carton = bottle.kind == "carton"
+    pool = [n for n in spec.names if not (target_carton and n == bottle.label_text)]
+    names = [pool[i] for i in rng.permutation(len(pool))[:count]]
     edge_normal = np.array([math.cos(table.yaw_rad), math.sin(table.yaw_rad)])
     edge_dir = np.array([-edge_normal[1], edge_normal[0]])
     edge_mid = np.array(table.centre_m) + edge_normal * table.depth_m / 2
 
     def draw_look():
-        return dict(
-            depth_m=_uniform(rng, spec.thickness_m),
-            width_m=_uniform(rng, spec.width_m),
-            height_m=_uniform(rng, spec.height_m),
-            colour=_choice(rng, spec.board_colours),
-            label_colour=_choice(rng, spec.band_colours),
-            ink_colour=_choice(rng, spec.ink_colours),
-            font=_choice(rng, spec.fonts),
-        )
+        return carton_look(rng, spec)
 
     shared = draw_look()
-    placed: list[Placed] = []
     first_along = None
+    if target_carton and spec.look_alike:
+        shared = {k: getattr(bottle, k) for k in (*shared, "standing")}
+        first_along = float(np.dot(np.array(bottle.position_m[:2]) - edge_mid, edge_dir))
+    placed: list[Placed] = []
     for name in names:
         look = shared if spec.look_alike else draw_look()
         radius = 0.5 * math.hypot(look["width_m"], look["depth_m"])
@@ -433,13 +434,11 @@ def _cartons(
             )
             if clear_of_bottle and clear_of_others:
                 first_along = along if first_along is None else first_along
-                # Either broad face may face the room: both are printed alike.
-                yaw = table.yaw_rad + math.radians(_uniform(rng, spec.yaw_spread_deg)) + math.pi * int(rng.integers(2))
                 placed.append(
                     Placed(
                         kind="carton",
                         position_m=(float(xy[0]), float(xy[1]), table.height_m),
-                        yaw_rad=math.atan2(math.sin(yaw), math.cos(yaw)),
+                        yaw_rad=facing_yaw(rng, spec, table.yaw_rad),
                         mass_kg=_uniform(rng, spec.mass_kg),
                         label_text=name,
                         texture_seed=int(rng.integers(1 << 30)),

@@ -56,9 +56,12 @@ class GroundTruth:
             return {prop.body: placed.label_text for prop, placed in printed if placed.label_text}
 
     def object_centre_in_base(self, body: int) -> np.ndarray:
-        """The centre of a table object (not the bottle) half its height above its base, in the true base frame."""
+        """The centre of a table object (the target or another) half its height above its base, in the true base
+        frame."""
         with self._lock:
-            for prop, placed in zip(self._world.distractors, self._world.spec.distractors, strict=True):
+            spec = self._world.spec
+            objects = zip([self._world.target, *self._world.distractors], [spec.target, *spec.distractors], strict=True)
+            for prop, placed in objects:
                 if prop.body == body:
                     centre = self._world.prop_pose(prop) @ np.array([0.0, 0.0, placed.height_m / 2, 1.0])
                     return apply(invert(self._world.T_world_base()), centre[:3])

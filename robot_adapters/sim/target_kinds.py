@@ -1,9 +1,12 @@
-"""What a world's target can be besides a bottle: empty drink cans and paper cups at their real sizes, drawn per
-trial from a random stream of their own so that the rest of the world is the bottle's."""
+"""What a world's target can be besides a bottle: empty drink cans and paper cups at their real sizes, and medicine
+cartons standing on end, drawn per trial from a random stream of their own so that the rest of the world is the
+bottle's."""
 
 from __future__ import annotations
 
 import dataclasses
+import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pydantic import Field, field_validator
@@ -11,8 +14,11 @@ from pydantic import Field, field_validator
 from robot_adapters.sim.spec_base import _choice, _range, _Spec, _uniform
 from robot_adapters.sim.world_spec import Placed, Rgb
 
+if TYPE_CHECKING:
+    from robot_adapters.sim.scenario import CartonSpec
+
 TARGET_STREAM = 3  # a target of another kind than a bottle draws from its own stream: a bottle's world stays
-TARGET_KINDS = ("bottle", "can", "cup")  # what a world's target can be
+TARGET_KINDS = ("bottle", "can", "cup", "carton")  # what a world's target can be
 
 
 def _sizes_within(what: str, sizes, heights_m: tuple[float, float], widths_m: tuple[float, float]):
@@ -70,8 +76,39 @@ class TargetSpec(_Spec):
         return v
 
 
+def carton_look(rng: np.random.Generator, cartons: CartonSpec) -> dict:
+    """A carton's size, colours and font, drawn from the scenario's carton ranges."""
+    return dict(
+        depth_m=_uniform(rng, cartons.thickness_m),
+        width_m=_uniform(rng, cartons.width_m),
+        height_m=_uniform(rng, cartons.height_m),
+        colour=_choice(rng, cartons.board_colours),
+        label_colour=_choice(rng, cartons.band_colours),
+        ink_colour=_choice(rng, cartons.ink_colours),
+        font=_choice(rng, cartons.fonts),
+    )
+
+
+def facing_yaw(rng: np.random.Generator, cartons: CartonSpec, table_yaw_rad: float) -> float:
+    """A carton's yaw: a broad face within the spread of facing the room (either face: both are printed alike)."""
+    yaw = table_yaw_rad + math.radians(_uniform(rng, cartons.yaw_spread_deg)) + math.pi * int(rng.integers(2))
+    return math.atan2(math.sin(yaw), math.cos(yaw))
+
+
+def standing_carton(look: dict) -> dict:
+    """A carton's look stood on its end: its long side up, its short side across the face (which a hand's opening
+    spans, where the long side would not), the name printed up the long side."""
+    return {**look, "width_m": look["height_m"], "height_m": look["width_m"], "standing": True}
+
+
 def target_of_kind(
-    target: TargetSpec, can: CanSpec, cup: PaperCupSpec, seed_trial: tuple[int, int], bottle: Placed
+    target: TargetSpec,
+    can: CanSpec,
+    cup: PaperCupSpec,
+    cartons: CartonSpec,
+    seed_trial: tuple[int, int],
+    bottle: Placed,
+    table_yaw_rad: float,
 ) -> Placed:
     """The trial's target: the bottle drawn, or where it stands an object of another kind, drawn from the target's
     own stream (the world's other draws do not move)."""
@@ -82,6 +119,18 @@ def target_of_kind(
     kind = _choice(rng, kinds)
     if kind == "bottle":
         return bottle
+    if kind == "carton":
+        return dataclasses.replace(
+            bottle,
+            kind="carton",
+            shape="",
+            yaw_rad=facing_yaw(rng, cartons, table_yaw_rad),
+            mass_kg=_uniform(rng, cartons.mass_kg),
+            label_text=_choice(rng, cartons.names),
+            texture_seed=int(rng.integers(1 << 30)),
+            friction=cartons.friction,
+            **standing_carton(carton_look(rng, cartons)),
+        )
     if kind == "can":
         c = can
         height, diameter = _choice(rng, c.sizes_m)

@@ -28,6 +28,7 @@ class Placed:
     depth_m: float = 0.0
     font: str = ""
     ink_colour: Rgb = (0.0, 0.0, 0.0)
+    standing: bool = False  # a carton stood on its end (its long side up, the name printed up it), not on its edge
     friction: float | None = None  # against the hand and the table; None: the simulator's default
 
 

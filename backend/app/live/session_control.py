@@ -27,6 +27,7 @@ from backend.errors import (
 )
 from backend.mapping.world_map import MapSnapshot
 from backend.perception.factory import resolve_target_label
+from backend.perception.object_query import ObjectQuery
 from backend.planner.machine import GraspMachine
 from backend.planner.records import (
     LookRecord,
@@ -109,17 +110,25 @@ class SessionControl:
 
     # -- starting and stepping -------------------------------------------------------------------
 
-    def start_session(self, mode: RunMode, unattended: bool = False, target_label: str | None = None) -> SessionRecord:
+    def start_session(
+        self,
+        mode: RunMode,
+        unattended: bool = False,
+        target_label: str | None = None,
+        target_text: str | None = None,
+    ) -> SessionRecord:
         """`unattended`: an autonomous session that goes on with nobody holding control (else it pauses after
         `[app] unattended_pause_s` without a controller: see `robot_watch`). `target_label`: the class to fetch
-        (the detector's label map, any case); None: the configured one."""
+        (the detector's label map, any case); `target_text`: the text printed on it; None: the configured ones."""
         self.link.require_awake()
         link = self.link
-        if target_label is not None:
-            try:
+        try:  # the operator's words, not the server's configuration
+            if target_label is not None:
                 resolve_target_label(self._settings().perception, target_label)
-            except DetectorConfigError as error:  # the operator's word, not the server's configuration
-                raise InvalidRequestError(str(error)) from None
+            if target_text is not None:
+                ObjectQuery(label=None, text=target_text)
+        except DetectorConfigError as error:
+            raise InvalidRequestError(str(error)) from None
         with self._lock:
             if self.machine is not None and not self.machine.finished:
                 raise AppCommandError(f"session {self.machine.session.id} is still running: stop it first")
@@ -129,6 +138,7 @@ class SessionControl:
                 self.store,
                 truth=link.truth,
                 target_label=target_label,
+                target_text=target_text,
                 mode=mode,
                 robot_name=link.robot if "://" not in link.robot else link.robot.split("@")[-1],
                 scenario=link.scenario,

@@ -39,6 +39,7 @@ def run_refine(ctx: PhaseContext) -> None:
             ctx.observe({"note": "the target is beyond the bottom camera's range: approaching again"})
             approach_legs(ctx, max_detours=1 if iteration == 0 else 0)  # the refine's own walks round do the rest
         seen = measured_look(ctx, "bottom", come_back=True, keep_as=f"refine-{iteration}")
+        check_name(ctx)
         update_edge(ctx, seen)
         target = ctx.target()
         ideal, facing, normal = grasp_stance(ctx, target)
@@ -53,7 +54,7 @@ def run_refine(ctx: PhaseContext) -> None:
                 "heading_error_rad": round(heading_error, 4),
             }
         )
-        if position_error <= g.max_error_m and heading_error <= g.max_heading_error_rad:
+        if position_error <= g.max_error_m and heading_error <= g.max_heading_error_rad and name_read(ctx):
             return
         # Closed loop on what each look measures: go on while the looks converge on the stance.
         if watch.update(refine_goal(ctx), position_error, heading_error):
@@ -86,6 +87,8 @@ def run_refine(ctx: PhaseContext) -> None:
             # corner): walk round the target to another side and look again from there.
             orbit(ctx, target, g.orbit_step_rad * (1 if iteration % 2 == 0 else -2))
         plan.blocked_at_table = sent.blocked_by_obstacle
+    if not name_read(ctx):
+        set_aside(ctx)
     if position_error <= g.refine_accept_m and reach_is_feasible(ctx):
         # Not at the stance, but close, and the arm reaches the target from here: good enough to grasp.
         ctx.observe(
@@ -99,6 +102,46 @@ def run_refine(ctx: PhaseContext) -> None:
         FailureCause.UNREACHABLE,
         f"the target is still {position_error * 100:.1f} cm and {math.degrees(heading_error):.0f} deg from the grasp "
         f"stance after {looks} looks",
+    )
+
+
+def name_read(ctx: PhaseContext) -> bool:
+    """Whether the target bears the text asked for, as a close look read it (True when none was asked for)."""
+    names = ctx.perceiver.names
+    return names is None or names.verified
+
+
+def check_name(ctx: PhaseContext) -> None:
+    """After a close look: the object the track is on set aside once enough looks found no print naming it."""
+    names = ctx.perceiver.names
+    if names is None:
+        return
+    best = names.best
+    ctx.observe(
+        {
+            "text": {
+                "wanted": names.text,
+                "verified": names.verified,
+                "unread_looks": names.unread_looks,
+                "best_read": None if best is None else best.read,
+                "best_similarity": None if best is None else best.similarity,
+            }
+        }
+    )
+    if not names.verified and names.unread_looks >= ctx.settings.perception.text.max_unread_looks:
+        set_aside(ctx)
+
+
+def set_aside(ctx: PhaseContext) -> None:
+    """This object is not the one named: left out from now on, and the search goes on (text_not_found)."""
+    names = ctx.perceiver.names
+    assert names is not None
+    why = names.why_not()
+    odometry = ctx.adapter.state().base_odometry
+    names.set_aside(apply(odometry.T_odom_base(), ctx.target()))
+    raise PhaseFailure(
+        FailureCause.TEXT_NOT_FOUND,
+        f"the {ctx.perceiver.look.target_label} here is not the one that says {names.text!r}: {why}",
     )
 
 

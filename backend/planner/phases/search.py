@@ -75,8 +75,12 @@ def run_search(ctx: PhaseContext) -> None:
 
 
 def wanted(ctx: PhaseContext) -> str:
-    """What the session fetches, as messages name it: its class."""
-    return "clicked object" if ctx.perceiver.clicked is not None else ctx.perceiver.look.target_label
+    """What the session fetches, as messages name it: its class, and the text on it where one was asked for."""
+    if ctx.perceiver.clicked is not None:
+        return "clicked object"
+    names = ctx.perceiver.names
+    label = ctx.perceiver.look.target_label
+    return label if names is None else f"{label} that says {names.text!r}"
 
 
 def measure_clicked(ctx: PhaseContext) -> None:

@@ -1,9 +1,9 @@
 """Medicine cartons: folding boxes whose faces carry the drug's name, strength and count in real print.
 
-A carton stands on its long edge, its two broad faces (+x and -x of `write_box_obj`'s box, size
-(thickness x, width y, height z)) printed alike, so that it reads from either side as real packs do: a
-colour band with the strength, the name as large as the face allows, the pack count beneath. The narrow
-ends and the top carry the band colour and a line of small print.
+A carton stands on its long edge (or on its end, the print turned to run up the long side), its two broad
+faces (+x and -x of `write_box_obj`'s box, size (thickness x, width y, height z)) printed alike, so that it
+reads from either side as real packs do: a colour band with the strength, the name as large as the face
+allows, the pack count beneath. The narrow ends and the top carry the band colour and a line of small print.
 """
 
 from __future__ import annotations
@@ -65,14 +65,20 @@ def _plain_face(printed: CartonPrint, width_m: float, height_m: float) -> np.nda
     return canvas
 
 
-def carton_texture(printed: CartonPrint, size_xyz_m: Sequence[float]) -> np.ndarray:
-    """The atlas for `write_box_obj` of a carton of size (thickness, width, height): print at true proportions."""
+def carton_texture(printed: CartonPrint, size_xyz_m: Sequence[float], standing: bool = False) -> np.ndarray:
+    """The atlas for `write_box_obj` of a carton of size (thickness, width, height): print at true proportions.
+    `standing`: the carton stands on its end, its broad faces laid out along the long side (height) and turned
+    a quarter round, so that the print runs up it."""
     thickness, width, height = (float(s) for s in size_xyz_m)
     rows, cols = CARTON_TEXTURE_SIZE_PX
     image = np.zeros((rows, cols, 3), np.float32)
+    if standing:
+        broad = np.ascontiguousarray(np.rot90(_broad_face(printed, height, width)))
+    else:
+        broad = _broad_face(printed, width, height)
     faces = {
-        "+x": _broad_face(printed, width, height),
-        "-x": _broad_face(printed, width, height),
+        "+x": broad,
+        "-x": broad,
         "+y": _plain_face(printed, thickness, height),
         "-y": _plain_face(printed, thickness, height),
         "+z": _plain_face(printed, thickness, width),
@@ -84,6 +90,7 @@ def carton_texture(printed: CartonPrint, size_xyz_m: Sequence[float]) -> np.ndar
     return np.clip(np.round(image), 0, 255).astype(np.uint8)
 
 
-def write_carton(directory, printed: CartonPrint, size_xyz_m: Sequence[float]) -> tuple:
+def write_carton(directory, printed: CartonPrint, size_xyz_m: Sequence[float], standing: bool = False) -> tuple:
     """Write a printed carton; return its .obj path and the height of its centre of mass (a uniform box)."""
-    return write_box_obj(directory, "carton", size_xyz_m, carton_texture(printed, size_xyz_m)), float(size_xyz_m[2]) / 2
+    texture = carton_texture(printed, size_xyz_m, standing)
+    return write_box_obj(directory, "carton", size_xyz_m, texture), float(size_xyz_m[2]) / 2

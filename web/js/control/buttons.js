@@ -63,10 +63,15 @@ export function updateButtons() {
   $("retry").textContent = last && live ? `Retry ${last.phase}` : "Retry last phase";
 }
 
-/** A session's start: its mode, and the class typed in "Fetch" (none: the server's configured one). */
+/** A session's start: its mode, the class typed in "Fetch" and the text in "that says" (none: the server's
+ * configured ones). */
 function sessionRequest(mode) {
+  const request = { mode };
   const label = $("target-label").value.trim();
-  return label ? { mode, target_label: label } : { mode };
+  const text = $("target-text").value.trim();
+  if (label) request.target_label = label;
+  if (text) request.target_text = text;
+  return request;
 }
 
 /** The detector's classes, offered as the "Fetch" field's completions. */

@@ -56,7 +56,8 @@ function renderPlan(p) {
   if (p.session_id) {
     add("session", el("a", { href: `session.html?id=${encodeURIComponent(p.session_id)}`, id: "session-id", text: p.session_id }));
     add("status", badge(p.status), " ", p.mode ? `${p.mode === "step" ? "step-through" : "autonomous"}` : "");
-    const fetching = { click: "the object clicked", operator: "the point given" }[p.target_source] ?? p.target?.label ?? "–";
+    const named = p.target ? (p.target.text ? `${p.target.label} that says “${p.target.text}”` : p.target.label) : "–";
+    const fetching = { click: "the object clicked", operator: "the point given" }[p.target_source] ?? named;
     add("fetching", el("span", { id: "session-target", text: fetching }));
     add("phase", p.running_phase ? `${p.running_phase} (running)` : p.next_phase ? `next: ${p.next_phase}` : "–");
     add("target", p.target_base_m ? `${vector(p.target_base_m)} m ± ${fixed(p.target_uncertainty_m, 3)} m` : "not found yet");

@@ -53,6 +53,9 @@ class TextReadingSettings(_Section):
     # So many close looks whose boxes bear no print matching the text, and the object the refine came to is
     # not the named one: its place is set aside and the search goes on elsewhere.
     max_unread_looks: int = Field(4, ge=1, le=32)
+    # Each close look also reads a square this wide round where the track expects the target (a carton's print
+    # is small beside the whole frame, and the detector often boxes no carton).
+    read_window_m: float = Field(0.2, gt=0.02, le=1.0)
     # A later look's object this near a place set aside is that same object (look-alikes stand 3 cm or more
     # apart, edge to edge; a close look measures to 1-2 cm).
     set_aside_radius_m: float = Field(0.04, gt=0, le=0.5)

@@ -1,15 +1,15 @@
 """The text a session's target must bear ("the box that says Ibuprofen"), checked on the close looks.
 
 From afar the print is a few pixels tall and nothing reads it, so the search finds the class alone; each close
-look of the bottom camera reads the print on every candidate box (`object_text.read_on_box`) and keeps the ones
-whose print holds the text (`text_match`). A box bearing it becomes the target even where the track was on a
+look of the bottom camera reads the frame (`object_text`) and finds the object whose print holds the text
+(`object_query.select`, `text_match`). The object bearing it becomes the target even where the track was on a
 look-alike beside it; a look where none bears it counts against the object the track is on, and after
 `max_unread_looks` of them that object is set aside: the search goes on elsewhere, and later looks leave it out.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,10 +18,10 @@ from numpy.typing import NDArray
 from backend.config import Settings
 from backend.errors import DetectorConfigError
 from backend.perception.detection import Detection
-from backend.perception.object_query import ObjectQuery
-from backend.perception.object_text import read_on_box
+from backend.perception.object_query import SUPPORT_LABELS, ObjectQuery, select, texts_on
+from backend.perception.object_text import merged, read_on_box, read_scene
 from backend.perception.text_match import text_similarity
-from backend.perception.text_reader import TextReader, build_text_reader
+from backend.perception.text_reader import TextRead, TextReader, build_text_reader
 from backend.perception_settings import TextReadingSettings
 
 
@@ -30,6 +30,9 @@ class BoxReading:
     box: Detection
     similarity: float  # how wholly the box's print holds the wanted text (0-1)
     read: str  # what was read on it, its reads joined
+
+
+Cut = Callable[[tuple[float, float]], "Detection | None"]  # the object cut out of the frame under a pixel
 
 
 @dataclass
@@ -42,29 +45,50 @@ class NameCheck:
     best: BoxReading | None = None  # the tracked object's best reading so far (for the refusal's message)
     set_aside_odom: list[NDArray[np.float64]] = field(default_factory=list)  # objects read and found not to be it
 
-    def read(self, image_rgb: np.ndarray, boxes: Sequence[Detection]) -> list[BoxReading]:
-        """Each box's print, read around it, in the boxes' order."""
-        readings = []
-        for box in boxes:
-            reads = read_on_box(self.reader, image_rgb, box.box_xyxy_px, self.settings)
-            joined = " ".join(r.text for r in sorted(reads, key=lambda r: (r.box_xyxy_px[1], r.box_xyxy_px[0])))
-            similarity = max([text_similarity(self.text, r.text) for r in reads] + [text_similarity(self.text, joined)])
-            readings.append(BoxReading(box, round(similarity, 3), joined))
-        return readings
+    def find(
+        self,
+        image_rgb: np.ndarray,
+        detections: Sequence[Detection],
+        regions: Sequence[tuple[float, float, float, float]],
+        cut: Cut,
+        label: str,
+    ) -> tuple[Detection | None, list[TextRead]]:
+        """The object bearing the text in one frame, as a box of class `label`, and every text read.
 
-    def bearing_it(self, readings: Sequence[BoxReading]) -> list[Detection]:
-        """The boxes whose print holds the text, most wholly first."""
-        held = [r for r in readings if r.similarity >= self.settings.match_min_similarity]
-        return [r.box for r in sorted(held, key=lambda r: -r.similarity)]
+        The frame is read whole, around each small detected object and around `regions` (where the track expects
+        the target: a standing carton's print runs up it, small, and the detector often boxes no carton at all).
+        The object is the detected box that holds the print (`object_query.select`), else the object cut out under
+        the print's middle."""
+        objects = [d for d in detections if d.label.casefold() not in SUPPORT_LABELS]
+        reads = read_scene(self.reader, image_rgb, objects, self.settings)
+        for region in regions:
+            reads += read_on_box(self.reader, image_rgb, region, self.settings)
+        reads = merged(reads)
+        match = select(ObjectQuery(None, self.text), objects, reads, self.settings.match_min_similarity)
+        if match is None:
+            return None, reads
+        if match.label is not None:
+            return Detection(label, match.score, match.box_xyxy_px), reads
+        x0, y0, x1, y1 = match.box_xyxy_px
+        under = cut(((x0 + x1) / 2, (y0 + y1) / 2))
+        return (None if under is None else Detection(label, match.score, under.box_xyxy_px)), reads
 
-    def looked(self, readings: Sequence[BoxReading], found: bool) -> None:
-        """One close look done: `found` when a box bore the text and the track took it."""
+    def reading_on(self, box: Detection, reads: Sequence[TextRead]) -> BoxReading:
+        """What `box` bears among the reads, and how wholly that holds the text."""
+        on_it = texts_on(box, reads)
+        joined = " ".join(r.text for r in on_it)
+        similarity = max([text_similarity(self.text, r.text) for r in on_it] + [text_similarity(self.text, joined)])
+        return BoxReading(box, round(similarity, 3), joined)
+
+    def looked(self, on_tracked: BoxReading | None, found: bool) -> None:
+        """One close look done: `found` when a box bore the text and the track took it; else what the object the
+        track expects bore (None: no box of it)."""
         if found:
             self.verified, self.unread_looks = True, 0
             return
         self.unread_looks += 1
-        if readings and (self.best is None or readings[0].similarity > self.best.similarity):
-            self.best = readings[0]  # the box nearest where the track expects the target
+        if on_tracked is not None and (self.best is None or on_tracked.similarity > self.best.similarity):
+            self.best = on_tracked
 
     def set_aside(self, point_odom: NDArray[np.float64]) -> None:
         """The object at `point_odom` (odometry frame) does not bear the text: leave it out from now on."""

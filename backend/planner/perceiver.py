@@ -30,7 +30,7 @@ from backend.perception.look import LookResult, TargetLook
 from backend.perception.object_query import SUPPORT_LABELS
 from backend.perception.support_plane import SupportPlane
 from backend.perception.tracking import TargetTrack
-from backend.planner.name_check import NameCheck
+from backend.planner.name_check import BoxReading, NameCheck
 from backend.planner.records import BoxRecord, EstimateRecord, LookRecord
 from robot_adapters.interface import BasePose, CameraFrame, RobotAdapter
 
@@ -126,12 +126,10 @@ class Perceiver:
         if self.clicked is not None:
             result = self._find_clicked(frame, result)
         boxes = self._by_expected_pixel(frame, result)
-        readings, bearing = [], []
-        if reading and boxes:  # the print on each box decides which is the named one
-            assert self.names is not None
-            readings = self.names.read(frame.image_rgb, boxes)
-            bearing = self.names.bearing_it(readings)
-            boxes = bearing or boxes
+        bearing: list[Detection] = []
+        on_tracked = None
+        if reading:  # the print decides which object is the named one
+            bearing, boxes, on_tracked = self._read_names(frame, result, boxes)
         if not boxes or not measure:  # nothing measured: the map learns only what this look did not see
             self._map(frame, result, None, None, False, [])
             return Sighting(frame, result, boxes[0] if boxes else None)
@@ -160,7 +158,7 @@ class Perceiver:
         gap_m, refused = None, False
         if reading:
             assert self.names is not None
-            self.names.looked(readings, bool(bearing) and estimate is not None)
+            self.names.looked(on_tracked, bool(bearing) and estimate is not None)
         if estimate is not None:
             gap_m = self.track.gap_m(estimate, pose)
             if bearing:
@@ -222,6 +220,33 @@ class Perceiver:
         except (RobotError, MapError) as error:
             log.warning("no floor scan on the map: %s", error)
             return 0
+
+    def _read_names(
+        self, frame: CameraFrame, result: LookResult, boxes: list[Detection]
+    ) -> tuple[list[Detection], list[Detection], BoxReading | None]:
+        """The object bearing the session's text ([] when none does), the boxes to measure (it, else the class's,
+        else the object cut out where the track expects it) and what the one the track expects bears."""
+        assert self.names is not None
+        label = self.look.target_label
+        expected = self.expected_pixel(frame)
+        regions = [] if expected is None else [self._read_window(frame, expected)]
+        found, reads = self.names.find(
+            frame.image_rgb, result.detections, regions, lambda px: self._cut_at(frame, px), label
+        )
+        if found is not None:
+            return [found], [found], None
+        height, width = frame.image_rgb.shape[:2]
+        if not boxes and expected is not None and 0 <= expected[0] < width and 0 <= expected[1] < height:
+            cut = self._cut_at(frame, expected)
+            boxes = [] if cut is None else [Detection(label, cut.score, cut.box_xyxy_px)]
+        return [], boxes, self.names.reading_on(boxes[0], reads) if boxes else None
+
+    def _read_window(self, frame: CameraFrame, pixel: tuple[float, float]) -> tuple[float, float, float, float]:
+        """A square round `pixel` as wide as `[perception.text] read_window_m` at the track's range."""
+        point = self.target_in_base(frame.base_odometry)
+        range_m = 1.0 if point is None else float(np.linalg.norm(point - frame.T_base_camera[:3, 3]))
+        half = 0.5 * self.settings.perception.text.read_window_m * frame.intrinsics.fx_px / max(range_m, 0.1)
+        return (pixel[0] - half, pixel[1] - half, pixel[0] + half, pixel[1] + half)
 
     def _agrees(self, estimate: DepthEstimate, pose: BasePose, handover: bool) -> bool:
         if not handover:

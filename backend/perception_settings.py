@@ -56,6 +56,10 @@ class TextReadingSettings(_Section):
     # Each close look also reads a square this wide round where the track expects the target (a carton's print
     # is small beside the whole frame, and the detector often boxes no carton).
     read_window_m: float = Field(0.2, gt=0.02, le=1.0)
+    # An object seen wider than this is no object the session can fetch by its print, and is left out: the hand
+    # opens 86 mm (the URDF's paddles, 4 cm out from their hinges), and a box's width measured from a look errs by
+    # up to half again. (A shipping box on the floor is a "Box" too.)
+    widest_named_m: float = Field(0.13, gt=0.02, le=1.0)
     # A later look's object this near a place set aside is that same object (look-alikes stand 3 cm or more
     # apart, edge to edge; a close look measures to 1-2 cm).
     set_aside_radius_m: float = Field(0.04, gt=0, le=0.5)

@@ -144,8 +144,8 @@ class Perceiver:
             except DepthError as exc:
                 measured.append((box, None, str(exc)))
                 continue
-            if self.names is not None and self.names.is_set_aside(apply(pose.T_odom_base(), estimate.point_base_m)):
-                continue  # read before, and its print is not the named one's
+            if self.names is not None and not self._may_be_named(frame, box, estimate):
+                continue
             measured.append((box, estimate, None))
             if bearing or self._agrees(estimate, pose, handover):
                 agreeing = measured[-1]
@@ -240,6 +240,15 @@ class Perceiver:
             cut = self._cut_at(frame, expected)
             boxes = [] if cut is None else [Detection(label, cut.score, cut.box_xyxy_px)]
         return [], boxes, self.names.reading_on(boxes[0], reads) if boxes else None
+
+    def _may_be_named(self, frame: CameraFrame, box: Detection, estimate: DepthEstimate) -> bool:
+        """Whether a measured object may be the one the session's text names: not read before and set aside, and
+        not wider than the hand could take."""
+        assert self.names is not None
+        width_m = box.width_px * estimate.distance_m / frame.intrinsics.fx_px
+        if width_m > self.settings.perception.text.widest_named_m:
+            return False
+        return not self.names.is_set_aside(apply(frame.base_odometry.T_odom_base(), estimate.point_base_m))
 
     def _read_window(self, frame: CameraFrame, pixel: tuple[float, float]) -> tuple[float, float, float, float]:
         """A square round `pixel` as wide as `[perception.text] read_window_m` at the track's range."""

@@ -344,16 +344,38 @@ def test_the_classes_a_session_may_fetch_are_the_detectors_and_need_a_login(clie
 def test_a_session_fetches_the_class_it_is_started_for_spelt_as_the_detector_does(client, alice):
     started = client.post("/api/sessions", json={"mode": "step", "target_label": "coffee CUP"}, headers=alice)
     assert started.status_code == 200, started.text
-    assert started.json()["target"] == {"label": "Coffee cup"}
-    assert client.get("/api/plan", headers=alice).json()["target"] == {"label": "Coffee cup"}
+    assert started.json()["target"] == {"label": "Coffee cup", "text": None}
+    assert client.get("/api/plan", headers=alice).json()["target"] == {"label": "Coffee cup", "text": None}
     stored = client.get(f"/api/sessions/{started.json()['id']}", headers=alice).json()["session"]
-    assert stored["target"] == {"label": "Coffee cup"}
+    assert stored["target"] == {"label": "Coffee cup", "text": None}
     assert client.post("/api/session/stop", headers=alice).status_code == 200
     assert client.post("/api/estop/release", headers=alice).status_code == 200
     started = client.post("/api/sessions", json={"mode": "step"}, headers=alice)  # none named: the configured one
-    assert started.json()["target"] == {"label": "Bottle"}
+    assert started.json()["target"] == {"label": "Bottle", "text": None}
     assert client.post("/api/session/stop", headers=alice).status_code == 200
     assert client.post("/api/estop/release", headers=alice).status_code == 200
+
+
+def test_a_session_fetches_the_box_that_says_a_name_and_records_both(client, alice):
+    body = {"mode": "step", "target_label": "box", "target_text": " Ibuprofen 400 "}
+    started = client.post("/api/sessions", json=body, headers=alice)
+    assert started.status_code == 200, started.text
+    assert started.json()["target"] == {"label": "Box", "text": "Ibuprofen 400"}
+    stored = client.get(f"/api/sessions/{started.json()['id']}", headers=alice).json()["session"]
+    assert stored["target"] == {"label": "Box", "text": "Ibuprofen 400"}
+    assert client.get("/api/plan", headers=alice).json()["target"]["text"] == "Ibuprofen 400"
+    assert client.post("/api/session/stop", headers=alice).status_code == 200
+    assert client.post("/api/estop/release", headers=alice).status_code == 200
+
+
+@pytest.mark.parametrize("text", ["", "!!! ...", "x" * 201, "Ibu\x00profen", "Ibuprofen\n"])
+def test_a_session_for_a_text_no_print_could_carry_is_refused_and_nothing_starts(client, alice, text):
+    before = client.get("/api/plan", headers=alice).json()["session_id"]
+    reply = client.post("/api/sessions", json={"mode": "step", "target_text": text}, headers=alice)
+    assert reply.status_code == 422
+    if text == "!!! ...":
+        assert "needs a letter or a digit" in reply.json()["detail"]
+    assert client.get("/api/plan", headers=alice).json()["session_id"] == before
 
 
 @pytest.mark.parametrize("label", ["spoon", "", "x" * 101, "Bottle\n", "<img src=x onerror=alert(1)>"])

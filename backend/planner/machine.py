@@ -150,7 +150,7 @@ class GraspMachine:
         if target_text is not None:
             perceiver.names = name_check(settings, target_text)
         machine = cls(adapter, perceiver, Kinematics(settings.ik), load_urdf(URDF_PATH), settings, store, **kwargs)
-        machine.session.target.text = target_text
+        machine.session.target.text = None if perceiver.names is None else perceiver.names.text
         return machine
 
     # -- lifecycle ---------------------------------------------------------------------

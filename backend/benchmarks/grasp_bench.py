@@ -171,10 +171,10 @@ def run_grasp_bench(
             target = generate_world(spec, trial).target
             kind = target.kind
             # A bottle of the scenario's own is fetched as configured; a kind asked for by its class, and a
-            # carton by its class and the name printed on it.
+            # carton by its class and the name printed on it (unless clicked: the click names it).
             configured = kind == "bottle" and targets is None
             label = settings.perception.target_label if configured else kind_label(kind, labels)
-            named = {"target_label": label, "target_text": target.label_text or None}
+            named = {"target_label": label, "target_text": None if click else target.label_text or None}
             trial_settings = settings.model_copy(update={"perception": settings.perception.model_copy(update=named)})
             if cameras == "calibrated":
                 # Each trial's robot has cameras of its own: calibrate them first, as an operator would.

@@ -342,8 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
     grasp.add_argument(
         "--targets",
         metavar="KIND[,KIND...]",
-        help="what the worlds' targets are, one kind drawn per trial: bottle, can, cup (default: the scenario's, "
-        "bottles); each session asks for its kind's class",
+        help="what the worlds' targets are, one kind drawn per trial: bottle, can, cup, carton (default: the "
+        "scenario's, bottles); each session asks for its kind's class, a carton also for the name printed on it",
     )
     grasp.add_argument(
         "--click",

@@ -56,6 +56,9 @@ class TextReadingSettings(_Section):
     # Each close look also reads a square this wide round where the track expects the target (a carton's print
     # is small beside the whole frame, and the detector often boxes no carton).
     read_window_m: float = Field(0.2, gt=0.02, le=1.0)
+    # ...and round every box the detector finds at this score, of any class: a carton stood on end is seldom a
+    # "Box" at the look's score, but at 0.1 the SSD boxed one (mostly as a "Book") in 12 of 12 close views.
+    proposal_score_min: float = Field(0.1, gt=0, lt=1)
     # An object seen wider than this is no object the session can fetch by its print, and is left out: the hand
     # opens 86 mm (the URDF's paddles, 4 cm out from their hinges), and a box's width measured from a look errs by
     # up to half again. (A shipping box on the floor is a "Box" too.)

@@ -71,9 +71,9 @@ def texts_on(box: Detection, reads: Sequence[TextRead]) -> list[TextRead]:
 
 
 # A text asked for with no class is taken to name the object it is printed on only where it spans this share of
-# the object's width: a drug name spans 0.6-0.9 of its carton's seen face on, and a detection three times wider
-# than the name is a group of objects or a stray box (the label bench's wrong picks), where the print itself
-# locates the object better.
+# the object's extent along the way it runs: a drug name spans 0.6-0.9 of its carton's seen face on, and a
+# detection three times wider than the name is a group of objects or a stray box (the label bench's wrong picks),
+# where the print itself locates the object better.
 MIN_TEXT_WIDTH_SHARE = 0.4
 HELD_SHARE_TIE = 0.05  # two boxes holding this nearly as much of the print hold it alike
 
@@ -89,6 +89,13 @@ def _matched(query_text: str, on_it: Sequence[TextRead], min_similarity: float) 
     matched = [r for r in on_it if text_similarity(query_text, r.text) >= min_similarity] or list(on_it)
     boxes = np.array([r.box_xyxy_px for r in matched], dtype=float)
     return (*boxes[:, :2].min(axis=0), *boxes[:, 2:].max(axis=0))
+
+
+def _spanned_share(text_box: Sequence[float], box: Detection) -> float:
+    """How much of the object's extent the print spans, along the way it runs: across for a line of print,
+    up for a name printed up a carton stood on end."""
+    width, height = text_box[2] - text_box[0], text_box[3] - text_box[1]
+    return width / box.width_px if width >= height else height / box.height_px
 
 
 def _held_share(text_box: Sequence[float], box: Sequence[float]) -> float:
@@ -124,7 +131,7 @@ def select(
             if similarity < min_similarity:
                 continue
             printed = _matched(query.text, on_it, min_similarity)
-            if query.label is None and (printed[2] - printed[0]) < MIN_TEXT_WIDTH_SHARE * detection.width_px:
+            if query.label is None and _spanned_share(printed, detection) < MIN_TEXT_WIDTH_SHARE:
                 continue
             held.append(_held_share(printed, detection.box_xyxy_px))
             score *= similarity

@@ -148,7 +148,7 @@ class GraspMachine:
         perceiver = Perceiver(adapter, look, depth, settings, support=support, world_map=WorldMap(settings.mapping))
         target_text = target_text if target_text is not None else settings.perception.target_text
         if target_text is not None:
-            perceiver.names = name_check(settings, target_text)
+            perceiver.names = name_check(settings, target_text, truth)
         machine = cls(adapter, perceiver, Kinematics(settings.ik), load_urdf(URDF_PATH), settings, store, **kwargs)
         machine.session.target.text = None if perceiver.names is None else perceiver.names.text
         return machine

@@ -17,7 +17,8 @@ from numpy.typing import NDArray
 
 from backend.config import Settings
 from backend.errors import DetectorConfigError
-from backend.perception.detection import Detection
+from backend.perception.detection import Detection, Detector
+from backend.perception.factory import build_detector
 from backend.perception.object_query import SUPPORT_LABELS, ObjectQuery, select, texts_on
 from backend.perception.object_text import merged, read_on_box, read_scene
 from backend.perception.text_match import text_similarity
@@ -40,6 +41,7 @@ class NameCheck:
     text: str  # what the target bears, as the operator wrote it
     reader: TextReader
     settings: TextReadingSettings
+    proposer: Detector | None = None  # boxes of any class at a low score: where to read (None: the look's only)
     verified: bool = False  # a close look found the text on the object the track is on
     unread_looks: int = 0  # close looks since the last that found it
     best: BoxReading | None = None  # the tracked object's best reading so far (for the refusal's message)
@@ -55,11 +57,13 @@ class NameCheck:
     ) -> tuple[Detection | None, list[TextRead]]:
         """The object bearing the text in one frame, as a box of class `label`, and every text read.
 
-        The frame is read whole, around each small detected object and around `regions` (where the track expects
+        The frame is read whole, around each small object detected (by the look, and by `proposer` at a low
+        score) and around `regions` (where the track expects
         the target: a standing carton's print runs up it, small, and the detector often boxes no carton at all).
         The object is the detected box that holds the print (`object_query.select`), else the object cut out under
         the print's middle."""
-        objects = [d for d in detections if d.label.casefold() not in SUPPORT_LABELS]
+        proposed = [] if self.proposer is None else self.proposer.detect(image_rgb)
+        objects = [d for d in [*detections, *proposed] if d.label.casefold() not in SUPPORT_LABELS]
         reads = read_scene(self.reader, image_rgb, objects, self.settings)
         for region in regions:
             reads += read_on_box(self.reader, image_rgb, region, self.settings)
@@ -113,7 +117,7 @@ class NameCheck:
         )
 
 
-def name_check(settings: Settings, text: str) -> NameCheck:
+def name_check(settings: Settings, text: str, truth=None) -> NameCheck:
     """The check for a session asked for an object by its print: the text checked as a target's text is
     (`ObjectQuery`), read by the configured reader; DetectorConfigError when either is not fit."""
     query = ObjectQuery(label=None, text=text)
@@ -123,4 +127,6 @@ def name_check(settings: Settings, text: str) -> NameCheck:
             f'reading {text!r} on the target needs a text reader: [perception.text] reader is "none"'
         )
     assert query.text is not None
-    return NameCheck(query.text.strip(), reader, settings.perception.text)
+    text = settings.perception.text
+    proposer = build_detector(settings.perception, truth, tiles=False, score_min=text.proposal_score_min)
+    return NameCheck(query.text.strip(), reader, text, proposer)

@@ -15,6 +15,7 @@ from backend.planner.context import PhaseContext
 from backend.planner.grasp_geometry import aim_head
 from backend.planner.perceiver import Sighting
 from backend.planner.phases.common import base_move, look_at, sight, sweep, triangulate, turn
+from backend.planner.phases.read_search import read_at_table
 from backend.planner.records import FailureCause
 
 MEASURED_LEAD = "measured object"  # a search lead: the target's class seen once with its distance, not confirmed again
@@ -69,6 +70,8 @@ def run_search(ctx: PhaseContext) -> None:
         travel = min(max(distance - end_distance, 0.0), g.lead_max_travel_m)
         ctx.observe({"lead": {"kind": kind, "bearing_rad": round(bearing, 3), "distance_m": round(distance, 3)}})
         base_move(ctx, travel * math.cos(bearing), travel * math.sin(bearing), bearing, timeout_s=30.0)
+        if kind == "table" and ctx.perceiver.names is not None and read_at_table(ctx, distance - travel):
+            break  # the bottom camera read the name on it, and measured it
     point = ctx.target()
     turn(ctx, math.atan2(point[1], point[0]))
     ctx.observe({"target_base_m": [round(float(v), 4) for v in ctx.target()]})

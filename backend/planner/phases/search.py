@@ -174,7 +174,9 @@ def scan_around(ctx: PhaseContext, near: bool = False) -> tuple[Sighting | None,
         p = apply(T_base_odom, point_odom)
         return math.atan2(p[1], p[0]), float(math.hypot(p[0], p[1]))
 
-    if bottles:
+    # A target named by its print is read at a table, where such things are kept: a table leads before the class's
+    # unconfirmed boxes (to the SSD, cabinets and shipping boxes are Boxes too).
+    if bottles and not (tables and ctx.perceiver.names is not None):
         bearing, distance = polar(max(bottles, key=lambda b: b[0])[1])
         behind = [polar(point) for _, point in tables if abs(wrap_angle(polar(point)[0] - bearing)) < 0.3]
         return None, (bearing, min((d for _, d in behind), default=distance), SEEN_LEAD)

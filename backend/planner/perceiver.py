@@ -144,8 +144,8 @@ class Perceiver:
             except DepthError as exc:
                 measured.append((box, None, str(exc)))
                 continue
-            if self.names is not None and not self._may_be_named(frame, box, estimate):
-                continue
+            if self.names is not None and not bearing and not self._may_be_named(frame, box, estimate):
+                continue  # (one bearing the name is the named one, however wide its box at a slant up close)
             measured.append((box, estimate, None))
             if bearing or self._agrees(estimate, pose, handover):
                 agreeing = measured[-1]

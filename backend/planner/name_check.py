@@ -43,6 +43,7 @@ class NameCheck:
     settings: TextReadingSettings
     proposer: Detector | None = None  # boxes of any class at a low score: where to read (None: the look's only)
     verified: bool = False  # a close look found the text on the object the track is on
+    found_in_last_look: bool = False  # the last close look found an object bearing it (measured or not)
     unread_looks: int = 0  # close looks since the last that found it
     best: BoxReading | None = None  # the tracked object's best reading so far (for the refusal's message)
     set_aside_odom: list[NDArray[np.float64]] = field(default_factory=list)  # objects read and found not to be it

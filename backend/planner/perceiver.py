@@ -118,8 +118,11 @@ class Perceiver:
         better; one that lands more than `bottom_handover_gate_m` from it is held instead, since a single
         look can be of a look-alike. The next bottom look decides: beside the held one, the two are the
         target (the top camera's track was of something else); beside the track, the held one was not."""
-        reading = self.names is not None and camera == "bottom"
-        if reading:
+        # A target named by its print is looked for by its print in the close looks, which decide, and in the top
+        # camera's once tracked (which read little from afar, but find it again by its cut where it is expected).
+        reading = self.names is not None and (camera == "bottom" or self.track.point_odom_m is not None)
+        close = reading and camera == "bottom"
+        if close:
             resolution = self.settings.perception.text.session_read_resolution
         frame = self.capture(camera, resolution)
         result = self.look.look(frame.image_rgb)
@@ -130,6 +133,7 @@ class Perceiver:
         on_tracked = None
         if reading:  # the print decides which object is the named one
             bearing, boxes, on_tracked = self._read_names(frame, result, boxes)
+            self.names.found_in_last_look = bool(bearing)
         if not boxes or not measure:  # nothing measured: the map learns only what this look did not see
             self._map(frame, result, None, None, False, [])
             return Sighting(frame, result, boxes[0] if boxes else None)
@@ -142,8 +146,13 @@ class Perceiver:
             try:
                 estimate = self.depth[camera].estimate(frame, box, history)
             except DepthError as exc:
-                measured.append((box, None, str(exc)))
-                continue
+                try:  # the object the print names, seen once: where it stands on the support, as a click is placed
+                    if not bearing:
+                        raise
+                    estimate = SupportPlaneDepth(self.support_height_m()).estimate(frame, box)
+                except DepthError:
+                    measured.append((box, None, str(exc)))
+                    continue
             if self.names is not None and not bearing and not self._may_be_named(frame, box, estimate):
                 continue  # (one bearing the name is the named one, however wide its box at a slant up close)
             measured.append((box, estimate, None))
@@ -156,7 +165,7 @@ class Perceiver:
         # The box that agrees, else the one nearest the track (which the track then weighs as a refusal).
         target, estimate, error = agreeing or measured[0]
         gap_m, refused = None, False
-        if reading:
+        if close:
             assert self.names is not None
             self.names.looked(on_tracked, bool(bearing) and estimate is not None)
         if estimate is not None:

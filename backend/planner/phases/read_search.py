@@ -8,7 +8,7 @@ import numpy as np
 
 from backend.planner.context import PhaseContext
 from backend.planner.perceiver import Sighting
-from backend.planner.phases.common import careful_move, look_at, sight
+from backend.planner.phases.common import careful_move, look_at, sight, triangulate
 
 
 def read_at_table(ctx: PhaseContext, table_m: float) -> Sighting | None:
@@ -27,6 +27,8 @@ def read_at_table(ctx: PhaseContext, table_m: float) -> Sighting | None:
         ctx.check_time()
         look_at(ctx, "bottom", np.array([ahead * np.cos(yaw), ahead * np.sin(yaw), height]))
         seen = sight(ctx, "bottom", keep_as="search-read")
+        if names.found_in_last_look and seen.estimate is None:  # one view does not measure it: a second, aside
+            seen = triangulate(ctx, "bottom", seen, come_back=False, keep_as="search-read")
         ctx.observe({"read": {"head_yaw_rad": round(yaw, 3), "found": names.verified}})
         if seen.target is not None and seen.estimate is not None and names.verified:
             return seen

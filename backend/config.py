@@ -228,10 +228,12 @@ class GraspSettings(_Section):
     # the detector; VGA doubles them (NAOqi serves kVGA at a lower rate; a look is one frame).
     near_search_resolution: Literal["qvga", "vga"] = "vga"
     lead_max_travel_m: float = Field(1.5, gt=0, le=10.0)  # at most this far towards a table or an unconfirmed bottle
-    # A target named by its print, at a table: come up to this far from the table's near legs and read what
-    # stands on it with the bottom camera, head turned to each of read_yaws_rad (print is read up to 0.6-0.8 m).
-    read_look_distance_m: float = Field(0.55, gt=0.3, le=2.0)
-    read_yaws_rad: tuple[HeadYaw, ...] = Field((0.0, 0.45, -0.45), min_length=1, max_length=9)
+    # A target named by its print, at a table: the objects on it (boxes of any class, at the name check's low
+    # score, standing on a table's box of read_table_score_min or more) visited, nearest first, at most
+    # max_read_visits, each read by the bottom camera from read_look_distance_m (print reads up to 0.6-0.8 m).
+    read_look_distance_m: float = Field(0.6, gt=0.3, le=2.0)
+    read_table_score_min: float = Field(0.3, gt=0, lt=1)
+    max_read_visits: int = Field(4, ge=1, le=20)
     # A lead's measured distance counts when this certain (one look on an assumed plane is not).
     lead_trust_m: float = Field(0.2, ge=0, le=5.0)
     unknown_lead_distance_m: float = Field(2.0, gt=0, le=10.0)  # an unconfirmed bottle with no table under it

@@ -149,7 +149,7 @@ class Perceiver:
                 try:  # the object the print names, seen once: where it stands on the support, as a click is placed
                     if not bearing:
                         raise
-                    estimate = SupportPlaneDepth(self.support_height_m()).estimate(frame, box)
+                    estimate = SupportPlaneDepth(self.table_height_m()).estimate(frame, box)
                 except DepthError:
                     measured.append((box, None, str(exc)))
                     continue
@@ -402,6 +402,11 @@ class Perceiver:
     def support_height_m(self) -> float:
         """The plane the target stands on: the looks' measurements weighed by certainty, else the configured one."""
         return self.support.height_m
+
+    def table_height_m(self) -> float:
+        """The plane an object seen on a table stands on: the measured support, else a table's height assumed
+        (`[perception.click] assumed_plane_height_m`), as for a click on a table."""
+        return self.support.height_m if self.support.measured else self.settings.perception.click.assumed_plane_height_m
 
     def point_from_pixel(self, frame: CameraFrame, pixel: tuple[float, float]) -> NDArray[np.float64]:
         """An operator's click: the object under it on the support plane, its box the smallest detected one that

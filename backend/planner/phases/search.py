@@ -70,7 +70,7 @@ def run_search(ctx: PhaseContext) -> None:
         travel = min(max(distance - end_distance, 0.0), g.lead_max_travel_m)
         ctx.observe({"lead": {"kind": kind, "bearing_rad": round(bearing, 3), "distance_m": round(distance, 3)}})
         base_move(ctx, travel * math.cos(bearing), travel * math.sin(bearing), bearing, timeout_s=30.0)
-        if kind == "table" and ctx.perceiver.names is not None and read_at_table(ctx, distance - travel):
+        if kind == "table" and ctx.perceiver.names is not None and read_at_table(ctx):
             break  # the bottom camera read the name on it, and measured it
     point = ctx.target()
     turn(ctx, math.atan2(point[1], point[0]))

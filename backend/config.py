@@ -234,6 +234,7 @@ class GraspSettings(_Section):
     read_look_distance_m: float = Field(0.6, gt=0.3, le=2.0)
     read_table_score_min: float = Field(0.3, gt=0, lt=1)
     max_read_visits: int = Field(4, ge=1, le=20)
+    read_route_clearance_m: float = Field(0.35, gt=0.1, le=1.0)  # the base's centre from the table's sides, on the way
     # A lead's measured distance counts when this certain (one look on an assumed plane is not).
     lead_trust_m: float = Field(0.2, ge=0, le=5.0)
     unknown_lead_distance_m: float = Field(2.0, gt=0, le=10.0)  # an unconfirmed bottle with no table under it

@@ -23,18 +23,35 @@ HUE_BINS, SATURATION_BINS = 30, 32
 
 @dataclass(frozen=True)
 class SupportObjectSettings:
-    top_share: float = 0.6  # of the table box's height, from its top: where its top's colours are learnt
-    top_probability_min: float = 0.002  # a pixel whose colour the top shows less often than this is not the top
+    # Where in the table's box its top's colours are learnt: these rows (from its top, as shares of its height), the
+    # middle three fifths across.
+    top_rows: tuple[float, float] = (0.1, 0.45)
+    top_probability_min: float = 0.01  # a pixel of a colour the top shows less often than this is not the top
     min_area_px: int = 25  # at VGA: a blob smaller than this is texture or noise
     max_area_share: float = 0.08  # of the table box: a blob larger than this is a shadow, a plank or a neighbour
     open_px: int = 1  # the morphological opening that drops a grain's worth of stray pixels
     join_px: int = 4  # pieces of one object (its print, its board) this near are joined
+    leg_px: int = 8  # a table's legs and apron, thinner than twice this, are not its top
+
+
+@dataclass(frozen=True)
+class TableTop:
+    objects: list[Detection]  # what stands on (or before) it, largest first
+    outline_px: np.ndarray  # (N, 2) the convex outline of its top as seen, in the image's pixels
 
 
 def objects_on_table(
     image_rgb: np.ndarray, table: Detection, settings: SupportObjectSettings = SupportObjectSettings()
 ) -> list[Detection]:
     """The boxes of the objects standing on (or before) `table`'s top, in the image's pixels, largest first."""
+    top = table_top(image_rgb, table, settings)
+    return [] if top is None else top.objects
+
+
+def table_top(
+    image_rgb: np.ndarray, table: Detection, settings: SupportObjectSettings = SupportObjectSettings()
+) -> TableTop | None:
+    """`table`'s top as seen (its outline) and the objects on it; None when no top shows in its box."""
     import cv2
 
     image = check_image(image_rgb)
@@ -42,10 +59,13 @@ def objects_on_table(
     x0, y0, x1, y1 = (int(round(v)) for v in table.box_xyxy_px)
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
     if x1 - x0 < 16 or y1 - y0 < 16:
-        return []
+        return None
     hsv = cv2.cvtColor(np.ascontiguousarray(image[y0:y1, x0:x1]), cv2.COLOR_RGB2HSV)
-    upper = np.zeros(hsv.shape[:2], np.uint8)
-    upper[: max(1, int(settings.top_share * hsv.shape[0]))] = 1
+    rows, cols = hsv.shape[:2]
+    upper = np.zeros((rows, cols), np.uint8)  # the middle of the box's upper part: its top, in most views
+    upper[
+        int(settings.top_rows[0] * rows) : max(int(settings.top_rows[1] * rows), 1), cols // 5 : max(4 * cols // 5, 1)
+    ] = 1
     hist = cv2.calcHist([hsv], [0, 1], upper, [HUE_BINS, SATURATION_BINS], [0, 180, 0, 256])
     hist /= max(float(hist.sum()), 1.0)
     hue_bin = np.minimum(hsv[:, :, 0].astype(int) * HUE_BINS // 180, HUE_BINS - 1)
@@ -54,14 +74,19 @@ def objects_on_table(
     top_coloured = (probability >= settings.top_probability_min).astype(np.uint8)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
     top_coloured = cv2.morphologyEx(top_coloured, cv2.MORPH_CLOSE, kernel)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(top_coloured, connectivity=8)
+    # The legs and the apron share the top's colours: opened away (they are thin), the top's outline is its own.
+    legs_off = cv2.morphologyEx(
+        top_coloured, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * settings.leg_px + 1,) * 2)
+    )
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(legs_off, connectivity=8)
     if count <= 1:
-        return []
+        return None
     top = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    top_mask = (labels == top).astype(np.uint8)
-    contours, _ = cv2.findContours(top_mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    contours, _ = cv2.findContours((labels == top).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    top_mask = top_coloured
+    hull = cv2.convexHull(np.vstack(contours))
     outline = np.zeros_like(top_mask)
-    cv2.fillPoly(outline, [cv2.convexHull(np.vstack(contours))], 1)
+    cv2.fillPoly(outline, [hull], 1)
     on_top = outline & (1 - top_mask)
     opened = cv2.morphologyEx(
         on_top, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * settings.open_px + 1,) * 2)
@@ -78,17 +103,24 @@ def objects_on_table(
         if settings.min_area_px <= area <= area_max:
             box = (float(x0 + left), float(y0 + top_px), float(x0 + left + w), float(y0 + top_px + h))
             found.append((area, Detection(OBJECT_LABEL, 0.5, box)))
-    return [d for _, d in sorted(found, key=lambda pair: -pair[0])]
+    objects = [d for _, d in sorted(found, key=lambda pair: -pair[0])]
+    return TableTop(objects, hull.reshape(-1, 2).astype(float) + np.array([x0, y0], float))
 
 
-def objects_on_tables(image_rgb: np.ndarray, tables: Sequence[Detection]) -> list[Detection]:
-    """The objects on each of `tables`, one box per object where two tables' boxes overlap."""
+def tops_of_tables(image_rgb: np.ndarray, tables: Sequence[Detection]) -> tuple[list[Detection], list[np.ndarray]]:
+    """The objects on each of `tables` (one box per object where two tables' boxes overlap), and each top's
+    outline."""
     boxes: list[Detection] = []
+    outlines = []
     for table in tables:
-        for found in objects_on_table(image_rgb, table):
+        top = table_top(image_rgb, table)
+        if top is None:
+            continue
+        outlines.append(top.outline_px)
+        for found in top.objects:
             if not any(_overlap(found, b) > 0.5 for b in boxes):
                 boxes.append(found)
-    return boxes
+    return boxes, outlines
 
 
 def _overlap(a: Detection, b: Detection) -> float:

@@ -26,7 +26,7 @@ class SupportObjectSettings:
     # Where in the table's box its top's colours are learnt: these rows (from its top, as shares of its height), the
     # middle three fifths across.
     top_rows: tuple[float, float] = (0.1, 0.45)
-    top_probability_min: float = 0.01  # a pixel of a colour the top shows less often than this is not the top
+    top_probability_min: float = 0.03  # a pixel of a colour the top shows less often than this is not the top
     min_area_px: int = 25  # at VGA: a blob smaller than this is texture or noise
     max_area_share: float = 0.08  # of the table box: a blob larger than this is a shadow, a plank or a neighbour
     open_px: int = 1  # the morphological opening that drops a grain's worth of stray pixels

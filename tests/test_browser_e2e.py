@@ -504,7 +504,7 @@ def test_an_autonomous_session_started_from_the_page_lifts_the_bottle(server: Se
         )
         page.el("target-label").send_keys("BOTTLE")
         session_id = start_session(page, server, "start-autonomous", "autonomous")
-        assert server.watcher.plan()["target"] == {"label": "Bottle"}
+        assert server.watcher.plan()["target"] == {"label": "Bottle", "text": None}
         page.wait_text("session-target", "Bottle")
         page.wait(
             lambda _: page.phase_state("lift") == "succeeded" or server.watcher.plan()["status"] != "running",

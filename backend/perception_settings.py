@@ -92,6 +92,27 @@ class ClickSegmentSettings(_Section):
     assumed_plane_height_m: float = Field(0.7, ge=0, le=1.5)
 
 
+class TableTopSettings(_Section):
+    """A table's top and what stands on it, found by its colours in the table's box (`support_objects.py`)."""
+
+    # Where in the table's box its top's colours are learnt: these rows (from its top, as shares of its height), the
+    # middle three fifths across.
+    top_rows: tuple[Annotated[float, Field(ge=0, le=1)], Annotated[float, Field(ge=0, le=1)]] = (0.1, 0.45)
+    top_probability_min: float = Field(0.03, gt=0, lt=1)  # a colour the top shows less often than this is not it
+    min_area_px: int = Field(25, ge=1, le=100000)  # at VGA: a blob smaller than this is texture or noise
+    max_area_share: float = Field(0.08, gt=0, le=1)  # of the table's box: larger is a shadow, a plank, a neighbour
+    open_px: int = Field(1, ge=0, le=32)  # the morphological opening that drops a grain's worth of stray pixels
+    join_px: int = Field(4, ge=0, le=64)  # pieces of one object (its print, its board) this near are joined
+    leg_px: int = Field(8, ge=1, le=64)  # a table's legs and apron, thinner than twice this, are not its top
+
+    @field_validator("top_rows")
+    @classmethod
+    def _ordered(cls, v):
+        if not v[0] < v[1]:
+            raise ValueError(f"top_rows must run from a smaller share to a larger, got {list(v)}")
+        return v
+
+
 class ClickTrackSettings(_Section):
     """Finding a clicked object again in later frames by its appearance (`backend/perception/clicked_object.py`)."""
 
@@ -162,3 +183,4 @@ class PerceptionSettings(_Section):
     text: TextReadingSettings = TextReadingSettings()
     click: ClickSegmentSettings = ClickSegmentSettings()
     click_track: ClickTrackSettings = ClickTrackSettings()
+    table_top: TableTopSettings = TableTopSettings()

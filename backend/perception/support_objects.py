@@ -16,22 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from backend.perception.detection import Detection, check_image
+from backend.perception_settings import TableTopSettings
 
 OBJECT_LABEL = "object"  # a box on a table that no class names
 HUE_BINS, SATURATION_BINS = 30, 32
-
-
-@dataclass(frozen=True)
-class SupportObjectSettings:
-    # Where in the table's box its top's colours are learnt: these rows (from its top, as shares of its height), the
-    # middle three fifths across.
-    top_rows: tuple[float, float] = (0.1, 0.45)
-    top_probability_min: float = 0.03  # a pixel of a colour the top shows less often than this is not the top
-    min_area_px: int = 25  # at VGA: a blob smaller than this is texture or noise
-    max_area_share: float = 0.08  # of the table box: a blob larger than this is a shadow, a plank or a neighbour
-    open_px: int = 1  # the morphological opening that drops a grain's worth of stray pixels
-    join_px: int = 4  # pieces of one object (its print, its board) this near are joined
-    leg_px: int = 8  # a table's legs and apron, thinner than twice this, are not its top
+DEFAULT_SETTINGS = TableTopSettings()  # `[perception.table_top]` as shipped
 
 
 @dataclass(frozen=True)
@@ -41,7 +30,7 @@ class TableTop:
 
 
 def objects_on_table(
-    image_rgb: np.ndarray, table: Detection, settings: SupportObjectSettings = SupportObjectSettings()
+    image_rgb: np.ndarray, table: Detection, settings: TableTopSettings = DEFAULT_SETTINGS
 ) -> list[Detection]:
     """The boxes of the objects standing on (or before) `table`'s top, in the image's pixels, largest first."""
     top = table_top(image_rgb, table, settings)
@@ -49,7 +38,7 @@ def objects_on_table(
 
 
 def table_top(
-    image_rgb: np.ndarray, table: Detection, settings: SupportObjectSettings = SupportObjectSettings()
+    image_rgb: np.ndarray, table: Detection, settings: TableTopSettings = DEFAULT_SETTINGS
 ) -> TableTop | None:
     """`table`'s top as seen (its outline) and the objects on it; None when no top shows in its box."""
     import cv2
@@ -107,13 +96,15 @@ def table_top(
     return TableTop(objects, hull.reshape(-1, 2).astype(float) + np.array([x0, y0], float))
 
 
-def tops_of_tables(image_rgb: np.ndarray, tables: Sequence[Detection]) -> tuple[list[Detection], list[np.ndarray]]:
+def tops_of_tables(
+    image_rgb: np.ndarray, tables: Sequence[Detection], settings: TableTopSettings = DEFAULT_SETTINGS
+) -> tuple[list[Detection], list[np.ndarray]]:
     """The objects on each of `tables` (one box per object where two tables' boxes overlap), and each top's
     outline."""
     boxes: list[Detection] = []
     outlines = []
     for table in tables:
-        top = table_top(image_rgb, table)
+        top = table_top(image_rgb, table, settings)
         if top is None:
             continue
         outlines.append(top.outline_px)

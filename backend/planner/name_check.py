@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -118,7 +119,7 @@ class NameCheck:
         )
 
 
-def name_check(settings: Settings, text: str, truth=None) -> NameCheck:
+def name_check(settings: Settings, text: str, truth: Any | None = None) -> NameCheck:
     """The check for a session asked for an object by its print: the text checked as a target's text is
     (`ObjectQuery`), read by the configured reader; DetectorConfigError when either is not fit."""
     query = ObjectQuery(label=None, text=text)

@@ -77,7 +77,7 @@ def objects_on_table(ctx: PhaseContext) -> tuple[list[np.ndarray], list[np.ndarr
         T = frame.base_odometry.T_odom_base()
         detections = names.proposer.detect(frame.image_rgb)
         tables = [d for d in detections if d.label.casefold() in SUPPORT_LABELS and d.score >= g.read_table_score_min]
-        objects, outlines = tops_of_tables(frame.image_rgb, tables)
+        objects, outlines = tops_of_tables(frame.image_rgb, tables, ctx.settings.perception.table_top)
         for pixel in (px for outline in outlines for px in outline):
             try:
                 point, _ = intersect_plane(frame.ray_base(pixel), (0.0, 0.0, height), (0.0, 0.0, 1.0))
